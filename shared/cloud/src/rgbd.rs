@@ -1,0 +1,232 @@
+//! RGB-D frames: 16-bit depth PNG plus 8-bit RGB to an organized coloured cloud through a pinhole
+//! camera, and the projection of camera-frame points back to pixels.
+//!
+//! Camera frame is OpenCV's: x right, y down, z forward; pixel `(u, v)` = (column, row), 0-based,
+//! with pixel centres at integer coordinates.
+
+use std::path::{Path, PathBuf};
+
+use thiserror::Error;
+
+use crate::cloud::PointCloud;
+
+/// Pinhole intrinsics in pixels (0-based pixel grid).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Intrinsics {
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+}
+
+impl Intrinsics {
+    /// The UW RGB-D (Kinect v1) camera: 570.3 px, centre (320, 240) on the authors' 1-based grid.
+    pub const UW_KINECT: Intrinsics = Intrinsics {
+        fx: 570.3,
+        fy: 570.3,
+        cx: 319.0,
+        cy: 239.0,
+    };
+
+    /// Pixel `(u, v)` of a camera-frame point, `None` behind the camera.
+    #[inline]
+    pub fn project(&self, p: [f32; 3]) -> Option<[f32; 2]> {
+        (p[2] > 0.0).then(|| {
+            [
+                self.fx * p[0] / p[2] + self.cx,
+                self.fy * p[1] / p[2] + self.cy,
+            ]
+        })
+    }
+
+    /// Camera-frame point at pixel `(u, v)` with depth `z_m`.
+    #[inline]
+    pub fn unproject(&self, u: f32, v: f32, z_m: f32) -> [f32; 3] {
+        [
+            (u - self.cx) * z_m / self.fx,
+            (v - self.cy) * z_m / self.fy,
+            z_m,
+        ]
+    }
+}
+
+/// A 16-bit depth image; 0 means no measurement.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DepthImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<u16>,
+}
+
+/// An 8-bit RGB image, row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RgbImage {
+    pub width: u32,
+    pub height: u32,
+    pub data: Vec<[u8; 3]>,
+}
+
+/// Why an RGB-D frame could not be loaded or converted.
+#[derive(Debug, Error)]
+pub enum RgbdError {
+    /// The image file could not be read or decoded.
+    #[error("{path}: {reason}")]
+    Decode { path: PathBuf, reason: String },
+    /// The image decoded, but not with the expected pixel format.
+    #[error("{path}: expected {expected}, found {found}")]
+    PixelFormat {
+        path: PathBuf,
+        expected: &'static str,
+        found: String,
+    },
+    /// Depth and colour images differ in size.
+    #[error("depth is {depth_w}x{depth_h} but colour is {rgb_w}x{rgb_h}")]
+    SizeMismatch {
+        depth_w: u32,
+        depth_h: u32,
+        rgb_w: u32,
+        rgb_h: u32,
+    },
+    /// The depth scale is not a positive finite number.
+    #[error("depth scale {0} is not a positive number")]
+    BadScale(f32),
+}
+
+fn open(path: &Path) -> Result<image::DynamicImage, RgbdError> {
+    let decode = |reason: String| RgbdError::Decode {
+        path: path.to_owned(),
+        reason,
+    };
+    image::ImageReader::open(path)
+        .map_err(|e| decode(e.to_string()))?
+        .with_guessed_format()
+        .map_err(|e| decode(e.to_string()))?
+        .decode()
+        .map_err(|e| decode(e.to_string()))
+}
+
+/// Loads a single-channel 16-bit PNG depth image.
+pub fn load_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, RgbdError> {
+    let path = path.as_ref();
+    match open(path)? {
+        image::DynamicImage::ImageLuma16(img) => Ok(DepthImage {
+            width: img.width(),
+            height: img.height(),
+            data: img.into_raw(),
+        }),
+        other => Err(RgbdError::PixelFormat {
+            path: path.to_owned(),
+            expected: "16-bit single-channel depth",
+            found: format!("{:?}", other.color()),
+        }),
+    }
+}
+
+/// Loads an 8-bit colour image (RGB, RGBA or grey; alpha dropped).
+pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
+    let path = path.as_ref();
+    let img = open(path)?;
+    use image::ColorType::*;
+    match img.color() {
+        Rgb8 | Rgba8 | L8 | La8 => {}
+        other => {
+            return Err(RgbdError::PixelFormat {
+                path: path.to_owned(),
+                expected: "8-bit colour",
+                found: format!("{other:?}"),
+            })
+        }
+    }
+    let rgb = img.into_rgb8();
+    let (width, height) = rgb.dimensions();
+    let data = rgb
+        .into_raw()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    Ok(RgbImage {
+        width,
+        height,
+        data,
+    })
+}
+
+/// Organized cloud (width x height) from a depth image, coloured when `rgb` is given.
+/// Pixels without depth become NaN points. `depth_scale_m` converts a depth unit to metres
+/// (0.001 for millimetre images).
+pub fn depth_to_cloud(
+    depth: &DepthImage,
+    rgb: Option<&RgbImage>,
+    intrinsics: &Intrinsics,
+    depth_scale_m: f32,
+) -> Result<PointCloud, RgbdError> {
+    if !(depth_scale_m.is_finite() && depth_scale_m > 0.0) {
+        return Err(RgbdError::BadScale(depth_scale_m));
+    }
+    if let Some(c) = rgb {
+        if (c.width, c.height) != (depth.width, depth.height) {
+            return Err(RgbdError::SizeMismatch {
+                depth_w: depth.width,
+                depth_h: depth.height,
+                rgb_w: c.width,
+                rgb_h: c.height,
+            });
+        }
+    }
+    let w = depth.width as usize;
+    let nan = [f32::NAN; 3];
+    let points = depth
+        .data
+        .iter()
+        .enumerate()
+        .map(|(i, &d)| {
+            if d == 0 {
+                nan
+            } else {
+                intrinsics.unproject((i % w) as f32, (i / w) as f32, d as f32 * depth_scale_m)
+            }
+        })
+        .collect();
+    Ok(PointCloud {
+        points,
+        colors: rgb.map(|c| c.data.clone()),
+        width: depth.width,
+        height: depth.height,
+        ..Default::default()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn project_inverts_unproject() {
+        let k = Intrinsics::UW_KINECT;
+        let p = k.unproject(100.0, 400.0, 1.25);
+        let uv = k.project(p).unwrap();
+        assert!((uv[0] - 100.0).abs() < 1e-3 && (uv[1] - 400.0).abs() < 1e-3);
+        assert!(k.project([0.0, 0.0, -1.0]).is_none());
+        // The principal point maps onto the optical axis.
+        assert_eq!(k.unproject(319.0, 239.0, 2.0), [0.0, 0.0, 2.0]);
+    }
+
+    #[test]
+    fn zero_depth_is_nan_and_sizes_are_checked() {
+        let depth = DepthImage {
+            width: 2,
+            height: 1,
+            data: vec![0, 1000],
+        };
+        let c = depth_to_cloud(&depth, None, &Intrinsics::UW_KINECT, 0.001).unwrap();
+        assert!(c.points[0][2].is_nan());
+        assert_eq!(c.points[1][2], 1.0);
+        let rgb = RgbImage {
+            width: 1,
+            height: 1,
+            data: vec![[0; 3]],
+        };
+        assert!(depth_to_cloud(&depth, Some(&rgb), &Intrinsics::UW_KINECT, 0.001).is_err());
+        assert!(depth_to_cloud(&depth, None, &Intrinsics::UW_KINECT, 0.0).is_err());
+    }
+}

@@ -1,0 +1,51 @@
+//! `posepipe`: the command-line front end. Each subcommand lives in its own module and is thin
+//! glue over the libraries in `shared/`.
+
+mod demo;
+mod info;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "posepipe",
+    version,
+    about = "Real-time object recognition and 6-DoF pose estimation from RGB-D frames"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Describe point-cloud files (PCD, PLY): format, encoding, points, fields, bounding box.
+    Info(info::Args),
+    /// Generate a small synthetic scene, write it in every format and run the pipeline parts
+    /// that have landed on it (the README's main command).
+    Demo(demo::Args),
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(args) => info::run(args),
+        Command::Demo(args) => demo::run(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
