@@ -1,1 +1,21 @@
-//! placeholder
+//! posepipe-registration: the geometry of the paper's stages 2 and 3.
+//!
+//! Small composed parts, each usable alone:
+//! - [`downsample`]: PCL uniform sampling (keypoints stay measured points) and Open3D voxel grid.
+//! - [`neighbors`]: k-NN / radius / hybrid search on a k-d tree.
+//! - [`normals`]: PCA normals with curvature, oriented towards a viewpoint.
+//! - [`fpfh`]: Fast Point Feature Histograms (33 bins), for all points or a keypoint subset.
+//! - [`icp`]: point-to-point and point-to-plane ICP, and `evaluate_registration`.
+//! - [`transform`]: rigid transforms as `nalgebra::Matrix4<f64>`, named `target_from_source`.
+//!
+//! Every per-point loop runs on rayon; results do not depend on the thread count (each point's
+//! result is computed independently and reductions are done in a fixed order).
+
+pub mod downsample;
+pub mod fpfh;
+pub mod icp;
+pub mod neighbors;
+pub mod normals;
+pub mod transform;
+
+pub use neighbors::{Neighbor, NeighborIndex, Search};

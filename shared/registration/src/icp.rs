@@ -1,0 +1,431 @@
+//! ICP (point-to-point and point-to-plane) with Open3D's semantics, and
+//! `evaluate_registration`.
+//!
+//! Each iteration pairs every source point with its nearest target point closer than the maximum
+//! correspondence distance, solves for the update (Kabsch for point-to-point; the linearized
+//! 6-DoF least squares for point-to-plane) and stops when both fitness and inlier RMSE change by
+//! less than their relative thresholds, or after `max_iterations`.
+//!
+//! Sums run over fixed chunks of 1024 points, reduced in chunk order, so results are identical
+//! for any rayon thread count.
+
+use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use posepipe_cloud::cloud::is_finite;
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::neighbors::NeighborIndex;
+use crate::transform::{apply_f64, Transform};
+
+/// Error metric minimized by ICP.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IcpMethod {
+    PointToPoint,
+    PointToPlane,
+}
+
+/// ICP settings (Open3D's ICPConvergenceCriteria plus the distance).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IcpParams {
+    pub method: IcpMethod,
+    /// Correspondences farther apart than this (metres) are ignored. Paper: 0.01.
+    pub max_correspondence_m: f64,
+    /// Stop when fitness changes by less than this...
+    pub relative_fitness: f64,
+    /// ...and inlier RMSE changes by less than this.
+    pub relative_rmse: f64,
+    pub max_iterations: usize,
+}
+
+impl Default for IcpParams {
+    fn default() -> Self {
+        IcpParams {
+            method: IcpMethod::PointToPlane,
+            max_correspondence_m: 0.01,
+            relative_fitness: 1e-6,
+            relative_rmse: 1e-6,
+            max_iterations: 30,
+        }
+    }
+}
+
+/// The outcome of a registration (ICP, or an evaluation of a given transform).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RegistrationResult {
+    pub target_from_source: Transform,
+    /// Inlier correspondences / source points.
+    pub fitness: f64,
+    /// RMS distance of the inlier correspondences (metres).
+    pub inlier_rmse: f64,
+    /// Number of inlier correspondences.
+    pub correspondences: usize,
+    /// ICP iterations run (0 for an evaluation).
+    pub iterations: usize,
+}
+
+/// Why ICP could not run.
+#[derive(Debug, Error, PartialEq)]
+pub enum IcpError {
+    /// The source cloud has no finite points.
+    #[error("source cloud has no finite points")]
+    EmptySource,
+    /// The target cloud has no finite points.
+    #[error("target cloud has no finite points")]
+    EmptyTarget,
+    /// Point-to-plane needs target normals, one per target point.
+    #[error("point-to-plane ICP needs target normals ({target} points, {normals} normals)")]
+    MissingTargetNormals { target: usize, normals: usize },
+    /// A parameter is out of range.
+    #[error("invalid parameter: {0}")]
+    BadParameter(&'static str),
+}
+
+const CHUNK: usize = 1024;
+
+/// Per-chunk sums for one iteration.
+#[derive(Clone, Copy)]
+struct Sums {
+    count: usize,
+    err2: f64,
+    // Point-to-point: centroids and cross-covariance.
+    src: [f64; 3],
+    tgt: [f64; 3],
+    cross: [[f64; 3]; 3],
+    // Point-to-plane: normal equations.
+    jtj: [f64; 21],
+    jtr: [f64; 6],
+}
+
+impl Sums {
+    fn zero() -> Self {
+        Sums {
+            count: 0,
+            err2: 0.0,
+            src: [0.0; 3],
+            tgt: [0.0; 3],
+            cross: [[0.0; 3]; 3],
+            jtj: [0.0; 21],
+            jtr: [0.0; 6],
+        }
+    }
+
+    fn add(&mut self, o: &Sums) {
+        self.count += o.count;
+        self.err2 += o.err2;
+        for k in 0..3 {
+            self.src[k] += o.src[k];
+            self.tgt[k] += o.tgt[k];
+            for l in 0..3 {
+                self.cross[k][l] += o.cross[k][l];
+            }
+        }
+        for k in 0..21 {
+            self.jtj[k] += o.jtj[k];
+        }
+        for k in 0..6 {
+            self.jtr[k] += o.jtr[k];
+        }
+    }
+}
+
+struct Problem<'a> {
+    source: &'a [[f64; 3]],
+    target: &'a [[f32; 3]],
+    normals: Option<&'a [[f32; 3]]>,
+    index: &'a NeighborIndex,
+    max_d2: f64,
+}
+
+impl Problem<'_> {
+    /// Correspondences of the source moved by `t`, and the sums the solver needs.
+    fn sums(&self, t: &Transform, method: Option<IcpMethod>) -> Sums {
+        let partial: Vec<Sums> = self
+            .source
+            .par_chunks(CHUNK)
+            .map(|chunk| {
+                let mut s = Sums::zero();
+                for p in chunk {
+                    let q = apply_f64(t, p);
+                    let qf = [q[0] as f32, q[1] as f32, q[2] as f32];
+                    let Some(nb) = self.index.nearest(&qf) else {
+                        continue;
+                    };
+                    let tp = &self.target[nb.index as usize];
+                    let tp = [tp[0] as f64, tp[1] as f64, tp[2] as f64];
+                    let d = [q[0] - tp[0], q[1] - tp[1], q[2] - tp[2]];
+                    let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                    if d2 >= self.max_d2 {
+                        continue;
+                    }
+                    s.count += 1;
+                    s.err2 += d2;
+                    match method {
+                        Some(IcpMethod::PointToPoint) => {
+                            for k in 0..3 {
+                                s.src[k] += q[k];
+                                s.tgt[k] += tp[k];
+                                for l in 0..3 {
+                                    s.cross[k][l] += tp[k] * q[l];
+                                }
+                            }
+                        }
+                        Some(IcpMethod::PointToPlane) => {
+                            let n = self.normals.expect("checked by icp()")[nb.index as usize];
+                            let n = [n[0] as f64, n[1] as f64, n[2] as f64];
+                            let r = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+                            let c = [
+                                q[1] * n[2] - q[2] * n[1],
+                                q[2] * n[0] - q[0] * n[2],
+                                q[0] * n[1] - q[1] * n[0],
+                            ];
+                            let j = [c[0], c[1], c[2], n[0], n[1], n[2]];
+                            let mut k = 0;
+                            for a in 0..6 {
+                                for b in a..6 {
+                                    s.jtj[k] += j[a] * j[b];
+                                    k += 1;
+                                }
+                                s.jtr[a] += j[a] * r;
+                            }
+                        }
+                        None => {}
+                    }
+                }
+                s
+            })
+            .collect();
+        let mut total = Sums::zero();
+        for s in &partial {
+            total.add(s);
+        }
+        total
+    }
+}
+
+fn result_of(s: &Sums, n_source: usize, t: Transform, iterations: usize) -> RegistrationResult {
+    RegistrationResult {
+        target_from_source: t,
+        fitness: s.count as f64 / n_source as f64,
+        inlier_rmse: if s.count > 0 {
+            (s.err2 / s.count as f64).sqrt()
+        } else {
+            0.0
+        },
+        correspondences: s.count,
+        iterations,
+    }
+}
+
+/// The update that best aligns the current correspondences (applied on the left).
+fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
+    match method {
+        IcpMethod::PointToPoint => {
+            if s.count < 3 {
+                return None;
+            }
+            let n = s.count as f64;
+            let ms = Vector3::from(s.src) / n;
+            let mt = Vector3::from(s.tgt) / n;
+            let mut h = Matrix3::from_fn(|k, l| s.cross[k][l] / n);
+            h -= mt * ms.transpose();
+            let svd = h.svd(true, true);
+            let (u, v_t) = (svd.u?, svd.v_t?);
+            // Reflection guard: flip the direction of the smallest singular value (nalgebra does
+            // not sort them).
+            let mut d = Matrix3::identity();
+            if (u * v_t).determinant() < 0.0 {
+                let k = svd.singular_values.imin();
+                d[(k, k)] = -1.0;
+            }
+            let r = u * d * v_t;
+            let t = mt - r * ms;
+            Some(crate::transform::from_parts(&r, [t[0], t[1], t[2]]))
+        }
+        IcpMethod::PointToPlane => {
+            if s.count < 6 {
+                return None;
+            }
+            let mut a = Matrix6::zeros();
+            let mut k = 0;
+            for r in 0..6 {
+                for c in r..6 {
+                    a[(r, c)] = s.jtj[k];
+                    a[(c, r)] = s.jtj[k];
+                    k += 1;
+                }
+            }
+            let b = -Vector6::from(s.jtr);
+            let x = a.cholesky()?.solve(&b);
+            // Open3D's TransformVector6dToMatrix4d: R = Rz(γ) Ry(β) Rx(α).
+            let r = Rotation3::from_euler_angles(x[0], x[1], x[2]);
+            Some(crate::transform::from_parts(r.matrix(), [x[3], x[4], x[5]]))
+        }
+    }
+}
+
+fn to_f64(points: &[[f32; 3]]) -> Vec<[f64; 3]> {
+    points
+        .iter()
+        .filter(|p| is_finite(p))
+        .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+        .collect()
+}
+
+/// Runs ICP from `init`. `target_index` must index `target`; `target_normals` is needed for
+/// point-to-plane. Non-finite source points are ignored (and do not count in fitness).
+pub fn icp(
+    source: &[[f32; 3]],
+    target: &[[f32; 3]],
+    target_normals: Option<&[[f32; 3]]>,
+    target_index: &NeighborIndex,
+    init: &Transform,
+    params: &IcpParams,
+) -> Result<RegistrationResult, IcpError> {
+    if !(params.max_correspondence_m > 0.0 && params.max_correspondence_m.is_finite()) {
+        return Err(IcpError::BadParameter(
+            "max_correspondence_m must be positive",
+        ));
+    }
+    let src = to_f64(source);
+    if src.is_empty() {
+        return Err(IcpError::EmptySource);
+    }
+    if target_index.is_empty() {
+        return Err(IcpError::EmptyTarget);
+    }
+    if params.method == IcpMethod::PointToPlane
+        && target_normals.map(<[_]>::len) != Some(target.len())
+    {
+        return Err(IcpError::MissingTargetNormals {
+            target: target.len(),
+            normals: target_normals.map_or(0, <[_]>::len),
+        });
+    }
+    let problem = Problem {
+        source: &src,
+        target,
+        normals: target_normals,
+        index: target_index,
+        max_d2: params.max_correspondence_m.powi(2),
+    };
+    let mut t = *init;
+    let mut sums = problem.sums(&t, Some(params.method));
+    let mut result = result_of(&sums, src.len(), t, 0);
+    for it in 1..=params.max_iterations {
+        let Some(update) = solve(&sums, params.method) else {
+            break;
+        };
+        t = update * t;
+        sums = problem.sums(&t, Some(params.method));
+        let prev = result;
+        result = result_of(&sums, src.len(), t, it);
+        if (prev.fitness - result.fitness).abs() < params.relative_fitness
+            && (prev.inlier_rmse - result.inlier_rmse).abs() < params.relative_rmse
+        {
+            break;
+        }
+    }
+    Ok(result)
+}
+
+/// Fitness and inlier RMSE of `source` moved by `target_from_source` against `target`
+/// (Open3D's evaluate_registration).
+pub fn evaluate_registration(
+    source: &[[f32; 3]],
+    target: &[[f32; 3]],
+    target_index: &NeighborIndex,
+    max_correspondence_m: f64,
+    target_from_source: &Transform,
+) -> RegistrationResult {
+    let src = to_f64(source);
+    let problem = Problem {
+        source: &src,
+        target,
+        normals: None,
+        index: target_index,
+        max_d2: max_correspondence_m.powi(2),
+    };
+    let s = problem.sums(target_from_source, None);
+    result_of(&s, src.len().max(1), *target_from_source, 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transform::{from_axis_angle, pose_error};
+
+    #[test]
+    fn recovers_a_small_move_of_a_box() {
+        let target =
+            posepipe_cloud::synthetic::box_surface([0.02, -0.01, 0.9], [0.1, 0.15, 0.08], 0.003)
+                .points;
+        // 3 degrees about the box centre, plus 5 mm.
+        let about = |t: Transform| {
+            let c = crate::transform::from_axis_angle([1.0, 0.0, 0.0], 0.0, [0.02, -0.01, 0.9]);
+            c * t * c.try_inverse().unwrap()
+        };
+        let idx = NeighborIndex::new(&target);
+        let normals =
+            crate::normals::estimate_normals(&target, &idx, &target, &Default::default()).normals;
+        // Point-to-point on a regular grid has local minima at grid shifts: give it a smaller
+        // move than point-to-plane.
+        for (method, deg, shift) in [
+            (IcpMethod::PointToPlane, 3.0, 0.005),
+            (IcpMethod::PointToPoint, 1.0, 0.001),
+        ] {
+            let truth = about(from_axis_angle(
+                [0.2, 1.0, 0.3],
+                f64::to_radians(deg),
+                [shift, -shift, shift / 2.0],
+            ));
+            let inv = truth.try_inverse().unwrap();
+            let source: Vec<[f32; 3]> = target
+                .iter()
+                .map(|p| crate::transform::apply(&inv, p))
+                .collect();
+            let params = IcpParams {
+                method,
+                max_correspondence_m: 0.02,
+                max_iterations: 100,
+                ..Default::default()
+            };
+            let r = icp(
+                &source,
+                &target,
+                Some(&normals),
+                &idx,
+                &Transform::identity(),
+                &params,
+            )
+            .unwrap();
+            let (rot, tr) = pose_error(&truth, &r.target_from_source);
+            assert!(
+                rot < 0.05 && tr < 2e-4,
+                "{method:?}: {rot} deg {tr} m {r:?}"
+            );
+            assert!(r.fitness > 0.99);
+            let e = evaluate_registration(&source, &target, &idx, 0.02, &truth);
+            assert!(e.fitness > 0.999 && e.inlier_rmse < 1e-5);
+        }
+    }
+
+    #[test]
+    fn bad_inputs_are_errors() {
+        let idx = NeighborIndex::new(&[[0.0, 0.0, 1.0]]);
+        let p = IcpParams::default();
+        let i = Transform::identity();
+        assert_eq!(
+            icp(&[], &[[0.0, 0.0, 1.0]], None, &idx, &i, &p),
+            Err(IcpError::EmptySource)
+        );
+        assert!(matches!(
+            icp(&[[0.0; 3]], &[[0.0, 0.0, 1.0]], None, &idx, &i, &p),
+            Err(IcpError::MissingTargetNormals { .. })
+        ));
+        let empty = NeighborIndex::new(&[]);
+        assert_eq!(
+            icp(&[[0.0; 3]], &[], None, &empty, &i, &p),
+            Err(IcpError::EmptyTarget)
+        );
+    }
+}

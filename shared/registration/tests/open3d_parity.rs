@@ -1,0 +1,286 @@
+//! Parity with Open3D 0.20 on its own outputs (`../shared/data/open3d-fixtures`), and ICP
+//! recovery of random rigid moves of real Kinect clouds.
+
+use posepipe_cloud::{pcd, shared_data, PointCloud};
+use posepipe_registration::downsample::voxel_down_sample;
+use posepipe_registration::fpfh::{compute_fpfh, FpfhParams};
+use posepipe_registration::icp::{icp, IcpMethod, IcpParams};
+use posepipe_registration::normals::{estimate_normals, NormalParams};
+use posepipe_registration::transform::{self, pose_error, Transform};
+use posepipe_registration::{NeighborIndex, Search};
+use rand::{Rng, SeedableRng};
+
+fn fixture(name: &str) -> Option<PointCloud> {
+    let p = shared_data::file(&format!("open3d-fixtures/{name}"))?;
+    Some(pcd::read_pcd(p).unwrap().0)
+}
+
+#[test]
+fn voxel_grid_reproduces_open3d_downsample() {
+    let (Some(f), Some(milk)) = (
+        fixture("milk_v5mm_normals_fpfh.pcd"),
+        shared_data::file("pcl/milk.pcd"),
+    ) else {
+        return;
+    };
+    let milk = pcd::read_pcd(milk).unwrap().0;
+    let ours = voxel_down_sample(&milk, 0.005);
+    assert_eq!(ours.len(), 2581);
+    let key = |p: &[f32; 3]| p.map(|v| (v as f64 * 1e5).round() as i64);
+    let mut a: Vec<_> = ours.points.iter().map(key).collect();
+    let mut b: Vec<_> = f.points.iter().map(key).collect();
+    a.sort_unstable();
+    b.sort_unstable();
+    let same = a
+        .iter()
+        .zip(&b)
+        .filter(|(x, y)| x.iter().zip(y.iter()).all(|(u, v)| (u - v).abs() <= 1))
+        .count();
+    assert_eq!(same, 2581, "points equal to 1e-5 m");
+}
+
+#[test]
+fn normals_match_open3d() {
+    let Some(f) = fixture("milk_v5mm_normals_fpfh.pcd") else {
+        return;
+    };
+    let idx = NeighborIndex::new(&f.points);
+    let ours = estimate_normals(&f.points, &idx, &f.points, &NormalParams::default());
+    let theirs = f.normals.as_ref().unwrap();
+    let within = ours
+        .normals
+        .iter()
+        .zip(theirs)
+        .filter(|(a, b)| {
+            let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).clamp(-1.0, 1.0);
+            (d as f64).acos().to_degrees() < 1.0
+        })
+        .count();
+    let frac = within as f64 / f.len() as f64;
+    eprintln!(
+        "normals within 1 degree of Open3D: {within}/{} ({:.4})",
+        f.len(),
+        frac
+    );
+    assert!(frac >= 0.99, "{frac}");
+}
+
+#[test]
+fn fpfh_matches_open3d() {
+    let Some(f) = fixture("milk_v5mm_normals_fpfh.pcd") else {
+        return;
+    };
+    let idx = NeighborIndex::new(&f.points);
+    let normals = f.normals.as_ref().unwrap();
+    let ours = compute_fpfh(&f.points, normals, &idx, None, &FpfhParams::default());
+    let theirs = f.descriptors.as_ref().unwrap();
+    let mut worst = (0.0f64, 0usize);
+    let mut over = Vec::new();
+    for i in 0..f.len() {
+        let (a, b) = (ours.row(i), theirs.row(i));
+        let num: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| ((x - y) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum::<f64>().sqrt();
+        let rel = num / den;
+        if rel > worst.0 {
+            worst = (rel, i);
+        }
+        if rel >= 1e-3 {
+            over.push(i);
+        }
+    }
+    eprintln!(
+        "FPFH worst relative L2 error {:.2e} at point {}; {} of {} points at or over 1e-3",
+        worst.0,
+        worst.1,
+        over.len(),
+        f.len()
+    );
+    // Where a row differs, it is because a pair feature sits on a decision tie that float
+    // rounding settles either way: the fixture's normals are Open3D's doubles rounded to float,
+    // and FPFH's frame choice compares |n1·d| with |n2·d| (acos of each). A tie there flips the
+    // sign of the third feature (bins 22..33 mirror) for that pair. Every differing row must
+    // have such a pair in the SPFH of itself or of one of its neighbours, and the tied pairs
+    // must be few.
+    let search = FpfhParams::default().search;
+    let nbrs = |i: usize| {
+        let mut nb = Vec::new();
+        idx.search(&f.points[i], search, &mut nb);
+        nb.into_iter().map(|n| n.index as usize).collect::<Vec<_>>()
+    };
+    let f64v = |p: &[f32; 3]| p.map(|v| v as f64);
+    let tied_pair = |i: usize, j: usize| {
+        let (p, q) = (f64v(&f.points[i]), f64v(&f.points[j]));
+        let d = [q[0] - p[0], q[1] - p[1], q[2] - p[2]];
+        let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let (n1, n2) = (f64v(&normals[i]), f64v(&normals[j]));
+        let a1 = (n1[0] * d[0] + n1[1] * d[1] + n1[2] * d[2]) / len;
+        let a2 = (n2[0] * d[0] + n2[1] * d[1] + n2[2] * d[2]) / len;
+        // The frame choice picks a1 or -a2 as the third feature: a tie matters when they differ.
+        len > 0.0 && (a1.abs() - a2.abs()).abs() < 1e-6 && (a1 + a2).abs() > 1e-3
+    };
+    let mut tied = std::collections::BTreeSet::new();
+    for &i in &over {
+        let mut found = false;
+        let own = nbrs(i);
+        for &j in &own {
+            for &k in nbrs(j).iter().skip(1) {
+                if tied_pair(j, k) {
+                    tied.insert((j.min(k), j.max(k)));
+                    found = true;
+                }
+            }
+        }
+        assert!(
+            found,
+            "point {i} differs from Open3D without a tied pair feature"
+        );
+    }
+    eprintln!(
+        "differing rows explained by {} tied pairs: {tied:?}",
+        tied.len()
+    );
+    assert!(over.len() * 20 <= f.len(), "{} rows differ", over.len());
+}
+
+#[derive(serde::Deserialize)]
+struct Expected {
+    ground_truth_target_from_source: [[f64; 4]; 4],
+    open3d: std::collections::HashMap<String, O3dResult>,
+}
+
+#[derive(serde::Deserialize)]
+struct O3dResult {
+    transformation: [[f64; 4]; 4],
+    fitness: f64,
+}
+
+fn mat(m: &[[f64; 4]; 4]) -> Transform {
+    Transform::from_fn(|r, c| m[r][c])
+}
+
+#[test]
+fn icp_is_at_least_as_close_to_truth_as_open3d() {
+    let (Some(src), Some(tgt), Some(json)) = (
+        fixture("icp_source.pcd"),
+        fixture("icp_target.pcd"),
+        shared_data::file("open3d-fixtures/icp_expected.json"),
+    ) else {
+        return;
+    };
+    let exp: Expected = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    let truth = mat(&exp.ground_truth_target_from_source);
+    let idx = NeighborIndex::new(&tgt.points);
+    for (name, method) in [
+        ("point_to_plane", IcpMethod::PointToPlane),
+        ("point_to_point", IcpMethod::PointToPoint),
+    ] {
+        let params = IcpParams {
+            method,
+            max_correspondence_m: 0.02,
+            relative_fitness: 1e-6,
+            relative_rmse: 1e-6,
+            max_iterations: 50,
+        };
+        let r = icp(
+            &src.points,
+            &tgt.points,
+            tgt.normals.as_deref(),
+            &idx,
+            &Transform::identity(),
+            &params,
+        )
+        .unwrap();
+        let o3d = &exp.open3d[name];
+        let ours_err = (r.target_from_source - truth).norm();
+        let o3d_err = (mat(&o3d.transformation) - truth).norm();
+        eprintln!("{name}: ours |T - T_gt|_F = {ours_err:.6} after {} iterations, Open3D {o3d_err:.6}; fitness {} vs {}", r.iterations, r.fitness, o3d.fitness);
+        // Same estimator as Open3D: the two agree to about 1e-9, in either direction, from float
+        // rounding; a difference below 1e-7 counts as a tie.
+        assert!(ours_err <= o3d_err + 1e-7, "{name}: {ours_err} > {o3d_err}");
+        assert!((r.fitness - o3d.fitness).abs() <= 0.01);
+    }
+}
+
+#[test]
+fn icp_recovers_random_moves_of_real_clouds() {
+    let Some(dir) = shared_data::file("pcl") else {
+        return;
+    };
+    for name in ["milk.pcd", "bunny.pcd"] {
+        let cloud = pcd::read_pcd(dir.join(name)).unwrap().0;
+        let idx = NeighborIndex::new(&cloud.points);
+        let normals = estimate_normals(
+            &cloud.points,
+            &idx,
+            &cloud.points,
+            &NormalParams {
+                search: Search::Knn(20),
+                ..Default::default()
+            },
+        )
+        .normals;
+        let c = cloud
+            .points
+            .iter()
+            .fold([0f64; 3], |a, p| {
+                [a[0] + p[0] as f64, a[1] + p[1] as f64, a[2] + p[2] as f64]
+            })
+            .map(|v| v / cloud.len() as f64);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(42);
+        for trial in 0..10 {
+            let axis = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            let angle = rng.random_range(0.0..15f64).to_radians();
+            let dir3: [f64; 3] = [
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..1.0),
+            ];
+            let len = (dir3[0] * dir3[0] + dir3[1] * dir3[1] + dir3[2] * dir3[2]).sqrt();
+            let shift = rng.random_range(0.0..0.03) / len;
+            // Rotation about the cloud's centroid, then the shift.
+            let to_c = transform::from_axis_angle([1.0, 0.0, 0.0], 0.0, c);
+            let rot = transform::from_axis_angle(axis, angle, [0.0; 3]);
+            let mv = transform::from_axis_angle([1.0, 0.0, 0.0], 0.0, dir3.map(|v| v * shift))
+                * to_c
+                * rot
+                * to_c.try_inverse().unwrap();
+            let source: Vec<[f32; 3]> = cloud
+                .points
+                .iter()
+                .map(|p| transform::apply(&mv, p))
+                .collect();
+            let truth = mv.try_inverse().unwrap();
+            let params = IcpParams {
+                method: IcpMethod::PointToPlane,
+                max_correspondence_m: 0.1,
+                max_iterations: 100,
+                ..Default::default()
+            };
+            let r = icp(
+                &source,
+                &cloud.points,
+                Some(&normals),
+                &idx,
+                &Transform::identity(),
+                &params,
+            )
+            .unwrap();
+            let (deg, m) = pose_error(&truth, &r.target_from_source);
+            assert!(
+                deg < 0.5 && m < 0.001,
+                "{name} trial {trial}: {deg:.3} deg {:.2} mm (moved {:.1} deg)",
+                m * 1e3,
+                angle.to_degrees()
+            );
+        }
+    }
+}
