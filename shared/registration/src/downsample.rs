@@ -3,10 +3,11 @@
 //! `voxel_down_sample` follows Open3D (the average of each voxel's points and channels).
 //! Output order is deterministic (by input index for uniform sampling, by voxel for the grid).
 
-use std::collections::HashMap;
-
 use posepipe_cloud::cloud::is_finite;
 use posepipe_cloud::PointCloud;
+use rayon::prelude::*;
+// Voxel keys are small integer triples: FxHash is several times faster than SipHash here.
+use rustc_hash::FxHashMap as HashMap;
 
 /// Indices of the kept points, ascending. Non-finite points are skipped. Voxels are the cells
 /// `floor(p / leaf_m)` as in PCL. A non-positive or non-finite leaf keeps every finite point.
@@ -17,7 +18,7 @@ pub fn uniform_sampling(points: &[[f32; 3]], leaf_m: f32) -> Vec<usize> {
             .collect();
     }
     let inv = 1.0 / leaf_m;
-    let mut best: HashMap<[i32; 3], (usize, f32)> = HashMap::new();
+    let mut best: HashMap<[i32; 3], (usize, f32)> = HashMap::default();
     for (i, p) in points.iter().enumerate() {
         if !is_finite(p) {
             continue;
@@ -52,66 +53,96 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
         return cloud.finite_only();
     }
     let origin: [f64; 3] = b.min.map(|v| v as f64 - voxel_m * 0.5);
-    struct Acc {
-        p: [f64; 3],
-        n: [f64; 3],
-        c: [f64; 3],
-        count: usize,
-    }
-    let mut voxels: HashMap<[i64; 3], Acc> = HashMap::new();
-    for (i, p) in cloud.points.iter().enumerate() {
-        if !is_finite(p) {
-            continue;
-        }
-        let key = [0, 1, 2].map(|k| ((p[k] as f64 - origin[k]) / voxel_m).floor() as i64);
-        let a = voxels.entry(key).or_insert(Acc {
-            p: [0.0; 3],
-            n: [0.0; 3],
-            c: [0.0; 3],
-            count: 0,
-        });
-        for k in 0..3 {
-            a.p[k] += p[k] as f64;
-            if let Some(n) = &cloud.normals {
-                a.n[k] += n[i][k] as f64;
+    // Voxel keys in parallel (None for non-finite points).
+    let keys: Vec<Option<[i64; 3]>> = cloud
+        .points
+        .par_iter()
+        .map(|p| {
+            is_finite(p)
+                .then(|| [0, 1, 2].map(|k| ((p[k] as f64 - origin[k]) / voxel_m).floor() as i64))
+        })
+        .collect();
+    // Key -> dense cell id. Scan-ordered (organized) clouds put runs of consecutive points in
+    // one voxel, so the previous key is checked before the hash map.
+    let mut ids: HashMap<[i64; 3], u32> = HashMap::default();
+    let mut cell_keys: Vec<[i64; 3]> = Vec::new();
+    let mut cell_of = vec![u32::MAX; keys.len()];
+    let mut last: Option<([i64; 3], u32)> = None;
+    for (i, key) in keys.iter().enumerate() {
+        let Some(key) = *key else { continue };
+        cell_of[i] = match last {
+            Some((k, c)) if k == key => c,
+            _ => {
+                let c = *ids.entry(key).or_insert_with(|| {
+                    cell_keys.push(key);
+                    (cell_keys.len() - 1) as u32
+                });
+                last = Some((key, c));
+                c
             }
-            if let Some(c) = &cloud.colors {
-                a.c[k] += c[i][k] as f64;
+        };
+    }
+    let n_cells = cell_keys.len();
+    let mut count = vec![0u32; n_cells];
+    let mut psum = vec![[0.0f64; 3]; n_cells];
+    for (i, &c) in cell_of.iter().enumerate() {
+        if c != u32::MAX {
+            let (c, p) = (c as usize, &cloud.points[i]);
+            count[c] += 1;
+            for k in 0..3 {
+                psum[c][k] += p[k] as f64;
             }
         }
-        a.count += 1;
     }
-    let mut cells: Vec<([i64; 3], Acc)> = voxels.into_iter().collect();
-    cells.sort_unstable_by_key(|(k, _)| *k);
+    let sum3 = |channel: &dyn Fn(usize) -> [f64; 3]| {
+        let mut acc = vec![[0.0f64; 3]; n_cells];
+        for (i, &c) in cell_of.iter().enumerate() {
+            if c != u32::MAX {
+                let v = channel(i);
+                for k in 0..3 {
+                    acc[c as usize][k] += v[k];
+                }
+            }
+        }
+        acc
+    };
+    let nsum = cloud
+        .normals
+        .as_ref()
+        .map(|n| sum3(&|i| n[i].map(f64::from)));
+    let csum = cloud
+        .colors
+        .as_ref()
+        .map(|c| sum3(&|i| c[i].map(f64::from)));
+    // Output ordered by voxel key.
+    let mut order: Vec<u32> = (0..n_cells as u32).collect();
+    order.sort_unstable_by_key(|&c| cell_keys[c as usize]);
     let mut out = PointCloud::from_points(
-        cells
+        order
             .iter()
-            .map(|(_, a)| a.p.map(|v| (v / a.count as f64) as f32))
+            .map(|&c| psum[c as usize].map(|v| (v / count[c as usize] as f64) as f32))
             .collect(),
     );
-    if cloud.normals.is_some() {
-        out.normals = Some(
-            cells
-                .iter()
-                .map(|(_, a)| {
-                    let l = (a.n[0] * a.n[0] + a.n[1] * a.n[1] + a.n[2] * a.n[2]).sqrt();
-                    if l > 0.0 {
-                        a.n.map(|v| (v / l) as f32)
-                    } else {
-                        [0.0; 3]
-                    }
-                })
-                .collect(),
-        );
-    }
-    if cloud.colors.is_some() {
-        out.colors = Some(
-            cells
-                .iter()
-                .map(|(_, a)| a.c.map(|v| (v / a.count as f64).round() as u8))
-                .collect(),
-        );
-    }
+    out.normals = nsum.map(|ns| {
+        order
+            .iter()
+            .map(|&c| {
+                let a = ns[c as usize];
+                let l = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+                if l > 0.0 {
+                    a.map(|v| (v / l) as f32)
+                } else {
+                    [0.0; 3]
+                }
+            })
+            .collect()
+    });
+    out.colors = csum.map(|cs| {
+        order
+            .iter()
+            .map(|&c| cs[c as usize].map(|v| (v / count[c as usize] as f64).round() as u8))
+            .collect()
+    });
     out
 }
 

@@ -12,7 +12,7 @@ use posepipe_cloud::cloud::is_finite;
 use posepipe_cloud::Descriptors;
 use rayon::prelude::*;
 
-use crate::neighbors::{Neighbor, NeighborIndex, Search};
+use crate::neighbors::{NeighborIndex, Search};
 
 /// Histogram length.
 pub const FPFH_DIM: usize = 33;
@@ -68,7 +68,8 @@ fn pair_feature(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> [f64;
     let (mut a, mut b) = (n1, n2);
     let angle1 = dot(n1, d) / len;
     let angle2 = dot(n2, d) / len;
-    let f2 = if angle1.abs().acos() > angle2.abs().acos() {
+    // Open3D compares acos(|angle1|) > acos(|angle2|); acos is decreasing, so compare directly.
+    let f2 = if angle1.abs() < angle2.abs() {
         a = n2;
         b = n1;
         d = d.map(|x| -x);
@@ -96,7 +97,7 @@ fn spfh(
     points: &[[f32; 3]],
     normals: &[[f32; 3]],
     i: usize,
-    nb: &[Neighbor],
+    nb: &[u32],
     out: &mut [f64; FPFH_DIM],
 ) {
     *out = [0.0; FPFH_DIM];
@@ -105,8 +106,8 @@ fn spfh(
     }
     let incr = 100.0 / (nb.len() - 1) as f64;
     let (p, n) = (v3(&points[i]), v3(&normals[i]));
-    for q in &nb[1..] {
-        let j = q.index as usize;
+    for &j in &nb[1..] {
+        let j = j as usize;
         let f = pair_feature(p, n, v3(&points[j]), v3(&normals[j]));
         out[bin(11.0 * (f[0] + PI) / (2.0 * PI))] += incr;
         out[11 + bin(11.0 * (f[1] + 1.0) * 0.5)] += incr;
@@ -133,31 +134,30 @@ pub fn compute_fpfh(
             &all
         }
     };
-    // Which support points need an SPFH: the queries and all their neighbours.
-    let needed: Vec<bool> = if queries.len() == n {
-        vec![true; n]
-    } else {
-        let mut marks = vec![false; n];
-        let lists: Vec<Vec<u32>> = queries
-            .par_iter()
-            .map_init(Vec::new, |nb, &q| {
-                if !is_finite(&points[q]) {
-                    return Vec::new();
-                }
-                index.search(&points[q], params.search, nb);
-                nb.iter().map(|x| x.index).chain([q as u32]).collect()
-            })
-            .collect();
-        for l in lists {
-            for i in l {
-                marks[i as usize] = true;
+    // Neighbour lists of the queries, kept for the final pass.
+    let lists: Vec<Vec<u32>> = queries
+        .par_iter()
+        .map_init(Vec::new, |nb, &q| {
+            if !is_finite(&points[q]) {
+                return Vec::new();
             }
-        }
-        marks
-    };
-    let needed_ids: Vec<usize> = (0..n)
-        .filter(|&i| needed[i] && is_finite(&points[i]))
+            index.search(&points[q], params.search, nb);
+            nb.iter().map(|x| x.index).collect()
+        })
         .collect();
+    // Which support points need an SPFH: the queries and all their neighbours.
+    let mut query_pos = vec![u32::MAX; n];
+    for (k, &q) in queries.iter().enumerate() {
+        query_pos[q] = k as u32;
+    }
+    let mut needed = vec![false; n];
+    for (l, &q) in lists.iter().zip(queries) {
+        needed[q] = !l.is_empty();
+        for &i in l {
+            needed[i as usize] = true;
+        }
+    }
+    let needed_ids: Vec<usize> = (0..n).filter(|&i| needed[i]).collect();
     // Dense slot per needed point so the SPFH table holds only what is used.
     let mut slot = vec![u32::MAX; n];
     for (s, &i) in needed_ids.iter().enumerate() {
@@ -165,29 +165,37 @@ pub fn compute_fpfh(
     }
     let spfh_table: Vec<[f64; FPFH_DIM]> = needed_ids
         .par_iter()
-        .map_init(Vec::new, |nb, &i| {
-            index.search(&points[i], params.search, nb);
-            let mut h = [0.0; FPFH_DIM];
-            spfh(points, normals, i, nb, &mut h);
-            h
-        })
+        .map_init(
+            || (Vec::new(), Vec::new()),
+            |(found, ids): &mut (Vec<_>, Vec<u32>), &i| {
+                let list: &[u32] = match query_pos[i] {
+                    u32::MAX => {
+                        index.search(&points[i], params.search, found);
+                        ids.clear();
+                        ids.extend(found.iter().map(|x| x.index));
+                        ids
+                    }
+                    k => &lists[k as usize],
+                };
+                let mut h = [0.0; FPFH_DIM];
+                spfh(points, normals, i, list, &mut h);
+                h
+            },
+        )
         .collect();
     let rows: Vec<[f32; FPFH_DIM]> = queries
         .par_iter()
-        .map_init(Vec::new, |nb, &q| {
+        .zip(&lists)
+        .map(|(&q, nb)| {
             let mut out = [0f32; FPFH_DIM];
-            if !is_finite(&points[q]) {
-                return out;
-            }
-            index.search(&points[q], params.search, nb);
             if nb.len() <= 1 {
                 return out;
             }
             let mut acc = [0.0f64; FPFH_DIM];
             let mut sum = [0.0f64; 3];
             let pq = v3(&points[q]);
-            for x in &nb[1..] {
-                let j = x.index as usize;
+            for &j in &nb[1..] {
+                let j = j as usize;
                 let d = sub(v3(&points[j]), pq);
                 let dist2 = dot(d, d);
                 if dist2 == 0.0 {

@@ -9,7 +9,7 @@
 //! Sums run over fixed chunks of 1024 points, reduced in chunk order, so results are identical
 //! for any rayon thread count.
 
-use nalgebra::{Matrix3, Matrix6, Rotation3, Vector3, Vector6};
+use nalgebra::{Matrix6, Rotation3, Vector6};
 use posepipe_cloud::cloud::is_finite;
 use rayon::prelude::*;
 use thiserror::Error;
@@ -220,26 +220,7 @@ fn result_of(s: &Sums, n_source: usize, t: Transform, iterations: usize) -> Regi
 fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
     match method {
         IcpMethod::PointToPoint => {
-            if s.count < 3 {
-                return None;
-            }
-            let n = s.count as f64;
-            let ms = Vector3::from(s.src) / n;
-            let mt = Vector3::from(s.tgt) / n;
-            let mut h = Matrix3::from_fn(|k, l| s.cross[k][l] / n);
-            h -= mt * ms.transpose();
-            let svd = h.svd(true, true);
-            let (u, v_t) = (svd.u?, svd.v_t?);
-            // Reflection guard: flip the direction of the smallest singular value (nalgebra does
-            // not sort them).
-            let mut d = Matrix3::identity();
-            if (u * v_t).determinant() < 0.0 {
-                let k = svd.singular_values.imin();
-                d[(k, k)] = -1.0;
-            }
-            let r = u * d * v_t;
-            let t = mt - r * ms;
-            Some(crate::transform::from_parts(&r, [t[0], t[1], t[2]]))
+            crate::transform::rigid_from_moments(s.count, s.src, s.tgt, &s.cross)
         }
         IcpMethod::PointToPlane => {
             if s.count < 6 {

@@ -5,6 +5,9 @@
 //! - [`neighbors`]: k-NN / radius / hybrid search on a k-d tree.
 //! - [`normals`]: PCA normals with curvature, oriented towards a viewpoint.
 //! - [`fpfh`]: Fast Point Feature Histograms (33 bins), for all points or a keypoint subset.
+//! - [`matching`]: nearest neighbours in feature space, mutual filter.
+//! - [`global`]: RANSAC and FGR on correspondences (the paper's stage 2).
+//! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call).
 //! - [`icp`]: point-to-point and point-to-plane ICP, and `evaluate_registration`.
 //! - [`transform`]: rigid transforms as `nalgebra::Matrix4<f64>`, named `target_from_source`.
 //!
@@ -13,9 +16,12 @@
 
 pub mod downsample;
 pub mod fpfh;
+pub mod global;
 pub mod icp;
+pub mod matching;
 pub mod neighbors;
 pub mod normals;
+pub mod pipeline;
 pub mod transform;
 
 pub use neighbors::{Neighbor, NeighborIndex, Search};

@@ -60,6 +60,52 @@ pub fn from_parts(r: &Matrix3<f64>, t: [f64; 3]) -> Transform {
     m
 }
 
+/// The rigid transform minimizing Σ |R s + t - q|² (Kabsch / Umeyama without scale), from the
+/// moments of the pairs: their count, Σ s, Σ q and Σ q sᵀ (`cross[k][l] = Σ q_k s_l`).
+/// `None` for fewer than 3 pairs or a failed decomposition.
+pub fn rigid_from_moments(
+    count: usize,
+    sum_src: [f64; 3],
+    sum_tgt: [f64; 3],
+    cross: &[[f64; 3]; 3],
+) -> Option<Transform> {
+    if count < 3 {
+        return None;
+    }
+    let n = count as f64;
+    let ms = Vector3::from(sum_src) / n;
+    let mt = Vector3::from(sum_tgt) / n;
+    let h = Matrix3::from_fn(|k, l| cross[k][l] / n) - mt * ms.transpose();
+    let svd = h.svd(true, true);
+    let (u, v_t) = (svd.u?, svd.v_t?);
+    // Reflection guard: flip the direction of the smallest singular value (nalgebra does not
+    // sort them).
+    let mut d = Matrix3::identity();
+    if (u * v_t).determinant() < 0.0 {
+        let k = svd.singular_values.imin();
+        d[(k, k)] = -1.0;
+    }
+    let r = u * d * v_t;
+    let t = mt - r * ms;
+    Some(from_parts(&r, [t[0], t[1], t[2]]))
+}
+
+/// Kabsch on explicit pairs (source, target).
+pub fn rigid_from_pairs(pairs: impl Iterator<Item = ([f64; 3], [f64; 3])>) -> Option<Transform> {
+    let (mut n, mut ss, mut st, mut c) = (0usize, [0.0; 3], [0.0; 3], [[0.0; 3]; 3]);
+    for (s, q) in pairs {
+        n += 1;
+        for k in 0..3 {
+            ss[k] += s[k];
+            st[k] += q[k];
+            for l in 0..3 {
+                c[k][l] += q[k] * s[l];
+            }
+        }
+    }
+    rigid_from_moments(n, ss, st, &c)
+}
+
 /// Rotation angle of `t` in degrees.
 pub fn rotation_deg(t: &Transform) -> f64 {
     let r = t.fixed_view::<3, 3>(0, 0);

@@ -3,6 +3,7 @@
 
 mod demo;
 mod info;
+mod register;
 
 use std::process::ExitCode;
 
@@ -23,6 +24,8 @@ struct Cli {
 enum Command {
     /// Describe point-cloud files (PCD, PLY): format, encoding, points, fields, bounding box.
     Info(info::Args),
+    /// Register object views to a scene: FPFH + RANSAC/FGR, best view, ICP (stages 2 and 3).
+    Register(register::Args),
     /// Generate a small synthetic scene, write it in every format and run the pipeline parts
     /// that have landed on it (the README's main command).
     Demo(demo::Args),
@@ -40,6 +43,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Info(args) => info::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Register(args) => register::run(args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,36 @@
+#!/usr/bin/env bash
+# Registration core: posepipe vs Open3D 0.20 and small_gicp on the same inputs, same run, same
+# thread counts (1 and 2). Prints medians (ms) and ratios posepipe / reference (< 1: faster).
+# Targets: every stage <= 0.5x Open3D; ICP <= 1.5x small_gicp.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/bench_env.sh
+data="$(cd "${POSEPIPE_SHARED_DATA:-../shared/data}" && pwd)"
+export POSEPIPE_SHARED_DATA="$data"
+repeats="${REPEATS:-5}"
+cargo build -q --release -p posepipe-registration --example bench_core
+mkdir -p target/bench
+for t in 1 2; do
+  ours=$(target/release/examples/bench_core "$t" "$repeats" target/bench)
+  ref=$(OMP_NUM_THREADS=$t "$PY" scripts/bench_core_reference.py "$data" target/bench/keypoints.txt "$t" "$repeats")
+  "$PY" - "$t" "$ours" "$ref" <<'PYEOF'
+import json, sys
+t, ours, ref = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
+print(f"\n== {t} thread(s); scene keypoints {int(ours['scene_keypoints'])}")
+print(f"{'stage':28} {'posepipe ms':>12} {'reference ms':>13} {'ratio':>7}  reference")
+rows = [
+    ("voxel_scene_5mm", "voxel_scene_5mm", "open3d"),
+    ("normals_scene_5mm", "normals_scene_5mm", "open3d"),
+    ("fpfh_milk_5mm", "fpfh_milk_5mm", "open3d"),
+    ("fpfh_scene_keypoints_1cm", "fpfh_scene_keypoints_1cm", "open3d"),
+    ("icp_fixture_with_tree", "icp_fixture_with_tree", "open3d"),
+    ("icp_frames_with_tree", "icp_frames_with_tree", "open3d"),
+    ("icp_fixture", "small_gicp_icp_fixture", "small_gicp"),
+    ("icp_frames", "small_gicp_icp_frames", "small_gicp"),
+]
+for a, b, who in rows:
+    print(f"{a:28} {ours[a]:12.2f} {ref[b]:13.2f} {ours[a] / ref[b]:7.3f}  {who}")
+print(f"iterations: posepipe fixture {int(ours['icp_fixture_iterations'])}, frames {int(ours['icp_frames_iterations'])}; "
+      f"small_gicp fixture {ref['small_gicp_icp_fixture_iterations']}, frames {ref['small_gicp_icp_frames_iterations']}")
+PYEOF
+done

@@ -1,0 +1,271 @@
+//! The paper's stages 2 and 3 for one object: prepare clouds (downsample, normals, keypoints,
+//! FPFH), register each stored view to the scene crop with RANSAC or FGR, keep the view with the
+//! most inliers, refine it with ICP. One call, [`register_views`], runs it; the parts stay
+//! public for callers that cache prepared views (the model database).
+//!
+//! Levels: the *fine* cloud (voxel grid of `voxel_m / 2`, with normals) is the FPFH support and
+//! the ICP cloud; *keypoints* are real points of it kept by uniform sampling at `voxel_m`
+//! (the paper: 1 cm), described by FPFH over the fine neighbourhoods (5 cm radius).
+
+use std::time::Instant;
+
+use posepipe_cloud::{Descriptors, PointCloud};
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::downsample::{uniform_sampling, voxel_down_sample};
+use crate::fpfh::{compute_fpfh, FpfhParams};
+use crate::global::{fgr, ransac, FgrParams, GlobalError, GlobalResult, RansacParams};
+use crate::icp::{icp, IcpError, IcpMethod, IcpParams, RegistrationResult};
+use crate::matching::match_features;
+use crate::neighbors::{NeighborIndex, Search};
+use crate::normals::{estimate_normals, NormalParams};
+use crate::transform::Transform;
+
+/// How clouds are prepared. Defaults are the paper's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PrepareParams {
+    /// Keypoint spacing (metres); the fine cloud uses half of it. Paper: 0.01.
+    pub voxel_m: f64,
+    /// Normal neighbourhood radius (metres), with at most 30 neighbours. Default 0.02.
+    pub normal_radius_m: f32,
+    /// FPFH radius (metres), with at most 100 neighbours. Paper: 0.05.
+    pub fpfh_radius_m: f32,
+    /// Normals face this point unless the input carries normals, whose orientation then wins.
+    pub viewpoint: [f32; 3],
+}
+
+impl Default for PrepareParams {
+    fn default() -> Self {
+        PrepareParams {
+            voxel_m: 0.01,
+            normal_radius_m: 0.02,
+            fpfh_radius_m: 0.05,
+            viewpoint: [0.0; 3],
+        }
+    }
+}
+
+/// A cloud ready for registration.
+pub struct Prepared {
+    /// Fine cloud with normals.
+    pub fine: PointCloud,
+    pub fine_index: NeighborIndex,
+    /// Indices into `fine`.
+    pub keypoints: Vec<usize>,
+    /// One FPFH row per keypoint.
+    pub features: Descriptors,
+    /// Milliseconds spent in downsample, normals, fpfh.
+    pub timings_ms: [f64; 3],
+}
+
+/// Why a cloud could not be prepared.
+#[derive(Debug, Error, PartialEq)]
+pub enum PrepareError {
+    /// Too few finite points for normals and features.
+    #[error("{points} finite points after downsampling (need at least {needed})")]
+    TooFewPoints { points: usize, needed: usize },
+    /// A size parameter is not a positive number.
+    #[error("invalid parameter: {0}")]
+    BadParameter(&'static str),
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Downsample, normals, keypoints and FPFH for one cloud.
+pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, PrepareError> {
+    if !(params.voxel_m > 0.0 && params.normal_radius_m > 0.0 && params.fpfh_radius_m > 0.0) {
+        return Err(PrepareError::BadParameter(
+            "voxel, normal radius and FPFH radius must be positive",
+        ));
+    }
+    let t0 = Instant::now();
+    let mut fine = voxel_down_sample(cloud, params.voxel_m / 2.0);
+    let t_down = ms(t0);
+    if fine.len() < 10 {
+        return Err(PrepareError::TooFewPoints {
+            points: fine.len(),
+            needed: 10,
+        });
+    }
+    let t1 = Instant::now();
+    let fine_index = NeighborIndex::new(&fine.points);
+    let np = NormalParams {
+        search: Search::Hybrid {
+            radius_m: params.normal_radius_m,
+            max_nn: 30,
+        },
+        viewpoint: params.viewpoint,
+    };
+    let mut est = estimate_normals(&fine.points, &fine_index, &fine.points, &np);
+    if let Some(given) = &fine.normals {
+        // Keep the orientation the input carried (as Open3D does when normals exist).
+        for (n, g) in est.normals.iter_mut().zip(given) {
+            if n[0] * g[0] + n[1] * g[1] + n[2] * g[2] < 0.0 {
+                *n = n.map(|v| -v);
+            }
+        }
+    }
+    fine.normals = Some(est.normals);
+    fine.curvature = Some(est.curvature);
+    let t_normals = ms(t1);
+    let t2 = Instant::now();
+    let keypoints = uniform_sampling(&fine.points, params.voxel_m as f32);
+    let features = compute_fpfh(
+        &fine.points,
+        fine.normals.as_ref().expect("set above"),
+        &fine_index,
+        Some(&keypoints),
+        &FpfhParams {
+            search: Search::Hybrid {
+                radius_m: params.fpfh_radius_m,
+                max_nn: 100,
+            },
+        },
+    );
+    let t_fpfh = ms(t2);
+    Ok(Prepared {
+        fine,
+        fine_index,
+        keypoints,
+        features,
+        timings_ms: [t_down, t_normals, t_fpfh],
+    })
+}
+
+/// Coarse method of stage 2.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Coarse {
+    Ransac(RansacParams),
+    Fgr(FgrParams),
+    /// No coarse step: ICP from `init`.
+    None {
+        init: Transform,
+    },
+}
+
+/// Registration settings for [`register_views`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RegisterParams {
+    pub coarse: Coarse,
+    /// ICP after the coarse pose; `None` skips it.
+    pub icp: Option<IcpParams>,
+    /// Mutual filter on feature matches.
+    pub mutual: bool,
+}
+
+impl Default for RegisterParams {
+    fn default() -> Self {
+        RegisterParams {
+            coarse: Coarse::Fgr(FgrParams::default()),
+            icp: Some(IcpParams {
+                method: IcpMethod::PointToPlane,
+                ..Default::default()
+            }),
+            mutual: true,
+        }
+    }
+}
+
+/// One view's outcome.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ViewResult {
+    /// Coarse result (for `Coarse::None`: the init, counted against the correspondences).
+    pub coarse: GlobalResult,
+    /// ICP result when run.
+    pub refined: Option<RegistrationResult>,
+    /// Final pose: refined if run, else coarse.
+    pub target_from_source: Transform,
+    /// Milliseconds in matching, coarse, icp.
+    pub timings_ms: [f64; 3],
+}
+
+/// All views' outcomes and the chosen one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MultiViewResult {
+    pub views: Vec<ViewResult>,
+    /// Index of the found view with the most coarse inliers (ties: lowest index).
+    pub best_view: Option<usize>,
+}
+
+/// Why registration could not run.
+#[derive(Debug, Error, PartialEq)]
+pub enum RegisterError {
+    #[error(transparent)]
+    Global(#[from] GlobalError),
+    #[error(transparent)]
+    Icp(#[from] IcpError),
+}
+
+fn to_f64(c: &PointCloud, ids: &[usize]) -> Vec<[f64; 3]> {
+    ids.iter().map(|&i| c.points[i].map(|v| v as f64)).collect()
+}
+
+/// Registers one prepared view to the prepared scene.
+pub fn register_view(
+    view: &Prepared,
+    scene: &Prepared,
+    params: &RegisterParams,
+) -> Result<ViewResult, RegisterError> {
+    let t0 = Instant::now();
+    let corr = match_features(&view.features, &scene.features, params.mutual);
+    let src = to_f64(&view.fine, &view.keypoints);
+    let tgt = to_f64(&scene.fine, &scene.keypoints);
+    let t_match = ms(t0);
+    let t1 = Instant::now();
+    let coarse = match &params.coarse {
+        Coarse::Ransac(p) => ransac(&src, &tgt, &corr, p)?,
+        Coarse::Fgr(p) => fgr(&src, &tgt, &corr, p)?,
+        Coarse::None { init } => GlobalResult {
+            target_from_source: *init,
+            found: true,
+            reason: String::new(),
+            inliers: 0,
+            correspondences: corr.len(),
+            inlier_rmse: 0.0,
+            iterations: 0,
+        },
+    };
+    let t_coarse = ms(t1);
+    let t2 = Instant::now();
+    let refined = match (&params.icp, coarse.found) {
+        (Some(p), true) => Some(icp(
+            &view.fine.points,
+            &scene.fine.points,
+            scene.fine.normals.as_deref(),
+            &scene.fine_index,
+            &coarse.target_from_source,
+            p,
+        )?),
+        _ => None,
+    };
+    let t_icp = ms(t2);
+    let target_from_source = refined.map_or(coarse.target_from_source, |r| r.target_from_source);
+    Ok(ViewResult {
+        coarse,
+        refined,
+        target_from_source,
+        timings_ms: [t_match, t_coarse, t_icp],
+    })
+}
+
+/// Registers every view to the scene in parallel and picks the found view with the most inliers.
+pub fn register_views(
+    views: &[Prepared],
+    scene: &Prepared,
+    params: &RegisterParams,
+) -> Result<MultiViewResult, RegisterError> {
+    let views: Vec<ViewResult> = views
+        .par_iter()
+        .map(|v| register_view(v, scene, params))
+        .collect::<Result<_, _>>()?;
+    let best_view = views
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.coarse.found)
+        .max_by(|(i, a), (j, b)| a.coarse.inliers.cmp(&b.coarse.inliers).then(j.cmp(i)))
+        .map(|(i, _)| i);
+    Ok(MultiViewResult { views, best_view })
+}
