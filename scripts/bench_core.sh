@@ -25,12 +25,14 @@ rows = [
     ("fpfh_scene_keypoints_1cm", "fpfh_scene_keypoints_1cm", "open3d"),
     ("icp_fixture_with_tree", "icp_fixture_with_tree", "open3d"),
     ("icp_frames_with_tree", "icp_frames_with_tree", "open3d"),
-    ("icp_fixture", "small_gicp_icp_fixture", "small_gicp"),
-    ("icp_frames", "small_gicp_icp_frames", "small_gicp"),
+    ("icp_fixture_sg_rule", "small_gicp_icp_fixture", "small_gicp"),
+    ("icp_frames_sg_rule", "small_gicp_icp_frames", "small_gicp"),
 ]
 for a, b, who in rows:
     print(f"{a:28} {ours[a]:12.2f} {ref[b]:13.2f} {ours[a] / ref[b]:7.3f}  {who}")
-print(f"iterations: posepipe fixture {int(ours['icp_fixture_iterations'])}, frames {int(ours['icp_frames_iterations'])}; "
+print("ICP vs Open3D: Open3D's stopping rule (relative fitness/RMSE 1e-6); vs small_gicp: its rule (update < 0.1 deg, 1 mm)")
+print(f"iterations: posepipe (Open3D rule) fixture {int(ours['icp_fixture_iterations'])}, frames {int(ours['icp_frames_iterations'])}; "
+      f"posepipe (small_gicp rule) fixture {int(ours['icp_fixture_sg_rule_iterations'])}, frames {int(ours['icp_frames_sg_rule_iterations'])}; "
       f"small_gicp fixture {ref['small_gicp_icp_fixture_iterations']}, frames {ref['small_gicp_icp_frames_iterations']}")
 PYEOF
 done

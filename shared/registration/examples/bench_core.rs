@@ -112,6 +112,7 @@ fn main() {
             relative_fitness: 1e-6,
             relative_rmse: 1e-6,
             max_iterations: 50,
+            ..Default::default()
         };
         let tidx = NeighborIndex::new(&tgt.points);
         let mut iters = 0;

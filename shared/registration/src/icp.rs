@@ -35,6 +35,10 @@ pub struct IcpParams {
     /// ...and inlier RMSE changes by less than this.
     pub relative_rmse: f64,
     pub max_iterations: usize,
+    /// Also stop once an update rotates less than this (radians) and moves less than
+    /// `update_translation_m` (small_gicp's criterion); 0 turns it off, as in Open3D.
+    pub update_rotation_rad: f64,
+    pub update_translation_m: f64,
 }
 
 impl Default for IcpParams {
@@ -45,6 +49,8 @@ impl Default for IcpParams {
             relative_fitness: 1e-6,
             relative_rmse: 1e-6,
             max_iterations: 30,
+            update_rotation_rad: 0.0,
+            update_translation_m: 0.0,
         }
     }
 }
@@ -302,6 +308,11 @@ pub fn icp(
         result = result_of(&sums, src.len(), t, it);
         if (prev.fitness - result.fitness).abs() < params.relative_fitness
             && (prev.inlier_rmse - result.inlier_rmse).abs() < params.relative_rmse
+        {
+            break;
+        }
+        if crate::transform::rotation_deg(&update).to_radians() < params.update_rotation_rad
+            && crate::transform::translation_m(&update) < params.update_translation_m
         {
             break;
         }

@@ -174,9 +174,9 @@ impl Default for RegisterParams {
 pub struct ViewResult {
     /// Coarse result (for `Coarse::None`: the init, counted against the correspondences).
     pub coarse: GlobalResult,
-    /// ICP result when run.
+    /// ICP result, for the chosen view only.
     pub refined: Option<RegistrationResult>,
-    /// Final pose: refined if run, else coarse.
+    /// Final pose: refined for the chosen view, else coarse.
     pub target_from_source: Transform,
     /// Milliseconds in matching, coarse, icp.
     pub timings_ms: [f64; 3],
@@ -203,8 +203,8 @@ fn to_f64(c: &PointCloud, ids: &[usize]) -> Vec<[f64; 3]> {
     ids.iter().map(|&i| c.points[i].map(|v| v as f64)).collect()
 }
 
-/// Registers one prepared view to the prepared scene.
-pub fn register_view(
+/// Stage 2 for one prepared view: feature matching and the coarse pose (no ICP).
+pub fn coarse_view(
     view: &Prepared,
     scene: &Prepared,
     params: &RegisterParams,
@@ -229,43 +229,60 @@ pub fn register_view(
         },
     };
     let t_coarse = ms(t1);
-    let t2 = Instant::now();
-    let refined = match (&params.icp, coarse.found) {
-        (Some(p), true) => Some(icp(
-            &view.fine.points,
-            &scene.fine.points,
-            scene.fine.normals.as_deref(),
-            &scene.fine_index,
-            &coarse.target_from_source,
-            p,
-        )?),
-        _ => None,
-    };
-    let t_icp = ms(t2);
-    let target_from_source = refined.map_or(coarse.target_from_source, |r| r.target_from_source);
     Ok(ViewResult {
+        target_from_source: coarse.target_from_source,
         coarse,
-        refined,
-        target_from_source,
-        timings_ms: [t_match, t_coarse, t_icp],
+        refined: None,
+        timings_ms: [t_match, t_coarse, 0.0],
     })
 }
 
-/// Registers every view to the scene in parallel and picks the found view with the most inliers.
+/// Stage 3: ICP of a view from its coarse pose (no-op without ICP parameters).
+pub fn refine_view(
+    view: &Prepared,
+    scene: &Prepared,
+    result: &mut ViewResult,
+    params: &RegisterParams,
+) -> Result<(), RegisterError> {
+    let Some(p) = &params.icp else { return Ok(()) };
+    let t = Instant::now();
+    let r = icp(
+        &view.fine.points,
+        &scene.fine.points,
+        scene.fine.normals.as_deref(),
+        &scene.fine_index,
+        &result.coarse.target_from_source,
+        p,
+    )?;
+    result.refined = Some(r);
+    result.target_from_source = r.target_from_source;
+    result.timings_ms[2] = ms(t);
+    Ok(())
+}
+
+/// The paper's stages 2 and 3 over several views: coarse registration of every view in
+/// parallel, the found view with the most inliers kept (at least `min_inliers`, ties to the
+/// lowest index), and only that view refined by ICP.
 pub fn register_views(
     views: &[Prepared],
     scene: &Prepared,
     params: &RegisterParams,
 ) -> Result<MultiViewResult, RegisterError> {
-    let views: Vec<ViewResult> = views
+    let mut results: Vec<ViewResult> = views
         .par_iter()
-        .map(|v| register_view(v, scene, params))
+        .map(|v| coarse_view(v, scene, params))
         .collect::<Result<_, _>>()?;
-    let best_view = views
+    let best_view = results
         .iter()
         .enumerate()
         .filter(|(_, v)| v.coarse.found)
         .max_by(|(i, a), (j, b)| a.coarse.inliers.cmp(&b.coarse.inliers).then(j.cmp(i)))
         .map(|(i, _)| i);
-    Ok(MultiViewResult { views, best_view })
+    if let Some(b) = best_view {
+        refine_view(&views[b], scene, &mut results[b], params)?;
+    }
+    Ok(MultiViewResult {
+        views: results,
+        best_view,
+    })
 }

@@ -185,6 +185,7 @@ fn icp_is_at_least_as_close_to_truth_as_open3d() {
             relative_fitness: 1e-6,
             relative_rmse: 1e-6,
             max_iterations: 50,
+            ..Default::default()
         };
         let r = icp(
             &src.points,

@@ -1,0 +1,223 @@
+//! Global registration on real data, for `scripts/bench_global.sh`, which runs Open3D 0.20 on
+//! the same files in the same run. Writes the inputs it used to OUT_DIR so the reference run
+//! sees exactly the same clouds, and prints one JSON object with posepipe's results.
+//!
+//! Usage: bench_global OUT_DIR TRIALS
+//! Cases (each trial seeded by its number):
+//! - `crop`: the milk model moved by a random rigid transform (any rotation, up to 30 cm) vs the
+//!   30 cm cube of the scene around the carton; `scene`: the same moves vs the whole scene.
+//! - `views10`: ten half-views of the model (cut from random directions) in one random pose vs
+//!   the crop; the best view is kept (the paper's setting).
+//!
+//! Success: after ICP, within 2 degrees and 1 cm of the truth.
+
+use std::time::Instant;
+
+use posepipe_cloud::pcd::{self, PcdEncoding};
+use posepipe_cloud::{shared_data, PointCloud};
+use posepipe_registration::global::{FgrParams, RansacParams};
+use posepipe_registration::icp::IcpParams;
+use posepipe_registration::normals::{estimate_normals, NormalParams};
+use posepipe_registration::pipeline::{
+    prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
+};
+use posepipe_registration::transform::{self, pose_error, Transform};
+use posepipe_registration::NeighborIndex;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde_json::json;
+
+fn unit(rng: &mut ChaCha8Rng, dims: usize) -> Vec<f64> {
+    loop {
+        let v: Vec<f64> = (0..dims).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let n = v.iter().map(|x| x * x).sum::<f64>();
+        if n > 1e-6 && n <= 1.0 {
+            return v.iter().map(|x| x / n.sqrt()).collect();
+        }
+    }
+}
+
+fn random_move(rng: &mut ChaCha8Rng) -> Transform {
+    let q = unit(rng, 4);
+    let r = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+        q[0], q[1], q[2], q[3],
+    ));
+    let d = unit(rng, 3);
+    let len = rng.random_range(0.0..0.3);
+    transform::from_parts(
+        r.to_rotation_matrix().matrix(),
+        [d[0] * len, d[1] * len, d[2] * len],
+    )
+}
+
+fn half_view(milk: &PointCloud, rng: &mut ChaCha8Rng) -> PointCloud {
+    let d = unit(rng, 3);
+    let b = milk.bounding_box().unwrap();
+    let c: Vec<f64> = (0..3).map(|k| (b.min[k] + b.max[k]) as f64 / 2.0).collect();
+    let keep: Vec<usize> = (0..milk.len())
+        .filter(|&i| {
+            (0..3)
+                .map(|k| (milk.points[i][k] as f64 - c[k]) * d[k])
+                .sum::<f64>()
+                > 0.0
+        })
+        .collect();
+    milk.select(&keep)
+}
+
+fn write_matrix(path: &std::path::Path, t: &Transform) {
+    let v = transform::to_row_major(t);
+    std::fs::write(
+        path,
+        v.iter()
+            .map(|x| format!("{x:.17e}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+    )
+    .unwrap();
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let out = std::path::PathBuf::from(
+        args.get(1)
+            .cloned()
+            .unwrap_or_else(|| "target/bench/global".into()),
+    );
+    let trials: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20);
+    std::fs::create_dir_all(&out).unwrap();
+    let dir = shared_data::file("pcl").expect("shared data");
+    let mut milk = pcd::read_pcd(dir.join("milk.pcd")).unwrap().0;
+    let idx = NeighborIndex::new(&milk.points);
+    milk.normals =
+        Some(estimate_normals(&milk.points, &idx, &milk.points, &NormalParams::default()).normals);
+    let scene = pcd::read_pcd(dir.join("milk_cartoon_all_small_clorox.pcd"))
+        .unwrap()
+        .0
+        .finite_only();
+    let b = milk.bounding_box().unwrap();
+    let c: Vec<f32> = (0..3).map(|k| (b.min[k] + b.max[k]) / 2.0).collect();
+    let ids: Vec<usize> = (0..scene.len())
+        .filter(|&i| (0..3).all(|k| (scene.points[i][k] - c[k]).abs() <= 0.15))
+        .collect();
+    let crop = scene.select(&ids);
+    pcd::write_pcd(out.join("crop.pcd"), &crop, PcdEncoding::Binary).unwrap();
+    pcd::write_pcd(out.join("scene.pcd"), &scene, PcdEncoding::Binary).unwrap();
+    let pp = PrepareParams::default();
+    let t = Instant::now();
+    let crop_p = prepare(&crop, &pp).unwrap();
+    let crop_prep_ms = ms(t);
+    let scene_p = prepare(&scene, &pp).unwrap();
+    let icp = Some(IcpParams::default());
+    let method = |name: &str, seed: u64| match name {
+        "ransac" => Coarse::Ransac(RansacParams {
+            seed,
+            ..Default::default()
+        }),
+        _ => Coarse::Fgr(FgrParams {
+            seed,
+            ..Default::default()
+        }),
+    };
+    let mut report = serde_json::Map::new();
+    report.insert("crop_prepare_ms".into(), crop_prep_ms.into());
+    for name in ["ransac", "fgr"] {
+        for (case, target) in [("crop", &crop_p), ("scene", &scene_p)] {
+            let mut ok = 0;
+            let mut coarse_ms = Vec::new();
+            for trial in 0..trials {
+                let mut rng = ChaCha8Rng::seed_from_u64(1000 + trial);
+                let mv = random_move(&mut rng);
+                let src = transform::transform_cloud(&milk, &mv);
+                if name == "ransac" {
+                    pcd::write_pcd(
+                        out.join(format!("source_{trial}.pcd")),
+                        &src,
+                        PcdEncoding::Binary,
+                    )
+                    .unwrap();
+                    write_matrix(
+                        &out.join(format!("truth_{trial}.txt")),
+                        &mv.try_inverse().unwrap(),
+                    );
+                }
+                let view = prepare(&src, &pp).unwrap();
+                let r = register_views(
+                    &[view],
+                    target,
+                    &RegisterParams {
+                        coarse: method(name, trial),
+                        icp,
+                        mutual: true,
+                    },
+                )
+                .unwrap();
+                let (deg, m) =
+                    pose_error(&mv.try_inverse().unwrap(), &r.views[0].target_from_source);
+                ok += (r.best_view.is_some() && deg < 2.0 && m < 0.01) as usize;
+                coarse_ms.push(r.views[0].timings_ms[0] + r.views[0].timings_ms[1]);
+            }
+            coarse_ms.sort_by(f64::total_cmp);
+            report.insert(format!("{name}_{case}_success"), ok.into());
+            report.insert(
+                format!("{name}_{case}_match_coarse_ms_median"),
+                coarse_ms[coarse_ms.len() / 2].into(),
+            );
+        }
+        // Ten half-views in one pose against the crop; features of the views are the database's
+        // (prepared beforehand), so only matching + coarse of all ten and ICP of the best count.
+        let mut ok = 0;
+        let mut ten_ms = Vec::new();
+        for trial in 0..trials {
+            let mut rng = ChaCha8Rng::seed_from_u64(9000 + trial);
+            let mv = random_move(&mut rng);
+            let views: Vec<PointCloud> = (0..10)
+                .map(|_| transform::transform_cloud(&half_view(&milk, &mut rng), &mv))
+                .collect();
+            if name == "ransac" {
+                for (k, v) in views.iter().enumerate() {
+                    pcd::write_pcd(
+                        out.join(format!("view_{trial}_{k}.pcd")),
+                        v,
+                        PcdEncoding::Binary,
+                    )
+                    .unwrap();
+                }
+                write_matrix(
+                    &out.join(format!("views_truth_{trial}.txt")),
+                    &mv.try_inverse().unwrap(),
+                );
+            }
+            let prepared: Vec<Prepared> = views.iter().map(|v| prepare(v, &pp).unwrap()).collect();
+            let t = Instant::now();
+            let r = register_views(
+                &prepared,
+                &crop_p,
+                &RegisterParams {
+                    coarse: method(name, trial),
+                    icp,
+                    mutual: true,
+                },
+            )
+            .unwrap();
+            ten_ms.push(ms(t));
+            if let Some(b) = r.best_view {
+                let (deg, m) =
+                    pose_error(&mv.try_inverse().unwrap(), &r.views[b].target_from_source);
+                ok += (deg < 2.0 && m < 0.01) as usize;
+            }
+        }
+        ten_ms.sort_by(f64::total_cmp);
+        report.insert(format!("{name}_views10_success"), ok.into());
+        report.insert(
+            format!("{name}_views10_ms_median"),
+            ten_ms[ten_ms.len() / 2].into(),
+        );
+    }
+    report.insert("trials".into(), trials.into());
+    println!("{}", json!(report));
+}
