@@ -286,3 +286,111 @@ pub fn register_views(
         best_view,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use posepipe_cloud::synthetic;
+
+    /// An asymmetric object: a tall box with a small box stuck to one side.
+    fn object() -> PointCloud {
+        synthetic::concat(&[
+            synthetic::box_surface([0.0, 0.0, 0.9], [0.07, 0.2, 0.1], 0.002),
+            synthetic::box_surface([0.055, -0.06, 0.9], [0.04, 0.05, 0.06], 0.002),
+        ])
+    }
+
+    fn scene() -> PointCloud {
+        synthetic::concat(&[
+            object(),
+            synthetic::box_surface([0.2, 0.03, 1.0], [0.12, 0.06, 0.05], 0.002),
+            synthetic::floor_patch(0.05, 0.1, 0.95, 0.5, 0.003),
+        ])
+    }
+
+    #[test]
+    fn tiny_or_empty_clouds_are_errors() {
+        let p = PrepareParams::default();
+        assert!(matches!(
+            prepare(&PointCloud::default(), &p),
+            Err(PrepareError::TooFewPoints { .. })
+        ));
+        let nan = PointCloud::from_points(vec![[f32::NAN; 3]; 100]);
+        assert!(matches!(
+            prepare(&nan, &p),
+            Err(PrepareError::TooFewPoints { .. })
+        ));
+        let bad = PrepareParams {
+            voxel_m: 0.0,
+            ..Default::default()
+        };
+        assert!(matches!(
+            prepare(&scene(), &bad),
+            Err(PrepareError::BadParameter(_))
+        ));
+    }
+
+    #[test]
+    fn nan_points_are_ignored_and_far_apart_clouds_still_register() {
+        let mut s = scene();
+        s.points.extend([[f32::NAN; 3]; 50]);
+        s.normals.as_mut().unwrap().extend([[0.0; 3]; 50]);
+        s.colors.as_mut().unwrap().extend([[0; 3]; 50]);
+        s.width = s.points.len() as u32;
+        let scene = prepare(&s, &PrepareParams::default()).unwrap();
+        // The object 3 m away and turned: features do not care where it is.
+        let model = object();
+        let far = crate::transform::from_axis_angle([0.0, 1.0, 0.2], 1.0, [3.0, -1.0, 2.0]);
+        let view = prepare(
+            &crate::transform::transform_cloud(&model, &far),
+            &PrepareParams::default(),
+        )
+        .unwrap();
+        for coarse in [
+            Coarse::Ransac(RansacParams::default()),
+            Coarse::Fgr(FgrParams::default()),
+        ] {
+            let r = register_views(
+                std::slice::from_ref(&view),
+                &scene,
+                &RegisterParams {
+                    coarse,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            assert_eq!(r.best_view, Some(0));
+            let (deg, m) = crate::transform::pose_error(
+                &far.try_inverse().unwrap(),
+                &r.views[0].target_from_source,
+            );
+            assert!(deg < 1.0 && m < 0.005, "{deg} deg {m} m");
+        }
+    }
+
+    #[test]
+    fn unrelated_clouds_are_not_found() {
+        // A plane has no distinctive features against a box: too few consistent matches.
+        let plane = prepare(
+            &synthetic::floor_patch(0.0, 0.0, 1.0, 0.3, 0.003),
+            &PrepareParams::default(),
+        )
+        .unwrap();
+        let boxes = prepare(
+            &synthetic::box_surface([0.0, 0.0, 0.9], [0.07, 0.2, 0.1], 0.002),
+            &PrepareParams::default(),
+        )
+        .unwrap();
+        let strict = RegisterParams {
+            coarse: Coarse::Ransac(RansacParams {
+                min_inliers: 30,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        let r = register_views(&[boxes], &plane, &strict).unwrap();
+        assert_eq!(r.best_view, None);
+        assert!(!r.views[0].coarse.found && !r.views[0].coarse.reason.is_empty());
+        assert!(r.views[0].refined.is_none());
+    }
+}

@@ -53,5 +53,107 @@ fn demo_writes_and_reads_back() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(String::from_utf8_lossy(&out.stdout).contains("5 files written"));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("5 files written"), "{text}");
+    assert!(text.contains("register ransac: found true") && text.contains("register fgr: found true"), "{text}");
+}
+
+#[test]
+fn register_finds_the_milk_carton_in_the_scene() {
+    let Some(dir) = shared_data::file("pcl") else {
+        return;
+    };
+    let (milk, scene) = (
+        dir.join("milk.pcd"),
+        dir.join("milk_cartoon_all_small_clorox.pcd"),
+    );
+    let (milk, scene) = (milk.to_str().unwrap(), scene.to_str().unwrap());
+    for method in ["ransac", "fgr"] {
+        let out = posepipe(&[
+            "register", "--source", milk, "--source", milk, "--target", scene, "--method", method,
+            "--seed", "3", "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        // milk.pcd sits at the identity pose in the scene.
+        let t = &v["transformation"];
+        for r in 0..4 {
+            for c in 0..4 {
+                let want = if r == c { 1.0 } else { 0.0 };
+                assert!(
+                    (t[r][c].as_f64().unwrap() - want).abs() < 0.01,
+                    "{method}: {t}"
+                );
+            }
+        }
+        assert_eq!(v["views"].as_array().unwrap().len(), 2);
+        assert!(v["best_view"].as_u64().unwrap() < 2);
+        assert!(v["inliers"].as_u64().unwrap() >= 3);
+        for k in [
+            "downsample",
+            "normals",
+            "fpfh",
+            "matching",
+            "coarse",
+            "icp",
+            "total",
+        ] {
+            assert!(v["timings_ms"][k].as_f64().unwrap() >= 0.0, "{k}");
+        }
+    }
+    // ICP alone from a given start: 1 cm off along x.
+    let init: Vec<String> = [1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]
+        .iter()
+        .enumerate()
+        .map(|(i, v)| if i == 3 { "0.01".into() } else { v.to_string() })
+        .collect();
+    let mut args = vec![
+        "register",
+        "--source",
+        milk,
+        "--target",
+        scene,
+        "--method",
+        "none",
+        "--max-corr",
+        "0.03",
+        "--init",
+    ];
+    args.extend(init.iter().map(String::as_str));
+    let out = posepipe(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        v["transformation"][0][3].as_f64().unwrap().abs() < 0.002,
+        "{}",
+        v["transformation"]
+    );
+}
+
+#[test]
+fn register_reports_bad_input() {
+    let Some(dir) = shared_data::file("pcl") else {
+        return;
+    };
+    let out = posepipe(&[
+        "register",
+        "--source",
+        dir.join("SOURCE.md").to_str().unwrap(),
+        "--target",
+        dir.join("milk.pcd").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("SOURCE.md") && err.contains("not a PCD or PLY"),
+        "{err}"
+    );
 }
