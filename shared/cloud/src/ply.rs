@@ -523,7 +523,7 @@ pub fn encode_ply(mesh: &Mesh, encoding: PlyEncoding) -> Result<Vec<u8>, String>
         )
         .expect(ok);
     }
-    write!(w, "end_header\n").expect(ok);
+    writeln!(w, "end_header").expect(ok);
     let ascii = encoding == PlyEncoding::Ascii;
     for i in 0..n {
         let mut floats: Vec<f32> = c.points[i].to_vec();

@@ -172,6 +172,46 @@ fn main() {
             }),
         );
         put("icp_frames_iterations", iters as f64);
+        // small_gicp's stopping rule (update below 0.1 degree and 1 mm), for the comparison
+        // with small_gicp on equal terms.
+        let sg = |p: IcpParams| IcpParams {
+            update_rotation_rad: 0.1f64.to_radians(),
+            update_translation_m: 1e-3,
+            ..p
+        };
+        let (sg_frames, sg_fixture) = (sg(frame_params), sg(fixture_params));
+        put(
+            "icp_frames_sg_rule",
+            median_ms(repeats, || {
+                let r = icp(
+                    &f1.points,
+                    &f2.points,
+                    Some(&n2),
+                    &idx2,
+                    &Transform::identity(),
+                    &sg_frames,
+                )
+                .unwrap();
+                iters = r.iterations;
+            }),
+        );
+        put("icp_frames_sg_rule_iterations", iters as f64);
+        put(
+            "icp_fixture_sg_rule",
+            median_ms(repeats, || {
+                let r = icp(
+                    &src.points,
+                    &tgt.points,
+                    tgt.normals.as_deref(),
+                    &tidx,
+                    &Transform::identity(),
+                    &sg_fixture,
+                )
+                .unwrap();
+                iters = r.iterations;
+            }),
+        );
+        put("icp_fixture_sg_rule_iterations", iters as f64);
         put(
             "icp_frames_with_tree",
             median_ms(repeats, || {

@@ -218,7 +218,8 @@ pub fn ransac(
     params: &RansacParams,
 ) -> Result<GlobalResult, GlobalError> {
     check(src, tgt, corr)?;
-    if !(params.max_correspondence_m > 0.0) {
+    // Written so that NaN fails too.
+    if params.max_correspondence_m.is_nan() || params.max_correspondence_m <= 0.0 {
         return Err(GlobalError::BadParameter(
             "max_correspondence_m must be positive",
         ));
@@ -397,7 +398,11 @@ pub fn fgr(
     params: &FgrParams,
 ) -> Result<GlobalResult, GlobalError> {
     check(src, tgt, corr)?;
-    if !(params.max_correspondence_m > 0.0) || !(params.division_factor > 1.0) {
+    if params.max_correspondence_m.is_nan()
+        || params.max_correspondence_m <= 0.0
+        || params.division_factor.is_nan()
+        || params.division_factor <= 1.0
+    {
         return Err(GlobalError::BadParameter(
             "max_correspondence_m must be positive and division_factor above 1",
         ));

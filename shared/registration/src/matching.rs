@@ -1,11 +1,12 @@
 //! Correspondences in feature (FPFH) space: exact nearest neighbour each way, optional mutual
 //! filter. At 33 dimensions a k-d tree prunes little, so the search is an exact brute force over
-//! `|a|² + |b|² - 2 a·b` in one pass that yields both directions, on 4-wide lanes, parallel over
-//! blocks of query rows. `examples/bench_matching.rs` measured it against a kiddo k-d tree over
-//! the same FPFH rows: one-way on the paper's crop sizes (634 x 1248 rows) 7 ms brute force vs
-//! 6 ms for the tree, on the whole scene (634 x 23358) 164 vs 100 ms; the mutual filter needs
-//! both directions, which this pass yields at once while a tree needs a second build and
-//! query set, so brute force is the pick. Ties go to the lowest index, so results do not depend on threads.
+//! `|a|² + |b|² - 2 a·b` in one pass that yields both directions, 8 reference rows per vector
+//! operation (AVX2 where the CPU has it), parallel over blocks of query rows.
+//! `examples/bench_matching.rs` measures it against a kiddo k-d tree over the same FPFH rows
+//! (one thread, milk model vs the 30 cm crop: 634 x 1248 rows, 3.5 ms here vs 5.9 ms for tree
+//! build + queries; vs the whole scene, 634 x 23358: 93 vs 101 ms), and this pass also yields
+//! the reverse direction the mutual filter needs, which a tree would query separately.
+//! Ties go to the lowest index, so results do not depend on threads.
 
 use posepipe_cloud::Descriptors;
 use rayon::prelude::*;
@@ -13,58 +14,107 @@ use rayon::prelude::*;
 /// A source-target index pair.
 pub type Pair = [u32; 2];
 
-/// Rows copied to a stride that is a multiple of 4, zero padded, so the dot-product loop runs on
-/// 4-wide vector lanes; with their squared norms.
-struct Padded {
-    stride: usize,
+/// Reference rows in blocks of 8, transposed (`data[(block * dim + k) * 8 + lane]`, zero padded),
+/// so one query value times 8 contiguous reference values is one vector operation and 8 dot
+/// products build up in 8 lanes with no horizontal sums; with squared row norms.
+struct Blocked {
+    dim: usize,
+    rows: usize,
     data: Vec<f32>,
     norms: Vec<f32>,
 }
 
-impl Padded {
+impl Blocked {
     fn new(d: &Descriptors) -> Self {
-        let stride = d.dim.div_ceil(4) * 4;
-        let mut data = vec![0f32; d.rows() * stride];
-        for (dst, src) in data
-            .chunks_exact_mut(stride)
-            .zip(d.values.chunks_exact(d.dim))
-        {
-            dst[..d.dim].copy_from_slice(src);
+        let (dim, rows) = (d.dim, d.rows());
+        let mut data = vec![0f32; rows.div_ceil(8) * dim * 8];
+        for (j, row) in d.values.chunks_exact(dim).enumerate() {
+            let (b, lane) = (j / 8, j % 8);
+            for (k, v) in row.iter().enumerate() {
+                data[(b * dim + k) * 8 + lane] = *v;
+            }
         }
-        let norms = data
-            .chunks_exact(stride)
+        let norms = d
+            .values
+            .chunks_exact(dim)
             .map(|r| r.iter().map(|v| v * v).sum())
             .collect();
-        Padded {
-            stride,
+        Blocked {
+            dim,
+            rows,
             data,
             norms,
         }
     }
 
-    fn rows(&self) -> usize {
-        self.norms.len()
-    }
-
-    #[inline]
-    fn row(&self, i: usize) -> &[f32] {
-        &self.data[i * self.stride..(i + 1) * self.stride]
-    }
-}
-
-#[inline]
-fn dot4(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 4];
-    for (x, y) in a.chunks_exact(4).zip(b.chunks_exact(4)) {
-        for l in 0..4 {
-            acc[l] += x[l] * y[l];
+    /// Dot products of `q` with the 8 rows of block `b`.
+    #[inline(always)]
+    fn dots(&self, q: &[f32], b: usize) -> [f32; 8] {
+        let mut acc = [0f32; 8];
+        let block = &self.data[b * self.dim * 8..(b + 1) * self.dim * 8];
+        for (qk, lanes) in q.iter().zip(block.chunks_exact(8)) {
+            for l in 0..8 {
+                acc[l] += qk * lanes[l];
+            }
         }
+        acc
     }
-    (acc[0] + acc[1]) + (acc[2] + acc[3])
 }
 
 /// Query rows per parallel task.
 const BLOCK: usize = 64;
+
+/// Per block: nearest reference of each query row, and each reference row's (distance, query).
+type BlockResult = (Vec<u32>, Vec<(f32, u32)>);
+
+/// Nearest reference row of each query row in `rows`, and each reference row's nearest among them.
+fn block(q: &Descriptors, r: &Blocked, rows: &[usize]) -> BlockResult {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports the feature the function is compiled for (checked above).
+        return unsafe { block_avx2(q, r, rows) };
+    }
+    block_body(q, r, rows)
+}
+
+/// The same loop compiled for AVX2 (8-wide lanes): the same operations in the same order, so
+/// the same results as the portable build.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn block_avx2(q: &Descriptors, r: &Blocked, rows: &[usize]) -> BlockResult {
+    block_body(q, r, rows)
+}
+
+#[inline(always)]
+fn block_body(q: &Descriptors, r: &Blocked, rows: &[usize]) -> BlockResult {
+    let mut col = vec![(f32::INFINITY, u32::MAX); r.rows];
+    let row_best = rows
+        .iter()
+        .map(|&i| {
+            let qi = q.row(i);
+            let qn: f32 = qi.iter().map(|v| v * v).sum();
+            let mut best = (f32::INFINITY, 0u32);
+            for b in 0..r.rows.div_ceil(8) {
+                let dots = r.dots(qi, b);
+                for (l, dot) in dots.iter().enumerate() {
+                    let j = b * 8 + l;
+                    if j >= r.rows {
+                        break;
+                    }
+                    let d = qn + r.norms[j] - 2.0 * dot;
+                    if d < best.0 {
+                        best = (d, j as u32);
+                    }
+                    if d < col[j].0 {
+                        col[j] = (d, i as u32);
+                    }
+                }
+            }
+            best.1
+        })
+        .collect();
+    (row_best, col)
+}
 
 /// One pass over the distance matrix: for each query row its nearest reference row, and for
 /// each reference row its nearest query row. Ties go to the lowest index.
@@ -72,34 +122,14 @@ fn nearest_both_ways(query: &Descriptors, reference: &Descriptors) -> (Vec<u32>,
     if reference.rows() == 0 || query.rows() == 0 || reference.dim != query.dim || query.dim == 0 {
         return (Vec::new(), Vec::new());
     }
-    let (q, r) = (Padded::new(query), Padded::new(reference));
-    let blocks: Vec<(Vec<u32>, Vec<(f32, u32)>)> = (0..q.rows())
+    let r = Blocked::new(reference);
+    let blocks: Vec<BlockResult> = (0..query.rows())
         .collect::<Vec<_>>()
         .par_chunks(BLOCK)
-        .map(|rows| {
-            let mut col = vec![(f32::INFINITY, u32::MAX); r.rows()];
-            let row_best = rows
-                .iter()
-                .map(|&i| {
-                    let qi = q.row(i);
-                    let mut best = (f32::INFINITY, 0u32);
-                    for (j, c) in col.iter_mut().enumerate() {
-                        let d = q.norms[i] + r.norms[j] - 2.0 * dot4(qi, r.row(j));
-                        if d < best.0 {
-                            best = (d, j as u32);
-                        }
-                        if d < c.0 {
-                            *c = (d, i as u32);
-                        }
-                    }
-                    best.1
-                })
-                .collect();
-            (row_best, col)
-        })
+        .map(|rows| block(query, &r, rows))
         .collect();
-    let mut q2r = Vec::with_capacity(q.rows());
-    let mut r2q = vec![(f32::INFINITY, 0u32); r.rows()];
+    let mut q2r = Vec::with_capacity(query.rows());
+    let mut r2q = vec![(f32::INFINITY, 0u32); r.rows];
     for (rows, col) in blocks {
         q2r.extend(rows);
         for (acc, c) in r2q.iter_mut().zip(col) {

@@ -59,7 +59,7 @@ impl NeighborIndex {
 
     /// Number of indexed (finite) points.
     pub fn len(&self) -> usize {
-        self.tree.as_ref().map_or(0, |t| t.size() as usize)
+        self.tree.as_ref().map_or(0, |t| t.size())
     }
 
     pub fn is_empty(&self) -> bool {

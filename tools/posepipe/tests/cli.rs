@@ -55,7 +55,10 @@ fn demo_writes_and_reads_back() {
     );
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(text.contains("5 files written"), "{text}");
-    assert!(text.contains("register ransac: found true") && text.contains("register fgr: found true"), "{text}");
+    assert!(
+        text.contains("register ransac: found true") && text.contains("register fgr: found true"),
+        "{text}"
+    );
 }
 
 #[test]
