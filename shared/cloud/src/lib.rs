@@ -9,6 +9,7 @@
 
 pub mod any;
 pub mod cloud;
+pub mod file_error;
 pub mod lzf;
 pub mod pcd;
 pub mod ply;
@@ -18,3 +19,4 @@ pub mod synthetic;
 
 pub use any::{read_cloud, CloudFile, CloudFileError};
 pub use cloud::{Aabb, Descriptors, PointCloud};
+pub use file_error::FileError;

@@ -12,11 +12,12 @@
 
 use std::fmt;
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use thiserror::Error;
 
 use crate::cloud::{Descriptors, PointCloud};
+use crate::file_error::{read_with, write_with, FileError};
 use crate::lzf::{self, LzfError};
 
 /// Element type letter of a PCD field.
@@ -122,36 +123,11 @@ pub enum PcdFormatError {
 }
 
 /// A PCD read or write that failed, naming the file.
-#[derive(Debug, Error)]
-pub enum PcdError {
-    /// The file could not be opened, read or written.
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    /// The file's contents are not valid PCD.
-    #[error("{path}: {source}")]
-    Format {
-        path: PathBuf,
-        source: PcdFormatError,
-    },
-    /// The cloud cannot be written as given (channel lengths disagree).
-    #[error("{path}: cannot write: {reason}")]
-    Inconsistent { path: PathBuf, reason: String },
-}
+pub type PcdError = FileError<PcdFormatError>;
 
 /// Reads a PCD file.
 pub fn read_pcd(path: impl AsRef<Path>) -> Result<(PointCloud, PcdHeader), PcdError> {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| PcdError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
-    parse_pcd(&bytes).map_err(|source| PcdError::Format {
-        path: path.to_owned(),
-        source,
-    })
+    read_with(path.as_ref(), parse_pcd)
 }
 
 /// Parses only the header (for `posepipe info` and tools that inspect without decoding).
@@ -744,15 +720,7 @@ pub fn write_pcd(
     cloud: &PointCloud,
     encoding: PcdEncoding,
 ) -> Result<(), PcdError> {
-    let path = path.as_ref();
-    let bytes = encode_pcd(cloud, encoding).map_err(|reason| PcdError::Inconsistent {
-        path: path.to_owned(),
-        reason,
-    })?;
-    std::fs::write(path, bytes).map_err(|source| PcdError::Io {
-        path: path.to_owned(),
-        source,
-    })
+    write_with(path.as_ref(), encode_pcd(cloud, encoding))
 }
 
 #[cfg(test)]

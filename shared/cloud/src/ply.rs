@@ -4,11 +4,12 @@
 //! `vertex_indices` (or `vertex_index`) list. Other elements and properties are read past.
 
 use std::io::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use thiserror::Error;
 
 use crate::cloud::PointCloud;
+use crate::file_error::{read_with, write_with, FileError};
 
 /// A polygon mesh: vertices (with their channels) and faces as vertex-index lists.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -149,36 +150,11 @@ pub enum PlyFormatError {
 }
 
 /// A PLY read or write that failed, naming the file.
-#[derive(Debug, Error)]
-pub enum PlyError {
-    /// The file could not be opened, read or written.
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
-    /// The file's contents are not valid PLY.
-    #[error("{path}: {source}")]
-    Format {
-        path: PathBuf,
-        source: PlyFormatError,
-    },
-    /// The mesh cannot be written as given.
-    #[error("{path}: cannot write: {reason}")]
-    Inconsistent { path: PathBuf, reason: String },
-}
+pub type PlyError = FileError<PlyFormatError>;
 
 /// Reads a PLY file.
 pub fn read_ply(path: impl AsRef<Path>) -> Result<(Mesh, PlyHeader), PlyError> {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|source| PlyError::Io {
-        path: path.to_owned(),
-        source,
-    })?;
-    parse_ply(&bytes).map_err(|source| PlyError::Format {
-        path: path.to_owned(),
-        source,
-    })
+    read_with(path.as_ref(), parse_ply)
 }
 
 /// Parses the header; returns it with the offset of the body.
@@ -567,15 +543,7 @@ pub fn write_ply(
     mesh: &Mesh,
     encoding: PlyEncoding,
 ) -> Result<(), PlyError> {
-    let path = path.as_ref();
-    let bytes = encode_ply(mesh, encoding).map_err(|reason| PlyError::Inconsistent {
-        path: path.to_owned(),
-        reason,
-    })?;
-    std::fs::write(path, bytes).map_err(|source| PlyError::Io {
-        path: path.to_owned(),
-        source,
-    })
+    write_with(path.as_ref(), encode_ply(mesh, encoding))
 }
 
 #[cfg(test)]

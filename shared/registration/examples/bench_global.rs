@@ -13,57 +13,21 @@
 
 use std::time::Instant;
 
+#[path = "../tests/common/milk.rs"]
+mod milk;
+use milk::{half_view, random_move};
+
 use posepipe_cloud::pcd::{self, PcdEncoding};
-use posepipe_cloud::{shared_data, PointCloud};
+use posepipe_cloud::PointCloud;
 use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::IcpParams;
-use posepipe_registration::normals::{estimate_normals, NormalParams};
 use posepipe_registration::pipeline::{
     prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
 };
 use posepipe_registration::transform::{self, pose_error, Transform};
-use posepipe_registration::NeighborIndex;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
-
-fn unit(rng: &mut ChaCha8Rng, dims: usize) -> Vec<f64> {
-    loop {
-        let v: Vec<f64> = (0..dims).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let n = v.iter().map(|x| x * x).sum::<f64>();
-        if n > 1e-6 && n <= 1.0 {
-            return v.iter().map(|x| x / n.sqrt()).collect();
-        }
-    }
-}
-
-fn random_move(rng: &mut ChaCha8Rng) -> Transform {
-    let q = unit(rng, 4);
-    let r = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-        q[0], q[1], q[2], q[3],
-    ));
-    let d = unit(rng, 3);
-    let len = rng.random_range(0.0..0.3);
-    transform::from_parts(
-        r.to_rotation_matrix().matrix(),
-        [d[0] * len, d[1] * len, d[2] * len],
-    )
-}
-
-fn half_view(milk: &PointCloud, rng: &mut ChaCha8Rng) -> PointCloud {
-    let d = unit(rng, 3);
-    let b = milk.bounding_box().unwrap();
-    let c: Vec<f64> = (0..3).map(|k| (b.min[k] + b.max[k]) as f64 / 2.0).collect();
-    let keep: Vec<usize> = (0..milk.len())
-        .filter(|&i| {
-            (0..3)
-                .map(|k| (milk.points[i][k] as f64 - c[k]) * d[k])
-                .sum::<f64>()
-                > 0.0
-        })
-        .collect();
-    milk.select(&keep)
-}
 
 fn write_matrix(path: &std::path::Path, t: &Transform) {
     let v = transform::to_row_major(t);
@@ -90,21 +54,7 @@ fn main() {
     );
     let trials: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(20);
     std::fs::create_dir_all(&out).unwrap();
-    let dir = shared_data::file("pcl").expect("shared data");
-    let mut milk = pcd::read_pcd(dir.join("milk.pcd")).unwrap().0;
-    let idx = NeighborIndex::new(&milk.points);
-    milk.normals =
-        Some(estimate_normals(&milk.points, &idx, &milk.points, &NormalParams::default()).normals);
-    let scene = pcd::read_pcd(dir.join("milk_cartoon_all_small_clorox.pcd"))
-        .unwrap()
-        .0
-        .finite_only();
-    let b = milk.bounding_box().unwrap();
-    let c: Vec<f32> = (0..3).map(|k| (b.min[k] + b.max[k]) / 2.0).collect();
-    let ids: Vec<usize> = (0..scene.len())
-        .filter(|&i| (0..3).all(|k| (scene.points[i][k] - c[k]).abs() <= 0.15))
-        .collect();
-    let crop = scene.select(&ids);
+    let milk::Data { milk, crop, scene } = milk::load().expect("shared data folder");
     pcd::write_pcd(out.join("crop.pcd"), &crop, PcdEncoding::Binary).unwrap();
     pcd::write_pcd(out.join("scene.pcd"), &scene, PcdEncoding::Binary).unwrap();
     let pp = PrepareParams::default();
@@ -131,7 +81,7 @@ fn main() {
             let mut coarse_ms = Vec::new();
             for trial in 0..trials {
                 let mut rng = ChaCha8Rng::seed_from_u64(1000 + trial);
-                let mv = random_move(&mut rng);
+                let mv = random_move(&mut rng, 0.3);
                 let src = transform::transform_cloud(&milk, &mv);
                 if name == "ransac" {
                     pcd::write_pcd(
@@ -174,7 +124,7 @@ fn main() {
         let mut ten_ms = Vec::new();
         for trial in 0..trials {
             let mut rng = ChaCha8Rng::seed_from_u64(9000 + trial);
-            let mv = random_move(&mut rng);
+            let mv = random_move(&mut rng, 0.3);
             let views: Vec<PointCloud> = (0..10)
                 .map(|_| transform::transform_cloud(&half_view(&milk, &mut rng), &mv))
                 .collect();
