@@ -1,8 +1,10 @@
 //! posepipe-datasets: readers for the datasets posepipe users have.
 //!
 //! - [`bop`]: the BOP 6D-pose format (cameras, poses, boxes, masks, models).
+//! - [`synth`]: the seeded synthetic BOP dataset generator (the embedded default data).
 //! - [`uw`]: UW RGB-D Scenes v1 labels (MAT v5, via [`mat5`]) and UW RGB-D Object views.
 
 pub mod bop;
 pub mod mat5;
+pub mod synth;
 pub mod uw;

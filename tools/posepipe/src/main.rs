@@ -4,6 +4,7 @@
 mod demo;
 mod info;
 mod register;
+mod synth;
 
 use std::process::ExitCode;
 
@@ -26,6 +27,8 @@ enum Command {
     Info(info::Args),
     /// Register object views to a scene: FPFH + RANSAC/FGR, best view, ICP (stages 2 and 3).
     Register(register::Args),
+    /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
+    Synth(synth::Args),
     /// Generate a small synthetic scene, write it in every format and run the pipeline parts
     /// that have landed on it (the README's main command).
     Demo(demo::Args),
@@ -44,6 +47,7 @@ fn main() -> ExitCode {
         Command::Info(args) => info::run(args),
         Command::Demo(args) => demo::run(args),
         Command::Register(args) => register::run(args),
+        Command::Synth(args) => synth::run(args),
     };
     match result {
         Ok(code) => code,
