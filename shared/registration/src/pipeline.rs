@@ -7,6 +7,7 @@
 //! the ICP cloud; *keypoints* are real points of it kept by uniform sampling at `voxel_m`
 //! (the paper: 1 cm), described by FPFH over the fine neighbourhoods (5 cm radius).
 
+use std::sync::OnceLock;
 use std::time::Instant;
 
 use posepipe_cloud::{Descriptors, PointCloud};
@@ -50,13 +51,34 @@ impl Default for PrepareParams {
 pub struct Prepared {
     /// Fine cloud with normals.
     pub fine: PointCloud,
-    pub fine_index: NeighborIndex,
+    /// Neighbour index of `fine`, built on first use (only a scene needs it, for ICP).
+    fine_index: OnceLock<NeighborIndex>,
     /// Indices into `fine`.
     pub keypoints: Vec<usize>,
     /// One FPFH row per keypoint.
     pub features: Descriptors,
     /// Milliseconds spent in downsample, normals, fpfh.
     pub timings_ms: [f64; 3],
+}
+
+impl Prepared {
+    /// A prepared cloud from stored parts (the model database): `fine` with normals,
+    /// `keypoints` into it and one feature row per keypoint.
+    pub fn from_parts(fine: PointCloud, keypoints: Vec<usize>, features: Descriptors) -> Prepared {
+        Prepared {
+            fine,
+            fine_index: OnceLock::new(),
+            keypoints,
+            features,
+            timings_ms: [0.0; 3],
+        }
+    }
+
+    /// The neighbour index of the fine cloud.
+    pub fn fine_index(&self) -> &NeighborIndex {
+        self.fine_index
+            .get_or_init(|| NeighborIndex::new(&self.fine.points))
+    }
 }
 
 /// Why a cloud could not be prepared.
@@ -128,7 +150,7 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
     let t_fpfh = ms(t2);
     Ok(Prepared {
         fine,
-        fine_index,
+        fine_index: OnceLock::from(fine_index),
         keypoints,
         features,
         timings_ms: [t_down, t_normals, t_fpfh],
@@ -250,7 +272,7 @@ pub fn refine_view(
         &view.fine.points,
         &scene.fine.points,
         scene.fine.normals.as_deref(),
-        &scene.fine_index,
+        scene.fine_index(),
         &result.coarse.target_from_source,
         p,
     )?;

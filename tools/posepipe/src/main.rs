@@ -1,6 +1,7 @@
 //! `posepipe`: the command-line front end. Each subcommand lives in its own module and is thin
 //! glue over the libraries in `shared/`.
 
+mod build_db;
 mod demo;
 mod info;
 mod register;
@@ -27,6 +28,8 @@ enum Command {
     Info(info::Args),
     /// Register object views to a scene: FPFH + RANSAC/FGR, best view, ICP (stages 2 and 3).
     Register(register::Args),
+    /// Build the model database (stored views with keypoints and FPFH) from a dataset.
+    BuildDb(build_db::Args),
     /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
     Synth(synth::Args),
     /// Generate a small synthetic scene, write it in every format and run the pipeline parts
@@ -48,12 +51,29 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Register(args) => register::run(args),
         Command::Synth(args) => synth::run(args),
+        Command::BuildDb(args) => build_db::run(args),
     };
     match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", one_line(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// The error and its causes on one line, leaving out causes whose text the message before
+/// already includes (library errors name their file and quote their source).
+fn one_line(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if !out.contains(&text) {
+            if !out.is_empty() {
+                out.push_str(": ");
+            }
+            out.push_str(&text);
+        }
+    }
+    out
 }

@@ -1,0 +1,58 @@
+//! posepipe-modeldb: the paper's model database. Per object, a few well-spread partial views,
+//! each back-projected from a depth image under its visible mask, moved into the model frame
+//! with the ground-truth pose (BOP) or kept in its camera frame (UW RGB-D Object, no pose),
+//! prepared for registration (fine cloud with normals, 1 cm keypoints, 5 cm FPFH).
+//!
+//! - [`build`]: from a BOP split or a UW RGB-D Object folder.
+//! - [`format`]: the versioned, checksummed file; loading is one read, one CRC and array copies.
+
+pub mod build;
+pub mod format;
+
+use nalgebra::Matrix4;
+use posepipe_cloud::{Descriptors, PointCloud};
+use posepipe_registration::pipeline::Prepared;
+
+/// One stored view.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    /// Pose of the model in the capturing camera (identity where the dataset has no pose).
+    pub camera_from_model: Matrix4<f64>,
+    /// Fine cloud (model frame) with normals.
+    pub fine: PointCloud,
+    /// Indices into `fine`.
+    pub keypoints: Vec<u32>,
+    /// One row per keypoint.
+    pub features: Descriptors,
+}
+
+impl View {
+    /// The view as stage 2 consumes it.
+    pub fn prepared(&self) -> Prepared {
+        Prepared::from_parts(
+            self.fine.clone(),
+            self.keypoints.iter().map(|&k| k as usize).collect(),
+            self.features.clone(),
+        )
+    }
+}
+
+/// One object's views.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Object {
+    pub id: u32,
+    pub name: String,
+    pub views: Vec<View>,
+}
+
+/// The database: objects by ascending id.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct ModelDb {
+    pub objects: Vec<Object>,
+}
+
+impl ModelDb {
+    pub fn object(&self, id: u32) -> Option<&Object> {
+        self.objects.iter().find(|o| o.id == id)
+    }
+}
