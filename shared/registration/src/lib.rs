@@ -6,6 +6,7 @@
 //! - [`normals`]: PCA normals with curvature, oriented towards a viewpoint.
 //! - [`fpfh`]: Fast Point Feature Histograms (33 bins), for all points or a keypoint subset.
 //! - [`matching`]: nearest neighbours in feature space, mutual filter.
+//! - [`metrics`]: ADD and ADD-S pose errors on model points.
 //! - [`global`]: RANSAC and FGR on correspondences (the paper's stage 2).
 //! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call).
 //! - [`icp`]: point-to-point and point-to-plane ICP, and `evaluate_registration`.
@@ -19,6 +20,7 @@ pub mod fpfh;
 pub mod global;
 pub mod icp;
 pub mod matching;
+pub mod metrics;
 pub mod neighbors;
 pub mod normals;
 pub mod pipeline;

@@ -1,117 +1,160 @@
-//! `posepipe demo`: the README's main command until the full pipeline lands. It generates a
-//! small synthetic tabletop scene itself (no downloaded or shared data), writes it in every
-//! supported encoding, reports each file as `posepipe info` does, then runs stages 2 and 3
-//! (FPFH + RANSAC and FGR, ICP) to find the object, moved by a known pose, in the scene.
+//! `posepipe demo`: the README's main command. On a fresh machine it generates the embedded
+//! default data (the seeded synthetic BOP set), builds the model database from its train split,
+//! then runs stages 2 and 3 on every annotated object of the test split inside its ground-truth
+//! box (the paper's protocol): the stored views of the object are registered to the scene points
+//! in the box (FPFH + RANSAC, best view, point-to-plane ICP) and the pose is scored with ADD-S
+//! against the ground truth. Stage 1 (the colour classifier) has not landed: the ground-truth
+//! instance picks the views, and the report says so.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::time::Instant;
 
 use anyhow::Context;
-use posepipe_cloud::pcd::{self, PcdEncoding};
-use posepipe_cloud::ply::{self, Mesh, PlyEncoding};
-use posepipe_cloud::{read_cloud, synthetic, PointCloud};
-use posepipe_registration::global::{FgrParams, RansacParams};
+use posepipe_cloud::rgbd;
+use posepipe_datasets::bop::Dataset;
+use posepipe_datasets::synth::{generate, SynthParams};
+use posepipe_modeldb::build::{from_bop, BuildParams};
+use posepipe_modeldb::format;
+use posepipe_registration::global::RansacParams;
+use posepipe_registration::metrics::add_s;
 use posepipe_registration::pipeline::{
-    prepare, register_views, Coarse, PrepareParams, RegisterParams,
+    prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
 };
-use posepipe_registration::transform::{from_axis_angle, pose_error, transform_cloud};
 
 #[derive(clap::Args)]
 pub struct Args {
-    /// Output folder for the generated files.
+    /// Working folder for the generated dataset and database.
     #[arg(long, default_value = "target/demo")]
     pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Test scenes to generate and evaluate.
+    #[arg(long, default_value_t = 3)]
+    pub scenes: usize,
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    // A carton with a box-shaped handle standing on a table 0.9 m in front of the camera,
-    // beside a second, different box.
-    let carton = synthetic::concat(&[
-        synthetic::box_surface([0.0, 0.0, 0.9], [0.07, 0.2, 0.07], 0.002),
-        synthetic::box_surface([0.05, -0.05, 0.9], [0.03, 0.05, 0.04], 0.002),
-    ]);
-    let other = synthetic::box_surface([0.15, 0.05, 0.95], [0.1, 0.1, 0.06], 0.002);
-    let table = synthetic::floor_patch(0.0, 0.1, 0.9, 0.4, 0.004);
-    let scene = synthetic::concat(&[carton.clone(), other, table]);
-    let mut written = Vec::new();
-    for enc in [
-        PcdEncoding::Ascii,
-        PcdEncoding::Binary,
-        PcdEncoding::BinaryCompressed,
-    ] {
-        let p = args.out.join(format!("scene_{enc}.pcd"));
-        pcd::write_pcd(&p, &scene, enc)?;
-        written.push(p);
-    }
-    for enc in [PlyEncoding::Ascii, PlyEncoding::BinaryLittleEndian] {
-        let p = args.out.join(format!("carton_{enc}.ply"));
-        ply::write_ply(
-            &p,
-            &Mesh {
-                vertices: carton.clone(),
-                faces: Vec::new(),
-            },
-            enc,
-        )?;
-        written.push(p);
-    }
-    for p in &written {
-        let f = read_cloud(p)?;
-        let expected = if p.extension().is_some_and(|e| e == "ply") {
-            &carton
-        } else {
-            &scene
-        };
-        anyhow::ensure!(
-            f.cloud.points == expected.points,
-            "{} did not read back as written",
-            p.display()
-        );
-        crate::info::print_text(&crate::info::summarize(p, &f));
-    }
+    let data = args.out.join("synth");
+    let t = Instant::now();
+    let params = SynthParams {
+        seed: args.seed,
+        train_views: 36,
+        test_scenes: args.scenes,
+        frames_per_scene: 2,
+        noise: true,
+    };
+    let s = generate(&data, &params)?;
     println!(
-        "demo: {} files written to {} and read back exactly",
-        written.len(),
-        args.out.display()
+        "data: {} objects, {} train + {} test images generated in {:.1} s ({})",
+        s.objects,
+        s.train_images,
+        s.test_images,
+        t.elapsed().as_secs_f64(),
+        data.display()
     );
-    find_carton(&carton, &scene)
-}
+    let t = Instant::now();
+    let db = from_bop(&data, "train", &BuildParams::default())?;
+    let db_path = args.out.join("models.ppdb");
+    format::save(&db_path, &db)?;
+    let db = format::load(&db_path)?;
+    println!(
+        "database: {} objects x {} views built in {:.1} s ({})",
+        db.objects.len(),
+        db.objects[0].views.len(),
+        t.elapsed().as_secs_f64(),
+        db_path.display()
+    );
+    let views: Vec<(u32, Vec<Prepared>)> = db
+        .objects
+        .iter()
+        .map(|o| (o.id, o.views.iter().map(|v| v.prepared()).collect()))
+        .collect();
 
-/// Stages 2 and 3 on the generated data: the carton model, moved 40 degrees and 25 cm away,
-/// registered back into the scene; prints the pose error against the known truth.
-fn find_carton(carton: &PointCloud, scene: &PointCloud) -> anyhow::Result<ExitCode> {
-    let model_from_scene = from_axis_angle([0.3, 1.0, -0.2], 40f64.to_radians(), [0.25, -0.1, 0.1]);
-    let model = transform_cloud(carton, &model_from_scene);
-    let truth = model_from_scene.try_inverse().expect("rigid");
-    let params = PrepareParams::default();
-    let scene_p = prepare(scene, &params)?;
-    let view = prepare(&model, &params)?;
-    let mut ok = true;
-    for (name, coarse) in [
-        ("ransac", Coarse::Ransac(RansacParams::default())),
-        ("fgr", Coarse::Fgr(FgrParams::default())),
-    ] {
-        let t = std::time::Instant::now();
-        let r = register_views(
-            std::slice::from_ref(&view),
-            &scene_p,
-            &RegisterParams {
-                coarse,
-                ..Default::default()
-            },
-        )?;
-        let ms = t.elapsed().as_secs_f64() * 1e3;
-        let v = &r.views[0];
-        let (deg, m) = pose_error(&truth, &v.target_from_source);
-        println!(
-            "register {name}: found {} with {} of {} correspondences, error {deg:.3} deg {:.2} mm after ICP, {ms:.1} ms",
-            v.coarse.found, v.coarse.inliers, v.coarse.correspondences, m * 1e3
-        );
-        ok &= r.best_view.is_some() && deg < 2.0 && m < 0.01;
+    let ds = Dataset::open(&data)?;
+    let info = ds.models_info()?;
+    let (mut n, mut ok, mut found) = (0, 0, 0);
+    let (mut prep_ms, mut reg_ms, mut adds_rel) = (Vec::new(), Vec::new(), Vec::new());
+    for sid in ds.scene_ids("test")? {
+        let scene = ds.scene("test", sid)?;
+        for (&im, frame) in &scene.frames {
+            let depth = rgbd::load_depth_png(scene.depth_path(im))?;
+            let cloud = rgbd::depth_to_cloud(&depth, None, &frame.intrinsics, frame.depth_scale_m)?;
+            for obj in &frame.objects {
+                // The paper's protocol: ground-truth boxes, objects at least half visible.
+                let Some([x, y, w, h]) = obj.bbox_visib else {
+                    continue;
+                };
+                if obj.visib_fract < 0.5 {
+                    continue;
+                }
+                let ids: Vec<usize> = (y.max(0)..(y + h).min(depth.height as i32))
+                    .flat_map(|r| {
+                        (x.max(0)..(x + w).min(depth.width as i32))
+                            .map(move |c| r as usize * depth.width as usize + c as usize)
+                    })
+                    .filter(|&i| cloud.points[i][2].is_finite())
+                    .collect();
+                n += 1;
+                let t = Instant::now();
+                let Ok(crop) = prepare(&cloud.select(&ids), &PrepareParams::default()) else {
+                    continue;
+                };
+                prep_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                let model_views = &views
+                    .iter()
+                    .find(|(id, _)| *id == obj.obj_id)
+                    .context("object missing from the database")?
+                    .1;
+                let t = Instant::now();
+                let r = register_views(
+                    model_views,
+                    &crop,
+                    &RegisterParams {
+                        coarse: Coarse::Ransac(RansacParams::default()),
+                        ..Default::default()
+                    },
+                )?;
+                reg_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                let Some(b) = r.best_view else { continue };
+                found += 1;
+                let model = ds.load_model(obj.obj_id)?;
+                let err = add_s(
+                    &model.vertices.points,
+                    &r.views[b].target_from_source,
+                    &obj.camera_from_model,
+                );
+                let rel = err / info[&obj.obj_id].diameter_m;
+                adds_rel.push(rel);
+                ok += (rel < 0.1) as usize;
+            }
+        }
     }
-    Ok(if ok {
+    println!("objects evaluated (ground-truth boxes, visible >= 50%, instance from ground truth: stage 1 not landed): {n}");
+    println!("  found (>= 3 consistent correspondences): {found}/{n}");
+    println!(
+        "  ADD-S < 10% of diameter: {ok}/{n} ({:.1}%)",
+        100.0 * ok as f64 / n.max(1) as f64
+    );
+    println!(
+        "  median ADD-S: {:.1}% of diameter",
+        100.0 * median(&mut adds_rel)
+    );
+    println!(
+        "  median time per object: scene crop prepare {:.1} ms, 10-view registration + ICP {:.1} ms",
+        median(&mut prep_ms),
+        median(&mut reg_ms)
+    );
+    Ok(if n > 0 && ok * 2 >= n {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE

@@ -32,8 +32,8 @@ enum Command {
     BuildDb(build_db::Args),
     /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
     Synth(synth::Args),
-    /// Generate a small synthetic scene, write it in every format and run the pipeline parts
-    /// that have landed on it (the README's main command).
+    /// The README's main command: generate the default data, build the database, run stages 2
+    /// and 3 on every annotated test object and report accuracy and time.
     Demo(demo::Args),
 }
 

@@ -45,19 +45,26 @@ fn info_reports_real_files_and_fails_on_bad_ones() {
 }
 
 #[test]
-fn demo_writes_and_reads_back() {
+fn demo_runs_stages_two_and_three_on_generated_data() {
     let out_dir = std::env::temp_dir().join(format!("posepipe-demo-{}", std::process::id()));
-    let out = posepipe(&["demo", "--out", out_dir.to_str().unwrap()]);
+    let out = posepipe(&["demo", "--out", out_dir.to_str().unwrap(), "--scenes", "1"]);
+    let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
-        "{}",
+        "{text}{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let text = String::from_utf8_lossy(&out.stdout);
-    assert!(text.contains("5 files written"), "{text}");
+    for needle in [
+        "database: 12 objects x 10 views",
+        "objects evaluated",
+        "ADD-S < 10% of diameter",
+        "median time per object",
+    ] {
+        assert!(text.contains(needle), "{needle}: {text}");
+    }
     assert!(
-        text.contains("register ransac: found true") && text.contains("register fgr: found true"),
-        "{text}"
+        out_dir.join("synth/models/models_info.json").exists()
+            && out_dir.join("models.ppdb").exists()
     );
 }
 
