@@ -16,8 +16,9 @@ fn tmp(name: &str) -> PathBuf {
     d
 }
 
-fn synth_db() -> (ModelDb, PathBuf) {
-    let dir = tmp("synth");
+/// A small synthetic database; `name` keeps each test's folder its own (tests run in parallel).
+fn synth_db(name: &str) -> (ModelDb, PathBuf) {
+    let dir = tmp(name);
     generate(
         &dir,
         &SynthParams {
@@ -44,7 +45,7 @@ fn synth_db() -> (ModelDb, PathBuf) {
 
 #[test]
 fn bop_build_round_trips_exactly() {
-    let (db, dir) = synth_db();
+    let (db, dir) = synth_db("roundtrip");
     assert_eq!(
         db.objects.iter().map(|o| o.id).collect::<Vec<_>>(),
         vec![1, 3, 5]
@@ -93,7 +94,7 @@ fn bop_build_round_trips_exactly() {
 
 #[test]
 fn twenty_objects_ten_views_load_quickly() {
-    let (db, dir) = synth_db();
+    let (db, dir) = synth_db("twenty");
     // 20 objects x 10 views from the real views, repeated.
     let mut big = ModelDb::default();
     for id in 0..20u32 {
@@ -119,7 +120,7 @@ fn twenty_objects_ten_views_load_quickly() {
 
 #[test]
 fn corrupt_databases_are_refused() {
-    let (db, dir) = synth_db();
+    let (db, dir) = synth_db("corrupt");
     let bytes = format::encode(&db);
     let cases: Vec<(&str, Vec<u8>, &str)> = vec![
         ("empty.ppdb", Vec::new(), "not a posepipe model database"),
