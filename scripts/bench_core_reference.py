@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 import open3d as o3d
+
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
 import small_gicp
 
 data, keyfile, threads, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4])

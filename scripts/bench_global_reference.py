@@ -14,6 +14,8 @@ import time
 import numpy as np
 import open3d as o3d
 
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+
 d, trials, max_it = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 reg = o3d.pipelines.registration
 VOXEL, MAXC = 0.01, 0.01
@@ -70,8 +72,20 @@ for method in ["ransac", "fgr"]:
             good += int(ok(refine(s, t, r.transformation), truth(f"truth_{k}.txt")))
         res[f"{method}_{case}_success"] = good
         res[f"{method}_{case}_match_coarse_ms_median"] = statistics.median(times)
-    good, times = 0, []
+    tight = loose = 0
     ct, ctf = crop
+    for k in range(trials):
+        s, sf = prep(o3d.io.read_point_cloud(f"{d}/partial_{k}.pcd"))
+        r = coarse(method, s, sf, ct, ctf, k)
+        T = refine(s, ct, r.transformation)
+        dT = np.linalg.inv(truth(f"partial_truth_{k}.txt")) @ T
+        ang = np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1)))
+        dist = np.linalg.norm(dT[:3, 3])
+        tight += int(ang < 5 and dist < 0.01)
+        loose += int(ang < 10 and dist < 0.02)
+    res[f"{method}_partial_tight_success"] = tight
+    res[f"{method}_partial_loose_success"] = loose
+    good, times = 0, []
     for k in range(trials):
         views = [prep(o3d.io.read_point_cloud(f"{d}/view_{k}_{v}.pcd")) for v in range(10)]
         t1 = time.perf_counter()

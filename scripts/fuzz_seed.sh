@@ -11,3 +11,8 @@ cp target/fuzz-seed/*.ply fuzz/corpus/ply/ 2>/dev/null || true
 for f in fuzz/corpus/ply/*.ply; do head -c 4000 "$f" > "$f.head"; rm "$f"; done
 tail -c +220 "$data/pcl/milk.pcd" | head -c 4000 > fuzz/corpus/lzf/milk_block
 cp "$data"/uw/rgbd-cropped-dataset/apple/apple_1/apple_1_1_1_depthcrop.png fuzz/corpus/depth_png/
+mkdir -p fuzz/corpus/{mat5,modeldb}
+cp "$data/uw/rgbd-scenes/table/table_1.mat" fuzz/corpus/mat5/
+cargo run -q --release -p posepipe-cli -- build-db --dataset "$data/uw/rgbd-cropped-dataset" \
+  --format uw-object --views 1 --out fuzz/corpus/modeldb/uw.ppdb >/dev/null
+tail -c +33 fuzz/corpus/modeldb/uw.ppdb | head -c 4000 > fuzz/corpus/modeldb/uw_payload_head

@@ -228,40 +228,56 @@ fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
     Ok(ModelDb { objects })
 }
 
-/// Reads a database file: checks magic, version, length and CRC before decoding.
+/// Why bytes are not a valid database (what [`load`] reports with the file name).
+#[derive(Debug, PartialEq, Eq)]
+pub enum DecodeError {
+    NotDb,
+    Version(u32),
+    Corrupt(String),
+}
+
+/// Decodes database bytes: checks magic, version, length and CRC before decoding the payload.
+pub fn decode(bytes: &[u8]) -> Result<ModelDb, DecodeError> {
+    if bytes.len() < 32 || &bytes[..8] != MAGIC {
+        return Err(DecodeError::NotDb);
+    }
+    let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
+    if version != VERSION {
+        return Err(DecodeError::Version(version));
+    }
+    let len = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
+    let crc = u32::from_le_bytes(bytes[24..28].try_into().unwrap());
+    let payload = &bytes[32..];
+    if payload.len() as u64 != len {
+        return Err(DecodeError::Corrupt(format!(
+            "header says {len} payload bytes, file has {}",
+            payload.len()
+        )));
+    }
+    if crc32fast::hash(payload) != crc {
+        return Err(DecodeError::Corrupt("checksum mismatch".into()));
+    }
+    decode_payload(payload).map_err(DecodeError::Corrupt)
+}
+
+/// Reads a database file.
 pub fn load(path: impl AsRef<Path>) -> Result<ModelDb, DbError> {
     let path = path.as_ref();
     let bytes = std::fs::read(path).map_err(|source| DbError::Io {
         path: path.to_owned(),
         source,
     })?;
-    let corrupt = |reason: String| DbError::Corrupt {
-        path: path.to_owned(),
-        reason,
-    };
-    if bytes.len() < 32 || &bytes[..8] != MAGIC {
-        return Err(DbError::NotDb {
+    decode(&bytes).map_err(|e| match e {
+        DecodeError::NotDb => DbError::NotDb {
             path: path.to_owned(),
-        });
-    }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().unwrap());
-    if version != VERSION {
-        return Err(DbError::Version {
+        },
+        DecodeError::Version(found) => DbError::Version {
             path: path.to_owned(),
-            found: version,
-        });
-    }
-    let len = u64::from_le_bytes(bytes[16..24].try_into().unwrap());
-    let crc = u32::from_le_bytes(bytes[24..28].try_into().unwrap());
-    let payload = &bytes[32..];
-    if payload.len() as u64 != len {
-        return Err(corrupt(format!(
-            "header says {len} payload bytes, file has {}",
-            payload.len()
-        )));
-    }
-    if crc32fast::hash(payload) != crc {
-        return Err(corrupt("checksum mismatch".into()));
-    }
-    decode_payload(payload).map_err(corrupt)
+            found,
+        },
+        DecodeError::Corrupt(reason) => DbError::Corrupt {
+            path: path.to_owned(),
+            reason,
+        },
+    })
 }

@@ -15,7 +15,7 @@ use std::time::Instant;
 
 #[path = "../tests/common/milk.rs"]
 mod milk;
-use milk::{half_view, random_move};
+use milk::{half_view, partial_noisy, random_move};
 
 use posepipe_cloud::pcd::{self, PcdEncoding};
 use posepipe_cloud::PointCloud;
@@ -118,6 +118,44 @@ fn main() {
                 coarse_ms[coarse_ms.len() / 2].into(),
             );
         }
+        // Half views with 1-2 mm noise, moved, against the crop: success at (5 deg, 1 cm) and
+        // (10 deg, 2 cm).
+        let (mut tight, mut loose) = (0, 0);
+        for trial in 0..trials {
+            let mut rng = ChaCha8Rng::seed_from_u64(5000 + trial);
+            let part = partial_noisy(&milk, &mut rng);
+            let mv = random_move(&mut rng, 0.3);
+            let src = transform::transform_cloud(&part, &mv);
+            if name == "ransac" {
+                pcd::write_pcd(
+                    out.join(format!("partial_{trial}.pcd")),
+                    &src,
+                    PcdEncoding::Binary,
+                )
+                .unwrap();
+                write_matrix(
+                    &out.join(format!("partial_truth_{trial}.txt")),
+                    &mv.try_inverse().unwrap(),
+                );
+            }
+            let view = prepare(&src, &pp).unwrap();
+            let r = register_views(
+                &[view],
+                &crop_p,
+                &RegisterParams {
+                    coarse: method(name, trial),
+                    icp,
+                    mutual: true,
+                },
+            )
+            .unwrap();
+            let (deg, m) = pose_error(&mv.try_inverse().unwrap(), &r.views[0].target_from_source);
+            let found = r.best_view.is_some();
+            tight += (found && deg < 5.0 && m < 0.01) as usize;
+            loose += (found && deg < 10.0 && m < 0.02) as usize;
+        }
+        report.insert(format!("{name}_partial_tight_success"), tight.into());
+        report.insert(format!("{name}_partial_loose_success"), loose.into());
         // Ten half-views in one pose against the crop; features of the views are the database's
         // (prepared beforehand), so only matching + coarse of all ten and ICP of the best count.
         let mut ok = 0;
