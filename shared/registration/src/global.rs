@@ -31,6 +31,10 @@ pub struct GlobalResult {
     pub inlier_rmse: f64,
     /// RANSAC hypotheses drawn, or FGR iterations run.
     pub iterations: usize,
+    /// Distinct refined poses, best first (the first is `target_from_source`): RANSAC keeps its
+    /// `candidates` best hypotheses so a later geometric check (ICP fitness) can choose among
+    /// poses the correspondences alone cannot tell apart.
+    pub candidates: Vec<Transform>,
 }
 
 /// Why a coarse registration could not run at all.
@@ -144,6 +148,7 @@ fn finish(
             0.0
         },
         iterations,
+        candidates: vec![t],
     }
 }
 
@@ -156,6 +161,7 @@ fn not_found(corr: usize, reason: String) -> GlobalResult {
         correspondences: corr,
         inlier_rmse: 0.0,
         iterations: 0,
+        candidates: Vec::new(),
     }
 }
 
@@ -176,6 +182,8 @@ pub struct RansacParams {
     pub max_validation: Option<usize>,
     /// Fewest consistent correspondences for `found`.
     pub min_inliers: usize,
+    /// Best hypotheses kept as candidates (see [`GlobalResult::candidates`]).
+    pub candidates: usize,
     pub seed: u64,
 }
 
@@ -189,6 +197,7 @@ impl Default for RansacParams {
             confidence: 0.999,
             max_validation: None,
             min_inliers: 3,
+            candidates: 5,
             seed: 0,
         }
     }
@@ -233,8 +242,10 @@ pub fn ransac(
     let max_d2 = params.max_correspondence_m.powi(2);
     let ratio = params.edge_length_ratio;
     let n = corr.len();
-    // (inliers, -error, hypothesis index) compares best-first; the index makes it total.
-    let mut best: Option<(usize, f64, usize, Transform)> = None;
+    // (inliers, -error) compares best-first; ties keep the earlier hypothesis, so the order is
+    // total and independent of threads. `top` holds the best hypotheses, best first.
+    let keep = params.candidates.max(1);
+    let mut top: Vec<(usize, f64, usize, Transform)> = Vec::with_capacity(keep + 1);
     let mut drawn = 0;
     let mut validated = 0;
     let mut needed = params.max_iterations;
@@ -280,12 +291,13 @@ pub fn ransac(
         drawn += count;
         for h in batch.into_iter().flatten() {
             validated += 1;
-            let better = match &best {
-                None => true,
-                Some(b) => (h.0, h.1) > (b.0, b.1),
-            };
-            if better {
-                best = Some(h);
+            let at = top
+                .iter()
+                .position(|b| (h.0, h.1) > (b.0, b.1))
+                .unwrap_or(top.len());
+            if at < keep {
+                top.insert(at, h);
+                top.truncate(keep);
             }
             if params.max_validation.is_some_and(|m| validated >= m) {
                 break;
@@ -294,7 +306,7 @@ pub fn ransac(
         if params.max_validation.is_some_and(|m| validated >= m) {
             break;
         }
-        if let Some(b) = &best {
+        if let Some(b) = top.first() {
             let w = b.0 as f64 / n as f64;
             if params.confidence < 1.0 && w > 0.0 {
                 let k = (1.0 - params.confidence).ln() / (1.0 - w.powi(3)).ln();
@@ -304,14 +316,48 @@ pub fn ransac(
             }
         }
     }
-    let Some((_, _, _, t)) = best else {
+    if top.is_empty() {
         return Ok(not_found(
             n,
             format!("no hypothesis of {drawn} passed the checkers"),
         ));
-    };
-    let t = refine(src, tgt, corr, t, max_d2);
-    Ok(finish(src, tgt, corr, t, max_d2, params.min_inliers, drawn))
+    }
+    // Refine each kept hypothesis on its inliers; rank by refined inliers; drop near-duplicates
+    // (within 1 cm and 2 degrees of a better one).
+    let mut refined: Vec<(usize, f64, Transform)> = top
+        .into_iter()
+        .map(|(_, _, _, t)| {
+            let r = refine(src, tgt, corr, t, max_d2);
+            let (inl, e) = score(src, tgt, corr, &r, max_d2);
+            (inl, -e, r)
+        })
+        .collect();
+    refined.sort_by(|a, b| {
+        (b.0, b.1)
+            .partial_cmp(&(a.0, a.1))
+            .unwrap_or(std::cmp::Ordering::Equal)
+    });
+    let mut candidates: Vec<Transform> = Vec::new();
+    for (_, _, t) in refined {
+        let near = candidates.iter().any(|c| {
+            let (deg, m) = crate::transform::pose_error(c, &t);
+            deg < 2.0 && m < 0.01
+        });
+        if !near {
+            candidates.push(t);
+        }
+    }
+    let mut result = finish(
+        src,
+        tgt,
+        corr,
+        candidates[0],
+        max_d2,
+        params.min_inliers,
+        drawn,
+    );
+    result.candidates = candidates;
+    Ok(result)
 }
 
 /// FGR settings (Open3D's FastGlobalRegistrationOption names).

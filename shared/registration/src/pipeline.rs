@@ -248,6 +248,7 @@ pub fn coarse_view(
             correspondences: corr.len(),
             inlier_rmse: 0.0,
             iterations: 0,
+            candidates: vec![*init],
         },
     };
     let t_coarse = ms(t1);
@@ -259,7 +260,10 @@ pub fn coarse_view(
     })
 }
 
-/// Stage 3: ICP of a view from its coarse pose (no-op without ICP parameters).
+/// Stage 3: ICP of a view from its coarse pose (no-op without ICP parameters). Where the
+/// coarse step kept several candidate poses, ICP runs from each and the one with the best
+/// fitness (then lowest RMSE) wins: overlap with the scene settles what correspondence counts
+/// could not.
 pub fn refine_view(
     view: &Prepared,
     scene: &Prepared,
@@ -268,14 +272,29 @@ pub fn refine_view(
 ) -> Result<(), RegisterError> {
     let Some(p) = &params.icp else { return Ok(()) };
     let t = Instant::now();
-    let r = icp(
-        &view.fine.points,
-        &scene.fine.points,
-        scene.fine.normals.as_deref(),
-        scene.fine_index(),
-        &result.coarse.target_from_source,
-        p,
-    )?;
+    let starts = if result.coarse.candidates.is_empty() {
+        vec![result.coarse.target_from_source]
+    } else {
+        result.coarse.candidates.clone()
+    };
+    let mut best: Option<RegistrationResult> = None;
+    for start in &starts {
+        let r = icp(
+            &view.fine.points,
+            &scene.fine.points,
+            scene.fine.normals.as_deref(),
+            scene.fine_index(),
+            start,
+            p,
+        )?;
+        let better = best.is_none_or(|b| {
+            r.fitness > b.fitness || (r.fitness == b.fitness && r.inlier_rmse < b.inlier_rmse)
+        });
+        if better {
+            best = Some(r);
+        }
+    }
+    let r = best.expect("at least one start");
     result.refined = Some(r);
     result.target_from_source = r.target_from_source;
     result.timings_ms[2] = ms(t);
