@@ -9,6 +9,7 @@ use std::time::Instant;
 use posepipe_cloud::{pcd, shared_data, PointCloud};
 use posepipe_registration::downsample::{uniform_sampling, voxel_down_sample};
 use posepipe_registration::fpfh::{compute_fpfh, FpfhParams};
+use posepipe_registration::grid::RadiusIndex;
 use posepipe_registration::icp::{icp, IcpMethod, IcpParams};
 use posepipe_registration::normals::{estimate_normals, NormalParams};
 use posepipe_registration::transform::Transform;
@@ -62,7 +63,7 @@ fn main() {
         put(
             "normals_scene_5mm",
             median_ms(repeats, || {
-                let idx = NeighborIndex::new(&vox.points);
+                let idx = RadiusIndex::new(&vox.points, 0.02);
                 drop(estimate_normals(&vox.points, &idx, &vox.points, &np));
             }),
         );

@@ -12,7 +12,7 @@ use posepipe_cloud::cloud::is_finite;
 use posepipe_cloud::Descriptors;
 use rayon::prelude::*;
 
-use crate::neighbors::{NeighborIndex, Search};
+use crate::neighbors::{Neighborhoods, Search};
 
 /// Histogram length.
 pub const FPFH_DIM: usize = 33;
@@ -121,7 +121,7 @@ fn spfh(
 pub fn compute_fpfh(
     points: &[[f32; 3]],
     normals: &[[f32; 3]],
-    index: &NeighborIndex,
+    index: &impl Neighborhoods,
     queries: Option<&[usize]>,
     params: &FpfhParams,
 ) -> Descriptors {
@@ -141,7 +141,7 @@ pub fn compute_fpfh(
             if !is_finite(&points[q]) {
                 return Vec::new();
             }
-            index.search(&points[q], params.search, nb);
+            index.neighbors(&points[q], params.search, nb);
             nb.iter().map(|x| x.index).collect()
         })
         .collect();
@@ -170,7 +170,7 @@ pub fn compute_fpfh(
             |(found, ids): &mut (Vec<_>, Vec<u32>), &i| {
                 let list: &[u32] = match query_pos[i] {
                     u32::MAX => {
-                        index.search(&points[i], params.search, found);
+                        index.neighbors(&points[i], params.search, found);
                         ids.clear();
                         ids.extend(found.iter().map(|x| x.index));
                         ids
@@ -230,6 +230,7 @@ pub fn compute_fpfh(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::neighbors::NeighborIndex;
 
     #[test]
     fn pair_feature_of_a_known_configuration() {

@@ -2,7 +2,8 @@
 //!
 //! Small composed parts, each usable alone:
 //! - [`downsample`]: PCL uniform sampling (keypoints stay measured points) and Open3D voxel grid.
-//! - [`neighbors`]: k-NN / radius / hybrid search on a k-d tree.
+//! - [`neighbors`]: k-NN / radius / hybrid search on a k-d tree; [`grid`]: a uniform grid for
+//!   the fixed-radius neighbourhoods of normals and FPFH.
 //! - [`normals`]: PCA normals with curvature, oriented towards a viewpoint.
 //! - [`fpfh`]: Fast Point Feature Histograms (33 bins), for all points or a keypoint subset.
 //! - [`matching`]: nearest neighbours in feature space, mutual filter.
@@ -18,6 +19,7 @@
 pub mod downsample;
 pub mod fpfh;
 pub mod global;
+pub mod grid;
 pub mod icp;
 pub mod matching;
 pub mod metrics;

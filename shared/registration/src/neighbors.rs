@@ -26,6 +26,19 @@ pub struct Neighbor {
     pub dist2: f32,
 }
 
+/// Something that answers neighbourhood queries over a point slice (indices refer to it):
+/// the k-d tree [`NeighborIndex`], or the fixed-radius [`crate::grid::RadiusIndex`].
+pub trait Neighborhoods: Sync {
+    /// The neighbours of `q` under `search`, nearest first, written into `out` (cleared first).
+    fn neighbors(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>);
+}
+
+impl Neighborhoods for NeighborIndex {
+    fn neighbors(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
+        self.search(q, search, out)
+    }
+}
+
 /// A k-d tree over the finite points of a slice; indices refer to that slice.
 pub struct NeighborIndex {
     tree: Option<ImmutableKdTree<f32, 3>>,

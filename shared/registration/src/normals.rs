@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, SymmetricEigen};
 use posepipe_cloud::cloud::is_finite;
 use rayon::prelude::*;
 
-use crate::neighbors::{NeighborIndex, Search};
+use crate::neighbors::{Neighborhoods, Search};
 
 /// Normal estimation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -41,7 +41,7 @@ pub struct Normals {
 /// viewpoint and curvature 0, as Open3D does; non-finite points get NaN.
 pub fn estimate_normals(
     points: &[[f32; 3]],
-    index: &NeighborIndex,
+    index: &impl Neighborhoods,
     support: &[[f32; 3]],
     params: &NormalParams,
 ) -> Normals {
@@ -51,7 +51,7 @@ pub fn estimate_normals(
             if !is_finite(p) {
                 return ([f32::NAN; 3], f32::NAN);
             }
-            index.search(p, params.search, nb);
+            index.neighbors(p, params.search, nb);
             let (n, curv) = if nb.len() >= 3 {
                 let cov = covariance(nb.iter().map(|n| &support[n.index as usize]));
                 smallest_eigen(&cov)
@@ -176,6 +176,7 @@ fn orient(n: [f32; 3], p: &[f32; 3], viewpoint: &[f32; 3]) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::neighbors::NeighborIndex;
 
     #[test]
     fn closed_form_matches_iterative_solver() {

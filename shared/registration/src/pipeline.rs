@@ -17,6 +17,7 @@ use thiserror::Error;
 use crate::downsample::{uniform_sampling, voxel_down_sample};
 use crate::fpfh::{compute_fpfh, FpfhParams};
 use crate::global::{fgr, ransac, FgrParams, GlobalError, GlobalResult, RansacParams};
+use crate::grid::RadiusIndex;
 use crate::icp::{icp, IcpError, IcpMethod, IcpParams, RegistrationResult};
 use crate::matching::match_features;
 use crate::neighbors::{NeighborIndex, Search};
@@ -113,7 +114,8 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
         });
     }
     let t1 = Instant::now();
-    let fine_index = NeighborIndex::new(&fine.points);
+    // A grid for the normals' fixed-radius neighbourhoods (measured faster than the tree there).
+    let normal_index = RadiusIndex::new(&fine.points, params.normal_radius_m);
     let np = NormalParams {
         search: Search::Hybrid {
             radius_m: params.normal_radius_m,
@@ -121,7 +123,7 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
         },
         viewpoint: params.viewpoint,
     };
-    let mut est = estimate_normals(&fine.points, &fine_index, &fine.points, &np);
+    let mut est = estimate_normals(&fine.points, &normal_index, &fine.points, &np);
     if let Some(given) = &fine.normals {
         // Keep the orientation the input carried (as Open3D does when normals exist).
         for (n, g) in est.normals.iter_mut().zip(given) {
@@ -135,10 +137,13 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
     let t_normals = ms(t1);
     let t2 = Instant::now();
     let keypoints = uniform_sampling(&fine.points, params.voxel_m as f32);
+    let fine_index = OnceLock::new();
+    // FPFH's 100 nearest lie well inside its 5 cm radius on dense clouds, where a grid of 5 cm
+    // cells scans far too many points: the k-d tree serves it (and ICP later).
     let features = compute_fpfh(
         &fine.points,
         fine.normals.as_ref().expect("set above"),
-        &fine_index,
+        fine_index.get_or_init(|| NeighborIndex::new(&fine.points)),
         Some(&keypoints),
         &FpfhParams {
             search: Search::Hybrid {
@@ -150,7 +155,7 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
     let t_fpfh = ms(t2);
     Ok(Prepared {
         fine,
-        fine_index: OnceLock::from(fine_index),
+        fine_index,
         keypoints,
         features,
         timings_ms: [t_down, t_normals, t_fpfh],

@@ -4,6 +4,7 @@
 use posepipe_cloud::{pcd, shared_data, PointCloud};
 use posepipe_registration::downsample::voxel_down_sample;
 use posepipe_registration::fpfh::{compute_fpfh, FpfhParams};
+use posepipe_registration::grid::RadiusIndex;
 use posepipe_registration::icp::{icp, IcpMethod, IcpParams};
 use posepipe_registration::normals::{estimate_normals, NormalParams};
 use posepipe_registration::transform::{self, pose_error, Transform};
@@ -46,6 +47,12 @@ fn normals_match_open3d() {
     };
     let idx = NeighborIndex::new(&f.points);
     let ours = estimate_normals(&f.points, &idx, &f.points, &NormalParams::default());
+    // The grid the pipeline uses gives the same normals.
+    let grid = RadiusIndex::new(&f.points, 0.02);
+    assert_eq!(
+        estimate_normals(&f.points, &grid, &f.points, &NormalParams::default()),
+        ours
+    );
     let theirs = f.normals.as_ref().unwrap();
     let within = ours
         .normals
@@ -73,6 +80,18 @@ fn fpfh_matches_open3d() {
     let idx = NeighborIndex::new(&f.points);
     let normals = f.normals.as_ref().unwrap();
     let ours = compute_fpfh(&f.points, normals, &idx, None, &FpfhParams::default());
+    // The grid the pipeline uses: same rows, but where equidistant points tie at the 100th
+    // neighbour (the tree's order there is its own, the grid's is by index).
+    let grid = RadiusIndex::new(&f.points, 0.05);
+    let by_grid = compute_fpfh(&f.points, normals, &grid, None, &FpfhParams::default());
+    let same = (0..f.len())
+        .filter(|&i| ours.row(i) == by_grid.row(i))
+        .count();
+    assert!(
+        same * 100 >= f.len() * 99,
+        "{same}/{} rows equal between tree and grid",
+        f.len()
+    );
     let theirs = f.descriptors.as_ref().unwrap();
     let mut worst = (0.0f64, 0usize);
     let mut over = Vec::new();
