@@ -115,64 +115,15 @@ fn main() {
             max_iterations: 50,
             ..Default::default()
         };
-        let tidx = NeighborIndex::new(&tgt.points);
-        let mut iters = 0;
-        put(
-            "icp_fixture",
-            median_ms(repeats, || {
-                let r = icp(
-                    &src.points,
-                    &tgt.points,
-                    tgt.normals.as_deref(),
-                    &tidx,
-                    &Transform::identity(),
-                    &fixture_params,
-                )
-                .unwrap();
-                iters = r.iterations;
-            }),
-        );
-        put("icp_fixture_iterations", iters as f64);
-        put(
-            "icp_fixture_with_tree",
-            median_ms(repeats, || {
-                let idx = NeighborIndex::new(&tgt.points);
-                drop(icp(
-                    &src.points,
-                    &tgt.points,
-                    tgt.normals.as_deref(),
-                    &idx,
-                    &Transform::identity(),
-                    &fixture_params,
-                ));
-            }),
-        );
-
         let f1 = read("pcl/frame_20121214T142255.814212.pcd").finite_only();
         let f2 = read("pcl/frame_20121214T142256.068683.pcd").finite_only();
-        let idx2 = NeighborIndex::new(&f2.points);
-        let n2 = estimate_normals(&f2.points, &idx2, &f2.points, &np).normals;
+        let n2 =
+            estimate_normals(&f2.points, &NeighborIndex::new(&f2.points), &f2.points, &np).normals;
         let frame_params = IcpParams {
             max_correspondence_m: 0.02,
             max_iterations: 30,
             ..fixture_params
         };
-        put(
-            "icp_frames",
-            median_ms(repeats, || {
-                let r = icp(
-                    &f1.points,
-                    &f2.points,
-                    Some(&n2),
-                    &idx2,
-                    &Transform::identity(),
-                    &frame_params,
-                )
-                .unwrap();
-                iters = r.iterations;
-            }),
-        );
-        put("icp_frames_iterations", iters as f64);
         // small_gicp's stopping rule (update below 0.1 degree and 1 mm), for the comparison
         // with small_gicp on equal terms.
         let sg = |p: IcpParams| IcpParams {
@@ -180,53 +131,48 @@ fn main() {
             update_translation_m: 1e-3,
             ..p
         };
-        let (sg_frames, sg_fixture) = (sg(frame_params), sg(fixture_params));
-        put(
-            "icp_frames_sg_rule",
-            median_ms(repeats, || {
-                let r = icp(
-                    &f1.points,
-                    &f2.points,
-                    Some(&n2),
-                    &idx2,
-                    &Transform::identity(),
-                    &sg_frames,
-                )
-                .unwrap();
-                iters = r.iterations;
-            }),
-        );
-        put("icp_frames_sg_rule_iterations", iters as f64);
-        put(
-            "icp_fixture_sg_rule",
-            median_ms(repeats, || {
-                let r = icp(
-                    &src.points,
-                    &tgt.points,
-                    tgt.normals.as_deref(),
-                    &tidx,
-                    &Transform::identity(),
-                    &sg_fixture,
-                )
-                .unwrap();
-                iters = r.iterations;
-            }),
-        );
-        put("icp_fixture_sg_rule_iterations", iters as f64);
-        put(
-            "icp_frames_with_tree",
-            median_ms(repeats, || {
-                let idx = NeighborIndex::new(&f2.points);
+        let pairs: [(&str, &[[f32; 3]], &[[f32; 3]], &[[f32; 3]], IcpParams); 2] = [
+            (
+                "fixture",
+                &src.points,
+                &tgt.points,
+                tgt.normals.as_deref().expect("fixture normals"),
+                fixture_params,
+            ),
+            ("frames", &f1.points, &f2.points, &n2, frame_params),
+        ];
+        for (name, source, target, normals, params) in pairs {
+            let tree = NeighborIndex::new(target);
+            for (suffix, p) in [("", params), ("_sg_rule", sg(params))] {
+                let mut iters = 0;
+                let ms = median_ms(repeats, || {
+                    iters = icp(
+                        source,
+                        target,
+                        Some(normals),
+                        &tree,
+                        &Transform::identity(),
+                        &p,
+                    )
+                    .unwrap()
+                    .iterations;
+                });
+                put(&format!("icp_{name}{suffix}"), ms);
+                put(&format!("icp_{name}{suffix}_iterations"), iters as f64);
+            }
+            // Open3D builds its tree inside registration_icp: time ours with the build too.
+            let with_tree = median_ms(repeats, || {
                 drop(icp(
-                    &f1.points,
-                    &f2.points,
-                    Some(&n2),
-                    &idx,
+                    source,
+                    target,
+                    Some(normals),
+                    &NeighborIndex::new(target),
                     &Transform::identity(),
-                    &frame_params,
+                    &params,
                 ));
-            }),
-        );
+            });
+            put(&format!("icp_{name}_with_tree"), with_tree);
+        }
         println!("{}", serde_json::Value::Object(res));
     });
 }
