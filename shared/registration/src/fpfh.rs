@@ -60,31 +60,34 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 /// [atan2(w·n2, u·n2), v·n2, n1·d/|d|]); zero for coincident points or parallel d and n.
 #[inline]
 fn pair_feature(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> [f64; 3] {
-    let mut d = sub(p2, p1);
-    let len = dot(d, d).sqrt();
-    if len == 0.0 {
+    let d = sub(p2, p1);
+    let len2 = dot(d, d);
+    if len2 == 0.0 {
         return [0.0; 3];
     }
-    let (mut a, mut b) = (n1, n2);
-    let angle1 = dot(n1, d) / len;
-    let angle2 = dot(n2, d) / len;
-    // Open3D compares acos(|angle1|) > acos(|angle2|); acos is decreasing, so compare directly.
-    let f2 = if angle1.abs() < angle2.abs() {
-        a = n2;
-        b = n1;
-        d = d.map(|x| -x);
-        -angle2
+    let len = len2.sqrt();
+    // Open3D compares acos(|n1·d|/|d|) > acos(|n2·d|/|d|): acos decreases and |d| is common,
+    // so compare the dot products directly.
+    let (dn1, dn2) = (dot(n1, d), dot(n2, d));
+    let (a, b, d, f2) = if dn1.abs() < dn2.abs() {
+        (n2, n1, d.map(|x| -x), -dn2 / len)
     } else {
-        angle1
+        (n1, n2, d, dn1 / len)
     };
     let v = cross(d, a);
-    let vn = dot(v, v).sqrt();
-    if vn == 0.0 {
+    let vn2 = dot(v, v);
+    if vn2 == 0.0 {
         return [0.0; 3];
     }
-    let v = v.map(|x| x / vn);
+    // v and w = a x v stay unnormalized; one reciprocal scales both projections (the values
+    // differ from normalizing first only by rounding).
+    let inv_vn = 1.0 / vn2.sqrt();
     let w = cross(a, v);
-    [dot(w, b).atan2(dot(a, b)), dot(v, b), f2]
+    [
+        (dot(w, b) * inv_vn).atan2(dot(a, b)),
+        dot(v, b) * inv_vn,
+        f2,
+    ]
 }
 
 #[inline]
@@ -202,11 +205,15 @@ pub fn compute_fpfh(
                     continue;
                 }
                 let h = &spfh_table[slot[j] as usize];
+                // One division per neighbour instead of 33 (values differ from Open3D's
+                // per-bin division by at most an ulp).
+                let w = 1.0 / dist2;
                 for k in 0..FPFH_DIM {
-                    let v = h[k] / dist2;
-                    sum[k / 11] += v;
-                    acc[k] += v;
+                    acc[k] += h[k] * w;
                 }
+            }
+            for k in 0..FPFH_DIM {
+                sum[k / 11] += acc[k];
             }
             let own = &spfh_table[slot[q] as usize];
             for k in 0..FPFH_DIM {
