@@ -1,4 +1,4 @@
-//! Procedural clouds with exact geometry, for the demo and for tests that need known ground truth
+//! Procedural clouds with exact geometry, for tests that need known ground truth
 //! without reading files. Deterministic: no randomness.
 
 use crate::cloud::PointCloud;
