@@ -167,3 +167,91 @@ fn register_reports_bad_input() {
         "{err}"
     );
 }
+
+#[test]
+fn synth_then_build_db_and_their_errors() {
+    let dir = std::env::temp_dir().join(format!("posepipe-cli-synth-{}", std::process::id()));
+    let data = dir.join("data");
+    let out = posepipe(&[
+        "synth",
+        "--out",
+        data.to_str().unwrap(),
+        "--train-views",
+        "8",
+        "--test-scenes",
+        "1",
+        "--frames-per-scene",
+        "1",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("12 objects, 96 train and 1 test images"));
+    let db = dir.join("db.ppdb");
+    let out = posepipe(&[
+        "build-db",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--views",
+        "3",
+        "--objects",
+        "2,4",
+        "--out",
+        db.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("2 objects, 6 views"));
+    // Errors: one line, naming what is wrong.
+    for (args, needle) in [
+        (
+            vec![
+                "build-db",
+                "--dataset",
+                data.to_str().unwrap(),
+                "--views",
+                "0",
+                "--out",
+                db.to_str().unwrap(),
+            ],
+            "--views must be at least 1",
+        ),
+        (
+            vec![
+                "build-db",
+                "--dataset",
+                data.to_str().unwrap(),
+                "--objects",
+                "99",
+                "--out",
+                db.to_str().unwrap(),
+            ],
+            "object 99",
+        ),
+        (
+            vec![
+                "synth",
+                "--out",
+                dir.join("x").to_str().unwrap(),
+                "--train-views",
+                "0",
+                "--test-scenes",
+                "0",
+            ],
+            "nothing to generate",
+        ),
+    ] {
+        let out = posepipe(&args);
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(needle) && err.trim().lines().count() == 1,
+            "{err}"
+        );
+    }
+}
