@@ -14,6 +14,7 @@ use anyhow::Context;
 use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::Dataset;
 use posepipe_datasets::synth::{generate, SynthParams};
+use posepipe_eval::{boxes, pr};
 use posepipe_modeldb::build::{from_bop, BuildParams};
 use posepipe_modeldb::format;
 use posepipe_registration::global::RansacParams;
@@ -21,6 +22,7 @@ use posepipe_registration::metrics::add_s;
 use posepipe_registration::pipeline::{
     prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
 };
+use posepipe_registration::transform;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -84,6 +86,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let info = ds.models_info()?;
     let (mut n, mut ok, mut found) = (0, 0, 0);
     let (mut prep_ms, mut reg_ms, mut adds_rel) = (Vec::new(), Vec::new(), Vec::new());
+    let mut detections = Vec::new();
     for sid in ds.scene_ids("test")? {
         let scene = ds.scene("test", sid)?;
         for (&im, frame) in &scene.frames {
@@ -106,7 +109,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     .collect();
                 n += 1;
                 let t = Instant::now();
-                let Ok(crop) = prepare(&cloud.select(&ids), &PrepareParams::default()) else {
+                let box_points = cloud.select(&ids);
+                let Ok(crop) = prepare(&box_points, &PrepareParams::default()) else {
                     continue;
                 };
                 prep_ms.push(t.elapsed().as_secs_f64() * 1e3);
@@ -127,6 +131,22 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                 reg_ms.push(t.elapsed().as_secs_f64() * 1e3);
                 let Some(b) = r.best_view else { continue };
                 found += 1;
+                // The paper's detection test: the 3-D box of the scene points in the ground-truth
+                // box against the box of the chosen view moved by the estimated pose.
+                let view_points: Vec<[f32; 3]> = model_views[b]
+                    .fine
+                    .points
+                    .iter()
+                    .map(|p| transform::apply(&r.views[b].target_from_source, p))
+                    .collect();
+                let tp = match (
+                    boxes::robust_box(&box_points.points, 0.02),
+                    boxes::robust_box(&view_points, 0.02),
+                ) {
+                    (Some(truth), Some(est)) => boxes::is_true_positive(&est, &truth),
+                    _ => false,
+                };
+                detections.push((r.views[b].coarse.inliers as f64, tp));
                 let model = ds.load_model(obj.obj_id)?;
                 let err = add_s(
                     &model.vertices.points,
@@ -148,6 +168,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     println!(
         "  median ADD-S: {:.1}% of diameter",
         100.0 * median(&mut adds_rel)
+    );
+    let curve = pr::pr_curve(&detections, n, 3.0);
+    println!(
+        "  detections correct by 3-D box (IoU >= 0.25 or MIR >= 0.9): {}/{n}; precision-recall AUC over the inlier threshold (3 up): {:.3}",
+        detections.iter().filter(|d| d.1).count(),
+        pr::auc(&curve)
     );
     println!(
         "  median time per object: scene crop prepare {:.1} ms, 10-view registration + ICP {:.1} ms",

@@ -58,6 +58,7 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
         "database: 12 objects x 10 views",
         "objects evaluated",
         "ADD-S < 10% of diameter",
+        "precision-recall AUC",
         "median time per object",
     ] {
         assert!(text.contains(needle), "{needle}: {text}");
