@@ -52,23 +52,25 @@ fn success_rate(
     (ok, errors)
 }
 
+/// The coarse method by name, seeded.
+fn coarse(name: &str, seed: u64) -> Coarse {
+    match name {
+        "ransac" => Coarse::Ransac(RansacParams {
+            seed,
+            ..Default::default()
+        }),
+        _ => Coarse::Fgr(FgrParams {
+            seed,
+            ..Default::default()
+        }),
+    }
+}
+
 #[test]
 fn milk_in_its_neighbourhood_ransac_and_fgr() {
     let Some(data) = load() else { return };
-    let ransac = |seed| {
-        Coarse::Ransac(RansacParams {
-            seed,
-            ..Default::default()
-        })
-    };
-    let fgr = |seed| {
-        Coarse::Fgr(FgrParams {
-            seed,
-            ..Default::default()
-        })
-    };
-    for (name, c) in [("ransac", &ransac as &dyn Fn(u64) -> Coarse), ("fgr", &fgr)] {
-        let (ok, errors) = success_rate(&data, &data.crop, c, 20);
+    for name in ["ransac", "fgr"] {
+        let (ok, errors) = success_rate(&data, &data.crop, &|seed| coarse(name, seed), 20);
         eprintln!(
             "{name}: {ok}/20 within 2 deg / 1 cm in the 30 cm neighbourhood; errors {errors:.2?}"
         );
@@ -79,20 +81,8 @@ fn milk_in_its_neighbourhood_ransac_and_fgr() {
 #[test]
 fn milk_in_the_whole_scene_is_reported() {
     let Some(data) = load() else { return };
-    let ransac = |seed| {
-        Coarse::Ransac(RansacParams {
-            seed,
-            ..Default::default()
-        })
-    };
-    let fgr = |seed| {
-        Coarse::Fgr(FgrParams {
-            seed,
-            ..Default::default()
-        })
-    };
-    for (name, c) in [("ransac", &ransac as &dyn Fn(u64) -> Coarse), ("fgr", &fgr)] {
-        let (ok, _) = success_rate(&data, &data.scene, c, 10);
+    for name in ["ransac", "fgr"] {
+        let (ok, _) = success_rate(&data, &data.scene, &|seed| coarse(name, seed), 10);
         eprintln!("{name}: {ok}/10 within 2 deg / 1 cm against the whole scene");
     }
 }
@@ -113,18 +103,7 @@ fn partial_noisy_views_are_reported() {
                 &PrepareParams::default(),
             )
             .unwrap();
-            let coarse = if name == "ransac" {
-                Coarse::Ransac(RansacParams {
-                    seed: trial,
-                    ..Default::default()
-                })
-            } else {
-                Coarse::Fgr(FgrParams {
-                    seed: trial,
-                    ..Default::default()
-                })
-            };
-            let r = register_views(&[view], &scene, &params(coarse)).unwrap();
+            let r = register_views(&[view], &scene, &params(coarse(name, trial))).unwrap();
             let (deg, m) = pose_error(&mv.try_inverse().unwrap(), &r.views[0].target_from_source);
             let found = r.best_view.is_some();
             tight += (found && deg < 5.0 && m < 0.01) as usize;
