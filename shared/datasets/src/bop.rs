@@ -357,6 +357,20 @@ impl Dataset {
                     let k = format!("{key}/{i}");
                     g.bbox_obj = ic.bbox(o, &k, "bbox_obj")?;
                     g.bbox_visib = ic.bbox(o, &k, "bbox_visib")?;
+                    // The visible part lies in the image (bbox_obj may extend past it).
+                    if let (Some([x, y, w, h]), Some(cam)) = (g.bbox_visib, &self.camera) {
+                        if x < 0 || y < 0 || x + w > cam.width as i32 || y + h > cam.height as i32 {
+                            return Err(ic.err(
+                                &format!("{k}/bbox_visib"),
+                                format!(
+                                    "{:?} is outside the {}x{} image",
+                                    [x, y, w, h],
+                                    cam.width,
+                                    cam.height
+                                ),
+                            ));
+                        }
+                    }
                     g.visib_fract = ic.num(o, &k, "visib_fract")?;
                 }
             }

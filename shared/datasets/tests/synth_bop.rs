@@ -216,6 +216,15 @@ fn broken_bop_files_name_the_file_and_entry() {
         e.contains("entry 0/0/bbox_visib") && e.contains("negative size"),
         "{e}"
     );
+    let e = edit("outside", "scene_gt_info.json", &|t| {
+        let mut v: serde_json::Value = serde_json::from_str(&t).unwrap();
+        v["1"][0]["bbox_visib"] = serde_json::json!([600, 10, 100, 30]);
+        v.to_string()
+    });
+    assert!(
+        e.contains("entry 1/0/bbox_visib") && e.contains("outside the 640x480 image"),
+        "{e}"
+    );
     let e = edit("rot", "scene_gt.json", &|t| {
         let mut v: serde_json::Value = serde_json::from_str(&t).unwrap();
         v["0"][0]["cam_R_m2c"] = serde_json::json!([1, 0, 0]);
