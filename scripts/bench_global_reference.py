@@ -69,7 +69,7 @@ for method in ["ransac", "fgr"]:
             t1 = time.perf_counter()
             r = coarse(method, s, sf, t, tf, k)
             times.append((time.perf_counter() - t1) * 1e3)
-            good += int(ok(refine(s, t, r.transformation), truth(f"truth_{k}.txt")))
+            good += int(ok(refine(s, t, r.transformation), truth(f"source_{k}_truth.txt")))
         res[f"{method}_{case}_success"] = good
         res[f"{method}_{case}_match_coarse_ms_median"] = statistics.median(times)
     tight = loose = 0
@@ -78,7 +78,7 @@ for method in ["ransac", "fgr"]:
         s, sf = prep(o3d.io.read_point_cloud(f"{d}/partial_{k}.pcd"))
         r = coarse(method, s, sf, ct, ctf, k)
         T = refine(s, ct, r.transformation)
-        dT = np.linalg.inv(truth(f"partial_truth_{k}.txt")) @ T
+        dT = np.linalg.inv(truth(f"partial_{k}_truth.txt")) @ T
         ang = np.degrees(np.arccos(np.clip((np.trace(dT[:3, :3]) - 1) / 2, -1, 1)))
         dist = np.linalg.norm(dT[:3, 3])
         tight += int(ang < 5 and dist < 0.01)
@@ -93,7 +93,7 @@ for method in ["ransac", "fgr"]:
         best = max(range(10), key=lambda v: len(rs[v].correspondence_set))
         T = refine(views[best][0], ct, rs[best].transformation)
         times.append((time.perf_counter() - t1) * 1e3)
-        good += int(ok(T, truth(f"views_truth_{k}.txt")))
+        good += int(ok(T, truth(f"view_{k}_truth.txt")))
     res[f"{method}_views10_success"] = good
     res[f"{method}_views10_ms_median"] = statistics.median(times)
 print(json.dumps(res))

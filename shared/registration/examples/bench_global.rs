@@ -15,14 +15,13 @@ use std::time::Instant;
 
 #[path = "../tests/common/milk.rs"]
 mod milk;
-use milk::{half_view, partial_noisy, random_move};
+use milk::{coarse, half_view, partial_noisy, random_move};
 
 use posepipe_cloud::pcd::{self, PcdEncoding};
 use posepipe_cloud::PointCloud;
-use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::IcpParams;
 use posepipe_registration::pipeline::{
-    prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
+    prepare, register_views, PrepareParams, Prepared, RegisterParams,
 };
 use posepipe_registration::transform::{self, pose_error, Transform};
 use rand::SeedableRng;
@@ -39,6 +38,20 @@ fn write_matrix(path: &std::path::Path, t: &Transform) {
             .join(" "),
     )
     .unwrap();
+}
+
+/// Writes clouds `{stem}_{k}.pcd` (or `{stem}.pcd` for one) and `{stem}_truth.txt` for the
+/// reference run.
+fn save_inputs(out: &std::path::Path, stem: &str, clouds: &[PointCloud], truth: &Transform) {
+    for (k, c) in clouds.iter().enumerate() {
+        let name = if clouds.len() == 1 {
+            format!("{stem}.pcd")
+        } else {
+            format!("{stem}_{k}.pcd")
+        };
+        pcd::write_pcd(out.join(name), c, PcdEncoding::Binary).unwrap();
+    }
+    write_matrix(&out.join(format!("{stem}_truth.txt")), truth);
 }
 
 fn ms(t: Instant) -> f64 {
@@ -63,16 +76,6 @@ fn main() {
     let crop_prep_ms = ms(t);
     let scene_p = prepare(&scene, &pp).unwrap();
     let icp = Some(IcpParams::default());
-    let method = |name: &str, seed: u64| match name {
-        "ransac" => Coarse::Ransac(RansacParams {
-            seed,
-            ..Default::default()
-        }),
-        _ => Coarse::Fgr(FgrParams {
-            seed,
-            ..Default::default()
-        }),
-    };
     let mut report = serde_json::Map::new();
     report.insert("crop_prepare_ms".into(), crop_prep_ms.into());
     for name in ["ransac", "fgr"] {
@@ -83,15 +86,11 @@ fn main() {
                 let mut rng = ChaCha8Rng::seed_from_u64(1000 + trial);
                 let mv = random_move(&mut rng, 0.3);
                 let src = transform::transform_cloud(&milk, &mv);
-                if name == "ransac" {
-                    pcd::write_pcd(
-                        out.join(format!("source_{trial}.pcd")),
-                        &src,
-                        PcdEncoding::Binary,
-                    )
-                    .unwrap();
-                    write_matrix(
-                        &out.join(format!("truth_{trial}.txt")),
+                if name == "ransac" && case == "crop" {
+                    save_inputs(
+                        &out,
+                        &format!("source_{trial}"),
+                        std::slice::from_ref(&src),
                         &mv.try_inverse().unwrap(),
                     );
                 }
@@ -100,7 +99,7 @@ fn main() {
                     &[view],
                     target,
                     &RegisterParams {
-                        coarse: method(name, trial),
+                        coarse: coarse(name, trial),
                         icp,
                         mutual: true,
                     },
@@ -127,14 +126,10 @@ fn main() {
             let mv = random_move(&mut rng, 0.3);
             let src = transform::transform_cloud(&part, &mv);
             if name == "ransac" {
-                pcd::write_pcd(
-                    out.join(format!("partial_{trial}.pcd")),
-                    &src,
-                    PcdEncoding::Binary,
-                )
-                .unwrap();
-                write_matrix(
-                    &out.join(format!("partial_truth_{trial}.txt")),
+                save_inputs(
+                    &out,
+                    &format!("partial_{trial}"),
+                    std::slice::from_ref(&src),
                     &mv.try_inverse().unwrap(),
                 );
             }
@@ -143,7 +138,7 @@ fn main() {
                 &[view],
                 &crop_p,
                 &RegisterParams {
-                    coarse: method(name, trial),
+                    coarse: coarse(name, trial),
                     icp,
                     mutual: true,
                 },
@@ -167,16 +162,10 @@ fn main() {
                 .map(|_| transform::transform_cloud(&half_view(&milk, &mut rng), &mv))
                 .collect();
             if name == "ransac" {
-                for (k, v) in views.iter().enumerate() {
-                    pcd::write_pcd(
-                        out.join(format!("view_{trial}_{k}.pcd")),
-                        v,
-                        PcdEncoding::Binary,
-                    )
-                    .unwrap();
-                }
-                write_matrix(
-                    &out.join(format!("views_truth_{trial}.txt")),
+                save_inputs(
+                    &out,
+                    &format!("view_{trial}"),
+                    &views,
                     &mv.try_inverse().unwrap(),
                 );
             }
@@ -186,7 +175,7 @@ fn main() {
                 &prepared,
                 &crop_p,
                 &RegisterParams {
-                    coarse: method(name, trial),
+                    coarse: coarse(name, trial),
                     icp,
                     mutual: true,
                 },

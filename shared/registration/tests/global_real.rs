@@ -2,7 +2,6 @@
 //! the identity pose. The model is moved by seeded random rigid transforms and registered back.
 
 use posepipe_cloud::PointCloud;
-use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::{IcpMethod, IcpParams};
 use posepipe_registration::pipeline::{
     prepare, register_views, Coarse, PrepareParams, RegisterParams,
@@ -12,7 +11,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 mod common;
-use common::milk::{load, partial_noisy, random_move, Data};
+use common::milk::{coarse, load, partial_noisy, random_move, Data};
 
 fn params(coarse: Coarse) -> RegisterParams {
     RegisterParams {
@@ -50,20 +49,6 @@ fn success_rate(
         }
     }
     (ok, errors)
-}
-
-/// The coarse method by name, seeded.
-fn coarse(name: &str, seed: u64) -> Coarse {
-    match name {
-        "ransac" => Coarse::Ransac(RansacParams {
-            seed,
-            ..Default::default()
-        }),
-        _ => Coarse::Fgr(FgrParams {
-            seed,
-            ..Default::default()
-        }),
-    }
 }
 
 #[test]

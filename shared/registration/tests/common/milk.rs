@@ -5,7 +5,9 @@
 #![allow(dead_code)]
 
 use posepipe_cloud::{pcd, shared_data, PointCloud};
+use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::normals::{estimate_normals, NormalParams};
+use posepipe_registration::pipeline::Coarse;
 use posepipe_registration::transform::{self, Transform};
 use posepipe_registration::NeighborIndex;
 use rand::Rng;
@@ -97,4 +99,18 @@ pub fn partial_noisy(milk: &PointCloud, rng: &mut ChaCha8Rng) -> PointCloud {
         }
     }
     part
+}
+
+/// The coarse method by name (`ransac`, else FGR), seeded, with default parameters.
+pub fn coarse(name: &str, seed: u64) -> Coarse {
+    match name {
+        "ransac" => Coarse::Ransac(RansacParams {
+            seed,
+            ..Default::default()
+        }),
+        _ => Coarse::Fgr(FgrParams {
+            seed,
+            ..Default::default()
+        }),
+    }
 }
