@@ -137,6 +137,10 @@ pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
             })
         }
     }
+    Ok(into_rgb_image(img))
+}
+
+fn into_rgb_image(img: image::DynamicImage) -> RgbImage {
     let rgb = img.into_rgb8();
     let (width, height) = rgb.dimensions();
     let data = rgb
@@ -144,11 +148,27 @@ pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
         .chunks_exact(3)
         .map(|c| [c[0], c[1], c[2]])
         .collect();
-    Ok(RgbImage {
+    RgbImage {
         width,
         height,
         data,
-    })
+    }
+}
+
+/// Loads an 8-bit colour image for colour features: RGB or RGBA (alpha dropped). Grey and
+/// 16-bit images are errors, since a colour classifier would silently see wrong input.
+pub fn load_color(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
+    let path = path.as_ref();
+    let img = open(path)?;
+    let color = img.color();
+    if !matches!(color, image::ColorType::Rgb8 | image::ColorType::Rgba8) {
+        return Err(RgbdError::PixelFormat {
+            path: path.to_owned(),
+            expected: "8-bit RGB colour",
+            found: format!("{color:?}"),
+        });
+    }
+    Ok(into_rgb_image(img))
 }
 
 /// Organized cloud (width x height) from a depth image, coloured when `rgb` is given.
