@@ -120,3 +120,43 @@ fn corrupt_label_files_are_errors() {
         assert!(err.contains(name), "{err}");
     }
 }
+
+#[test]
+fn labelled_crops_of_the_real_uw_layouts() {
+    use posepipe_datasets::crops::{list, Format, Selection};
+    let Some(uw) = posepipe_cloud::shared_data::dir().map(|d| d.join("uw")) else {
+        return;
+    };
+    let objects = uw.join("rgbd-cropped-dataset");
+    assert_eq!(Format::detect(&objects), Format::UwObject);
+    let l = list(&objects, Format::UwObject, &Selection::default()).unwrap();
+    assert_eq!(l.images.len(), 10);
+    let labels: std::collections::BTreeSet<_> =
+        l.images.iter().map(|i| i.boxes[0].label.clone()).collect();
+    assert_eq!(
+        labels.into_iter().collect::<Vec<_>>(),
+        ["apple_1", "ball_1", "bowl_1", "cell_phone_1"]
+    );
+
+    let scenes = uw.join("rgbd-scenes/table");
+    assert_eq!(Format::detect(&scenes), Format::UwScenes);
+    let all = list(&scenes, Format::UwScenes, &Selection::default()).unwrap();
+    // Frames 5, 30, 51, 110 are on disk with boxes (frame 1 has none); 120 labelled are not.
+    let frames: Vec<u32> = all.images.iter().map(|i| i.frame).collect();
+    assert_eq!(frames, [5, 30, 51, 110]);
+    assert_eq!(all.missing.len(), 124 - 4);
+    let some = list(
+        &scenes,
+        Format::UwScenes,
+        &Selection {
+            frames: Some((1, 40)),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(
+        some.images.iter().map(|i| i.frame).collect::<Vec<_>>(),
+        [5, 30]
+    );
+    assert!(some.images[0].boxes.iter().all(|b| b.label.contains('_')));
+}

@@ -6,11 +6,13 @@
 //! - [`preprocess`]: crop each box, resize to the network input, normalize into NCHW.
 //! - [`backbone`]: batched inference with ONNX Runtime (`ort`), features per box.
 //! - [`logreg`]: multinomial logistic regression with L2, trained by L-BFGS.
+//! - [`features`]: features of every labelled box of a dataset, and a numpy-readable file.
 //! - [`classifier`]: backbone + standardizer + logistic regression as one versioned file.
 
 pub mod backbone;
 pub mod classifier;
 pub mod config;
+pub mod features;
 pub mod home;
 pub mod logreg;
 pub mod preprocess;

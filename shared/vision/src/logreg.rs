@@ -19,7 +19,8 @@ pub struct LogRegParams {
     pub c: f64,
     /// L-BFGS iterations at most (default 1000).
     pub max_iter: usize,
-    /// Stop when the largest absolute gradient entry is below this (default 1e-6).
+    /// Stop when the largest absolute gradient entry is below this (default 1e-9: at 1e-6
+    /// the unpenalized intercepts are still ~0.03 from the optimum on 1000-dim features).
     pub gtol: f64,
     /// L-BFGS memory (default 10).
     pub history: usize,
@@ -30,7 +31,7 @@ impl Default for LogRegParams {
         LogRegParams {
             c: 1.0,
             max_iter: 1000,
-            gtol: 1e-6,
+            gtol: 1e-9,
             history: 10,
         }
     }
@@ -98,6 +99,17 @@ pub struct LogisticRegression {
     pub bias: Vec<f64>,
 }
 
+/// Why training stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stop {
+    /// The gradient fell below `gtol`.
+    Gradient,
+    /// The objective no longer decreases at machine precision.
+    NoProgress,
+    /// `max_iter` reached.
+    MaxIter,
+}
+
 /// How training ended.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitReport {
@@ -105,6 +117,8 @@ pub struct FitReport {
     pub objective: f64,
     /// Largest absolute gradient entry at the end.
     pub gradient_max: f64,
+    pub stop: Stop,
+    /// Stopped at a minimum (gradient small, or no further decrease possible).
     pub converged: bool,
 }
 
@@ -242,7 +256,15 @@ pub fn fit(
     let mut y_hist: Vec<Vec<f64>> = Vec::new();
     let gmax = |g: &[f64]| g.iter().fold(0f64, |m, v| m.max(v.abs()));
     let mut iterations = 0;
-    while iterations < params.max_iter && gmax(&g) > params.gtol {
+    let mut stop = Stop::MaxIter;
+    loop {
+        if gmax(&g) <= params.gtol {
+            stop = Stop::Gradient;
+            break;
+        }
+        if iterations == params.max_iter {
+            break;
+        }
         iterations += 1;
         // Two-loop recursion: direction = -H g.
         let mut q = g.clone();
@@ -286,7 +308,8 @@ pub fn fit(
             step *= 0.5;
         }
         let Some((next, fn_, gn)) = accepted else {
-            break; // no decrease possible at machine precision
+            stop = Stop::NoProgress;
+            break;
         };
         let s: Vec<f64> = next.iter().zip(&theta).map(|(a, b)| a - b).collect();
         let yv: Vec<f64> = gn.iter().zip(&g).map(|(a, b)| a - b).collect();
@@ -303,6 +326,7 @@ pub fn fit(
         f = fn_;
         g = gn;
         if done {
+            stop = Stop::NoProgress;
             break;
         }
     }
@@ -319,7 +343,8 @@ pub fn fit(
             iterations,
             objective: f,
             gradient_max,
-            converged: gradient_max <= params.gtol,
+            stop,
+            converged: stop != Stop::MaxIter,
         },
     ))
 }

@@ -2,6 +2,7 @@
 //! glue over the libraries in `shared/`.
 
 mod build_db;
+mod classify;
 mod demo;
 mod info;
 mod register;
@@ -30,6 +31,12 @@ enum Command {
     Register(register::Args),
     /// Build the model database (stored views with keypoints and FPFH) from a dataset.
     BuildDb(build_db::Args),
+    /// Stage 1: ImageNet CNN features of every labelled box of a dataset, saved for reuse.
+    Features(classify::FeaturesArgs),
+    /// Stage 1: train the logistic-regression classifier on CNN features of labelled boxes.
+    TrainClassifier(classify::TrainArgs),
+    /// Stage 1: classify boxes of an image; prints the top classes and scores per box.
+    Classify(classify::ClassifyArgs),
     /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
     Synth(synth::Args),
     /// The README's main command: generate the default data, build the database, run stages 2
@@ -52,6 +59,9 @@ fn main() -> ExitCode {
         Command::Register(args) => register::run(args),
         Command::Synth(args) => synth::run(args),
         Command::BuildDb(args) => build_db::run(args),
+        Command::Features(args) => classify::features(args),
+        Command::TrainClassifier(args) => classify::train(args),
+        Command::Classify(args) => classify::classify(args),
     };
     match result {
         Ok(code) => code,

@@ -256,3 +256,111 @@ fn synth_then_build_db_and_their_errors() {
         );
     }
 }
+
+/// The models deploy/setup.sh installs, or None (skip) unless POSEPIPE_REQUIRE_MODELS=1.
+fn models_installed() -> bool {
+    let home = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.posepipe");
+    let home = std::env::var_os("POSEPIPE_HOME")
+        .map(Into::into)
+        .unwrap_or(home);
+    let ok = home.join("models/efficientnet-lite0.onnx").exists();
+    if !ok && std::env::var("POSEPIPE_REQUIRE_MODELS").as_deref() == Ok("1") {
+        panic!(
+            "models missing under {} (run deploy/setup.sh)",
+            home.display()
+        );
+    }
+    if !ok {
+        eprintln!("skipping: no models (run deploy/setup.sh)");
+    }
+    ok
+}
+
+#[test]
+fn train_classifier_then_classify_real_uw_crops() {
+    let Some(uw) = shared_data::file("uw") else {
+        return;
+    };
+    if !models_installed() {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("pp-cli-clf-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let clf = dir.join("uw.clf.json");
+    let crops = uw.join("rgbd-cropped-dataset");
+    let out = posepipe(&[
+        "train-classifier",
+        "--dataset",
+        crops.to_str().unwrap(),
+        "--holdout-per-label",
+        "1",
+        "--out",
+        clf.to_str().unwrap(),
+    ]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("4 classes on 6 boxes"), "{stdout}");
+    assert!(stdout.contains("held-out accuracy: "), "{stdout}");
+
+    // One good box and two bad ones: the good one is classified, the bad ones get their own
+    // error, the exit status says something failed.
+    let apple = crops.join("apple/apple_1/apple_1_1_1_crop.png");
+    let out = posepipe(&[
+        "classify",
+        "--classifier",
+        clf.to_str().unwrap(),
+        apple.to_str().unwrap(),
+        "--box",
+        "0,0,40,40",
+        "--box",
+        "0,0,0,5",
+        "--box",
+        "70,70,40,40",
+        "--json",
+    ]);
+    assert!(!out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let boxes = v["boxes"].as_array().unwrap();
+    assert_eq!(boxes.len(), 3);
+    assert_eq!(boxes[0]["classes"].as_array().unwrap().len(), 3);
+    assert!(boxes[1]["error"].as_str().unwrap().contains("no area"));
+    assert!(boxes[2]["error"].as_str().unwrap().contains("not inside"));
+
+    // The whole crop: the instance it is a view of.
+    let out = posepipe(&[
+        "classify",
+        "--classifier",
+        clf.to_str().unwrap(),
+        apple.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["boxes"][0]["classes"][0]["label"], "apple_1");
+
+    // Bad files: a corrupt classifier, a grey image.
+    std::fs::write(dir.join("bad.json"), b"[1, 2").unwrap();
+    let out = posepipe(&[
+        "classify",
+        "--classifier",
+        dir.join("bad.json").to_str().unwrap(),
+        apple.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("bad.json"));
+    let mask = crops.join("apple/apple_1/apple_1_1_1_maskcrop.png");
+    let out = posepipe(&[
+        "classify",
+        "--classifier",
+        clf.to_str().unwrap(),
+        mask.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("maskcrop.png") && err.contains("RGB"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
