@@ -1,0 +1,387 @@
+//! Process messages. Fixed-size `#[repr(C)]` structs (the user headers of slice services, or
+//! whole payloads), so they live in shared memory as they are. Sequence numbers are carried
+//! everywhere: a dropped sample shows as a gap, never silently.
+//!
+//! Flow: frame-source --[`FrameHeader`] + RGB8/depth bytes--> classifier --[`Detections`]-->
+//! sink; classifier --[`JobHeader`] + scene points--> one worker --[`PoseResult`] + scene
+//! points--> refiner --[`PoseResult`]--> sink. Workers announce themselves with
+//! [`Heartbeat`]s; the frame-source ends a run with [`StreamEnd`].
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Most objects per frame a message carries; more are counted as dropped (`Detections::overflow`).
+pub const MAX_OBJECTS: usize = 16;
+
+/// Where a trace time was taken, in pipeline order.
+#[repr(usize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Point {
+    /// The frame was read (the capture time of a replayed frame).
+    Capture = 0,
+    SourceSent,
+    ClassifierIn,
+    ClassifierOut,
+    WorkerIn,
+    WorkerOut,
+    RefinerIn,
+    RefinerOut,
+    SinkIn,
+}
+
+pub const POINTS: usize = 9;
+
+impl Point {
+    pub const ALL: [Point; POINTS] = [
+        Point::Capture,
+        Point::SourceSent,
+        Point::ClassifierIn,
+        Point::ClassifierOut,
+        Point::WorkerIn,
+        Point::WorkerOut,
+        Point::RefinerIn,
+        Point::RefinerOut,
+        Point::SinkIn,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Point::Capture => "capture",
+            Point::SourceSent => "source_sent",
+            Point::ClassifierIn => "classifier_in",
+            Point::ClassifierOut => "classifier_out",
+            Point::WorkerIn => "worker_in",
+            Point::WorkerOut => "worker_out",
+            Point::RefinerIn => "refiner_in",
+            Point::RefinerOut => "refiner_out",
+            Point::SinkIn => "sink_in",
+        }
+    }
+}
+
+/// Monotonic nanoseconds ([`crate::clock::now_ns`]) at each [`Point`]; 0 = not passed.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+pub struct Trace {
+    pub t_ns: [u64; POINTS],
+}
+
+impl Trace {
+    pub fn mark(&mut self, p: Point) {
+        self.t_ns[p as usize] = crate::clock::now_ns();
+    }
+
+    pub fn at(&self, p: Point) -> Option<u64> {
+        Some(self.t_ns[p as usize]).filter(|t| *t != 0)
+    }
+}
+
+/// A ground-truth object of a replayed frame (obj_id 0: empty slot).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct GtObject {
+    pub obj_id: u32,
+    pub visib_fract: f32,
+    /// `[x, y, w, h]` of the visible part, pixels.
+    pub bbox: [i32; 4],
+    /// Row-major 4x4, metres.
+    pub camera_from_model: [f64; 16],
+}
+
+/// User header of a frame; the payload is `width*height*3` RGB8 bytes then `width*height`
+/// little-endian u16 depth values.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct FrameHeader {
+    pub seq: u64,
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub width: u32,
+    pub height: u32,
+    /// fx, fy, cx, cy in pixels.
+    pub intrinsics: [f32; 4],
+    /// Metres per depth unit.
+    pub depth_scale_m: f32,
+    pub gt_count: u32,
+    pub gt: [GtObject; MAX_OBJECTS],
+    pub trace: Trace,
+}
+
+impl Default for FrameHeader {
+    fn default() -> Self {
+        FrameHeader {
+            seq: 0,
+            scene_id: 0,
+            im_id: 0,
+            width: 0,
+            height: 0,
+            intrinsics: [0.0; 4],
+            depth_scale_m: 0.0,
+            gt_count: 0,
+            gt: [GtObject::default(); MAX_OBJECTS],
+            trace: Trace::default(),
+        }
+    }
+}
+
+impl FrameHeader {
+    pub fn payload_len(&self) -> usize {
+        self.width as usize * self.height as usize * 5
+    }
+}
+
+/// What happened to one object after classification.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ObjectState {
+    /// Sent to a worker; a [`PoseResult`] follows.
+    Dispatched = 1,
+    /// Not registered this frame: the instance was registered too recently (cadence).
+    SkippedCadence = 2,
+    /// Too few scene points in the box to register.
+    NoPoints = 3,
+    /// The classifier could not use the box (outside the image, no area).
+    BadBox = 4,
+    /// Coarse registration is disabled: classification is the result.
+    ClassifiedOnly = 5,
+    /// The predicted instance is not in the model database.
+    NotInDatabase = 6,
+}
+
+impl ObjectState {
+    pub fn from_u32(v: u32) -> Option<ObjectState> {
+        use ObjectState::*;
+        [Dispatched, SkippedCadence, NoPoints, BadBox, ClassifiedOnly, NotInDatabase]
+            .into_iter()
+            .find(|s| *s as u32 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ObjectState::Dispatched => "dispatched",
+            ObjectState::SkippedCadence => "skipped_cadence",
+            ObjectState::NoPoints => "no_points",
+            ObjectState::BadBox => "bad_box",
+            ObjectState::ClassifiedOnly => "classified_only",
+            ObjectState::NotInDatabase => "not_in_database",
+        }
+    }
+}
+
+/// One classified object box.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct Detection {
+    pub obj_index: u32,
+    /// Predicted instance (0: none).
+    pub obj_id: u32,
+    pub score: f32,
+    /// An [`ObjectState`].
+    pub state: u32,
+    pub gt: GtObject,
+}
+
+/// Bit of a stage in `Detections::stages` (the stages that ran for this frame).
+pub mod stage {
+    pub const CLASSIFY: u32 = 1;
+    pub const COARSE: u32 = 2;
+    pub const REFINE: u32 = 4;
+}
+
+/// Every object of one frame, as the classifier saw it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Detections {
+    pub seq: u64,
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub count: u32,
+    /// Objects beyond [`MAX_OBJECTS`], not carried.
+    pub overflow: u32,
+    /// [`stage`] bits.
+    pub stages: u32,
+    /// Frames lost before this one on the classifier's input (sequence gap).
+    pub frames_dropped_before: u64,
+    /// Classification time of the frame, ns (crop, CNN, regression).
+    pub classify_ns: u64,
+    pub objects: [Detection; MAX_OBJECTS],
+    pub trace: Trace,
+}
+
+impl Default for Detections {
+    fn default() -> Self {
+        Detections {
+            seq: 0,
+            scene_id: 0,
+            im_id: 0,
+            count: 0,
+            overflow: 0,
+            stages: 0,
+            frames_dropped_before: 0,
+            classify_ns: 0,
+            objects: [Detection::default(); MAX_OBJECTS],
+            trace: Trace::default(),
+        }
+    }
+}
+
+/// User header of a registration job; the payload is the scene points inside the box
+/// (x, y, z in metres, camera frame) back to back.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct JobHeader {
+    pub job_id: u64,
+    pub seq: u64,
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub obj_index: u32,
+    pub obj_id: u32,
+    pub score: f32,
+    /// 1 on first dispatch, 2 when retried after its worker died.
+    pub attempt: u32,
+    pub trace: Trace,
+}
+
+/// How a job ended.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum JobStatus {
+    Found = 1,
+    /// No view reached the minimum of consistent correspondences.
+    NotFound = 2,
+    /// The job could not be done (the reason says why).
+    Failed = 3,
+}
+
+impl JobStatus {
+    pub fn from_u32(v: u32) -> Option<JobStatus> {
+        [JobStatus::Found, JobStatus::NotFound, JobStatus::Failed]
+            .into_iter()
+            .find(|s| *s as u32 == v)
+    }
+}
+
+/// A registration result: coarse from a worker, refined from the refiner. As the user header
+/// of the worker's output the payload is the job's scene points (the refiner needs them);
+/// the refiner's output has no payload.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct PoseResult {
+    pub job_id: u64,
+    pub seq: u64,
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub obj_index: u32,
+    pub obj_id: u32,
+    pub score: f32,
+    /// A [`JobStatus`].
+    pub status: u32,
+    pub worker: u32,
+    pub attempt: u32,
+    /// The chosen stored view.
+    pub view: u32,
+    pub inliers: u32,
+    pub correspondences: u32,
+    pub coarse_rmse: f32,
+    /// 1 when ICP refined the pose.
+    pub refined: u32,
+    pub icp_fitness: f32,
+    pub icp_rmse: f32,
+    pub coarse_ns: u64,
+    pub icp_ns: u64,
+    /// Row-major 4x4, metres.
+    pub camera_from_model: [f64; 16],
+    /// NUL-padded UTF-8: why a job failed or found nothing.
+    pub reason: [u8; 96],
+    pub trace: Trace,
+}
+
+impl Default for PoseResult {
+    fn default() -> Self {
+        PoseResult {
+            job_id: 0,
+            seq: 0,
+            scene_id: 0,
+            im_id: 0,
+            obj_index: 0,
+            obj_id: 0,
+            score: 0.0,
+            status: 0,
+            worker: 0,
+            attempt: 0,
+            view: 0,
+            inliers: 0,
+            correspondences: 0,
+            coarse_rmse: 0.0,
+            refined: 0,
+            icp_fitness: 0.0,
+            icp_rmse: 0.0,
+            coarse_ns: 0,
+            icp_ns: 0,
+            camera_from_model: [0.0; 16],
+            reason: [0; 96],
+            trace: Trace::default(),
+        }
+    }
+}
+
+impl PoseResult {
+    pub fn set_reason(&mut self, text: &str) {
+        self.reason = [0; 96];
+        let mut n = text.len().min(95);
+        while !text.is_char_boundary(n) {
+            n -= 1;
+        }
+        self.reason[..n].copy_from_slice(&text.as_bytes()[..n]);
+    }
+
+    pub fn reason(&self) -> String {
+        let end = self.reason.iter().position(|b| *b == 0).unwrap_or(96);
+        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
+}
+
+/// A worker's periodic announcement: alive, how loaded, leaving.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+pub struct Heartbeat {
+    pub worker: u32,
+    pub pid: u32,
+    /// Jobs received and not finished.
+    pub busy: u32,
+    /// 1: finishing its jobs and leaving; send it nothing more.
+    pub leaving: u32,
+    pub done: u64,
+    pub t_ns: u64,
+}
+
+/// The frame-source's last word: how many frames it sent.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+pub struct StreamEnd {
+    pub frames_sent: u64,
+    pub last_seq: u64,
+    pub t_ns: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reasons_round_trip_and_truncate_on_char_boundaries() {
+        let mut r = PoseResult::default();
+        r.set_reason("worker 2 died");
+        assert_eq!(r.reason(), "worker 2 died");
+        r.set_reason(&"é".repeat(60));
+        assert_eq!(r.reason(), "é".repeat(47));
+    }
+
+    #[test]
+    fn states_round_trip() {
+        for v in 1..=6 {
+            assert_eq!(ObjectState::from_u32(v).unwrap() as u32, v);
+        }
+        assert!(ObjectState::from_u32(0).is_none());
+        assert_eq!(JobStatus::from_u32(3), Some(JobStatus::Failed));
+    }
+}
