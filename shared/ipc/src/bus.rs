@@ -174,7 +174,11 @@ impl Bus {
     }
 
     /// Jobs for one worker: [`JobHeader`] + scene points.
-    pub fn jobs(&self, worker: u32, q: Queue) -> Result<PortFactory<Ipc, [f32], JobHeader>, BusError> {
+    pub fn jobs(
+        &self,
+        worker: u32,
+        q: Queue,
+    ) -> Result<PortFactory<Ipc, [f32], JobHeader>, BusError> {
         self.slice(&format!("jobs/{worker}"), q)
     }
 
@@ -275,8 +279,18 @@ mod tests {
         let run = run_name("drop");
         let a = Bus::new(&run, "a").unwrap();
         let q = Queue::new(2, Policy::DropOldest);
-        let sub = a.detections(q).unwrap().subscriber_builder().create().unwrap();
-        let publisher = a.detections(q).unwrap().publisher_builder().create().unwrap();
+        let sub = a
+            .detections(q)
+            .unwrap()
+            .subscriber_builder()
+            .create()
+            .unwrap();
+        let publisher = a
+            .detections(q)
+            .unwrap()
+            .publisher_builder()
+            .create()
+            .unwrap();
         for seq in 0..5 {
             publisher
                 .send_copy(Detections {

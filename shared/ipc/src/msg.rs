@@ -150,9 +150,16 @@ pub enum ObjectState {
 impl ObjectState {
     pub fn from_u32(v: u32) -> Option<ObjectState> {
         use ObjectState::*;
-        [Dispatched, SkippedCadence, NoPoints, BadBox, ClassifiedOnly, NotInDatabase]
-            .into_iter()
-            .find(|s| *s as u32 == v)
+        [
+            Dispatched,
+            SkippedCadence,
+            NoPoints,
+            BadBox,
+            ClassifiedOnly,
+            NotInDatabase,
+        ]
+        .into_iter()
+        .find(|s| *s as u32 == v)
     }
 
     pub fn name(self) -> &'static str {

@@ -97,8 +97,12 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Downsample, normals, keypoints and FPFH for one cloud.
-pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, PrepareError> {
+/// The fine level alone (voxel grid at half the keypoint spacing, with normals): what ICP
+/// needs. Returns the cloud and the milliseconds in downsampling and normals.
+pub fn prepare_fine(
+    cloud: &PointCloud,
+    params: &PrepareParams,
+) -> Result<(PointCloud, [f64; 2]), PrepareError> {
     if !(params.voxel_m > 0.0 && params.normal_radius_m > 0.0 && params.fpfh_radius_m > 0.0) {
         return Err(PrepareError::BadParameter(
             "voxel, normal radius and FPFH radius must be positive",
@@ -134,7 +138,12 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
     }
     fine.normals = Some(est.normals);
     fine.curvature = Some(est.curvature);
-    let t_normals = ms(t1);
+    Ok((fine, [t_down, ms(t1)]))
+}
+
+/// Downsample, normals, keypoints and FPFH for one cloud.
+pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, PrepareError> {
+    let (fine, [t_down, t_normals]) = prepare_fine(cloud, params)?;
     let t2 = Instant::now();
     let keypoints = uniform_sampling(&fine.points, params.voxel_m as f32);
     let fine_index = OnceLock::new();

@@ -5,6 +5,7 @@ mod build_db;
 mod classify;
 mod demo;
 mod info;
+mod launch;
 mod register;
 mod synth;
 
@@ -37,6 +38,10 @@ enum Command {
     TrainClassifier(classify::TrainArgs),
     /// Stage 1: classify boxes of an image; prints the top classes and scores per box.
     Classify(classify::ClassifyArgs),
+    /// Start the stages as processes over iceoryx2 from one config, supervise, report.
+    Launch(launch::LaunchArgs),
+    /// Per-stage and per-hop latency (p50/p95/p99/max) of a finished run's traces.
+    Profile(launch::ProfileArgs),
     /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
     Synth(synth::Args),
     /// The README's main command: generate the default data, build the database, run stages 2
@@ -62,6 +67,8 @@ fn main() -> ExitCode {
         Command::Features(args) => classify::features(args),
         Command::TrainClassifier(args) => classify::train(args),
         Command::Classify(args) => classify::classify(args),
+        Command::Launch(args) => launch::launch(args),
+        Command::Profile(args) => launch::profile(args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,318 @@
+//! `posepipe launch`: starts the stages of one config as processes, in dependency order
+//! (sink, refiner, workers, classifier, frame-source; each announces `ready` once its ports
+//! are up), supervises them, and stops them all when the sink is done, when the first
+//! process fails, or on Ctrl-C: SIGTERM, `grace_ms`, then SIGKILL. A worker that dies is
+//! started again under the same id (when `restart_workers`), and the dispatcher sends it
+//! work once its heartbeat arrives. Stale shared memory of crashed runs is removed first.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use thiserror::Error;
+
+use crate::Config;
+
+/// Why a launch failed.
+#[derive(Debug, Error)]
+pub enum LaunchError {
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    /// A stage is enabled but what it runs on is not there (no placeholder stands in).
+    #[error("refusing to launch {config}:\n  {}", .missing.join("\n  "))]
+    Missing {
+        config: PathBuf,
+        missing: Vec<String>,
+    },
+    /// A service binary is not next to the launcher.
+    #[error("service binary {0} not found (build the workspace: cargo build --release)")]
+    Binary(PathBuf),
+    #[error("starting {name}: {source}")]
+    Spawn {
+        name: String,
+        source: std::io::Error,
+    },
+    /// A process exited before it was ready.
+    #[error("{name} exited before it was ready{}", .stderr_hint)]
+    NotReady { name: String, stderr_hint: String },
+    /// The sink or another essential stage failed.
+    #[error("{name} failed with {status}")]
+    Failed { name: String, status: String },
+}
+
+/// One supervised process.
+struct Proc {
+    name: String,
+    child: Child,
+    worker: Option<u32>,
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// The folder holding the service binaries: `$POSEPIPE_BIN_DIR`, else the launcher's own.
+pub fn bin_dir() -> PathBuf {
+    std::env::var_os("POSEPIPE_BIN_DIR")
+        .map(PathBuf::from)
+        .or_else(|| {
+            std::env::current_exe()
+                .ok()
+                .and_then(|p| p.parent().map(Path::to_owned))
+        })
+        .unwrap_or_else(|| PathBuf::from("."))
+}
+
+fn spawn(
+    config_path: &Path,
+    name: &str,
+    bin: &str,
+    extra: &[String],
+) -> Result<(Child, mpsc::Receiver<String>), LaunchError> {
+    let path = bin_dir().join(bin);
+    if !path.exists() {
+        return Err(LaunchError::Binary(path));
+    }
+    let mut child = Command::new(&path)
+        .arg("--config")
+        .arg(config_path)
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .map_err(|source| LaunchError::Spawn {
+            name: name.into(),
+            source,
+        })?;
+    // Stdout lines go through a channel: "ready ..." first, then whatever the stage prints.
+    let (tx, rx) = mpsc::channel();
+    let stdout = child.stdout.take().expect("piped");
+    let label = name.to_string();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line.clone()).is_err() {
+                println!("[{label}] {line}");
+            }
+        }
+    });
+    Ok((child, rx))
+}
+
+fn start(
+    config_path: &Path,
+    name: &str,
+    bin: &str,
+    extra: &[String],
+    worker: Option<u32>,
+) -> Result<(Proc, mpsc::Receiver<String>), LaunchError> {
+    let (mut child, rx) = spawn(config_path, name, bin, extra)?;
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(line) if line.starts_with("ready") => break,
+            Ok(line) => println!("[{name}] {line}"),
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if let Ok(Some(_)) = child.try_wait() {
+                    return Err(LaunchError::NotReady {
+                        name: name.into(),
+                        stderr_hint: " (its error is above)".into(),
+                    });
+                }
+                if Instant::now() > deadline || STOP.load(Ordering::SeqCst) {
+                    let _ = child.kill();
+                    return Err(LaunchError::NotReady {
+                        name: name.into(),
+                        stderr_hint: " (no `ready` within 60 s)".into(),
+                    });
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                let _ = child.wait();
+                return Err(LaunchError::NotReady {
+                    name: name.into(),
+                    stderr_hint: " (its error is above)".into(),
+                });
+            }
+        }
+    }
+    Ok((
+        Proc {
+            name: name.into(),
+            child,
+            worker,
+        },
+        rx,
+    ))
+}
+
+fn stop_all(procs: &mut [Proc], grace: Duration) {
+    for p in procs.iter_mut() {
+        if let Ok(None) = p.child.try_wait() {
+            // SAFETY: sending SIGTERM to our own child.
+            unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
+        }
+    }
+    let deadline = Instant::now() + grace;
+    for p in procs.iter_mut() {
+        loop {
+            match p.child.try_wait() {
+                Ok(Some(_)) | Err(_) => break,
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                Ok(None) => {
+                    tracing::warn!(
+                        "{} did not stop within the grace period; killing it",
+                        p.name
+                    );
+                    let _ = p.child.kill();
+                    let _ = p.child.wait();
+                    break;
+                }
+            }
+        }
+    }
+}
+
+/// What a finished launch reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaunchReport {
+    pub sink_output: Vec<String>,
+    pub worker_restarts: u32,
+    pub interrupted: bool,
+}
+
+/// Runs the pipeline of `config_path` to the end of its stream.
+pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
+    let cfg = Config::load(config_path)?;
+    let missing = cfg.missing_inputs();
+    if !missing.is_empty() {
+        return Err(LaunchError::Missing {
+            config: config_path.to_owned(),
+            missing,
+        });
+    }
+    // SAFETY: the handler only stores to an atomic.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+    let cleaned = posepipe_ipc::bus::clean_stale();
+    if cleaned > 0 {
+        println!("launch: removed the shared memory of {cleaned} dead processes");
+    }
+    let mut procs: Vec<Proc> = Vec::new();
+    let result = run_all(config_path, &cfg, &mut procs);
+    stop_all(&mut procs, Duration::from_millis(cfg.supervise.grace_ms));
+    result
+}
+
+fn run_all(
+    config_path: &Path,
+    cfg: &Config,
+    procs: &mut Vec<Proc>,
+) -> Result<LaunchReport, LaunchError> {
+    let (sink, sink_rx) = start(config_path, "sink", "posepipe-sink", &[], None)?;
+    procs.push(sink);
+    if cfg.refine.enabled {
+        procs.push(start(config_path, "refiner", "posepipe-refiner", &[], None)?.0);
+    }
+    if cfg.coarse.enabled {
+        for id in 0..cfg.coarse.workers {
+            let name = format!("worker {id}");
+            procs.push(
+                start(
+                    config_path,
+                    &name,
+                    "posepipe-worker",
+                    &["--id".into(), id.to_string()],
+                    Some(id),
+                )?
+                .0,
+            );
+        }
+    }
+    procs.push(start(config_path, "classifier", "posepipe-classifier", &[], None)?.0);
+    procs.push(
+        start(
+            config_path,
+            "frame-source",
+            "posepipe-frame-source",
+            &[],
+            None,
+        )?
+        .0,
+    );
+    let mut restarts = 0;
+    let mut sink_output = Vec::new();
+    loop {
+        while let Ok(line) = sink_rx.try_recv() {
+            sink_output.push(line);
+        }
+        if STOP.load(Ordering::SeqCst) {
+            println!("launch: interrupted, stopping");
+            return Ok(LaunchReport {
+                sink_output,
+                worker_restarts: restarts,
+                interrupted: true,
+            });
+        }
+        for i in 0..procs.len() {
+            let Ok(Some(status)) = procs[i].child.try_wait() else {
+                continue;
+            };
+            let name = procs[i].name.clone();
+            if name == "sink" {
+                while let Ok(line) = sink_rx.recv_timeout(Duration::from_millis(200)) {
+                    sink_output.push(line);
+                }
+                procs.remove(i);
+                return if status.success() {
+                    Ok(LaunchReport {
+                        sink_output,
+                        worker_restarts: restarts,
+                        interrupted: false,
+                    })
+                } else {
+                    Err(LaunchError::Failed {
+                        name,
+                        status: status.to_string(),
+                    })
+                };
+            }
+            if name == "frame-source" && status.success() {
+                procs.remove(i);
+                break; // done sending; the sink decides when the run is over
+            }
+            if let (Some(id), true) = (procs[i].worker, cfg.supervise.restart_workers) {
+                println!("launch: {name} exited ({status}); starting it again");
+                let p = start(
+                    config_path,
+                    &name,
+                    "posepipe-worker",
+                    &["--id".into(), id.to_string()],
+                    Some(id),
+                )?
+                .0;
+                procs[i] = p;
+                restarts += 1;
+                break;
+            }
+            if procs[i].worker.is_some() {
+                println!("launch: {name} exited ({status}); not restarted");
+                procs.remove(i);
+                break;
+            }
+            return Err(LaunchError::Failed {
+                name,
+                status: status.to_string(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

@@ -1,0 +1,351 @@
+//! sink: accounts for every frame and every object exactly once and writes
+//! - `results.jsonl`: one line per object of every frame that reached the classifier: its
+//!   state (dispatched, skipped by cadence, no points, ...), the pose result when it was
+//!   registered, the ground truth, and the trace (monotonic ns at each point);
+//! - `results_bop.csv`: BOP's results format (scene_id,im_id,obj_id,score,R,t,time; R
+//!   row-major, t in mm, time in s: capture to sink) for every found pose;
+//! - `summary.json`: stages that ran, frames sent / received / dropped (and where), objects by
+//!   outcome, jobs lost, duplicates (must be 0), throughput.
+//!
+//! The run ends when the frame-source's [`StreamEnd`] has arrived and every dispatched object
+//! has its result, or no message came for `drain_timeout` (then the missing ones are written
+//! as `lost`). Lines are flushed as they are written: an interrupted run keeps its results.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::io::Write;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use posepipe_ipc::bus::{port_err, recv_err, Bus};
+use posepipe_ipc::msg::*;
+use serde_json::{json, Value};
+
+use crate::{Config, StageError};
+
+/// How long the sink waits without any message, once the stream has ended.
+pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(15);
+
+fn trace_json(t: &Trace) -> Value {
+    let mut m = serde_json::Map::new();
+    for p in Point::ALL {
+        if let Some(ns) = t.at(p) {
+            m.insert(p.name().into(), json!(ns));
+        }
+    }
+    Value::Object(m)
+}
+
+fn status_name(s: u32) -> &'static str {
+    match JobStatus::from_u32(s) {
+        Some(JobStatus::Found) => "found",
+        Some(JobStatus::NotFound) => "not_found",
+        Some(JobStatus::Failed) => "failed",
+        None => "unknown",
+    }
+}
+
+struct Writer {
+    results: std::io::BufWriter<std::fs::File>,
+    bop: std::io::BufWriter<std::fs::File>,
+}
+
+fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>, StageError> {
+    std::fs::File::create(path)
+        .map(std::io::BufWriter::new)
+        .map_err(|source| StageError::Io {
+            path: path.to_owned(),
+            source,
+        })
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> StageError + '_ {
+    move |source| StageError::Io {
+        path: path.to_owned(),
+        source,
+    }
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let out = &cfg.sink.out;
+    std::fs::create_dir_all(out).map_err(io(out))?;
+    let bus = Bus::new(&cfg.run, "sink")?;
+    let det_topic = bus.topic("detections");
+    let detections = bus
+        .detections(cfg.queues.detections)?
+        .subscriber_builder()
+        .buffer_size(cfg.queues.detections.depth)
+        .create()
+        .map_err(|e| port_err(&det_topic, e))?;
+    // Final results: the refiner's, or the workers' when refinement is off.
+    let refine = cfg.refine.enabled;
+    let (poses, coarse) = if !cfg.coarse.enabled {
+        (None, None)
+    } else if refine {
+        let s = bus
+            .poses(cfg.queues.poses)?
+            .subscriber_builder()
+            .buffer_size(cfg.queues.poses.depth)
+            .create()
+            .map_err(|e| port_err("poses", e))?;
+        (Some(s), None)
+    } else {
+        let s = bus
+            .coarse(cfg.queues.coarse)?
+            .subscriber_builder()
+            .buffer_size(cfg.queues.coarse.depth)
+            .create()
+            .map_err(|e| port_err("coarse", e))?;
+        (None, Some(s))
+    };
+    let end = bus
+        .stream_end()?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("stream_end", e))?;
+    let results_path = out.join("results.jsonl");
+    let bop_path = out.join("results_bop.csv");
+    let mut w = Writer {
+        results: create(&results_path)?,
+        bop: create(&bop_path)?,
+    };
+    writeln!(w.bop, "scene_id,im_id,obj_id,score,R,t,time").map_err(io(&bop_path))?;
+    crate::ready("sink");
+
+    let started = Instant::now();
+    let mut first_frame: Option<Instant> = None;
+    let mut last_msg = Instant::now();
+    let mut last_live = Instant::now();
+    let mut stream_end: Option<StreamEnd> = None;
+    let mut frames_seen: HashSet<u64> = HashSet::new();
+    let mut dropped_at_classifier = 0u64;
+    let mut stages = 0u32;
+    // (seq, obj_index) -> the object's detection line, waiting for its result.
+    let mut waiting: HashMap<(u64, u32), Value> = HashMap::new();
+    let mut early: HashMap<(u64, u32), PoseResult> = HashMap::new();
+    let mut done: HashSet<(u64, u32)> = HashSet::new();
+    let mut outcomes: BTreeMap<String, u64> = BTreeMap::new();
+    let mut duplicates = 0u64;
+    let mut overflow = 0u64;
+    let mut interrupted = false;
+
+    let finish = |w: &mut Writer,
+                  mut line: Value,
+                  r: Option<&PoseResult>,
+                  outcomes: &mut BTreeMap<String, u64>|
+     -> Result<(), StageError> {
+        let outcome = match r {
+            Some(r) => {
+                let mut tr = r.trace;
+                tr.mark(Point::SinkIn);
+                line["status"] = json!(status_name(r.status));
+                line["reason"] = json!(r.reason());
+                line["worker"] = json!(r.worker);
+                line["attempt"] = json!(r.attempt);
+                line["view"] = json!(r.view);
+                line["inliers"] = json!(r.inliers);
+                line["correspondences"] = json!(r.correspondences);
+                line["coarse_rmse_m"] = json!(r.coarse_rmse);
+                line["refined"] = json!(r.refined == 1);
+                line["icp_fitness"] = json!(r.icp_fitness);
+                line["icp_rmse_m"] = json!(r.icp_rmse);
+                line["coarse_ms"] = json!(r.coarse_ns as f64 / 1e6);
+                line["icp_ms"] = json!(r.icp_ns as f64 / 1e6);
+                line["camera_from_model"] = json!(r.camera_from_model.to_vec());
+                line["trace"] = trace_json(&tr);
+                if r.status == JobStatus::Found as u32 {
+                    let m = &r.camera_from_model;
+                    let rot: Vec<String> = [0, 1, 2, 4, 5, 6, 8, 9, 10]
+                        .iter()
+                        .map(|&i| format!("{:.6}", m[i]))
+                        .collect();
+                    let t: Vec<String> = [3, 7, 11]
+                        .iter()
+                        .map(|&i| format!("{:.3}", m[i] * 1000.0))
+                        .collect();
+                    let secs = match (tr.at(Point::Capture), tr.at(Point::SinkIn)) {
+                        (Some(a), Some(b)) => (b - a) as f64 / 1e9,
+                        _ => -1.0,
+                    };
+                    writeln!(
+                        w.bop,
+                        "{},{},{},{},{},{},{:.6}",
+                        r.scene_id,
+                        r.im_id,
+                        r.obj_id,
+                        r.score,
+                        rot.join(" "),
+                        t.join(" "),
+                        secs
+                    )
+                    .map_err(io(&bop_path))?;
+                    w.bop.flush().map_err(io(&bop_path))?;
+                }
+                status_name(r.status).to_string()
+            }
+            None => line["state"].as_str().unwrap_or("unknown").to_string(),
+        };
+        *outcomes.entry(outcome).or_default() += 1;
+        writeln!(w.results, "{line}").map_err(io(&results_path))?;
+        w.results.flush().map_err(io(&results_path))?;
+        Ok(())
+    };
+
+    loop {
+        let mut idle = true;
+        while let Some(s) = detections.receive().map_err(|e| recv_err(&det_topic, e))? {
+            idle = false;
+            last_msg = Instant::now();
+            first_frame.get_or_insert_with(Instant::now);
+            let d = *s.payload();
+            let mut tr = d.trace;
+            tr.mark(Point::SinkIn);
+            stages = d.stages;
+            dropped_at_classifier += d.frames_dropped_before;
+            overflow += d.overflow as u64;
+            if !frames_seen.insert(d.seq) {
+                duplicates += 1;
+                continue;
+            }
+            for det in &d.objects[..d.count as usize] {
+                let state = ObjectState::from_u32(det.state)
+                    .map(|s| s.name())
+                    .unwrap_or("unknown");
+                let line = json!({
+                    "seq": d.seq, "scene_id": d.scene_id, "im_id": d.im_id,
+                    "obj_index": det.obj_index, "obj_id": det.obj_id, "score": det.score,
+                    "gt_obj_id": det.gt.obj_id, "gt_visib_fract": det.gt.visib_fract,
+                    "gt_bbox": det.gt.bbox.to_vec(),
+                    "gt_camera_from_model": det.gt.camera_from_model.to_vec(),
+                    "state": state, "classify_ms": d.classify_ns as f64 / 1e6,
+                    "trace": trace_json(&tr),
+                });
+                let key = (d.seq, det.obj_index);
+                if det.state == ObjectState::Dispatched as u32 {
+                    match early.remove(&key) {
+                        Some(r) => {
+                            done.insert(key);
+                            finish(&mut w, line, Some(&r), &mut outcomes)?;
+                        }
+                        None => {
+                            waiting.insert(key, line);
+                        }
+                    }
+                } else {
+                    done.insert(key);
+                    finish(&mut w, line, None, &mut outcomes)?;
+                }
+            }
+        }
+        let mut take = |r: PoseResult,
+                        w: &mut Writer,
+                        outcomes: &mut BTreeMap<String, u64>|
+         -> Result<(), StageError> {
+            let key = (r.seq, r.obj_index);
+            if done.contains(&key) {
+                duplicates += 1;
+            } else if let Some(line) = waiting.remove(&key) {
+                done.insert(key);
+                finish(w, line, Some(&r), outcomes)?;
+            } else {
+                early.insert(key, r);
+            }
+            Ok(())
+        };
+        if let Some(p) = &poses {
+            while let Some(s) = p.receive().map_err(|e| recv_err("poses", e))? {
+                idle = false;
+                last_msg = Instant::now();
+                take(*s.payload(), &mut w, &mut outcomes)?;
+            }
+        }
+        if let Some(c) = &coarse {
+            while let Some(s) = c.receive().map_err(|e| recv_err("coarse", e))? {
+                idle = false;
+                last_msg = Instant::now();
+                take(*s.user_header(), &mut w, &mut outcomes)?;
+            }
+        }
+        if let Some(s) = end.receive().map_err(|e| recv_err("stream_end", e))? {
+            stream_end = Some(*s.payload());
+            last_msg = Instant::now();
+        }
+        if last_live.elapsed() > Duration::from_secs(2) {
+            let secs = first_frame
+                .map(|t| t.elapsed().as_secs_f64())
+                .unwrap_or(0.0);
+            eprintln!(
+                "sink: {} frames ({:.1}/s), {} objects done, {} waiting",
+                frames_seen.len(),
+                frames_seen.len() as f64 / secs.max(1e-9),
+                done.len(),
+                waiting.len()
+            );
+            last_live = Instant::now();
+        }
+        if let Some(e) = &stream_end {
+            let all_frames = frames_seen.len() as u64 + dropped_at_classifier >= e.frames_sent;
+            if (all_frames && waiting.is_empty() && early.is_empty())
+                || last_msg.elapsed() > DRAIN_TIMEOUT
+            {
+                break;
+            }
+        }
+        if !bus.tick(if idle {
+            Duration::from_micros(500)
+        } else {
+            Duration::ZERO
+        }) {
+            interrupted = true;
+            break;
+        }
+    }
+    let lost = waiting.len() as u64;
+    for (_, mut line) in waiting.drain() {
+        line["status"] = json!("lost");
+        line["reason"] = json!("no result reached the sink before it stopped");
+        finish(&mut w, line, None, &mut outcomes)?;
+    }
+    let frames_sent = stream_end.map(|e| e.frames_sent);
+    let received = frames_seen.len() as u64;
+    let elapsed = first_frame
+        .map(|t| t.elapsed().as_secs_f64())
+        .unwrap_or(0.0);
+    let mut ran = Vec::new();
+    for (bit, name) in [
+        (stage::CLASSIFY, "classify"),
+        (stage::COARSE, "coarse"),
+        (stage::REFINE, "refine"),
+    ] {
+        if stages & bit != 0 {
+            ran.push(name);
+        }
+    }
+    if stages & stage::CLASSIFY == 0 && received > 0 {
+        ran.insert(0, "ground-truth instances (classifier disabled)");
+    }
+    let summary = json!({
+        "run": cfg.run,
+        "stages_ran": ran,
+        "frames_sent": frames_sent,
+        "frames_received": received,
+        "frames_dropped": {
+            "classifier_input_queue": dropped_at_classifier,
+            "unaccounted": frames_sent.map(|s| s.saturating_sub(received + dropped_at_classifier)),
+        },
+        "objects": done.len() as u64 + lost,
+        "objects_over_message_limit": overflow,
+        "outcomes": outcomes,
+        "lost": lost,
+        "duplicates": duplicates,
+        "results_without_detection": early.len(),
+        "interrupted": interrupted,
+        "elapsed_s": elapsed,
+        "fps": received as f64 / elapsed.max(1e-9),
+        "wall_s": started.elapsed().as_secs_f64(),
+    });
+    let path = out.join("summary.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&summary).expect("json"))
+        .map_err(io(&path))?;
+    println!("{summary}");
+    Ok(())
+}

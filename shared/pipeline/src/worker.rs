@@ -1,0 +1,205 @@
+//! coarse-registration worker: stage 2 for the jobs sent to it. For the job's instance it
+//! registers every stored view to the scene points of the box (FPFH + RANSAC or FGR, 1 cm)
+//! and keeps the view with the most consistent correspondences (at least 3). Results go to
+//! the refiner with the scene points. A heartbeat every 100 ms says it is alive and how busy;
+//! on SIGTERM it announces it is leaving, finishes its jobs and exits.
+
+use std::collections::HashMap;
+use std::time::Duration;
+
+use posepipe_cloud::PointCloud;
+use posepipe_ipc::bus::{port_err, recv_err, send_err, send_slice, Bus};
+use posepipe_ipc::clock::now_ns;
+use posepipe_ipc::msg::*;
+use posepipe_registration::global::{FgrParams, RansacParams};
+use posepipe_registration::pipeline::{
+    coarse_view, prepare, Coarse, PrepareParams, Prepared, RegisterParams,
+};
+
+use crate::config::Method;
+use crate::{to_array, Config, StageError};
+
+/// The model database as stage 2 and 3 use it: prepared views per instance.
+pub struct Views {
+    pub by_obj: HashMap<u32, Vec<Prepared>>,
+}
+
+impl Views {
+    pub fn load(cfg: &Config) -> Result<Views, StageError> {
+        let db = posepipe_modeldb::format::load(&cfg.coarse.db)?;
+        Ok(Views {
+            by_obj: db
+                .objects
+                .iter()
+                .map(|o| (o.id, o.views.iter().map(|v| v.prepared()).collect()))
+                .collect(),
+        })
+    }
+}
+
+pub fn register_params(cfg: &Config) -> RegisterParams {
+    RegisterParams {
+        coarse: match cfg.coarse.method {
+            Method::Ransac => Coarse::Ransac(RansacParams {
+                seed: cfg.coarse.seed,
+                ..Default::default()
+            }),
+            Method::Fgr => Coarse::Fgr(FgrParams::default()),
+        },
+        icp: None,
+        mutual: true,
+    }
+}
+
+/// Stage 2 of one job; fills the result's pose fields.
+pub fn register(
+    views: &Views,
+    params: &RegisterParams,
+    h: &JobHeader,
+    points: &[f32],
+    r: &mut PoseResult,
+) {
+    let t = now_ns();
+    let Some(model_views) = views.by_obj.get(&h.obj_id) else {
+        r.status = JobStatus::Failed as u32;
+        r.set_reason(&format!(
+            "instance {} is not in the model database",
+            h.obj_id
+        ));
+        return;
+    };
+    let cloud = PointCloud {
+        points: points.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+        ..Default::default()
+    };
+    let scene = match prepare(&cloud, &PrepareParams::default()) {
+        Ok(s) => s,
+        Err(e) => {
+            r.status = JobStatus::NotFound as u32;
+            r.set_reason(&e.to_string());
+            r.coarse_ns = now_ns() - t;
+            return;
+        }
+    };
+    // Views in order on this process's threads; the best view is the found one with the
+    // most inliers, ties to the lowest index (as pipeline::register_views).
+    let mut best: Option<(usize, posepipe_registration::pipeline::ViewResult)> = None;
+    for (i, v) in model_views.iter().enumerate() {
+        match coarse_view(v, &scene, params) {
+            Ok(res) if res.coarse.found => {
+                if best
+                    .as_ref()
+                    .is_none_or(|(_, b)| res.coarse.inliers > b.coarse.inliers)
+                {
+                    best = Some((i, res));
+                }
+            }
+            Ok(_) => {}
+            Err(e) => {
+                r.status = JobStatus::Failed as u32;
+                r.set_reason(&e.to_string());
+                return;
+            }
+        }
+    }
+    r.coarse_ns = now_ns() - t;
+    match best {
+        Some((i, res)) => {
+            r.status = JobStatus::Found as u32;
+            r.view = i as u32;
+            r.inliers = res.coarse.inliers as u32;
+            r.correspondences = res.coarse.correspondences as u32;
+            r.coarse_rmse = res.coarse.inlier_rmse as f32;
+            r.camera_from_model = to_array(&res.target_from_source);
+        }
+        None => {
+            r.status = JobStatus::NotFound as u32;
+            r.set_reason("no view reached 3 consistent correspondences");
+        }
+    }
+}
+
+pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
+    let bus = Bus::new(&cfg.run, &format!("worker-{id}"))?;
+    let views = Views::load(cfg)?;
+    let params = register_params(cfg);
+    let jobs_topic = bus.topic(&format!("jobs/{id}"));
+    let jobs = bus
+        .jobs(id, cfg.queues.jobs)?
+        .subscriber_builder()
+        .buffer_size(cfg.queues.jobs.depth)
+        .create()
+        .map_err(|e| port_err(&jobs_topic, e))?;
+    let out_topic = bus.topic("coarse");
+    let out = bus
+        .coarse(cfg.queues.coarse)?
+        .publisher_builder()
+        .initial_max_slice_len(30_000)
+        .allocation_strategy(iceoryx2::prelude::AllocationStrategy::PowerOfTwo)
+        .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::RetryUntilDelivered)
+        .create()
+        .map_err(|e| port_err(&out_topic, e))?;
+    let hb = bus
+        .heartbeats()?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("heartbeats", e))?;
+    let pid = std::process::id();
+    let mut done = 0u64;
+    let mut last_beat = 0u64;
+    let beat = |busy: u32, leaving: bool, done: u64| {
+        hb.send_copy(Heartbeat {
+            worker: id,
+            pid,
+            busy,
+            leaving: leaving as u32,
+            done,
+            t_ns: now_ns(),
+        })
+        .map_err(|e| send_err("heartbeats", e))
+    };
+    beat(0, false, 0)?;
+    crate::ready(&format!("worker {id}"));
+    let mut leaving = false;
+    loop {
+        let now = now_ns();
+        if now - last_beat > 100_000_000 {
+            beat(0, leaving, done)?;
+            last_beat = now;
+        }
+        match jobs.receive().map_err(|e| recv_err(&jobs_topic, e))? {
+            Some(sample) => {
+                let mut h = *sample.user_header();
+                h.trace.mark(Point::WorkerIn);
+                let mut r = PoseResult {
+                    job_id: h.job_id,
+                    seq: h.seq,
+                    scene_id: h.scene_id,
+                    im_id: h.im_id,
+                    obj_index: h.obj_index,
+                    obj_id: h.obj_id,
+                    score: h.score,
+                    worker: id,
+                    attempt: h.attempt,
+                    ..Default::default()
+                };
+                register(&views, &params, &h, sample.payload(), &mut r);
+                r.trace = h.trace;
+                r.trace.mark(Point::WorkerOut);
+                send_slice(&out, &out_topic, r, sample.payload())?;
+                done += 1;
+            }
+            None if leaving => break,
+            None => {
+                if !bus.tick(Duration::from_micros(500)) {
+                    // Asked to stop: say so, then drain what is already queued.
+                    leaving = true;
+                    beat(0, true, done)?;
+                }
+            }
+        }
+    }
+    beat(0, true, done)?;
+    tracing::info!("worker {id}: {done} jobs done, leaving");
+    Ok(())
+}

@@ -1,0 +1,143 @@
+//! Helpers for the cross-process tests: a small generated dataset with its database and
+//! classifier, configs, and the built binaries (`cargo test --workspace` builds the services
+//! because each has an integration test).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::sync::OnceLock;
+
+/// `target/<profile>`, where the binaries of this build are.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("test exe");
+    exe.parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/..")
+        .to_owned()
+}
+
+pub fn bin(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} missing: run `cargo test --workspace` (it builds every service)",
+        p.display()
+    );
+    p
+}
+
+/// A synthetic BOP set (2 test scenes x 2 frames, 12 train views per object), its model
+/// database and, when the models are installed, a classifier: built once per test binary.
+pub struct Fixture {
+    pub dir: PathBuf,
+    pub classifier: Option<PathBuf>,
+}
+
+pub fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("pp-system-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let data = dir.join("synth");
+        posepipe_datasets::synth::generate(
+            &data,
+            &posepipe_datasets::synth::SynthParams {
+                seed: 3,
+                train_views: 12,
+                test_scenes: 2,
+                frames_per_scene: 2,
+                noise: true,
+            },
+        )
+        .unwrap();
+        let db = posepipe_modeldb::build::from_bop(&data, "train", &Default::default()).unwrap();
+        posepipe_modeldb::format::save(dir.join("models.ppdb"), &db).unwrap();
+        let models = posepipe_vision::home::home().join("models/efficientnet-lite0.onnx");
+        let classifier = if models.exists() {
+            let out = Command::new(bin("posepipe"))
+                .args(["train-classifier", "--dataset"])
+                .arg(&data)
+                .arg("--out")
+                .arg(dir.join("classifier.json"))
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            Some(dir.join("classifier.json"))
+        } else if std::env::var("POSEPIPE_REQUIRE_MODELS").as_deref() == Ok("1") {
+            panic!("models missing (run deploy/setup.sh)");
+        } else {
+            eprintln!("no models installed: the classifier stage runs on ground-truth instances");
+            None
+        };
+        Fixture { dir, classifier }
+    })
+}
+
+/// A config for `run` writing to `<fixture>/<run>`; `extra` is appended (TOML).
+pub fn config(run: &str, extra: &str) -> PathBuf {
+    let f = fixture();
+    let classifier = match &f.classifier {
+        Some(p) => format!("enabled = true\nmodel = \"{}\"", p.display()),
+        None => "enabled = false".into(),
+    };
+    let text = format!(
+        "run = \"{run}\"\n[source]\ndataset = \"{}\"\n[classifier]\n{classifier}\n[coarse]\ndb = \"{}\"\n[sink]\nout = \"{}\"\n{extra}\n",
+        f.dir.join("synth").display(),
+        f.dir.join("models.ppdb").display(),
+        f.dir.join(run).display()
+    );
+    let path = f.dir.join(format!("{run}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+pub fn launch(config: &Path) -> Output {
+    Command::new(bin("posepipe"))
+        .arg("launch")
+        .arg(config)
+        .output()
+        .unwrap()
+}
+
+pub fn launch_spawn(config: &Path) -> Child {
+    Command::new(bin("posepipe"))
+        .arg("launch")
+        .arg(config)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+pub fn summary(run: &str) -> serde_json::Value {
+    let path = fixture().dir.join(run).join("summary.json");
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
+
+pub fn results(run: &str) -> Vec<serde_json::Value> {
+    let path = fixture().dir.join(run).join("results.jsonl");
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+/// Objects per frame in the fixture's test split (every visible object), keyed (scene, im).
+pub fn expected_objects() -> std::collections::BTreeMap<(u64, u64), usize> {
+    let ds = posepipe_datasets::bop::Dataset::open(fixture().dir.join("synth")).unwrap();
+    let mut m = std::collections::BTreeMap::new();
+    for sid in ds.scene_ids("test").unwrap() {
+        let scene = ds.scene("test", sid).unwrap();
+        for (im, f) in &scene.frames {
+            m.insert(
+                (sid as u64, *im as u64),
+                f.objects.iter().filter(|o| o.bbox_visib.is_some()).count(),
+            );
+        }
+    }
+    m
+}

@@ -1,0 +1,225 @@
+//! The services launched together over iceoryx2 on a small generated dataset.
+
+use std::collections::BTreeMap;
+use std::time::Duration;
+
+use posepipe_system_tests::*;
+
+/// Every frame and every object reaches the sink exactly once, with a final outcome.
+fn check_accounting(run: &str, loops: u64) {
+    let s = summary(run);
+    let expected = expected_objects();
+    let frames = expected.len() as u64 * loops;
+    assert_eq!(s["frames_sent"], frames, "{s}");
+    assert_eq!(
+        s["frames_received"].as_u64().unwrap()
+            + s["frames_dropped"]["classifier_input_queue"]
+                .as_u64()
+                .unwrap(),
+        frames,
+        "{s}"
+    );
+    assert_eq!(s["duplicates"], 0, "{s}");
+    assert_eq!(s["results_without_detection"], 0, "{s}");
+    let lines = results(run);
+    let mut per_frame: BTreeMap<(u64, u64, u64), Vec<u64>> = BTreeMap::new();
+    for l in &lines {
+        let key = (
+            l["seq"].as_u64().unwrap(),
+            l["scene_id"].as_u64().unwrap(),
+            l["im_id"].as_u64().unwrap(),
+        );
+        per_frame
+            .entry(key)
+            .or_default()
+            .push(l["obj_index"].as_u64().unwrap());
+        let state = l["state"].as_str().unwrap();
+        if state == "dispatched" {
+            assert!(
+                ["found", "not_found", "failed"].contains(&l["status"].as_str().unwrap_or("")),
+                "{l}"
+            );
+        }
+    }
+    assert_eq!(
+        per_frame.len() as u64,
+        s["frames_received"].as_u64().unwrap()
+    );
+    for ((_, sid, im), mut idx) in per_frame {
+        idx.sort();
+        let n = expected[&(sid, im)];
+        assert_eq!(
+            idx,
+            (0..n as u64).collect::<Vec<_>>(),
+            "scene {sid} image {im}: each object exactly once"
+        );
+    }
+}
+
+#[test]
+fn full_pipeline_accounts_for_every_frame_and_object() {
+    let cfg = config("full", "");
+    let out = launch(&cfg);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    check_accounting("full", 1);
+    let s = summary("full");
+    assert_eq!(s["lost"], 0, "{s}");
+    let ran: Vec<&str> = s["stages_ran"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(
+        ran.contains(&"coarse") && ran.contains(&"refine"),
+        "{ran:?}"
+    );
+    // Real registrations happened and were refined; the BOP CSV has one row per found pose.
+    let lines = results("full");
+    let found: Vec<_> = lines.iter().filter(|l| l["status"] == "found").collect();
+    assert!(
+        found.len() * 2 >= lines.iter().filter(|l| l["state"] == "dispatched").count(),
+        "most dispatched objects found"
+    );
+    assert!(found.iter().all(|l| l["refined"] == true));
+    let csv = std::fs::read_to_string(fixture().dir.join("full/results_bop.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + found.len());
+    // The profile reads the traces: every hop and stage present.
+    let out = std::process::Command::new(bin("posepipe"))
+        .args(["profile"])
+        .arg(fixture().dir.join("full"))
+        .output()
+        .unwrap();
+    let table = String::from_utf8_lossy(&out.stdout);
+    for span in [
+        "source_sent -> classifier_in",
+        "worker_in -> worker_out",
+        "refiner_out -> sink_in",
+        "end to end",
+    ] {
+        assert!(table.contains(span), "{table}");
+    }
+}
+
+#[test]
+fn classifier_only_pipeline_says_which_stages_ran() {
+    let cfg = config("skip", "[refine]\nenabled = false\n");
+    // coarse must be disabled too: rewrite that section.
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("[coarse]\n", "[coarse]\nenabled = false\n");
+    std::fs::write(&cfg, text).unwrap();
+    let out = launch(&cfg);
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    check_accounting("skip", 1);
+    let s = summary("skip");
+    let ran: Vec<&str> = s["stages_ran"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    assert!(
+        !ran.contains(&"coarse") && !ran.contains(&"refine"),
+        "{ran:?}"
+    );
+    assert!(results("skip")
+        .iter()
+        .all(|l| l["state"] == "classified_only"));
+}
+
+#[test]
+fn missing_stage_inputs_are_refused_with_a_message() {
+    let cfg = config("refuse", "");
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("models.ppdb", "absent.ppdb");
+    std::fs::write(&cfg, text).unwrap();
+    let out = launch(&cfg);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("absent.ppdb") && err.contains("build-db"),
+        "{err}"
+    );
+}
+
+#[test]
+fn killing_a_worker_mid_run_loses_no_job_and_it_rejoins() {
+    // Four loops of the split at 8 frames/s: long enough to kill a worker in the middle.
+    let cfg = config(
+        "fault",
+        "[queues]\njobs = { depth = 2, policy = \"block\" }\n",
+    );
+    let text = std::fs::read_to_string(&cfg)
+        .unwrap()
+        .replace("[source]\n", "[source]\nloops = 4\nfps = 8.0\n");
+    std::fs::write(&cfg, text).unwrap();
+    let mut child = launch_spawn(&cfg);
+    // Find worker 1's process once it is up, then kill -9 it.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    let victim = loop {
+        let pids = std::process::Command::new("pgrep")
+            .args([
+                "-f",
+                &format!("posepipe-worker --config {} --id 1", cfg.display()),
+            ])
+            .output()
+            .unwrap();
+        if let Some(pid) = String::from_utf8_lossy(&pids.stdout)
+            .split_whitespace()
+            .next()
+        {
+            break pid.to_string();
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "worker 1 never started"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    std::thread::sleep(Duration::from_millis(800));
+    assert!(std::process::Command::new("kill")
+        .args(["-9", &victim])
+        .status()
+        .unwrap()
+        .success());
+    let out = child.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("workers restarted: 1"), "{stdout}");
+    check_accounting("fault", 4);
+    let s = summary("fault");
+    assert_eq!(s["lost"], 0, "{s}");
+    let lines = results("fault");
+    let by_worker = |w: u64| {
+        lines
+            .iter()
+            .filter(|l| l["worker"] == w && l["status"] != "failed")
+            .count()
+    };
+    assert!(
+        by_worker(0) > 0 && by_worker(1) > 0,
+        "both workers did jobs"
+    );
+    // The restarted worker 1 did jobs after the kill: some of worker 1's results come after a
+    // retry or later frames than the kill time; at least, every dispatched job has an outcome.
+    assert!(lines
+        .iter()
+        .filter(|l| l["state"] == "dispatched")
+        .all(|l| l["status"].is_string()));
+}

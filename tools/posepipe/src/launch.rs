@@ -1,0 +1,75 @@
+//! `posepipe launch` and `posepipe profile`: the process pipeline from the command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use posepipe_pipeline::{launch, profile};
+
+#[derive(clap::Args)]
+pub struct LaunchArgs {
+    /// The launch config (TOML; examples in deploy/).
+    pub config: PathBuf,
+}
+
+pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
+    let report = launch::launch(&args.config)?;
+    let cfg = posepipe_pipeline::Config::load(&args.config)?;
+    if report.worker_restarts > 0 {
+        println!("workers restarted: {}", report.worker_restarts);
+    }
+    let summary = std::fs::read_to_string(cfg.sink.out.join("summary.json")).unwrap_or_default();
+    println!("{summary}");
+    if let Ok(traces) = profile::read_traces(&cfg.sink.out) {
+        print!("{}", profile::table(&profile::spans(&traces)));
+    }
+    Ok(if report.interrupted {
+        ExitCode::from(130)
+    } else {
+        ExitCode::SUCCESS
+    })
+}
+
+#[derive(clap::Args)]
+pub struct ProfileArgs {
+    /// A sink output folder (or its results.jsonl).
+    pub results: PathBuf,
+    /// Also write every sample: span,kind,ms.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+}
+
+pub fn profile(args: ProfileArgs) -> anyhow::Result<ExitCode> {
+    let traces = profile::read_traces(&args.results)?;
+    let spans = profile::spans(&traces);
+    print!("{}", profile::table(&spans));
+    let summary = if args.results.is_dir() {
+        args.results.join("summary.json")
+    } else {
+        args.results.with_file_name("summary.json")
+    };
+    if let Ok(text) = std::fs::read_to_string(&summary) {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+            println!(
+                "throughput: {:.1} frames/s over {:.2} s ({} frames)",
+                v["fps"].as_f64().unwrap_or(0.0),
+                v["elapsed_s"].as_f64().unwrap_or(0.0),
+                v["frames_received"]
+            );
+        }
+    }
+    if let Some(path) = &args.csv {
+        let mut out = String::from("span,kind,ms\n");
+        for s in &spans {
+            for ms in &s.ms {
+                out += &format!(
+                    "{},{},{ms:.6}\n",
+                    s.name,
+                    if s.hop { "hop" } else { "stage" }
+                );
+            }
+        }
+        std::fs::write(path, out)?;
+        println!("wrote {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
