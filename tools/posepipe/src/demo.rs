@@ -3,8 +3,10 @@
 //! then runs stages 2 and 3 on every annotated object of the test split inside its ground-truth
 //! box (the paper's protocol): the stored views of the object are registered to the scene points
 //! in the box (FPFH + RANSAC, best view, point-to-plane ICP) and the pose is scored with ADD-S
-//! against the ground truth. Stage 1 (the colour classifier) has not landed: the ground-truth
-//! instance picks the views, and the report says so.
+//! against the ground truth. Stage 1 picks the views: the EfficientNet-Lite0 logits of each box
+//! (crop, resize to 224) go through a logistic regression trained here on the train split's
+//! boxes, and the predicted instance's stored views are registered (a wrong class fails its
+//! pose, as it would in use).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -13,6 +15,7 @@ use std::time::Instant;
 use anyhow::Context;
 use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::Dataset;
+use posepipe_datasets::crops::{self, Format, Selection};
 use posepipe_datasets::synth::{generate, SynthParams};
 use posepipe_eval::{boxes, pr};
 use posepipe_modeldb::build::{from_bop, BuildParams};
@@ -23,6 +26,10 @@ use posepipe_registration::pipeline::{
     prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
 };
 use posepipe_registration::transform;
+use posepipe_vision::classifier::ClassifierModel;
+use posepipe_vision::features::FeatureSet;
+use posepipe_vision::logreg::LogRegParams;
+use posepipe_vision::{Backbone, PixelBox};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -76,6 +83,26 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         t.elapsed().as_secs_f64(),
         db_path.display()
     );
+    let t = Instant::now();
+    let listing = crops::list(&data, Format::Bop, &Selection::default())?;
+    let mut backbone = Backbone::from_name("lite0", 0)?;
+    let train = FeatureSet::extract(&mut backbone, "lite0", &listing)?;
+    let (model, _) = ClassifierModel::train(
+        &train.rows,
+        &train.labels,
+        train.backbone.clone().context("backbone feature size")?,
+        &data.display().to_string(),
+        &LogRegParams::default(),
+    )?;
+    let clf_path = args.out.join("classifier.json");
+    model.save(&clf_path)?;
+    println!(
+        "classifier: EfficientNet-Lite0 logits + logistic regression on {} train boxes, {} classes, trained in {:.1} s ({})",
+        train.len(),
+        model.labels.len(),
+        t.elapsed().as_secs_f64(),
+        clf_path.display()
+    );
     let views: Vec<(u32, Vec<Prepared>)> = db
         .objects
         .iter()
@@ -84,7 +111,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
 
     let ds = Dataset::open(&data)?;
     let info = ds.models_info()?;
-    let (mut n, mut ok, mut found) = (0, 0, 0);
+    let (mut n, mut ok, mut found, mut classified_ok) = (0, 0, 0, 0);
+    let mut cls_ms = Vec::new();
     let (mut prep_ms, mut reg_ms, mut adds_rel) = (Vec::new(), Vec::new(), Vec::new());
     let mut detections = Vec::new();
     for sid in ds.scene_ids("test")? {
@@ -92,14 +120,32 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         for (&im, frame) in &scene.frames {
             let depth = rgbd::load_depth_png(scene.depth_path(im))?;
             let cloud = rgbd::depth_to_cloud(&depth, None, &frame.intrinsics, frame.depth_scale_m)?;
-            for obj in &frame.objects {
-                // The paper's protocol: ground-truth boxes, objects at least half visible.
-                let Some([x, y, w, h]) = obj.bbox_visib else {
-                    continue;
+            // The paper's protocol: ground-truth boxes, objects at least half visible.
+            let objects: Vec<_> = frame
+                .objects
+                .iter()
+                .filter(|o| o.bbox_visib.is_some() && o.visib_fract >= 0.5)
+                .collect();
+            let rgb = rgbd::load_color(scene.rgb_path(im))?;
+            let boxes: Vec<PixelBox> = objects
+                .iter()
+                .map(|o| {
+                    let [x, y, w, h] = o.bbox_visib.expect("filtered");
+                    PixelBox::new(x as i64, y as i64, w as i64, h as i64)
+                })
+                .collect();
+            let t = Instant::now();
+            let feats = backbone.features(&rgb, &boxes)?;
+            if !boxes.is_empty() {
+                cls_ms.push(t.elapsed().as_secs_f64() * 1e3 / boxes.len() as f64);
+            }
+            for (obj, f) in objects.iter().zip(feats) {
+                let [x, y, w, h] = obj.bbox_visib.expect("filtered");
+                let predicted: u32 = match f {
+                    Ok(f) => model.labels[model.predict(&f).best().0].parse()?,
+                    Err(_) => 0,
                 };
-                if obj.visib_fract < 0.5 {
-                    continue;
-                }
+                classified_ok += (predicted == obj.obj_id) as usize;
                 let ids: Vec<usize> = (y.max(0)..(y + h).min(depth.height as i32))
                     .flat_map(|r| {
                         (x.max(0)..(x + w).min(depth.width as i32))
@@ -114,11 +160,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
                     continue;
                 };
                 prep_ms.push(t.elapsed().as_secs_f64() * 1e3);
-                let model_views = &views
-                    .iter()
-                    .find(|(id, _)| *id == obj.obj_id)
-                    .context("object missing from the database")?
-                    .1;
+                let Some((_, model_views)) = views.iter().find(|(id, _)| *id == predicted) else {
+                    continue;
+                };
                 let t = Instant::now();
                 let r = register_views(
                     model_views,
@@ -159,7 +203,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    println!("objects evaluated (ground-truth boxes, visible >= 50%, instance from ground truth: stage 1 not landed): {n}");
+    println!("objects evaluated (ground-truth boxes, visible >= 50%): {n}");
+    println!(
+        "  instance classification accuracy (stage 1): {classified_ok}/{n} ({:.1}%), median {:.1} ms per box",
+        100.0 * classified_ok as f64 / n.max(1) as f64,
+        median(&mut cls_ms)
+    );
     println!("  found (>= 3 consistent correspondences): {found}/{n}");
     println!(
         "  ADD-S < 10% of diameter: {ok}/{n} ({:.1}%)",
