@@ -165,30 +165,35 @@ fn killing_a_worker_mid_run_loses_no_job_and_it_rejoins() {
         .unwrap()
         .replace("[source]\n", "[source]\nloops = 4\nfps = 8.0\n");
     std::fs::write(&cfg, text).unwrap();
-    let mut child = launch_spawn(&cfg);
-    // Find worker 1's process once it is up, then kill -9 it.
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    let victim = loop {
-        let pids = std::process::Command::new("pgrep")
-            .args([
-                "-f",
-                &format!("posepipe-worker --config {} --id 1", cfg.display()),
-            ])
-            .output()
-            .unwrap();
-        if let Some(pid) = String::from_utf8_lossy(&pids.stdout)
-            .split_whitespace()
-            .next()
-        {
-            break pid.to_string();
+    let child = launch_spawn(&cfg);
+    // Once results flow (every stage is up and ready), kill -9 worker 1.
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    let results_file = fixture().dir.join("fault/results.jsonl");
+    loop {
+        let lines = std::fs::read_to_string(&results_file)
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        if lines > 0 {
+            break;
         }
         assert!(
             std::time::Instant::now() < deadline,
-            "worker 1 never started"
+            "no results within 120 s"
         );
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    std::thread::sleep(Duration::from_millis(800));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let pids = std::process::Command::new("pgrep")
+        .args([
+            "-f",
+            &format!("posepipe-worker --config {} --id 1", cfg.display()),
+        ])
+        .output()
+        .unwrap();
+    let victim = String::from_utf8_lossy(&pids.stdout)
+        .split_whitespace()
+        .next()
+        .expect("worker 1 runs")
+        .to_string();
     assert!(std::process::Command::new("kill")
         .args(["-9", &victim])
         .status()

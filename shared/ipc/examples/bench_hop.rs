@@ -190,7 +190,7 @@ fn main() {
         LEN as f64 / 1e6
     );
     println!("{:34} {:>9} {:>9} {:>9}", "", "median", "p99", "max");
-    let mut row = |name: &str, v: &mut Vec<f64>| {
+    let row = |name: &str, v: &mut Vec<f64>| {
         let (m, p, x) = (pct(v, 50.0), pct(v, 99.0), pct(v, 100.0));
         println!("{name:34} {m:9.1} {p:9.1} {x:9.1}");
         (m, p)
