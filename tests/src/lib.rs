@@ -141,3 +141,27 @@ pub fn expected_objects() -> std::collections::BTreeMap<(u64, u64), usize> {
     }
     m
 }
+
+/// A service binary given a config with a bad value fails with one line naming the file and
+/// the field (each service's own test calls this).
+pub fn check_bad_config_is_reported(binary: &str, extra_args: &[&str]) {
+    let dir = std::env::temp_dir().join(format!(
+        "pp-svc-{}-{}",
+        Path::new(binary).file_name().unwrap().to_string_lossy(),
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("bad.toml");
+    std::fs::write(&path, "[source]\nfps = -1.0\n").unwrap();
+    let out = Command::new(binary)
+        .arg("--config")
+        .arg(&path)
+        .args(extra_args)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad.toml") && err.contains("fps"), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

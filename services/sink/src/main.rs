@@ -1,4 +1,4 @@
-//! posepipe-sink: thin glue over `posepipe_pipeline::sink` (see its docs).
+//! posepipe-sink: `posepipe_pipeline::sink` as a process (see its docs).
 
 use clap::Parser;
 
@@ -10,16 +10,6 @@ struct Args {
     config: std::path::PathBuf,
 }
 
-fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
-    let args = Args::parse();
-    let cfg = posepipe_pipeline::Config::load(&args.config)?;
-    posepipe_pipeline::sink::run(&cfg)?;
-    Ok(())
+fn main() -> std::process::ExitCode {
+    posepipe_pipeline::service::main(&Args::parse().config, posepipe_pipeline::sink::run)
 }

@@ -1,5 +1,5 @@
-//! posepipe-worker: thin glue over `posepipe_pipeline::worker` (see its docs). Run as many
-//! as the config says; each has its own id and job queue.
+//! posepipe-worker: `posepipe_pipeline::worker` as a process (see its docs). Run as many as
+//! the config says; each has its own id and job queue.
 
 use clap::Parser;
 
@@ -14,16 +14,9 @@ struct Args {
     id: u32,
 }
 
-fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    let cfg = posepipe_pipeline::Config::load(&args.config)?;
-    posepipe_pipeline::worker::run(&cfg, args.id)?;
-    Ok(())
+    posepipe_pipeline::service::main(&args.config, |cfg| {
+        posepipe_pipeline::worker::run(cfg, args.id)
+    })
 }

@@ -10,6 +10,7 @@ pub mod frame_source;
 pub mod launch;
 pub mod profile;
 pub mod refiner;
+pub mod service;
 pub mod sink;
 pub mod worker;
 

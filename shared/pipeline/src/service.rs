@@ -1,0 +1,27 @@
+//! What every service binary's `main` does: logs to stderr (`RUST_LOG`, default info), reads
+//! the config, runs its stage, and reports a failure as one line naming its cause.
+
+use std::path::Path;
+use std::process::ExitCode;
+
+use crate::{Config, StageError};
+
+pub fn main(config: &Path, stage: impl FnOnce(&Config) -> Result<(), StageError>) -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    match Config::load(config)
+        .map_err(StageError::from)
+        .and_then(|c| stage(&c))
+    {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
