@@ -58,25 +58,13 @@ fn check_accounting(run: &str, loops: u64) {
 
 #[test]
 fn full_pipeline_accounts_for_every_frame_and_object() {
-    let cfg = config("full", "");
-    let out = launch(&cfg);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&launch(&config("full", "")));
     check_accounting("full", 1);
     let s = summary("full");
     assert_eq!(s["lost"], 0, "{s}");
-    let ran: Vec<&str> = s["stages_ran"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_str().unwrap())
-        .collect();
+    let ran = stages_ran("full");
     assert!(
-        ran.contains(&"coarse") && ran.contains(&"refine"),
+        ran.iter().any(|r| r == "coarse") && ran.iter().any(|r| r == "refine"),
         "{ran:?}"
     );
     // Real registrations happened and were refined; the BOP CSV has one row per found pose.
@@ -109,28 +97,12 @@ fn full_pipeline_accounts_for_every_frame_and_object() {
 #[test]
 fn classifier_only_pipeline_says_which_stages_ran() {
     let cfg = config("skip", "[refine]\nenabled = false\n");
-    // coarse must be disabled too: rewrite that section.
-    let text = std::fs::read_to_string(&cfg)
-        .unwrap()
-        .replace("[coarse]\n", "[coarse]\nenabled = false\n");
-    std::fs::write(&cfg, text).unwrap();
-    let out = launch(&cfg);
-    assert!(
-        out.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    edit_config(&cfg, "[coarse]\n", "[coarse]\nenabled = false\n");
+    assert_success(&launch(&cfg));
     check_accounting("skip", 1);
-    let s = summary("skip");
-    let ran: Vec<&str> = s["stages_ran"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|v| v.as_str().unwrap())
-        .collect();
+    let ran = stages_ran("skip");
     assert!(
-        !ran.contains(&"coarse") && !ran.contains(&"refine"),
+        !ran.iter().any(|r| r == "coarse" || r == "refine"),
         "{ran:?}"
     );
     assert!(results("skip")
@@ -141,10 +113,7 @@ fn classifier_only_pipeline_says_which_stages_ran() {
 #[test]
 fn missing_stage_inputs_are_refused_with_a_message() {
     let cfg = config("refuse", "");
-    let text = std::fs::read_to_string(&cfg)
-        .unwrap()
-        .replace("models.ppdb", "absent.ppdb");
-    std::fs::write(&cfg, text).unwrap();
+    edit_config(&cfg, "models.ppdb", "absent.ppdb");
     let out = launch(&cfg);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
@@ -161,10 +130,7 @@ fn killing_a_worker_mid_run_loses_no_job_and_it_rejoins() {
         "fault",
         "[queues]\njobs = { depth = 2, policy = \"block\" }\n",
     );
-    let text = std::fs::read_to_string(&cfg)
-        .unwrap()
-        .replace("[source]\n", "[source]\nloops = 4\nfps = 8.0\n");
-    std::fs::write(&cfg, text).unwrap();
+    edit_config(&cfg, "[source]\n", "[source]\nloops = 4\nfps = 8.0\n");
     let child = launch_spawn(&cfg);
     // Once results flow (every stage is up and ready), kill -9 worker 1.
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
@@ -199,13 +165,7 @@ fn killing_a_worker_mid_run_loses_no_job_and_it_rejoins() {
         .status()
         .unwrap()
         .success());
-    let out = child.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = assert_success(&child.wait_with_output().unwrap());
     assert!(stdout.contains("workers restarted: 1"), "{stdout}");
     check_accounting("fault", 4);
     let s = summary("fault");
@@ -221,8 +181,7 @@ fn killing_a_worker_mid_run_loses_no_job_and_it_rejoins() {
         by_worker(0) > 0 && by_worker(1) > 0,
         "both workers did jobs"
     );
-    // The restarted worker 1 did jobs after the kill: some of worker 1's results come after a
-    // retry or later frames than the kill time; at least, every dispatched job has an outcome.
+    // Every dispatched job has an outcome (the killed worker's unfinished ones were retried).
     assert!(lines
         .iter()
         .filter(|l| l["state"] == "dispatched")

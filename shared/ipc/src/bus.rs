@@ -9,8 +9,11 @@
 use std::fmt::Debug;
 use std::time::Duration;
 
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::port_factory::PortFactory as _;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -39,6 +42,22 @@ impl Queue {
         Queue { depth, policy }
     }
 }
+
+impl Policy {
+    /// The writer's behaviour at a full reader queue. (With `drop-oldest` the service's safe
+    /// overflow replaces the oldest sample; `DiscardData` only applies if it could not.)
+    pub fn backpressure(self) -> BackpressureStrategy {
+        match self {
+            Policy::Block => BackpressureStrategy::RetryUntilDelivered,
+            Policy::DropOldest => BackpressureStrategy::DiscardData,
+        }
+    }
+}
+
+/// Queue of the heartbeat service: liveness only needs the newest.
+pub const HEARTBEAT_QUEUE: Queue = Queue::new(64, Policy::DropOldest);
+/// Queue of the stream-end service.
+pub const STREAM_END_QUEUE: Queue = Queue::new(4, Policy::DropOldest);
 
 /// Most processes writing one service (workers all write results).
 pub const MAX_PUBLISHERS: usize = 64;
@@ -77,7 +96,7 @@ fn svc_err(name: &str, e: impl Debug) -> BusError {
     }
 }
 
-pub fn port_err(name: &str, e: impl Debug) -> BusError {
+fn port_err(name: &str, e: impl Debug) -> BusError {
     BusError::Port {
         name: name.into(),
         reason: format!("{e:?}"),
@@ -193,12 +212,52 @@ impl Bus {
     }
 
     pub fn heartbeats(&self) -> Result<PortFactory<Ipc, Heartbeat, ()>, BusError> {
-        self.fixed("heartbeats", Queue::new(64, Policy::DropOldest))
+        self.fixed("heartbeats", HEARTBEAT_QUEUE)
     }
 
     pub fn stream_end(&self) -> Result<PortFactory<Ipc, StreamEnd, ()>, BusError> {
-        self.fixed("stream_end", Queue::new(4, Policy::DropOldest))
+        self.fixed("stream_end", STREAM_END_QUEUE)
     }
+}
+
+/// A reader of `factory`'s service holding up to `q.depth` samples.
+pub fn subscriber<P: Debug + IceoryxSend + ?Sized + 'static, H: Debug + ZeroCopySend + 'static>(
+    factory: &PortFactory<Ipc, P, H>,
+    q: Queue,
+) -> Result<Subscriber<Ipc, P, H>, BusError> {
+    factory
+        .subscriber_builder()
+        .buffer_size(q.depth.max(1))
+        .create()
+        .map_err(|e| port_err(factory.name().as_str(), e))
+}
+
+/// A writer of fixed-size samples that follows the queue's policy.
+pub fn publisher<P: Debug + ZeroCopySend + 'static>(
+    factory: &PortFactory<Ipc, P, ()>,
+    q: Queue,
+) -> Result<Publisher<Ipc, P, ()>, BusError> {
+    factory
+        .publisher_builder()
+        .backpressure_strategy(q.policy.backpressure())
+        .create()
+        .map_err(|e| port_err(factory.name().as_str(), e))
+}
+
+/// A writer of slices that follows the queue's policy; samples start at `initial_len`
+/// elements and grow by powers of two.
+pub fn slice_publisher<E: Debug + ZeroCopySend + 'static, H: Debug + ZeroCopySend + 'static>(
+    factory: &PortFactory<Ipc, [E], H>,
+    q: Queue,
+    initial_len: usize,
+) -> Result<Publisher<Ipc, [E], H>, BusError> {
+    factory
+        .publisher_builder()
+        .initial_max_slice_len(initial_len.max(1))
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .backpressure_strategy(q.policy.backpressure())
+        .create()
+        .map_err(|e| port_err(factory.name().as_str(), e))
 }
 
 /// Removes the shared memory of processes that died without cleaning up (kill -9, crash).
@@ -250,15 +309,8 @@ mod tests {
         let a = Bus::new(&run, "a").unwrap();
         let b = Bus::new(&run, "b").unwrap();
         let q = Queue::new(2, Policy::DropOldest);
-        let sub = b.frames(q).unwrap().subscriber_builder().create().unwrap();
-        let publisher = a
-            .frames(q)
-            .unwrap()
-            .publisher_builder()
-            .initial_max_slice_len(64)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
-            .unwrap();
+        let sub = subscriber(&b.frames(q).unwrap(), q).unwrap();
+        let publisher = slice_publisher(&a.frames(q).unwrap(), q, 64).unwrap();
         let mut h = FrameHeader {
             seq: 7,
             width: 4,

@@ -90,7 +90,7 @@ pub struct GtObject {
 /// User header of a frame; the payload is `width*height*3` RGB8 bytes then `width*height`
 /// little-endian u16 depth values.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 pub struct FrameHeader {
     pub seq: u64,
     pub scene_id: u32,
@@ -104,23 +104,6 @@ pub struct FrameHeader {
     pub gt_count: u32,
     pub gt: [GtObject; MAX_OBJECTS],
     pub trace: Trace,
-}
-
-impl Default for FrameHeader {
-    fn default() -> Self {
-        FrameHeader {
-            seq: 0,
-            scene_id: 0,
-            im_id: 0,
-            width: 0,
-            height: 0,
-            intrinsics: [0.0; 4],
-            depth_scale_m: 0.0,
-            gt_count: 0,
-            gt: [GtObject::default(); MAX_OBJECTS],
-            trace: Trace::default(),
-        }
-    }
 }
 
 impl FrameHeader {
@@ -196,7 +179,7 @@ pub mod stage {
 
 /// Every object of one frame, as the classifier saw it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 pub struct Detections {
     pub seq: u64,
     pub scene_id: u32,
@@ -212,23 +195,6 @@ pub struct Detections {
     pub classify_ns: u64,
     pub objects: [Detection; MAX_OBJECTS],
     pub trace: Trace,
-}
-
-impl Default for Detections {
-    fn default() -> Self {
-        Detections {
-            seq: 0,
-            scene_id: 0,
-            im_id: 0,
-            count: 0,
-            overflow: 0,
-            stages: 0,
-            frames_dropped_before: 0,
-            classify_ns: 0,
-            objects: [Detection::default(); MAX_OBJECTS],
-            trace: Trace::default(),
-        }
-    }
 }
 
 /// User header of a registration job; the payload is the scene points inside the box

@@ -15,15 +15,19 @@ use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::time::Duration;
 
 use iceoryx2::port::publisher::Publisher;
-use iceoryx2::prelude::*;
 use posepipe_cloud::rgbd::RgbImage;
-use posepipe_ipc::bus::{port_err, recv_err, send_err, send_slice, Bus, Ipc};
+use posepipe_ipc::bus::{
+    publisher, recv_err, send_err, send_slice, slice_publisher, subscriber, Bus, Ipc,
+    HEARTBEAT_QUEUE,
+};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_ipc::Policy;
 use posepipe_vision::{Classifier, PixelBox};
 
 use crate::{Config, StageError};
+
+/// Initial capacity (floats) of a job's point slice; it grows by powers of two.
+pub const JOB_SLICE_LEN: usize = 30_000;
 
 /// Fewest scene points in a box worth registering.
 pub const MIN_BOX_POINTS: usize = 100;
@@ -78,41 +82,17 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         None
     };
     let frames_topic = bus.topic("frames");
-    let frames = bus
-        .frames(cfg.queues.frames)?
-        .subscriber_builder()
-        .buffer_size(cfg.queues.frames.depth)
-        .create()
-        .map_err(|e| port_err(&frames_topic, e))?;
+    let q = &cfg.queues;
+    let frames = subscriber(&bus.frames(q.frames)?, q.frames)?;
     let det_topic = bus.topic("detections");
-    let detections = bus
-        .detections(cfg.queues.detections)?
-        .publisher_builder()
-        .backpressure_strategy(strategy(cfg.queues.detections.policy))
-        .create()
-        .map_err(|e| port_err(&det_topic, e))?;
+    let detections = publisher(&bus.detections(q.detections)?, q.detections)?;
     let coarse_on = cfg.coarse.enabled;
     let coarse_topic = bus.topic("coarse");
     let (heartbeats, done, failed) = if coarse_on {
-        let hb = bus
-            .heartbeats()?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| port_err("heartbeats", e))?;
-        let done = bus
-            .coarse(cfg.queues.coarse)?
-            .subscriber_builder()
-            .buffer_size(cfg.queues.coarse.depth)
-            .create()
-            .map_err(|e| port_err(&coarse_topic, e))?;
+        let hb = subscriber(&bus.heartbeats()?, HEARTBEAT_QUEUE)?;
+        let done = subscriber(&bus.coarse(q.coarse)?, q.coarse)?;
         // Failed jobs go where worker results go, so they reach the sink the same way.
-        let failed = bus
-            .coarse(cfg.queues.coarse)?
-            .publisher_builder()
-            .initial_max_slice_len(1)
-            .backpressure_strategy(strategy(cfg.queues.coarse.policy))
-            .create()
-            .map_err(|e| port_err(&coarse_topic, e))?;
+        let failed = slice_publisher(&bus.coarse(q.coarse)?, q.coarse, 1)?;
         (Some(hb), Some(done), Some(failed))
     } else {
         (None, None, None)
@@ -211,16 +191,11 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 pending.pop_front();
                 let w = workers.get_mut(&wid).expect("chosen");
                 if w.publisher.is_none() {
-                    let topic = bus.topic(&format!("jobs/{wid}"));
-                    w.publisher = Some(
-                        bus.jobs(wid, cfg.queues.jobs)?
-                            .publisher_builder()
-                            .initial_max_slice_len(30_000)
-                            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                            .backpressure_strategy(strategy(cfg.queues.jobs.policy))
-                            .create()
-                            .map_err(|e| port_err(&topic, e))?,
-                    );
+                    w.publisher = Some(slice_publisher(
+                        &bus.jobs(wid, q.jobs)?,
+                        q.jobs,
+                        JOB_SLICE_LEN,
+                    )?);
                 }
                 let job = jobs.get_mut(&job_id).expect("pending jobs exist");
                 job.worker = Some(wid);
@@ -337,7 +312,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                     }
                     last_registered.insert((obj_id, i as u32), (h.seq, now));
                     det.state = ObjectState::Dispatched as u32;
-                    let mut header = JobHeader {
+                    let header = JobHeader {
                         job_id: next_job,
                         seq: h.seq,
                         scene_id: h.scene_id,
@@ -348,7 +323,6 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                         attempt: 1,
                         trace: h.trace,
                     };
-                    header.trace.t_ns[Point::ClassifierOut as usize] = 0;
                     jobs.insert(
                         next_job,
                         Job {
@@ -376,13 +350,6 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         }
     }
     Ok(())
-}
-
-fn strategy(p: Policy) -> BackpressureStrategy {
-    match p {
-        Policy::Block => BackpressureStrategy::RetryUntilDelivered,
-        Policy::DropOldest => BackpressureStrategy::DiscardData,
-    }
 }
 
 /// Jobs of a worker that is gone: sent again once, then reported failed.

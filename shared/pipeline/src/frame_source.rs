@@ -4,42 +4,38 @@
 
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::*;
 use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::Dataset;
-use posepipe_ipc::bus::{send_slice, Bus};
+use posepipe_ipc::bus::{self, send_slice, slice_publisher, Bus, STREAM_END_QUEUE};
 use posepipe_ipc::msg::{FrameHeader, GtObject, Point, StreamEnd, MAX_OBJECTS};
-use posepipe_ipc::Policy;
 
 use crate::{to_array, Config, StageError};
 
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let bus = Bus::new(&cfg.run, "frame-source")?;
     let ds = Dataset::open(&cfg.source.dataset)?;
-    let mut frames = Vec::new();
-    for sid in ds.scene_ids(&cfg.source.split)? {
-        let scene = ds.scene(&cfg.source.split, sid)?;
-        for (&im, frame) in &scene.frames {
-            frames.push((scene.clone(), im, frame.clone()));
-        }
-    }
-    let topic = bus.topic("frames");
-    let publisher = bus
-        .frames(cfg.queues.frames)?
-        .publisher_builder()
-        .initial_max_slice_len(640 * 480 * 5)
-        .allocation_strategy(AllocationStrategy::PowerOfTwo)
-        .backpressure_strategy(match cfg.queues.frames.policy {
-            Policy::Block => BackpressureStrategy::RetryUntilDelivered,
-            Policy::DropOldest => BackpressureStrategy::DiscardData,
+    let scenes = ds
+        .scene_ids(&cfg.source.split)?
+        .into_iter()
+        .map(|sid| ds.scene(&cfg.source.split, sid))
+        .collect::<Result<Vec<_>, _>>()?;
+    // Replay order: scenes ascending, images ascending within each.
+    let frames: Vec<_> = scenes
+        .iter()
+        .flat_map(|scene| {
+            scene
+                .frames
+                .iter()
+                .map(move |(&im, frame)| (scene, im, frame))
         })
-        .create()
-        .map_err(|e| posepipe_ipc::bus::port_err(&topic, e))?;
-    let end = bus
-        .stream_end()?
-        .publisher_builder()
-        .create()
-        .map_err(|e| posepipe_ipc::bus::port_err("stream_end", e))?;
+        .collect();
+    let topic = bus.topic("frames");
+    let publisher = slice_publisher(
+        &bus.frames(cfg.queues.frames)?,
+        cfg.queues.frames,
+        640 * 480 * 5,
+    )?;
+    let end = bus::publisher(&bus.stream_end()?, STREAM_END_QUEUE)?;
     crate::ready("frame-source");
     let period = (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps));
     let mut seq = 0u64;

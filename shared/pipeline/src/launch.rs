@@ -103,13 +103,14 @@ fn spawn(
     Ok((child, rx))
 }
 
+/// Starts a stage and waits for its `ready` line; later stdout lines are echoed with its name.
 fn start(
     config_path: &Path,
     name: &str,
     bin: &str,
     extra: &[String],
     worker: Option<u32>,
-) -> Result<(Proc, mpsc::Receiver<String>), LaunchError> {
+) -> Result<Proc, LaunchError> {
     let (mut child, rx) = spawn(config_path, name, bin, extra)?;
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
@@ -140,14 +141,22 @@ fn start(
             }
         }
     }
-    Ok((
-        Proc {
-            name: name.into(),
-            child,
-            worker,
-        },
-        rx,
-    ))
+    Ok(Proc {
+        name: name.into(),
+        child,
+        worker,
+    })
+}
+
+fn start_worker(config_path: &Path, id: u32) -> Result<Proc, LaunchError> {
+    let name = format!("worker {id}");
+    start(
+        config_path,
+        &name,
+        "posepipe-worker",
+        &["--id".into(), id.to_string()],
+        Some(id),
+    )
 }
 
 fn stop_all(procs: &mut [Proc], grace: Duration) {
@@ -182,7 +191,8 @@ fn stop_all(procs: &mut [Proc], grace: Duration) {
 /// What a finished launch reports.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LaunchReport {
-    pub sink_output: Vec<String>,
+    /// The sink's output folder (summary.json, results.jsonl, results_bop.csv).
+    pub sink_out: PathBuf,
     pub worker_restarts: u32,
     pub interrupted: bool,
 }
@@ -217,50 +227,45 @@ fn run_all(
     cfg: &Config,
     procs: &mut Vec<Proc>,
 ) -> Result<LaunchReport, LaunchError> {
-    let (sink, sink_rx) = start(config_path, "sink", "posepipe-sink", &[], None)?;
-    procs.push(sink);
+    procs.push(start(config_path, "sink", "posepipe-sink", &[], None)?);
     if cfg.refine.enabled {
-        procs.push(start(config_path, "refiner", "posepipe-refiner", &[], None)?.0);
+        procs.push(start(
+            config_path,
+            "refiner",
+            "posepipe-refiner",
+            &[],
+            None,
+        )?);
     }
     if cfg.coarse.enabled {
         for id in 0..cfg.coarse.workers {
-            let name = format!("worker {id}");
-            procs.push(
-                start(
-                    config_path,
-                    &name,
-                    "posepipe-worker",
-                    &["--id".into(), id.to_string()],
-                    Some(id),
-                )?
-                .0,
-            );
+            procs.push(start_worker(config_path, id)?);
         }
     }
-    procs.push(start(config_path, "classifier", "posepipe-classifier", &[], None)?.0);
-    procs.push(
-        start(
-            config_path,
-            "frame-source",
-            "posepipe-frame-source",
-            &[],
-            None,
-        )?
-        .0,
-    );
+    procs.push(start(
+        config_path,
+        "classifier",
+        "posepipe-classifier",
+        &[],
+        None,
+    )?);
+    procs.push(start(
+        config_path,
+        "frame-source",
+        "posepipe-frame-source",
+        &[],
+        None,
+    )?);
     let mut restarts = 0;
-    let mut sink_output = Vec::new();
+    let report = |worker_restarts, interrupted| LaunchReport {
+        sink_out: cfg.sink.out.clone(),
+        worker_restarts,
+        interrupted,
+    };
     loop {
-        while let Ok(line) = sink_rx.try_recv() {
-            sink_output.push(line);
-        }
         if STOP.load(Ordering::SeqCst) {
             println!("launch: interrupted, stopping");
-            return Ok(LaunchReport {
-                sink_output,
-                worker_restarts: restarts,
-                interrupted: true,
-            });
+            return Ok(report(restarts, true));
         }
         for i in 0..procs.len() {
             let Ok(Some(status)) = procs[i].child.try_wait() else {
@@ -268,16 +273,9 @@ fn run_all(
             };
             let name = procs[i].name.clone();
             if name == "sink" {
-                while let Ok(line) = sink_rx.recv_timeout(Duration::from_millis(200)) {
-                    sink_output.push(line);
-                }
                 procs.remove(i);
                 return if status.success() {
-                    Ok(LaunchReport {
-                        sink_output,
-                        worker_restarts: restarts,
-                        interrupted: false,
-                    })
+                    Ok(report(restarts, false))
                 } else {
                     Err(LaunchError::Failed {
                         name,
@@ -291,15 +289,7 @@ fn run_all(
             }
             if let (Some(id), true) = (procs[i].worker, cfg.supervise.restart_workers) {
                 println!("launch: {name} exited ({status}); starting it again");
-                let p = start(
-                    config_path,
-                    &name,
-                    "posepipe-worker",
-                    &["--id".into(), id.to_string()],
-                    Some(id),
-                )?
-                .0;
-                procs[i] = p;
+                procs[i] = start_worker(config_path, id)?;
                 restarts += 1;
                 break;
             }

@@ -4,8 +4,8 @@
 
 use std::time::Duration;
 
-use posepipe_cloud::{Descriptors, PointCloud};
-use posepipe_ipc::bus::{port_err, recv_err, send_err, Bus};
+use posepipe_cloud::Descriptors;
+use posepipe_ipc::bus::{publisher, recv_err, send_err, subscriber, Bus};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_registration::global::GlobalResult;
@@ -14,7 +14,7 @@ use posepipe_registration::pipeline::{
     prepare_fine, refine_view, PrepareParams, Prepared, RegisterParams, ViewResult,
 };
 
-use crate::worker::{register_params, Views};
+use crate::worker::{cloud_of, register_params, Views};
 use crate::{from_array, to_array, Config, StageError};
 
 /// Stage 3 of one found result, in place.
@@ -28,11 +28,7 @@ pub fn refine(views: &Views, params: &RegisterParams, r: &mut PoseResult, points
         r.set_reason("refiner: chosen view not in the model database");
         return;
     };
-    let cloud = PointCloud {
-        points: points.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
-        ..Default::default()
-    };
-    let Ok((fine, _)) = prepare_fine(&cloud, &PrepareParams::default()) else {
+    let Ok((fine, _)) = prepare_fine(&cloud_of(points), &PrepareParams::default()) else {
         r.set_reason("refiner: too few scene points for ICP");
         return;
     };
@@ -81,19 +77,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         ..Default::default()
     });
     let in_topic = bus.topic("coarse");
-    let input = bus
-        .coarse(cfg.queues.coarse)?
-        .subscriber_builder()
-        .buffer_size(cfg.queues.coarse.depth)
-        .create()
-        .map_err(|e| port_err(&in_topic, e))?;
+    let q = &cfg.queues;
+    let input = subscriber(&bus.coarse(q.coarse)?, q.coarse)?;
     let out_topic = bus.topic("poses");
-    let out = bus
-        .poses(cfg.queues.poses)?
-        .publisher_builder()
-        .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::RetryUntilDelivered)
-        .create()
-        .map_err(|e| port_err(&out_topic, e))?;
+    let out = publisher(&bus.poses(q.poses)?, q.poses)?;
     crate::ready("refiner");
     loop {
         match input.receive().map_err(|e| recv_err(&in_topic, e))? {

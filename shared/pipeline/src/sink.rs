@@ -16,7 +16,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
-use posepipe_ipc::bus::{port_err, recv_err, Bus};
+use posepipe_ipc::bus::{recv_err, subscriber, Bus, STREAM_END_QUEUE};
 use posepipe_ipc::msg::*;
 use serde_json::{json, Value};
 
@@ -70,38 +70,17 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     std::fs::create_dir_all(out).map_err(io(out))?;
     let bus = Bus::new(&cfg.run, "sink")?;
     let det_topic = bus.topic("detections");
-    let detections = bus
-        .detections(cfg.queues.detections)?
-        .subscriber_builder()
-        .buffer_size(cfg.queues.detections.depth)
-        .create()
-        .map_err(|e| port_err(&det_topic, e))?;
+    let q = &cfg.queues;
+    let detections = subscriber(&bus.detections(q.detections)?, q.detections)?;
     // Final results: the refiner's, or the workers' when refinement is off.
-    let refine = cfg.refine.enabled;
     let (poses, coarse) = if !cfg.coarse.enabled {
         (None, None)
-    } else if refine {
-        let s = bus
-            .poses(cfg.queues.poses)?
-            .subscriber_builder()
-            .buffer_size(cfg.queues.poses.depth)
-            .create()
-            .map_err(|e| port_err("poses", e))?;
-        (Some(s), None)
+    } else if cfg.refine.enabled {
+        (Some(subscriber(&bus.poses(q.poses)?, q.poses)?), None)
     } else {
-        let s = bus
-            .coarse(cfg.queues.coarse)?
-            .subscriber_builder()
-            .buffer_size(cfg.queues.coarse.depth)
-            .create()
-            .map_err(|e| port_err("coarse", e))?;
-        (None, Some(s))
+        (None, Some(subscriber(&bus.coarse(q.coarse)?, q.coarse)?))
     };
-    let end = bus
-        .stream_end()?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("stream_end", e))?;
+    let end = subscriber(&bus.stream_end()?, STREAM_END_QUEUE)?;
     let results_path = out.join("results.jsonl");
     let bop_path = out.join("results_bop.csv");
     let mut w = Writer {
@@ -346,6 +325,5 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let path = out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary).expect("json"))
         .map_err(io(&path))?;
-    println!("{summary}");
     Ok(())
 }

@@ -8,7 +8,9 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use posepipe_cloud::PointCloud;
-use posepipe_ipc::bus::{port_err, recv_err, send_err, send_slice, Bus};
+use posepipe_ipc::bus::{
+    publisher, recv_err, send_err, send_slice, slice_publisher, subscriber, Bus, HEARTBEAT_QUEUE,
+};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_registration::global::{FgrParams, RansacParams};
@@ -16,6 +18,7 @@ use posepipe_registration::pipeline::{
     coarse_view, prepare, Coarse, PrepareParams, Prepared, RegisterParams,
 };
 
+use crate::classifier::JOB_SLICE_LEN;
 use crate::config::Method;
 use crate::{to_array, Config, StageError};
 
@@ -34,6 +37,14 @@ impl Views {
                 .map(|o| (o.id, o.views.iter().map(|v| v.prepared()).collect()))
                 .collect(),
         })
+    }
+}
+
+/// A cloud from a message's back-to-back x, y, z floats.
+pub fn cloud_of(xyz: &[f32]) -> PointCloud {
+    PointCloud {
+        points: xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+        ..Default::default()
     }
 }
 
@@ -68,11 +79,7 @@ pub fn register(
         ));
         return;
     };
-    let cloud = PointCloud {
-        points: points.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
-        ..Default::default()
-    };
-    let scene = match prepare(&cloud, &PrepareParams::default()) {
+    let scene = match prepare(&cloud_of(points), &PrepareParams::default()) {
         Ok(s) => s,
         Err(e) => {
             r.status = JobStatus::NotFound as u32;
@@ -124,26 +131,11 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     let views = Views::load(cfg)?;
     let params = register_params(cfg);
     let jobs_topic = bus.topic(&format!("jobs/{id}"));
-    let jobs = bus
-        .jobs(id, cfg.queues.jobs)?
-        .subscriber_builder()
-        .buffer_size(cfg.queues.jobs.depth)
-        .create()
-        .map_err(|e| port_err(&jobs_topic, e))?;
+    let q = &cfg.queues;
+    let jobs = subscriber(&bus.jobs(id, q.jobs)?, q.jobs)?;
     let out_topic = bus.topic("coarse");
-    let out = bus
-        .coarse(cfg.queues.coarse)?
-        .publisher_builder()
-        .initial_max_slice_len(30_000)
-        .allocation_strategy(iceoryx2::prelude::AllocationStrategy::PowerOfTwo)
-        .backpressure_strategy(iceoryx2::prelude::BackpressureStrategy::RetryUntilDelivered)
-        .create()
-        .map_err(|e| port_err(&out_topic, e))?;
-    let hb = bus
-        .heartbeats()?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("heartbeats", e))?;
+    let out = slice_publisher(&bus.coarse(q.coarse)?, q.coarse, JOB_SLICE_LEN)?;
+    let hb = publisher(&bus.heartbeats()?, HEARTBEAT_QUEUE)?;
     let pid = std::process::id();
     let mut done = 0u64;
     let mut last_beat = 0u64;

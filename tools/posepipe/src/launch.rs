@@ -13,13 +13,12 @@ pub struct LaunchArgs {
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     let report = launch::launch(&args.config)?;
-    let cfg = posepipe_pipeline::Config::load(&args.config)?;
     if report.worker_restarts > 0 {
         println!("workers restarted: {}", report.worker_restarts);
     }
-    let summary = std::fs::read_to_string(cfg.sink.out.join("summary.json")).unwrap_or_default();
+    let summary = std::fs::read_to_string(report.sink_out.join("summary.json")).unwrap_or_default();
     println!("{summary}");
-    if let Ok(traces) = profile::read_traces(&cfg.sink.out) {
+    if let Ok(traces) = profile::read_traces(&report.sink_out) {
         print!("{}", profile::table(&profile::spans(&traces)));
     }
     Ok(if report.interrupted {
