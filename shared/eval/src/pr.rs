@@ -2,7 +2,7 @@
 //! correspondences, from 3 up) and the area under the curve.
 
 /// One point of the curve.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PrPoint {
     pub threshold: f64,
     pub precision: f64,

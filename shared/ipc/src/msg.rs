@@ -259,6 +259,9 @@ pub struct PoseResult {
     pub refined: u32,
     pub icp_fitness: f32,
     pub icp_rmse: f32,
+    /// Scene-crop preparation (downsampling, normals, FPFH) in the worker.
+    pub prepare_ns: u64,
+    /// Registration of the stored views, after preparation.
     pub coarse_ns: u64,
     pub icp_ns: u64,
     /// Row-major 4x4, metres.
@@ -288,6 +291,7 @@ impl Default for PoseResult {
             refined: 0,
             icp_fitness: 0.0,
             icp_rmse: 0.0,
+            prepare_ns: 0,
             coarse_ns: 0,
             icp_ns: 0,
             camera_from_model: [0.0; 16],

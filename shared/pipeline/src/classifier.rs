@@ -52,6 +52,48 @@ pub fn box_points(h: &FrameHeader, depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
     out
 }
 
+/// Stage 1 of a frame: per ground-truth box of the header, the predicted instance and its
+/// probability (`None`: the box could not be cropped), or the ground-truth instance with
+/// probability 1 when there is no classifier.
+pub fn predict(
+    classifier: Option<&mut Classifier>,
+    h: &FrameHeader,
+    rgb_bytes: &[u8],
+) -> Result<Vec<Option<(u32, f32)>>, StageError> {
+    let gt = &h.gt[..h.gt_count as usize];
+    let Some(c) = classifier else {
+        return Ok(gt.iter().map(|g| Some((g.obj_id, 1.0))).collect());
+    };
+    let boxes: Vec<PixelBox> = gt
+        .iter()
+        .map(|g| {
+            PixelBox::new(
+                g.bbox[0] as i64,
+                g.bbox[1] as i64,
+                g.bbox[2] as i64,
+                g.bbox[3] as i64,
+            )
+        })
+        .collect();
+    let image = RgbImage {
+        width: h.width,
+        height: h.height,
+        data: rgb_bytes
+            .chunks_exact(3)
+            .map(|p| [p[0], p[1], p[2]])
+            .collect(),
+    };
+    Ok(c.classify(&image, &boxes)?
+        .into_iter()
+        .map(|p| {
+            p.ok().map(|p| {
+                let (cls, score) = p.best();
+                (c.label(cls).parse::<u32>().unwrap_or(0), score as f32)
+            })
+        })
+        .collect())
+}
+
 struct WorkerState {
     pid: u32,
     last_ns: u64,
@@ -99,9 +141,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     };
     crate::ready("classifier");
 
-    let stages = stage::CLASSIFY * cfg.classifier.enabled as u32
-        | stage::COARSE * coarse_on as u32
-        | stage::REFINE * cfg.refine.enabled as u32;
+    let stages = crate::stage_bits(cfg);
     let mut workers: BTreeMap<u32, WorkerState> = BTreeMap::new();
     let mut jobs: HashMap<u64, Job> = HashMap::new();
     let mut pending: VecDeque<u64> = VecDeque::new();
@@ -189,6 +229,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                     break;
                 };
                 pending.pop_front();
+                // A retried job whose first worker answered after all is done already.
+                if !jobs.contains_key(&job_id) {
+                    continue;
+                }
                 let w = workers.get_mut(&wid).expect("chosen");
                 if w.publisher.is_none() {
                     w.publisher = Some(slice_publisher(
@@ -244,43 +288,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 };
                 let count = h.gt_count as usize;
                 d.count = count as u32;
-                let boxes: Vec<PixelBox> = h.gt[..count]
-                    .iter()
-                    .map(|g| {
-                        PixelBox::new(
-                            g.bbox[0] as i64,
-                            g.bbox[1] as i64,
-                            g.bbox[2] as i64,
-                            g.bbox[3] as i64,
-                        )
-                    })
-                    .collect();
-                let predictions = match &mut classifier {
-                    Some(c) => {
-                        let image = RgbImage {
-                            width: h.width,
-                            height: h.height,
-                            data: rgb_bytes
-                                .chunks_exact(3)
-                                .map(|p| [p[0], p[1], p[2]])
-                                .collect(),
-                        };
-                        let preds = c.classify(&image, &boxes)?;
-                        preds
-                            .into_iter()
-                            .map(|p| {
-                                p.ok().map(|p| {
-                                    let (cls, score) = p.best();
-                                    (c.label(cls).parse::<u32>().unwrap_or(0), score as f32)
-                                })
-                            })
-                            .collect::<Vec<_>>()
-                    }
-                    None => h.gt[..count]
-                        .iter()
-                        .map(|g| Some((g.obj_id, 1.0)))
-                        .collect(),
-                };
+                let predictions = predict(classifier.as_mut(), &h, rgb_bytes)?;
                 d.classify_ns = now_ns() - t0;
                 let now = now_ns();
                 for (i, (g, p)) in h.gt[..count].iter().zip(predictions).enumerate() {

@@ -34,7 +34,8 @@
 //! [supervise]
 //! restart_workers = true       # a worker that dies is started again and rejoins
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL
-//! worker_timeout_ms = 1000     # a worker silent this long is dead; its jobs are retried
+//! worker_timeout_ms = 5000     # a worker silent this long (it beats every 100 ms when idle
+//!                              # and after each view of a job) is dead; its jobs are retried
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -209,7 +210,7 @@ impl Default for Supervise {
         Supervise {
             restart_workers: true,
             grace_ms: 2000,
-            worker_timeout_ms: 1000,
+            worker_timeout_ms: 5000,
         }
     }
 }

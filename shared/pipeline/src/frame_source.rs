@@ -5,11 +5,72 @@
 use std::time::{Duration, Instant};
 
 use posepipe_cloud::rgbd;
-use posepipe_datasets::bop::Dataset;
+use posepipe_datasets::bop::{Dataset, Frame, Scene};
 use posepipe_ipc::bus::{self, send_slice, slice_publisher, Bus, STREAM_END_QUEUE};
 use posepipe_ipc::msg::{FrameHeader, GtObject, Point, StreamEnd, MAX_OBJECTS};
 
 use crate::{to_array, Config, StageError};
+
+/// One image of a scene as a frame message: the header (intrinsics, the visible objects'
+/// ground truth, at most [`MAX_OBJECTS`]) and the payload (RGB8 then depth u16 LE) in
+/// `payload`. `None` (with a warning) when colour and depth sizes differ.
+pub fn frame_message(
+    seq: u64,
+    scene: &Scene,
+    im: u32,
+    frame: &Frame,
+    payload: &mut Vec<u8>,
+) -> Result<Option<FrameHeader>, StageError> {
+    let rgb = rgbd::load_color(scene.rgb_path(im))?;
+    let depth = rgbd::load_depth_png(scene.depth_path(im))?;
+    if (rgb.width, rgb.height) != (depth.width, depth.height) {
+        tracing::warn!(
+            "scene {} image {im}: colour and depth sizes differ; skipped",
+            scene.id
+        );
+        return Ok(None);
+    }
+    let mut h = FrameHeader {
+        seq,
+        scene_id: scene.id,
+        im_id: im,
+        width: rgb.width,
+        height: rgb.height,
+        intrinsics: [
+            frame.intrinsics.fx,
+            frame.intrinsics.fy,
+            frame.intrinsics.cx,
+            frame.intrinsics.cy,
+        ],
+        depth_scale_m: frame.depth_scale_m,
+        ..Default::default()
+    };
+    let visible: Vec<_> = frame
+        .objects
+        .iter()
+        .filter(|o| o.bbox_visib.is_some())
+        .collect();
+    if visible.len() > MAX_OBJECTS {
+        tracing::warn!(
+            "scene {} image {im}: {} objects, only {MAX_OBJECTS} carried",
+            scene.id,
+            visible.len()
+        );
+    }
+    for (slot, o) in h.gt.iter_mut().zip(&visible) {
+        *slot = GtObject {
+            obj_id: o.obj_id,
+            visib_fract: o.visib_fract as f32,
+            bbox: o.bbox_visib.expect("filtered"),
+            camera_from_model: to_array(&o.camera_from_model),
+        };
+    }
+    h.gt_count = visible.len().min(MAX_OBJECTS) as u32;
+    payload.clear();
+    payload.extend_from_slice(rgb.data.as_flattened());
+    payload.extend(depth.data.iter().flat_map(|d| d.to_le_bytes()));
+    Ok(Some(h))
+}
 
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let bus = Bus::new(&cfg.run, "frame-source")?;
@@ -54,54 +115,9 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             if !bus.tick(Duration::ZERO) {
                 break 'outer;
             }
-            let rgb = rgbd::load_color(scene.rgb_path(*im))?;
-            let depth = rgbd::load_depth_png(scene.depth_path(*im))?;
-            if (rgb.width, rgb.height) != (depth.width, depth.height) {
-                tracing::warn!(
-                    "scene {} image {im}: colour and depth sizes differ; skipped",
-                    scene.id
-                );
+            let Some(mut h) = frame_message(seq, scene, *im, frame, &mut payload)? else {
                 continue;
-            }
-            let mut h = FrameHeader {
-                seq,
-                scene_id: scene.id,
-                im_id: *im,
-                width: rgb.width,
-                height: rgb.height,
-                intrinsics: [
-                    frame.intrinsics.fx,
-                    frame.intrinsics.fy,
-                    frame.intrinsics.cx,
-                    frame.intrinsics.cy,
-                ],
-                depth_scale_m: frame.depth_scale_m,
-                ..Default::default()
             };
-            let visible: Vec<_> = frame
-                .objects
-                .iter()
-                .filter(|o| o.bbox_visib.is_some())
-                .collect();
-            if visible.len() > MAX_OBJECTS {
-                tracing::warn!(
-                    "scene {} image {im}: {} objects, only {MAX_OBJECTS} carried",
-                    scene.id,
-                    visible.len()
-                );
-            }
-            for (slot, o) in h.gt.iter_mut().zip(&visible) {
-                *slot = GtObject {
-                    obj_id: o.obj_id,
-                    visib_fract: o.visib_fract as f32,
-                    bbox: o.bbox_visib.expect("filtered"),
-                    camera_from_model: to_array(&o.camera_from_model),
-                };
-            }
-            h.gt_count = visible.len().min(MAX_OBJECTS) as u32;
-            payload.clear();
-            payload.extend_from_slice(rgb.data.as_flattened());
-            payload.extend(depth.data.iter().flat_map(|d| d.to_le_bytes()));
             if let Some(p) = period {
                 let now = Instant::now();
                 if next > now {

@@ -6,9 +6,12 @@
 
 pub mod classifier;
 pub mod config;
+pub mod evaluate;
 pub mod frame_source;
+pub mod inprocess;
 pub mod launch;
 pub mod profile;
+pub mod record;
 pub mod refiner;
 pub mod service;
 pub mod sink;
@@ -35,6 +38,11 @@ pub enum StageError {
     Inference(#[from] posepipe_vision::InferenceError),
     #[error(transparent)]
     Db(#[from] posepipe_modeldb::format::DbError),
+    #[error(transparent)]
+    Results(#[from] record::ReadError),
+    /// Records and dataset do not fit together.
+    #[error("evaluation: {0}")]
+    Eval(String),
     #[error("{path}: {source}")]
     Io {
         path: std::path::PathBuf,
@@ -48,6 +56,15 @@ pub fn ready(stage: &str) {
     let mut out = std::io::stdout();
     let _ = writeln!(out, "ready {stage}");
     let _ = out.flush();
+}
+
+/// The `Detections::stages` bits of a config (refinement needs coarse registration).
+pub fn stage_bits(cfg: &Config) -> u32 {
+    use posepipe_ipc::msg::stage;
+    let on = |b: bool, bit: u32| if b { bit } else { 0 };
+    on(cfg.classifier.enabled, stage::CLASSIFY)
+        | on(cfg.coarse.enabled, stage::COARSE)
+        | on(cfg.coarse.enabled && cfg.refine.enabled, stage::REFINE)
 }
 
 /// Row-major array from a 4x4 matrix.

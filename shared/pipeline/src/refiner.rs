@@ -68,14 +68,20 @@ pub fn refine(views: &Views, params: &RegisterParams, r: &mut PoseResult, points
     r.icp_ns = now_ns() - t;
 }
 
-pub fn run(cfg: &Config) -> Result<(), StageError> {
-    let bus = Bus::new(&cfg.run, "refiner")?;
-    let views = Views::load(cfg)?;
+/// Stage 3's parameters: the coarse ones plus point-to-plane ICP (1 cm).
+pub fn refine_params(cfg: &Config) -> RegisterParams {
     let mut params = register_params(cfg);
     params.icp = Some(IcpParams {
         method: IcpMethod::PointToPlane,
         ..Default::default()
     });
+    params
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let bus = Bus::new(&cfg.run, "refiner")?;
+    let views = Views::load(cfg)?;
+    let params = refine_params(cfg);
     let in_topic = bus.topic("coarse");
     let q = &cfg.queues;
     let input = subscriber(&bus.coarse(q.coarse)?, q.coarse)?;

@@ -18,31 +18,14 @@ use std::time::{Duration, Instant};
 
 use posepipe_ipc::bus::{recv_err, subscriber, Bus, STREAM_END_QUEUE};
 use posepipe_ipc::msg::*;
-use serde_json::{json, Value};
+use serde_json::json;
+
+use crate::record::ObjectRecord;
 
 use crate::{Config, StageError};
 
 /// How long the sink waits without any message, once the stream has ended.
 pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(15);
-
-fn trace_json(t: &Trace) -> Value {
-    let mut m = serde_json::Map::new();
-    for p in Point::ALL {
-        if let Some(ns) = t.at(p) {
-            m.insert(p.name().into(), json!(ns));
-        }
-    }
-    Value::Object(m)
-}
-
-fn status_name(s: u32) -> &'static str {
-    match JobStatus::from_u32(s) {
-        Some(JobStatus::Found) => "found",
-        Some(JobStatus::NotFound) => "not_found",
-        Some(JobStatus::Failed) => "failed",
-        None => "unknown",
-    }
-}
 
 struct Writer {
     results: std::io::BufWriter<std::fs::File>,
@@ -99,7 +82,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let mut dropped_at_classifier = 0u64;
     let mut stages = 0u32;
     // (seq, obj_index) -> the object's detection line, waiting for its result.
-    let mut waiting: HashMap<(u64, u32), Value> = HashMap::new();
+    let mut waiting: HashMap<(u64, u32), ObjectRecord> = HashMap::new();
     let mut early: HashMap<(u64, u32), PoseResult> = HashMap::new();
     let mut done: HashSet<(u64, u32)> = HashSet::new();
     let mut outcomes: BTreeMap<String, u64> = BTreeMap::new();
@@ -108,62 +91,21 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let mut interrupted = false;
 
     let finish = |w: &mut Writer,
-                  mut line: Value,
+                  mut rec: ObjectRecord,
                   r: Option<&PoseResult>,
                   outcomes: &mut BTreeMap<String, u64>|
      -> Result<(), StageError> {
-        let outcome = match r {
-            Some(r) => {
-                let mut tr = r.trace;
-                tr.mark(Point::SinkIn);
-                line["status"] = json!(status_name(r.status));
-                line["reason"] = json!(r.reason());
-                line["worker"] = json!(r.worker);
-                line["attempt"] = json!(r.attempt);
-                line["view"] = json!(r.view);
-                line["inliers"] = json!(r.inliers);
-                line["correspondences"] = json!(r.correspondences);
-                line["coarse_rmse_m"] = json!(r.coarse_rmse);
-                line["refined"] = json!(r.refined == 1);
-                line["icp_fitness"] = json!(r.icp_fitness);
-                line["icp_rmse_m"] = json!(r.icp_rmse);
-                line["coarse_ms"] = json!(r.coarse_ns as f64 / 1e6);
-                line["icp_ms"] = json!(r.icp_ns as f64 / 1e6);
-                line["camera_from_model"] = json!(r.camera_from_model.to_vec());
-                line["trace"] = trace_json(&tr);
-                if r.status == JobStatus::Found as u32 {
-                    let m = &r.camera_from_model;
-                    let rot: Vec<String> = [0, 1, 2, 4, 5, 6, 8, 9, 10]
-                        .iter()
-                        .map(|&i| format!("{:.6}", m[i]))
-                        .collect();
-                    let t: Vec<String> = [3, 7, 11]
-                        .iter()
-                        .map(|&i| format!("{:.3}", m[i] * 1000.0))
-                        .collect();
-                    let secs = match (tr.at(Point::Capture), tr.at(Point::SinkIn)) {
-                        (Some(a), Some(b)) => (b - a) as f64 / 1e9,
-                        _ => -1.0,
-                    };
-                    writeln!(
-                        w.bop,
-                        "{},{},{},{},{},{},{:.6}",
-                        r.scene_id,
-                        r.im_id,
-                        r.obj_id,
-                        r.score,
-                        rot.join(" "),
-                        t.join(" "),
-                        secs
-                    )
-                    .map_err(io(&bop_path))?;
-                    w.bop.flush().map_err(io(&bop_path))?;
-                }
-                status_name(r.status).to_string()
+        if let Some(r) = r {
+            let mut tr = r.trace;
+            tr.mark(Point::SinkIn);
+            rec.set_result(r, &tr);
+            if let Some(line) = rec.bop_line() {
+                writeln!(w.bop, "{line}").map_err(io(&bop_path))?;
+                w.bop.flush().map_err(io(&bop_path))?;
             }
-            None => line["state"].as_str().unwrap_or("unknown").to_string(),
-        };
-        *outcomes.entry(outcome).or_default() += 1;
+        }
+        *outcomes.entry(rec.outcome().to_string()).or_default() += 1;
+        let line = serde_json::to_string(&rec).expect("records serialize");
         writeln!(w.results, "{line}").map_err(io(&results_path))?;
         w.results.flush().map_err(io(&results_path))?;
         Ok(())
@@ -186,18 +128,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 continue;
             }
             for det in &d.objects[..d.count as usize] {
-                let state = ObjectState::from_u32(det.state)
-                    .map(|s| s.name())
-                    .unwrap_or("unknown");
-                let line = json!({
-                    "seq": d.seq, "scene_id": d.scene_id, "im_id": d.im_id,
-                    "obj_index": det.obj_index, "obj_id": det.obj_id, "score": det.score,
-                    "gt_obj_id": det.gt.obj_id, "gt_visib_fract": det.gt.visib_fract,
-                    "gt_bbox": det.gt.bbox.to_vec(),
-                    "gt_camera_from_model": det.gt.camera_from_model.to_vec(),
-                    "state": state, "classify_ms": d.classify_ns as f64 / 1e6,
-                    "trace": trace_json(&tr),
-                });
+                let line = ObjectRecord::detection(&d, det, &tr);
                 let key = (d.seq, det.obj_index);
                 if det.state == ObjectState::Dispatched as u32 {
                     match early.remove(&key) {
@@ -280,8 +211,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     }
     let lost = waiting.len() as u64;
     for (_, mut line) in waiting.drain() {
-        line["status"] = json!("lost");
-        line["reason"] = json!("no result reached the sink before it stopped");
+        line.set_lost();
         finish(&mut w, line, None, &mut outcomes)?;
     }
     let frames_sent = stream_end.map(|e| e.frames_sent);

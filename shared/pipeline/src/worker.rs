@@ -62,13 +62,15 @@ pub fn register_params(cfg: &Config) -> RegisterParams {
     }
 }
 
-/// Stage 2 of one job; fills the result's pose fields.
+/// Stage 2 of one job; fills the result's pose fields. `between_views` runs after each view
+/// (the worker sends a heartbeat there, so a long job does not look like a dead worker).
 pub fn register(
     views: &Views,
     params: &RegisterParams,
     h: &JobHeader,
     points: &[f32],
     r: &mut PoseResult,
+    mut between_views: impl FnMut(),
 ) {
     let t = now_ns();
     let Some(model_views) = views.by_obj.get(&h.obj_id) else {
@@ -84,15 +86,20 @@ pub fn register(
         Err(e) => {
             r.status = JobStatus::NotFound as u32;
             r.set_reason(&e.to_string());
-            r.coarse_ns = now_ns() - t;
+            r.prepare_ns = now_ns() - t;
             return;
         }
     };
+    r.prepare_ns = now_ns() - t;
+    between_views();
+    let t = now_ns();
     // Views in order on this process's threads; the best view is the found one with the
     // most inliers, ties to the lowest index (as pipeline::register_views).
     let mut best: Option<(usize, posepipe_registration::pipeline::ViewResult)> = None;
     for (i, v) in model_views.iter().enumerate() {
-        match coarse_view(v, &scene, params) {
+        let res = coarse_view(v, &scene, params);
+        between_views();
+        match res {
             Ok(res) if res.coarse.found => {
                 if best
                     .as_ref()
@@ -175,7 +182,14 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
                     attempt: h.attempt,
                     ..Default::default()
                 };
-                register(&views, &params, &h, sample.payload(), &mut r);
+                register(&views, &params, &h, sample.payload(), &mut r, || {
+                    let now = now_ns();
+                    if now - last_beat > 100_000_000 {
+                        // A failed send shows up as a missing heartbeat; the job goes on.
+                        let _ = beat(1, leaving, done);
+                        last_beat = now;
+                    }
+                });
                 r.trace = h.trace;
                 r.trace.mark(Point::WorkerOut);
                 send_slice(&out, &out_topic, r, sample.payload())?;

@@ -4,6 +4,7 @@
 mod build_db;
 mod classify;
 mod demo;
+mod eval;
 mod info;
 mod launch;
 mod register;
@@ -44,6 +45,9 @@ enum Command {
     Profile(launch::ProfileArgs),
     /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
     Synth(synth::Args),
+    /// The paper's evaluation on a dataset: accuracy, 3-D box PR/AUC, inlier ratio/RMSE, pose
+    /// recalls (ADD(-S), MSSD, MSPD), FPS and per-stage times; metrics.json, report, plots.
+    Eval(eval::Args),
     /// The README's main command: generate the default data, build the database, run stages 2
     /// and 3 on every annotated test object and report accuracy and time.
     Demo(demo::Args),
@@ -61,6 +65,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Info(args) => info::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Eval(args) => eval::run(args),
         Command::Register(args) => register::run(args),
         Command::Synth(args) => synth::run(args),
         Command::BuildDb(args) => build_db::run(args),

@@ -57,9 +57,12 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
     for needle in [
         "database: 12 objects x 10 views",
         "objects evaluated",
-        "ADD-S < 10% of diameter",
-        "precision-recall AUC",
-        "median time per object",
+        "instance accuracy",
+        "pose recall: ADD(-S)",
+        "PR AUC",
+        "time per stage",
+        "FPS: classify",
+        "RANSAC vs FGR",
     ] {
         assert!(text.contains(needle), "{needle}: {text}");
     }
@@ -67,6 +70,16 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
         out_dir.join("synth/models/models_info.json").exists()
             && out_dir.join("models.ppdb").exists()
     );
+    for method in ["ransac", "fgr"] {
+        let m: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(out_dir.join(format!("eval/{method}/metrics.json"))).unwrap(),
+        )
+        .unwrap();
+        assert_eq!(m["run"]["method"], method);
+        assert!(m["objects"].as_u64().unwrap() > 0, "{m}");
+        assert!(out_dir.join(format!("eval/{method}/report.md")).exists());
+    }
+    std::fs::remove_dir_all(&out_dir).ok();
 }
 
 #[test]

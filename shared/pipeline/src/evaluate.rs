@@ -1,0 +1,444 @@
+//! Metrics of a run's records against a BOP dataset's ground truth: the paper's protocol
+//! (instance accuracy per scene, the 3-D box detection test and its precision-recall curve over
+//! the minimum number of consistent correspondences, the coarse method's inlier ratio and RMSE,
+//! FPS and the per-stage times) and the pose errors it could not compute (rotation and
+//! translation errors, ADD(-S) recall at 10% of the diameter, BOP's MSSD and MSPD recall).
+//!
+//! The records are the sink's `results.jsonl` lines or an in-process run's: the same function
+//! scores both, so the two runs give the same numbers (timing aside) for the same poses.
+//!
+//! Rules, so the numbers can be checked:
+//! - Evaluated objects: records with a ground-truth instance and `gt_visib_fract >=
+//!   min_visib_fract`. Each counts once in every recall's denominator.
+//! - A pose counts only when its instance was predicted right; a wrong instance, no pose or a
+//!   failed job is a miss (error infinite) and has no rotation/translation error.
+//! - Detection: the robust 3-D box (2%-98% per axis) of the scene points in the ground-truth
+//!   box against that of the chosen stored view moved by the estimate; a true positive when the
+//!   instance is right and IoU >= 0.25 or MIR >= 0.90. Curve points: minimum inliers from 3 up.
+//! - Inlier ratio: inliers / feature correspondences of the chosen view; RMSE: RMS distance of
+//!   the inliers (metres), both means over found poses.
+//! - ADD(-S): ADD-S for objects with symmetries in `models_info.json`, ADD otherwise. MSSD
+//!   thresholds 5%..50% of the diameter, MSPD 5..50 px scaled by width / 640 (BOP 2019+).
+//! - Times: stage 1 per box (the frame's time / its boxes), preparation, coarse and ICP per
+//!   registered object; FPS `one_target` is 1000 / the sum of their means (the paper's figure
+//!   for one target); `frames` is frames over the run's wall time as it ran.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use nalgebra::Matrix4;
+use posepipe_cloud::rgbd::Intrinsics;
+use posepipe_datasets::bop::{Dataset, ModelInfo};
+use posepipe_eval::classification::{Accuracy, Classified};
+use posepipe_eval::pr::{auc, pr_curve, PrPoint};
+use posepipe_eval::stats::{median, Stats};
+use posepipe_eval::{boxes, pose};
+use posepipe_ipc::msg::Point;
+use posepipe_registration::metrics::{add, add_s};
+use posepipe_registration::transform;
+use serde::{Deserialize, Serialize};
+
+use crate::classifier::box_points;
+use crate::frame_source::frame_message;
+use crate::record::ObjectRecord;
+use crate::worker::Views;
+use crate::StageError;
+
+/// What is evaluated and how strictly.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Options {
+    /// Objects less visible than this are left out (default 0.5).
+    pub min_visib_fract: f32,
+    /// Quantile cut per axis of the robust 3-D boxes (default 0.02).
+    pub box_quantile: f64,
+    /// Fewest consistent correspondences of a detection (the curve starts here; default 3).
+    pub min_inliers: u32,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            min_visib_fract: 0.5,
+            box_quantile: 0.02,
+            min_inliers: 3,
+        }
+    }
+}
+
+/// How the run was made, for the report.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// `in-process` or `processes`.
+    pub mode: String,
+    pub method: String,
+    pub icp: bool,
+    pub classifier: bool,
+    pub frames: usize,
+    pub wall_s: f64,
+}
+
+/// One evaluated object.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObjectEval {
+    pub scene_id: u32,
+    pub im_id: u32,
+    pub obj_index: u32,
+    pub gt_obj_id: u32,
+    pub predicted: u32,
+    pub outcome: String,
+    pub view: Option<u32>,
+    pub inliers: u32,
+    pub inlier_ratio: Option<f64>,
+    pub coarse_rmse_m: Option<f64>,
+    pub iou: Option<f64>,
+    pub mir: Option<f64>,
+    pub true_positive: bool,
+    pub diameter_m: f64,
+    pub add_m: Option<f64>,
+    pub adds_m: Option<f64>,
+    pub mssd_m: Option<f64>,
+    pub mspd_px: Option<f64>,
+    pub rotation_error_deg: Option<f64>,
+    pub translation_error_mm: Option<f64>,
+    /// Right instance and ADD(-S) under 10% of the diameter.
+    pub add_ok: bool,
+    /// The estimate, row-major, metres (for overlays).
+    pub camera_from_model: Option<Vec<f64>>,
+    pub gt_camera_from_model: Vec<f64>,
+}
+
+/// `metrics.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    pub dataset: String,
+    pub run: RunInfo,
+    pub objects: usize,
+    /// Instance classification accuracy over the evaluated objects.
+    pub accuracy: f64,
+    pub classification: Accuracy,
+    /// Objects with a pose (any instance).
+    pub found: usize,
+    pub true_positives: usize,
+    /// Area under the precision-recall curve over the minimum inlier count.
+    pub auc: Option<f64>,
+    pub pr_curve: Vec<PrPoint>,
+    pub inlier_ratio: Option<f64>,
+    /// Mean coarse inlier RMSE, metres.
+    pub rmse: Option<f64>,
+    /// Mean ICP inlier RMSE, metres (when ICP ran).
+    pub icp_rmse: Option<f64>,
+    pub add_recall: Option<f64>,
+    /// ADD-S for every object (the geometry cannot tell a textured can's turns apart).
+    pub adds_recall: Option<f64>,
+    pub mssd_recall: Option<f64>,
+    pub mspd_recall: Option<f64>,
+    pub rotation_error_deg_median: Option<f64>,
+    pub translation_error_mm_median: Option<f64>,
+    /// classify, coarse_icp, one_target, frames.
+    pub fps: BTreeMap<String, f64>,
+    /// classify (per box), prepare, coarse, icp, object (prepare+coarse+icp), latency (capture
+    /// to sink, registered objects).
+    pub stage_ms: BTreeMap<String, Stats>,
+    pub notes: Vec<String>,
+}
+
+/// Metrics and the per-object rows behind them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Evaluation {
+    pub metrics: Metrics,
+    pub objects: Vec<ObjectEval>,
+}
+
+/// A frame's intrinsics, width and the scene points in each ground-truth box (by index).
+type FrameTruth = (Intrinsics, u32, HashMap<u32, Vec<[f32; 3]>>);
+
+struct ModelData {
+    vertices: Vec<[f32; 3]>,
+    info: ModelInfo,
+    symmetries: Vec<Matrix4<f64>>,
+}
+
+/// Scores `records` of `split` of the BOP dataset at `dataset`, with the views of `views`.
+pub fn evaluate(
+    records: &[ObjectRecord],
+    dataset: &Path,
+    split: &str,
+    views: Option<&Views>,
+    run: RunInfo,
+    opts: &Options,
+) -> Result<Evaluation, StageError> {
+    let ds = Dataset::open(dataset)?;
+    let info = ds.models_info()?;
+    let mut models: HashMap<u32, ModelData> = HashMap::new();
+    let mut scenes = HashMap::new();
+    // (scene, image) -> its intrinsics, width and truth boxes' points, loaded on demand.
+    let mut frames: HashMap<(u32, u32), FrameTruth> = HashMap::new();
+    let per_frame: HashMap<u64, usize> = records.iter().fold(HashMap::new(), |mut m, r| {
+        *m.entry(r.seq).or_default() += 1;
+        m
+    });
+    let mut classified = Vec::new();
+    let mut out = Vec::new();
+    let mut detections = Vec::new();
+    let (mut classify_ms, mut prepare_ms, mut coarse_ms, mut icp_ms) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut object_ms, mut latency_ms) = (Vec::new(), Vec::new());
+    let (mut ratios, mut rmses, mut icp_rmses) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut add_ok, mut adds_ok, mut mssd_rel, mut mspd_rel) = (0, 0, Vec::new(), Vec::new());
+    let (mut re_deg, mut te_mm) = (Vec::new(), Vec::new());
+    // Replay order, whatever order the sink heard results in: rows and sums are then the
+    // same for every run of the same poses.
+    let mut selected: Vec<&ObjectRecord> = records
+        .iter()
+        .filter(|r| r.gt_obj_id != 0 && r.gt_visib_fract >= opts.min_visib_fract)
+        .collect();
+    selected.sort_by_key(|r| (r.seq, r.scene_id, r.im_id, r.obj_index));
+    for rec in selected {
+        classified.push(Classified {
+            scene: rec.scene_id.to_string(),
+            truth: rec.gt_obj_id.to_string(),
+            predicted: (rec.obj_id != 0).then(|| rec.obj_id.to_string()),
+        });
+        classify_ms.push(rec.classify_ms / per_frame[&rec.seq].max(1) as f64);
+        if !models.contains_key(&rec.gt_obj_id) {
+            let i = info.get(&rec.gt_obj_id).cloned().ok_or_else(|| {
+                StageError::Eval(format!(
+                    "{}: object {} is not in models_info.json",
+                    dataset.display(),
+                    rec.gt_obj_id
+                ))
+            })?;
+            let symmetries =
+                pose::symmetry_transforms(&i.symmetries_discrete, &i.symmetries_continuous);
+            let mesh = ds.load_model(rec.gt_obj_id)?;
+            models.insert(
+                rec.gt_obj_id,
+                ModelData {
+                    vertices: mesh.vertices.points,
+                    info: i,
+                    symmetries,
+                },
+            );
+        }
+        let model = &models[&rec.gt_obj_id];
+        let correct = rec.obj_id == rec.gt_obj_id;
+        let mut row = ObjectEval {
+            scene_id: rec.scene_id,
+            im_id: rec.im_id,
+            obj_index: rec.obj_index,
+            gt_obj_id: rec.gt_obj_id,
+            predicted: rec.obj_id,
+            outcome: rec.outcome().to_string(),
+            view: None,
+            inliers: 0,
+            inlier_ratio: None,
+            coarse_rmse_m: None,
+            iou: None,
+            mir: None,
+            true_positive: false,
+            diameter_m: model.info.diameter_m,
+            add_m: None,
+            adds_m: None,
+            mssd_m: None,
+            mspd_px: None,
+            rotation_error_deg: None,
+            translation_error_mm: None,
+            add_ok: false,
+            camera_from_model: None,
+            gt_camera_from_model: rec.gt_camera_from_model.clone(),
+        };
+        if let Some(r) = &rec.result {
+            if r.status != "lost" {
+                prepare_ms.push(r.prepare_ms);
+                coarse_ms.push(r.coarse_ms);
+                if run.icp {
+                    icp_ms.push(r.icp_ms);
+                }
+                object_ms.push(r.prepare_ms + r.coarse_ms + r.icp_ms);
+                if let (Some(a), Some(b)) = (
+                    rec.trace.get(Point::Capture.name()),
+                    rec.trace.get(Point::SinkIn.name()),
+                ) {
+                    latency_ms.push(b.saturating_sub(*a) as f64 / 1e6);
+                }
+            }
+        }
+        if let (Some(est), Some(truth), Some(r)) = (rec.found_pose(), rec.gt_pose(), &rec.result) {
+            row.view = Some(r.view);
+            row.inliers = r.inliers;
+            row.camera_from_model = Some(r.camera_from_model.clone());
+            let ratio = r.inliers as f64 / r.correspondences.max(1) as f64;
+            row.inlier_ratio = Some(ratio);
+            row.coarse_rmse_m = Some(r.coarse_rmse_m as f64);
+            ratios.push(ratio);
+            rmses.push(r.coarse_rmse_m as f64);
+            if r.refined {
+                icp_rmses.push(r.icp_rmse_m as f64);
+            }
+            // The detection test needs the chosen view and the scene points in the box.
+            let key = (rec.scene_id, rec.im_id);
+            if !frames.contains_key(&key) {
+                let scene = match scenes.get(&rec.scene_id) {
+                    Some(s) => s,
+                    None => {
+                        let s = ds.scene(split, rec.scene_id)?;
+                        scenes.entry(rec.scene_id).or_insert(s)
+                    }
+                };
+                let frame = scene.frames.get(&rec.im_id).ok_or_else(|| {
+                    StageError::Eval(format!(
+                        "scene {} has no image {} (do the results belong to this dataset?)",
+                        rec.scene_id, rec.im_id
+                    ))
+                })?;
+                let mut payload = Vec::new();
+                let h = frame_message(0, scene, rec.im_id, frame, &mut payload)?;
+                let mut boxes_pts = HashMap::new();
+                if let Some(h) = &h {
+                    let depth = &payload[h.width as usize * h.height as usize * 3..];
+                    for (i, g) in h.gt[..h.gt_count as usize].iter().enumerate() {
+                        let xyz = box_points(h, depth, g.bbox);
+                        boxes_pts.insert(
+                            i as u32,
+                            xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+                        );
+                    }
+                }
+                frames.insert(
+                    key,
+                    (frame.intrinsics, h.map_or(640, |h| h.width), boxes_pts),
+                );
+            }
+            let (k, width, box_pts) = &frames[&key];
+            let view_pts = views
+                .and_then(|v| v.by_obj.get(&rec.obj_id))
+                .and_then(|v| v.get(r.view as usize))
+                .map(|v| {
+                    v.fine
+                        .points
+                        .iter()
+                        .map(|p| transform::apply(&est, p))
+                        .collect::<Vec<_>>()
+                });
+            if let (Some(truth_pts), Some(view_pts)) = (box_pts.get(&rec.obj_index), view_pts) {
+                if let (Some(tb), Some(eb)) = (
+                    boxes::robust_box(truth_pts, opts.box_quantile),
+                    boxes::robust_box(&view_pts, opts.box_quantile),
+                ) {
+                    row.iou = Some(boxes::iou(&eb, &tb));
+                    row.mir = Some(boxes::mir(&eb, &tb));
+                    row.true_positive = correct && boxes::is_true_positive(&eb, &tb);
+                }
+            }
+            if r.inliers >= opts.min_inliers {
+                detections.push((r.inliers as f64, row.true_positive));
+            }
+            if correct {
+                let v = &model.vertices;
+                let d = model.info.diameter_m;
+                let (a, s) = (add(v, &est, &truth), add_s(v, &est, &truth));
+                let symmetric = !model.symmetries.is_empty();
+                row.add_ok = (if symmetric { s } else { a }) < 0.1 * d;
+                add_ok += row.add_ok as usize;
+                adds_ok += (s < 0.1 * d) as usize;
+                let m = pose::mssd(v, &est, &truth, &model.symmetries);
+                let p = pose::mspd(v, k, &est, &truth, &model.symmetries);
+                mssd_rel.push(m / d);
+                mspd_rel.push(p * 640.0 / *width as f64);
+                let re = pose::rotation_error_rad(&est, &truth).to_degrees();
+                let te = pose::translation_error_m(&est, &truth) * 1000.0;
+                re_deg.push(re);
+                te_mm.push(te);
+                (row.add_m, row.adds_m, row.mssd_m, row.mspd_px) =
+                    (Some(a), Some(s), Some(m), Some(p));
+                (row.rotation_error_deg, row.translation_error_mm) = (Some(re), Some(te));
+            }
+        }
+        out.push(row);
+    }
+    let n = out.len();
+    // Misses count with an infinite error in BOP's recalls.
+    mssd_rel.resize(n, f64::INFINITY);
+    mspd_rel.resize(n, f64::INFINITY);
+    let accuracy = Accuracy::of(&classified);
+    let curve = pr_curve(&detections, n, opts.min_inliers as f64);
+    let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    let has_poses = run.frames > 0 && out.iter().any(|o| o.outcome != "classified_only");
+    let frac = |k: usize| (n > 0 && has_poses).then(|| k as f64 / n as f64);
+    let mut stage_ms = BTreeMap::new();
+    for (name, v) in [
+        ("classify", &classify_ms),
+        ("prepare", &prepare_ms),
+        ("coarse", &coarse_ms),
+        ("icp", &icp_ms),
+        ("object", &object_ms),
+        ("latency", &latency_ms),
+    ] {
+        if let Some(s) = Stats::of(v) {
+            stage_ms.insert(name.to_string(), s);
+        }
+    }
+    let mut fps = BTreeMap::new();
+    let m = |k: &str| stage_ms.get(k).map(|s: &Stats| s.mean);
+    if let Some(c) = m("classify").filter(|c| *c > 0.0) {
+        fps.insert("classify".into(), 1000.0 / c);
+    }
+    if let Some(o) = m("object").filter(|o| *o > 0.0) {
+        fps.insert("coarse_icp".into(), 1000.0 / o);
+        fps.insert(
+            "one_target".into(),
+            1000.0 / (o + m("classify").unwrap_or(0.0)),
+        );
+    }
+    if run.wall_s > 0.0 {
+        fps.insert("frames".into(), run.frames as f64 / run.wall_s);
+    }
+    let mut notes = vec![
+        format!(
+            "{n} objects: ground-truth boxes with visible fraction >= {}",
+            opts.min_visib_fract
+        ),
+        "a wrong instance, no pose or a failed job counts as a miss in every recall".into(),
+        "ADD(-S): ADD-S for objects with symmetries in models_info.json, ADD otherwise".into(),
+    ];
+    if !has_poses {
+        notes.push("no stage 2 ran: no detection or pose metrics".into());
+    }
+    if views.is_none() {
+        notes.push("no model database given: no 3-D box test (IoU/MIR, AUC)".into());
+    }
+    let metrics = Metrics {
+        dataset: dataset.display().to_string(),
+        run,
+        objects: n,
+        accuracy: accuracy.overall.accuracy,
+        classification: accuracy,
+        found: out.iter().filter(|o| o.outcome == "found").count(),
+        true_positives: out.iter().filter(|o| o.true_positive).count(),
+        auc: (has_poses && views.is_some()).then(|| auc(&curve)),
+        pr_curve: curve,
+        inlier_ratio: mean(&ratios),
+        rmse: mean(&rmses),
+        icp_rmse: mean(&icp_rmses),
+        add_recall: frac(add_ok),
+        adds_recall: frac(adds_ok),
+        mssd_recall: (has_poses && n > 0)
+            .then(|| pose::average_recall(&mssd_rel, &thresholds(0.05))),
+        mspd_recall: (has_poses && n > 0)
+            .then(|| pose::average_recall(&mspd_rel, &thresholds(5.0))),
+        rotation_error_deg_median: (!re_deg.is_empty()).then(|| median(&re_deg)),
+        translation_error_mm_median: (!te_mm.is_empty()).then(|| median(&te_mm)),
+        fps,
+        stage_ms,
+        notes,
+    };
+    Ok(Evaluation {
+        metrics,
+        objects: out,
+    })
+}
+
+/// BOP's ten thresholds `step, 2 step, ..., 10 step`.
+fn thresholds(step: f64) -> Vec<f64> {
+    (1..=10).map(|i| i as f64 * step).collect()
+}

@@ -1,0 +1,208 @@
+//! `posepipe eval`: the in-process run, the process pipeline (launch + sink) and re-scoring
+//! the sink's results give the same metrics on the same data; the UW RGB-D Scenes mode scores
+//! stage 1 on real frames and says there are no pose metrics.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use posepipe_system_tests::*;
+use serde_json::Value;
+
+fn eval(out: &str, extra: &[&str]) -> (PathBuf, String) {
+    let f = fixture();
+    let dir = f.dir.join(out);
+    let mut cmd = Command::new(bin("posepipe"));
+    cmd.arg("eval")
+        .arg("--dataset")
+        .arg(f.dir.join("synth"))
+        .arg("--db")
+        .arg(f.dir.join("models.ppdb"))
+        .arg("--out")
+        .arg(&dir)
+        .args(extra);
+    if let Some(c) = &f.classifier {
+        cmd.arg("--classifier").arg(c);
+    }
+    let stdout = assert_success(&cmd.output().unwrap());
+    (dir, stdout)
+}
+
+fn json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// metrics.json without what depends on timing and on how the run was made.
+fn quality(metrics: &Value) -> Value {
+    let mut m = metrics.clone();
+    for k in ["run", "fps", "stage_ms"] {
+        m.as_object_mut().unwrap().remove(k);
+    }
+    m
+}
+
+#[test]
+fn in_process_and_multi_process_runs_give_the_same_metrics() {
+    let (a, printed) = eval("eval-inprocess", &["--overlays", "1"]);
+    let (b, _) = eval("eval-processes", &["--processes", "--workers", "2"]);
+    let results = b.join("pipeline/results.jsonl");
+    let (c, _) = eval("eval-rescored", &["--results", results.to_str().unwrap()]);
+    let (ma, mb, mc) = (
+        json(&a.join("metrics.json")),
+        json(&b.join("metrics.json")),
+        json(&c.join("metrics.json")),
+    );
+    assert_eq!(ma["run"]["mode"], "in-process");
+    assert_eq!(mb["run"]["mode"], "processes");
+    assert_eq!(quality(&ma), quality(&mb));
+    assert_eq!(quality(&mb), quality(&mc));
+    let rows = |d: &Path| std::fs::read_to_string(d.join("objects.jsonl")).unwrap();
+    assert_eq!(rows(&a), rows(&b), "per-object poses and errors differ");
+
+    // The keys, with values a working pipeline gives on this data.
+    let n = ma["objects"].as_u64().unwrap();
+    assert!(n >= 8, "{ma}");
+    for k in [
+        "accuracy",
+        "auc",
+        "inlier_ratio",
+        "rmse",
+        "add_recall",
+        "mssd_recall",
+        "mspd_recall",
+        "rotation_error_deg_median",
+        "translation_error_mm_median",
+    ] {
+        let v = ma[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{k} missing: {ma}"));
+        assert!(v.is_finite() && v >= 0.0, "{k} = {v}");
+    }
+    for k in [
+        "accuracy",
+        "auc",
+        "inlier_ratio",
+        "add_recall",
+        "mssd_recall",
+        "mspd_recall",
+    ] {
+        assert!(ma[k].as_f64().unwrap() <= 1.0, "{k}: {ma}");
+    }
+    assert!(ma["found"].as_u64().unwrap() * 2 >= n, "{ma}");
+    assert!(ma["adds_recall"].as_f64().unwrap() >= 0.3, "{ma}");
+    assert!(
+        ma["rmse"].as_f64().unwrap() < 0.01,
+        "coarse RMSE within the 1 cm inlier distance"
+    );
+    for k in ["classify", "prepare", "coarse", "icp"] {
+        assert!(
+            ma["stage_ms"][k]["mean"].as_f64().unwrap() > 0.0,
+            "{k}: {ma}"
+        );
+    }
+    for k in ["classify", "coarse_icp", "one_target", "frames"] {
+        assert!(ma["fps"][k].as_f64().unwrap() > 0.0, "{k}: {ma}");
+    }
+    // The per-scene table covers every object once.
+    let per_scene: u64 = ma["classification"]["per_scene"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c["total"].as_u64().unwrap())
+        .sum();
+    assert_eq!(per_scene, n);
+    let report = std::fs::read_to_string(a.join("report.md")).unwrap();
+    assert!(
+        report.contains("| instance classification accuracy |"),
+        "{report}"
+    );
+    assert!(printed.contains("pose recall: ADD(-S)"), "{printed}");
+    for png in ["pr_curve.png", "stage_ms.png"] {
+        assert!(report.contains(png), "{png} not in the report");
+        let img = image_size(&a.join(png));
+        assert!(img.0 >= 400 && img.1 >= 300, "{png}: {img:?}");
+    }
+    let overlays: Vec<_> = std::fs::read_dir(a.join("overlays")).unwrap().collect();
+    assert_eq!(overlays.len(), 1);
+}
+
+/// Width and height from a PNG's IHDR.
+fn image_size(path: &Path) -> (u32, u32) {
+    let b = std::fs::read(path).unwrap();
+    assert_eq!(&b[1..4], b"PNG", "{}", path.display());
+    let be = |i: usize| u32::from_be_bytes([b[i], b[i + 1], b[i + 2], b[i + 3]]);
+    (be(16), be(20))
+}
+
+#[test]
+fn uw_scenes_scores_stage_one_per_instance_and_says_there_are_no_poses() {
+    let Some(table) = posepipe_cloud::shared_data::file("uw/rgbd-scenes/table") else {
+        return;
+    };
+    let Some(_) = fixture().classifier else {
+        eprintln!("skipped: no models installed (run deploy/setup.sh)");
+        return;
+    };
+    let dir = fixture().dir.join("uw");
+    std::fs::create_dir_all(&dir).unwrap();
+    // Train on the frames up to 51 (3 with images: 5, 30, 51), test on the later ones (110).
+    assert_success(
+        &Command::new(bin("posepipe"))
+            .args([
+                "train-classifier",
+                "--format",
+                "uw-scenes",
+                "--frames",
+                "1-51",
+                "--dataset",
+            ])
+            .arg(&table)
+            .arg("--out")
+            .arg(dir.join("uw.json"))
+            .output()
+            .unwrap(),
+    );
+    let printed = assert_success(
+        &Command::new(bin("posepipe"))
+            .args([
+                "eval",
+                "--format",
+                "uw-scenes",
+                "--frames",
+                "52-125",
+                "--dataset",
+            ])
+            .arg(&table)
+            .arg("--classifier")
+            .arg(dir.join("uw.json"))
+            .arg("--out")
+            .arg(dir.join("eval"))
+            .output()
+            .unwrap(),
+    );
+    let m = json(&dir.join("eval/metrics.json"));
+    // Frame 110 holds one box of each of the 8 instances of table_1.
+    assert_eq!(m["objects"], 8, "{m}");
+    let per_instance = m["classification"]["per_instance"].as_object().unwrap();
+    assert_eq!(per_instance.len(), 8, "{m}");
+    assert!(per_instance.contains_key("coffee_mug_4") && per_instance.contains_key("soda_can_4"));
+    let correct: u64 = per_instance
+        .values()
+        .map(|c| c["correct"].as_u64().unwrap())
+        .sum();
+    assert_eq!(m["classification"]["overall"]["correct"], correct);
+    assert!(
+        m["accuracy"].as_f64().unwrap() >= 0.75,
+        "real held-out frame: {m}"
+    );
+    for k in [
+        "auc",
+        "add_recall",
+        "mssd_recall",
+        "rotation_error_deg_median",
+    ] {
+        assert!(m[k].is_null(), "{k} should be absent: {m}");
+    }
+    assert!(printed.contains("no ground-truth poses"), "{printed}");
+    let rows = std::fs::read_to_string(dir.join("eval/objects.jsonl")).unwrap();
+    assert_eq!(rows.lines().count(), 8);
+}

@@ -1,0 +1,505 @@
+//! `posepipe eval`: the paper's evaluation protocol on a dataset, in one process (default),
+//! through the process pipeline (`--processes`: `posepipe launch` and its sink), or on the
+//! results of an earlier run (`--results`). Writes `metrics.json`, `objects.jsonl` (one row
+//! per evaluated object), `report.md`, PNG plots and, with `--overlays N`, N frames with the
+//! poses drawn. On UW RGB-D Scenes (`--format uw-scenes`) only stage 1 can be scored: there
+//! are no ground-truth poses.
+
+mod overlay;
+pub mod plots;
+pub mod report;
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{bail, Context};
+use posepipe_cloud::rgbd;
+use posepipe_datasets::bop::Dataset;
+use posepipe_datasets::crops::{self, Format, Selection};
+use posepipe_eval::classification::{Accuracy, Classified};
+use posepipe_eval::stats::Stats;
+use posepipe_pipeline::config::Method;
+use posepipe_pipeline::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
+use posepipe_pipeline::record::{read_results, ObjectRecord};
+use posepipe_pipeline::worker::Views;
+use posepipe_pipeline::{inprocess, launch, Config};
+use posepipe_vision::{Classifier, PixelBox};
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CoarseMethod {
+    Ransac,
+    Fgr,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Icp {
+    PointToPlane,
+    None,
+}
+
+/// Where the boxes come from (the paper evaluates on ground-truth boxes; there is no
+/// detector).
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Boxes {
+    Gt,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalFormat {
+    /// BOP layout with ground-truth poses: every stage and every metric.
+    Bop,
+    /// UW RGB-D Scenes v1 (frames + .mat boxes): stage 1 only.
+    UwScenes,
+}
+
+#[derive(clap::Args)]
+pub struct Args {
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Dataset layout; detected from the folder when left out.
+    #[arg(long, value_enum)]
+    pub format: Option<EvalFormat>,
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// UW RGB-D Scenes frames A-B (1-based, inclusive).
+    #[arg(long)]
+    pub frames: Option<String>,
+    /// Model database (`posepipe build-db`); needed for BOP data.
+    #[arg(long)]
+    pub db: Option<PathBuf>,
+    /// Stage-1 classifier (`posepipe train-classifier`); without it the ground-truth instance
+    /// is used (the paper's oracle).
+    #[arg(long)]
+    pub classifier: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "ransac")]
+    pub method: CoarseMethod,
+    #[arg(long, value_enum, default_value = "point-to-plane")]
+    pub icp: Icp,
+    #[arg(long, value_enum, default_value = "gt")]
+    pub boxes: Boxes,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Frames to draw with their poses (overlays/*.png).
+    #[arg(long, default_value_t = 0)]
+    pub overlays: usize,
+    /// Run through the process pipeline (posepipe launch, the sink's results) instead of in
+    /// this process.
+    #[arg(long)]
+    pub processes: bool,
+    /// Coarse workers with --processes.
+    #[arg(long, default_value_t = 2)]
+    pub workers: u32,
+    /// Score this results.jsonl of an earlier run instead of running the stages.
+    #[arg(long)]
+    pub results: Option<PathBuf>,
+    /// RANSAC seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Objects less visible than this are left out.
+    #[arg(long, default_value_t = 0.5)]
+    pub min_visib: f32,
+    /// Stage-1 threads (0: all cores).
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Stop after this many frames (0: all).
+    #[arg(long, default_value_t = 0)]
+    pub max_frames: usize,
+}
+
+pub fn run(args: Args) -> anyhow::Result<ExitCode> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let format = match args.format {
+        Some(f) => f,
+        None => match Format::detect(&args.dataset) {
+            Format::UwScenes => EvalFormat::UwScenes,
+            Format::Bop => EvalFormat::Bop,
+            Format::UwObject => bail!(
+                "{}: a UW RGB-D Object folder has single-object crops, not scenes; evaluate on BOP or UW RGB-D Scenes data",
+                args.dataset.display()
+            ),
+        },
+    };
+    let (m, objects) = match format {
+        EvalFormat::Bop => {
+            let ev = bop(&args)?;
+            let any = !ev.objects.is_empty();
+            (ev.metrics, any)
+        }
+        EvalFormat::UwScenes => uw_scenes(&args)?,
+    };
+    print!("{}", report::console(&m));
+    println!("wrote {}", args.out.display());
+    Ok(if m.objects > 0 && objects {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// The pipeline config an evaluation runs: every frame once, every object registered.
+pub fn config(args: &Args) -> anyhow::Result<Config> {
+    let mut cfg = Config {
+        run: format!("eval-{}", std::process::id()),
+        ..Config::default()
+    };
+    cfg.source.dataset = args.dataset.clone();
+    cfg.source.split = args.split.clone();
+    cfg.source.fps = 0.0;
+    cfg.source.loops = 1;
+    cfg.source.max_frames = args.max_frames;
+    cfg.classifier.enabled = args.classifier.is_some();
+    if let Some(c) = &args.classifier {
+        cfg.classifier.model = c.clone();
+    }
+    cfg.classifier.threads = args.threads;
+    cfg.coarse.db = args
+        .db
+        .clone()
+        .context("--db is needed for BOP data (build one with `posepipe build-db`)")?;
+    cfg.coarse.workers = args.workers;
+    cfg.coarse.method = match args.method {
+        CoarseMethod::Ransac => Method::Ransac,
+        CoarseMethod::Fgr => Method::Fgr,
+    };
+    cfg.coarse.seed = args.seed;
+    cfg.coarse.every_n_frames = 1;
+    cfg.coarse.every_ms = 0;
+    cfg.refine.enabled = args.icp == Icp::PointToPlane;
+    cfg.sink.out = args.out.join("pipeline");
+    let missing = cfg.missing_inputs();
+    if !missing.is_empty() {
+        bail!("{}", missing.join("; "));
+    }
+    Ok(cfg)
+}
+
+fn summary_run(path: &Path) -> (usize, f64) {
+    let v: serde_json::Value = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default();
+    (
+        v["frames_received"].as_u64().unwrap_or(0) as usize,
+        v["elapsed_s"].as_f64().unwrap_or(0.0),
+    )
+}
+
+fn write_json(path: &Path, v: &impl serde::Serialize) -> anyhow::Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(v)? + "\n")
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn write_lines<T: serde::Serialize>(path: &Path, rows: &[T]) -> anyhow::Result<()> {
+    let mut text = String::new();
+    for r in rows {
+        text += &serde_json::to_string(r)?;
+        text.push('\n');
+    }
+    std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
+}
+
+/// A BOP evaluation with every file written.
+pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let cfg = config(args)?;
+    let info = |mode: &str, frames: usize, wall_s: f64| RunInfo {
+        mode: mode.into(),
+        method: match args.method {
+            CoarseMethod::Ransac => "ransac",
+            CoarseMethod::Fgr => "fgr",
+        }
+        .into(),
+        icp: cfg.refine.enabled,
+        classifier: cfg.classifier.enabled,
+        frames,
+        wall_s,
+    };
+    let (records, run) = if let Some(path) = &args.results {
+        let records = read_results(path)?;
+        let (frames, wall_s) = summary_run(&path.with_file_name("summary.json"));
+        (records, info("results", frames, wall_s))
+    } else if args.processes {
+        let path = args.out.join("pipeline.toml");
+        std::fs::write(&path, toml::to_string(&cfg)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        let report = launch::launch(&path)?;
+        if report.interrupted {
+            bail!(
+                "the pipeline was interrupted; partial results in {}",
+                report.sink_out.display()
+            );
+        }
+        let records = read_results(&report.sink_out.join("results.jsonl"))?;
+        let (frames, wall_s) = summary_run(&report.sink_out.join("summary.json"));
+        (records, info("processes", frames, wall_s))
+    } else {
+        let mut done = 0usize;
+        let t = Instant::now();
+        let r = inprocess::run(&cfg, |frame| {
+            done += 1;
+            if done.is_multiple_of(10) {
+                eprintln!(
+                    "eval: {done} frames ({:.1}/s), last had {} objects",
+                    done as f64 / t.elapsed().as_secs_f64(),
+                    frame.len()
+                );
+            }
+        })?;
+        write_lines(&args.out.join("results.jsonl"), &r.records)?;
+        let run = info("in-process", r.frames, r.wall_s);
+        (r.records, run)
+    };
+    let views = Views::load(&cfg)?;
+    let opts = Options {
+        min_visib_fract: args.min_visib,
+        ..Default::default()
+    };
+    let ev = evaluate(
+        &records,
+        &args.dataset,
+        &args.split,
+        Some(&views),
+        run,
+        &opts,
+    )?;
+    let Evaluation {
+        mut metrics,
+        objects,
+    } = ev;
+    write_lines(&args.out.join("objects.jsonl"), &objects)?;
+    let mut plots = Vec::new();
+    let curve = vec![(metrics.run.method.clone(), metrics.pr_curve.clone())];
+    match plots::pr_curves(
+        &args.out.join("pr_curve.png"),
+        "Precision-recall over the minimum inlier count",
+        &curve,
+    ) {
+        Ok(()) => plots.push("pr_curve.png".to_string()),
+        Err(e) => metrics.notes.push(format!("no PR plot: {e:#}")),
+    }
+    stage_plot(args, &mut metrics, &mut plots);
+    let overlays = draw_overlays(args, &records, &objects, &mut metrics)?;
+    write_json(&args.out.join("metrics.json"), &metrics)?;
+    std::fs::write(
+        args.out.join("report.md"),
+        report::markdown(&metrics, &plots, &overlays),
+    )?;
+    Ok(Evaluation { metrics, objects })
+}
+
+fn stage_plot(args: &Args, metrics: &mut Metrics, plots: &mut Vec<String>) {
+    // Pipeline order; end-to-end latency (queueing included) is in the report, not here.
+    let stages: Vec<(String, Stats)> = ["classify", "prepare", "coarse", "icp", "object"]
+        .iter()
+        .filter_map(|k| metrics.stage_ms.get(*k).map(|v| (k.to_string(), *v)))
+        .collect();
+    match plots::stage_bars(&args.out.join("stage_ms.png"), "Time per stage", &stages) {
+        Ok(()) => plots.push("stage_ms.png".to_string()),
+        Err(e) => metrics.notes.push(format!("no stage plot: {e:#}")),
+    }
+}
+
+/// The first `--overlays` frames with evaluated objects, drawn.
+fn draw_overlays(
+    args: &Args,
+    records: &[ObjectRecord],
+    objects: &[posepipe_pipeline::evaluate::ObjectEval],
+    metrics: &mut Metrics,
+) -> anyhow::Result<Vec<String>> {
+    if args.overlays == 0 {
+        return Ok(Vec::new());
+    }
+    let ds = Dataset::open(&args.dataset)?;
+    let info = ds.models_info()?;
+    let mut frames: Vec<(u32, u32)> = objects.iter().map(|o| (o.scene_id, o.im_id)).collect();
+    frames.dedup();
+    let dir = args.out.join("overlays");
+    std::fs::create_dir_all(&dir)?;
+    let mut models = BTreeMap::new();
+    let mut written = Vec::new();
+    for (sid, im) in frames.into_iter().take(args.overlays) {
+        let scene = ds.scene(&args.split, sid)?;
+        let Some(frame) = scene.frames.get(&im) else {
+            continue;
+        };
+        let rgb = rgbd::load_color(scene.rgb_path(im))?;
+        let mut drawn = Vec::new();
+        for o in objects
+            .iter()
+            .filter(|o| (o.scene_id, o.im_id) == (sid, im))
+        {
+            let truth = info.get(&o.gt_obj_id).map(|i| {
+                (
+                    nalgebra::Matrix4::from_row_slice(&o.gt_camera_from_model),
+                    i.min_m,
+                    i.size_m,
+                )
+            });
+            let estimate = match (&o.camera_from_model, info.get(&o.predicted)) {
+                (Some(m), Some(i)) => {
+                    if !models.contains_key(&o.predicted) {
+                        let mesh = ds.load_model(o.predicted)?;
+                        let pts = &mesh.vertices.points;
+                        let step = (pts.len() / 1500).max(1);
+                        models.insert(
+                            o.predicted,
+                            pts.iter().step_by(step).copied().collect::<Vec<_>>(),
+                        );
+                    }
+                    Some((
+                        (nalgebra::Matrix4::from_row_slice(m), i.min_m, i.size_m),
+                        models[&o.predicted].clone(),
+                    ))
+                }
+                _ => None,
+            };
+            drawn.push(overlay::Drawn {
+                truth,
+                estimate,
+                good: o.add_ok,
+                label: format!("{} -> {}", o.gt_obj_id, o.predicted),
+            });
+        }
+        let name = format!("overlays/scene{sid:06}_im{im:06}.png");
+        overlay::write(&args.out.join(&name), &rgb, &frame.intrinsics, &drawn)?;
+        written.push(name);
+    }
+    if written.is_empty() && !records.is_empty() {
+        metrics.notes.push("no frame to draw".into());
+    }
+    Ok(written)
+}
+
+/// UW RGB-D Scenes: stage 1 on every labelled box of the selected frames.
+fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
+    let model = args.classifier.as_ref().context(
+        "--classifier is needed for UW RGB-D Scenes (there are no poses: stage 1 is all it can score)",
+    )?;
+    let frames = args
+        .frames
+        .as_deref()
+        .map(crops::parse_frames)
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("--frames: {e}"))?;
+    let listing = crops::list(
+        &args.dataset,
+        Format::UwScenes,
+        &Selection {
+            split: args.split.clone(),
+            frames,
+        },
+    )?;
+    if let Some(first) = listing.missing.first() {
+        eprintln!(
+            "{} labelled frames have no image on disk (skipped), e.g. {}",
+            listing.missing.len(),
+            first.display()
+        );
+    }
+    let mut clf = Classifier::load(model, args.threads)?;
+    let started = Instant::now();
+    let (mut items, mut rows, mut per_box_ms) = (Vec::new(), Vec::new(), Vec::new());
+    for img in &listing.images {
+        let rgb = rgbd::load_color(&img.rgb)?;
+        let boxes: Vec<PixelBox> = img
+            .boxes
+            .iter()
+            .map(|b| match b.xywh {
+                Some([x, y, w, h]) => PixelBox::new(x as i64, y as i64, w as i64, h as i64),
+                None => PixelBox::new(0, 0, rgb.width as i64, rgb.height as i64),
+            })
+            .collect();
+        let t = Instant::now();
+        let preds = clf.classify(&rgb, &boxes)?;
+        if !boxes.is_empty() {
+            per_box_ms.push(t.elapsed().as_secs_f64() * 1e3 / boxes.len() as f64);
+        }
+        for (b, p) in img.boxes.iter().zip(preds) {
+            let (predicted, score, error) = match p {
+                Ok(p) => {
+                    let (c, s) = p.best();
+                    (Some(clf.label(c).to_string()), s, None)
+                }
+                Err(e) => (None, 0.0, Some(e.to_string())),
+            };
+            rows.push(serde_json::json!({
+                "scene": img.group, "frame": img.frame, "box": b.xywh, "truth": b.label,
+                "predicted": predicted, "score": score, "error": error,
+            }));
+            items.push(Classified {
+                scene: img.group.clone(),
+                truth: b.label.clone(),
+                predicted,
+            });
+        }
+    }
+    let wall_s = started.elapsed().as_secs_f64();
+    let classification = Accuracy::of(&items);
+    let mut stage_ms = BTreeMap::new();
+    if let Some(s) = Stats::of(&per_box_ms) {
+        stage_ms.insert("classify".to_string(), s);
+    }
+    let mut fps = BTreeMap::new();
+    if let Some(s) = stage_ms.get("classify").filter(|s| s.mean > 0.0) {
+        fps.insert("classify".to_string(), 1000.0 / s.mean);
+    }
+    if wall_s > 0.0 {
+        fps.insert("frames".to_string(), listing.images.len() as f64 / wall_s);
+    }
+    let mut m = Metrics {
+        dataset: args.dataset.display().to_string(),
+        run: RunInfo {
+            mode: "in-process".into(),
+            method: "none".into(),
+            icp: false,
+            classifier: true,
+            frames: listing.images.len(),
+            wall_s,
+        },
+        objects: items.len(),
+        accuracy: classification.overall.accuracy,
+        classification,
+        found: 0,
+        true_positives: 0,
+        auc: None,
+        pr_curve: Vec::new(),
+        inlier_ratio: None,
+        rmse: None,
+        icp_rmse: None,
+        add_recall: None,
+        adds_recall: None,
+        mssd_recall: None,
+        mspd_recall: None,
+        rotation_error_deg_median: None,
+        translation_error_mm_median: None,
+        fps,
+        stage_ms,
+        notes: vec![
+            "UW RGB-D Scenes has no ground-truth poses: only stage 1 (instance classification) is scored; no detection, inlier or pose metrics".into(),
+            format!(
+                "{} labelled boxes in {} frames; {} labelled frames without an image on disk were skipped",
+                items.len(),
+                listing.images.len(),
+                listing.missing.len()
+            ),
+        ],
+    };
+    if args.overlays > 0 {
+        m.notes
+            .push("--overlays: no poses to draw on UW RGB-D Scenes".into());
+    }
+    write_lines(&args.out.join("objects.jsonl"), &rows)?;
+    let mut plots = Vec::new();
+    stage_plot(args, &mut m, &mut plots);
+    write_json(&args.out.join("metrics.json"), &m)?;
+    std::fs::write(
+        args.out.join("report.md"),
+        report::markdown(&m, &plots, &[]),
+    )?;
+    Ok((m, !items.is_empty()))
+}

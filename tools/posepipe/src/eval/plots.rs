@@ -1,0 +1,221 @@
+//! PNG plots of an evaluation with plotters: the precision-recall curve over the minimum
+//! number of consistent correspondences, and per-stage time bars (mean with p95 whisker).
+//! Text needs a TrueType font: `POSEPIPE_FONT`, else DejaVu Sans from the usual system paths
+//! (Debian's fonts-dejavu-core) or `.posepipe/fonts` (deploy/setup.sh puts it there when the
+//! system has none); without one the plots are skipped with a message.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use anyhow::{anyhow, Context};
+use plotters::coord::ranged1d::SegmentValue;
+use plotters::prelude::*;
+use posepipe_eval::pr::PrPoint;
+use posepipe_eval::stats::Stats;
+
+const FONT_PATHS: [&str; 3] = [
+    "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+    "/usr/share/fonts/TTF/DejaVuSans.ttf",
+    "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+];
+
+/// Registers the font once; the error says where it looked.
+pub fn font() -> anyhow::Result<()> {
+    static FONT: OnceLock<Result<(), String>> = OnceLock::new();
+    FONT.get_or_init(|| {
+        let candidates: Vec<PathBuf> = std::env::var_os("POSEPIPE_FONT")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(FONT_PATHS.iter().map(PathBuf::from))
+            .chain([posepipe_vision::home::home().join("fonts/DejaVuSans.ttf")])
+            .collect();
+        let path = candidates.iter().find(|p| p.exists()).ok_or_else(|| {
+            format!(
+                "no TrueType font for plot text: set POSEPIPE_FONT or install fonts-dejavu-core (looked in {})",
+                candidates
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })?;
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        plotters::style::register_font("sans-serif", FontStyle::Normal, Box::leak(bytes.into()))
+            .map_err(|_| format!("{}: not a usable TrueType font", path.display()))
+    })
+    .clone()
+    .map_err(|e| anyhow!(e))
+}
+
+/// Draws on a white RGB canvas and writes it as PNG.
+fn png(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend, plotters::coord::Shift>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    font()?;
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw(&root)?;
+        root.present().map_err(|e| anyhow!("{e}"))?;
+    }
+    image::RgbImage::from_raw(w, h, buf)
+        .context("canvas size")?
+        .save(path)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Precision against recall, one line per labelled curve.
+pub fn pr_curves(
+    path: &Path,
+    title: &str,
+    curves: &[(String, Vec<PrPoint>)],
+) -> anyhow::Result<()> {
+    png(path, (640, 480), |root| {
+        let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(50)
+            .build_cartesian_2d(0f64..1f64, 0f64..1.02f64)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("recall")
+            .y_desc("precision")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (i, (label, curve)) in curves.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            let mut pts: Vec<(f64, f64)> = curve.iter().map(|p| (p.recall, p.precision)).collect();
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.total_cmp(&a.1)));
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                .map_err(e)?
+                .label(label.as_str())
+                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+            chart
+                .draw_series(pts.iter().map(|p| Circle::new(*p, 3, color.filled())))
+                .map_err(e)?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .position(SeriesLabelPosition::LowerLeft)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })
+}
+
+/// One bar per stage: mean milliseconds, with a whisker to p95.
+pub fn stage_bars(path: &Path, title: &str, stage_ms: &[(String, Stats)]) -> anyhow::Result<()> {
+    let names: Vec<&String> = stage_ms.iter().map(|(k, _)| k).collect();
+    let top = stage_ms.iter().map(|(_, s)| s.p95).fold(1e-3, f64::max) * 1.15;
+    png(path, (720, 420), |root| {
+        let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d((0..names.len() as i32 - 1).into_segmented(), 0f64..top)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .disable_x_mesh()
+            .light_line_style(WHITE)
+            .y_desc("ms (bar: mean, whisker: p95)")
+            .x_label_formatter(&|v| match v {
+                SegmentValue::CenterOf(i) => names
+                    .get(*i as usize)
+                    .map_or(String::new(), |s| s.to_string()),
+                _ => String::new(),
+            })
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        for (i, (_, s)) in stage_ms.iter().enumerate() {
+            let i = i as i32;
+            let color = Palette99::pick(i as usize).to_rgba();
+            chart
+                .draw_series([Rectangle::new(
+                    [
+                        (SegmentValue::Exact(i), 0.0),
+                        (SegmentValue::Exact(i + 1), s.mean),
+                    ],
+                    color.filled(),
+                )])
+                .map_err(e)?;
+            chart
+                .draw_series([PathElement::new(
+                    vec![
+                        (SegmentValue::CenterOf(i), s.mean),
+                        (SegmentValue::CenterOf(i), s.p95),
+                    ],
+                    BLACK.stroke_width(2),
+                )])
+                .map_err(e)?;
+            chart
+                .draw_series([Text::new(
+                    format!("{:.1}", s.mean),
+                    (SegmentValue::CenterOf(i), s.p95.max(s.mean) + top * 0.02),
+                    ("sans-serif", 14),
+                )])
+                .map_err(e)?;
+        }
+        Ok(())
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plots_are_pngs_with_ink() {
+        if let Err(e) = font() {
+            // deploy/setup.sh installs the font; CI (POSEPIPE_REQUIRE_MODELS=1) must have it.
+            assert!(
+                std::env::var("POSEPIPE_REQUIRE_MODELS").as_deref() != Ok("1"),
+                "{e}"
+            );
+            eprintln!("skipped: {e}");
+            return;
+        }
+        let dir = std::env::temp_dir().join(format!("pp-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let curve = vec![
+            PrPoint {
+                threshold: 3.0,
+                precision: 0.5,
+                recall: 0.8,
+            },
+            PrPoint {
+                threshold: 9.0,
+                precision: 1.0,
+                recall: 0.2,
+            },
+        ];
+        pr_curves(&dir.join("pr.png"), "PR", &[("ransac".into(), curve)]).unwrap();
+        let st = vec![
+            ("classify".to_string(), Stats::of(&[4.0, 5.0, 9.0]).unwrap()),
+            ("coarse".to_string(), Stats::of(&[20.0, 30.0]).unwrap()),
+        ];
+        stage_bars(&dir.join("bars.png"), "stages", &st).unwrap();
+        for f in ["pr.png", "bars.png"] {
+            let img = image::open(dir.join(f)).unwrap().to_rgb8();
+            let dark = img
+                .pixels()
+                .filter(|p| p.0.iter().all(|c| *c < 100))
+                .count();
+            assert!(dark > 500, "{f}: {dark} dark pixels");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
