@@ -79,6 +79,51 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
         assert!(m["objects"].as_u64().unwrap() > 0, "{m}");
         assert!(out_dir.join(format!("eval/{method}/report.md")).exists());
     }
+
+    // Bad inputs to eval: one line naming what is wrong, nothing written over.
+    let data = out_dir.join("synth");
+    let (data, db) = (data.to_str().unwrap(), out_dir.join("models.ppdb"));
+    let eval_out = out_dir.join("bad-eval");
+    let missing_db = out_dir.join("nope.ppdb");
+    let out = posepipe(&[
+        "eval",
+        "--dataset",
+        data,
+        "--db",
+        missing_db.to_str().unwrap(),
+        "--out",
+        eval_out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("nope.ppdb") && err.contains("build-db"),
+        "{err}"
+    );
+    let results = out_dir.join("eval/ransac/results.jsonl");
+    let mut text = std::fs::read_to_string(&results).unwrap();
+    text.push_str("{\"seq\": \"x\"}\n");
+    let corrupt = out_dir.join("corrupt.jsonl");
+    std::fs::write(&corrupt, &text).unwrap();
+    let out = posepipe(&[
+        "eval",
+        "--dataset",
+        data,
+        "--db",
+        db.to_str().unwrap(),
+        "--results",
+        corrupt.to_str().unwrap(),
+        "--out",
+        eval_out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    let line = text.lines().count();
+    assert!(
+        !out.status.success()
+            && err.contains("corrupt.jsonl")
+            && err.contains(&format!("line {line}")),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
     std::fs::remove_dir_all(&out_dir).ok();
 }
 
