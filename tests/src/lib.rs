@@ -35,6 +35,7 @@ pub struct Fixture {
 pub fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
+        sweep_stale_fixtures();
         let dir = std::env::temp_dir().join(format!("pp-system-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let data = dir.join("synth");
@@ -74,6 +75,26 @@ pub fn fixture() -> &'static Fixture {
         };
         Fixture { dir, classifier }
     })
+}
+
+/// Removes the fixture folders of test processes that have exited (each run leaves its own,
+/// ~50 MB, for inspection until the next run).
+fn sweep_stale_fixtures() {
+    let Ok(entries) = std::fs::read_dir(std::env::temp_dir()) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(pid) = name
+            .strip_prefix("pp-system-")
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new(&format!("/proc/{pid}")).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
 }
 
 /// A config for `run` writing to `<fixture>/<run>`; `extra` is appended (TOML).

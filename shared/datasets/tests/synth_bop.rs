@@ -8,11 +8,15 @@ use posepipe_datasets::bop::Dataset;
 use posepipe_datasets::synth::{generate, SynthParams};
 use posepipe_registration::NeighborIndex;
 
-fn generated(name: &str, params: &SynthParams) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("posepipe-synth-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+/// A generated set in its own folder, removed when the returned guard drops.
+fn generated(name: &str, params: &SynthParams) -> (tempfile::TempDir, PathBuf) {
+    let guard = tempfile::Builder::new()
+        .prefix(&format!("posepipe-synth-{name}-"))
+        .tempdir()
+        .unwrap();
+    let dir = guard.path().join("data");
     generate(&dir, params).unwrap();
-    dir
+    (guard, dir)
 }
 
 /// Points on the model surface about every millimetre (vertices plus triangle samples).
@@ -46,7 +50,7 @@ fn ground_truth_matches_rendered_depth_and_boxes() {
         frames_per_scene: 2,
         noise: false,
     };
-    let dir = generated("gt", &params);
+    let (_guard, dir) = generated("gt", &params);
     let ds = Dataset::open(&dir).unwrap();
     let cam = ds.camera.clone().unwrap();
     assert_eq!((cam.width, cam.height), (640, 480));
@@ -133,7 +137,7 @@ fn generation_is_deterministic() {
         frames_per_scene: 1,
         noise: true,
     };
-    let (a, b) = (generated("det-a", &p), generated("det-b", &p));
+    let ((_ga, a), (_gb, b)) = (generated("det-a", &p), generated("det-b", &p));
     for rel in [
         "test/000001/depth/000000.png",
         "test/000001/scene_gt.json",
@@ -170,12 +174,9 @@ fn broken_bop_files_name_the_file_and_entry() {
         frames_per_scene: 2,
         noise: false,
     };
-    let good = generated("broken", &p);
+    let (guard, good) = generated("broken", &p);
     let edit = |name: &str, file: &str, f: &dyn Fn(String) -> String| {
-        let d = good.with_file_name(format!(
-            "{}-{name}",
-            good.file_name().unwrap().to_string_lossy()
-        ));
+        let d = guard.path().join(name);
         let _ = std::fs::remove_dir_all(&d);
         copy_dir(&good, &d);
         let path = d.join("test/000000").join(file);

@@ -1,7 +1,6 @@
 //! Building from the synthetic BOP set and from real UW RGB-D Object views; exact round trip;
 //! corrupt files rejected with the file named.
 
-use std::path::PathBuf;
 use std::time::Instant;
 
 use posepipe_cloud::shared_data;
@@ -9,18 +8,20 @@ use posepipe_datasets::synth::{generate, SynthParams};
 use posepipe_modeldb::build::{from_bop, from_uw_object, BuildParams};
 use posepipe_modeldb::{format, ModelDb};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("posepipe-db-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// A test's own folder, removed when the guard drops.
+fn tmp(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("posepipe-db-{name}-"))
+        .tempdir()
+        .unwrap()
 }
 
 /// A small synthetic database; `name` keeps each test's folder its own (tests run in parallel).
-fn synth_db(name: &str) -> (ModelDb, PathBuf) {
-    let dir = tmp(name);
+fn synth_db(name: &str) -> (ModelDb, tempfile::TempDir) {
+    let guard = tmp(name);
+    let dir = guard.path();
     generate(
-        &dir,
+        dir,
         &SynthParams {
             seed: 2,
             train_views: 16,
@@ -31,7 +32,7 @@ fn synth_db(name: &str) -> (ModelDb, PathBuf) {
     )
     .unwrap();
     let db = from_bop(
-        &dir,
+        dir,
         "train",
         &BuildParams {
             views: 4,
@@ -40,12 +41,13 @@ fn synth_db(name: &str) -> (ModelDb, PathBuf) {
         },
     )
     .unwrap();
-    (db, dir)
+    (db, guard)
 }
 
 #[test]
 fn bop_build_round_trips_exactly() {
-    let (db, dir) = synth_db("roundtrip");
+    let (db, guard) = synth_db("roundtrip");
+    let dir = guard.path();
     assert_eq!(
         db.objects.iter().map(|o| o.id).collect::<Vec<_>>(),
         vec![1, 3, 5]
@@ -82,7 +84,7 @@ fn bop_build_round_trips_exactly() {
     let back = format::load(&path).unwrap();
     assert!(back == db, "round trip differs");
     assert!(from_bop(
-        &dir,
+        dir,
         "train",
         &BuildParams {
             objects: Some(vec![99]),
@@ -94,7 +96,8 @@ fn bop_build_round_trips_exactly() {
 
 #[test]
 fn twenty_objects_ten_views_load_quickly() {
-    let (db, dir) = synth_db("twenty");
+    let (db, guard) = synth_db("twenty");
+    let dir = guard.path();
     // 20 objects x 10 views from the real views, repeated.
     let mut big = ModelDb::default();
     for id in 0..20u32 {
@@ -120,7 +123,8 @@ fn twenty_objects_ten_views_load_quickly() {
 
 #[test]
 fn corrupt_databases_are_refused() {
-    let (db, dir) = synth_db("corrupt");
+    let (db, guard) = synth_db("corrupt");
+    let dir = guard.path();
     let bytes = format::encode(&db);
     let cases: Vec<(&str, Vec<u8>, &str)> = vec![
         ("empty.ppdb", Vec::new(), "not a posepipe model database"),

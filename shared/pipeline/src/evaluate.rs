@@ -20,8 +20,8 @@
 //! - ADD(-S): ADD-S for objects with symmetries in `models_info.json`, ADD otherwise. MSSD
 //!   thresholds 5%..50% of the diameter, MSPD 5..50 px scaled by width / 640 (BOP 2019+).
 //! - Times: stage 1 per box (the frame's time / its boxes), preparation, coarse and ICP per
-//!   registered object; FPS `one_target` is 1000 / the sum of their means (the paper's figure
-//!   for one target); `frames` is frames over the run's wall time as it ran.
+//!   registered object; FPS per stage is 1000 / its mean, `one_target` 1000 / the sum of the
+//!   means (the paper's figure for one target), `frames` frames over the run's wall time.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
@@ -134,7 +134,9 @@ pub struct Metrics {
     pub mspd_recall: Option<f64>,
     pub rotation_error_deg_median: Option<f64>,
     pub translation_error_mm_median: Option<f64>,
-    /// classify, coarse_icp, one_target, frames.
+    /// Per stage (1000 / its mean ms: classify per box, prepare, coarse, icp per object), then
+    /// coarse_icp (stages 2 + 3 per object), one_target (all stages, one object) and frames
+    /// (frames over the run's wall time).
     pub fps: BTreeMap<String, f64>,
     /// classify (per box), prepare, coarse, icp, object (prepare+coarse+icp), latency (capture
     /// to sink, registered objects).
@@ -380,8 +382,10 @@ pub fn evaluate(
     }
     let mut fps = BTreeMap::new();
     let m = |k: &str| stage_ms.get(k).map(|s: &Stats| s.mean);
-    if let Some(c) = m("classify").filter(|c| *c > 0.0) {
-        fps.insert("classify".into(), 1000.0 / c);
+    for k in ["classify", "prepare", "coarse", "icp"] {
+        if let Some(v) = m(k).filter(|v| *v > 0.0) {
+            fps.insert(k.into(), 1000.0 / v);
+        }
     }
     if let Some(o) = m("object").filter(|o| *o > 0.0) {
         fps.insert("coarse_icp".into(), 1000.0 / o);

@@ -124,7 +124,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     println!("\nRANSAC vs FGR (the paper's table; per object, stages 2 + 3):");
     println!(
         "  {:<7} {:>8} {:>9} {:>8} {:>10} {:>8} {:>8} {:>7}",
-        "method", "inliers", "RMSE mm", "AUC", "ADD-S", "coarse", "ICP ms", "FPS"
+        "method", "in.ratio", "RMSE mm", "AUC", "ADD-S", "coarse", "ICP ms", "FPS"
     );
     for (name, m) in &runs {
         let ms = |k: &str| m.stage_ms.get(k).map_or(f64::NAN, |s| s.mean);

@@ -46,7 +46,11 @@ fn info_reports_real_files_and_fails_on_bad_ones() {
 
 #[test]
 fn demo_runs_stages_two_and_three_on_generated_data() {
-    let out_dir = std::env::temp_dir().join(format!("posepipe-demo-{}", std::process::id()));
+    let guard = tempfile::Builder::new()
+        .prefix("posepipe-demo-")
+        .tempdir()
+        .unwrap();
+    let out_dir = guard.path().to_owned();
     let out = posepipe(&["demo", "--out", out_dir.to_str().unwrap(), "--scenes", "1"]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
@@ -124,7 +128,6 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
         "{err}"
     );
     assert_eq!(err.trim().lines().count(), 1, "{err}");
-    std::fs::remove_dir_all(&out_dir).ok();
 }
 
 #[test]
@@ -229,7 +232,11 @@ fn register_reports_bad_input() {
 
 #[test]
 fn synth_then_build_db_and_their_errors() {
-    let dir = std::env::temp_dir().join(format!("posepipe-cli-synth-{}", std::process::id()));
+    let guard = tempfile::Builder::new()
+        .prefix("posepipe-cli-synth-")
+        .tempdir()
+        .unwrap();
+    let dir = guard.path().to_owned();
     let data = dir.join("data");
     let out = posepipe(&[
         "synth",
@@ -342,8 +349,11 @@ fn train_classifier_then_classify_real_uw_crops() {
     if !models_installed() {
         return;
     }
-    let dir = std::env::temp_dir().join(format!("pp-cli-clf-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let guard = tempfile::Builder::new()
+        .prefix("pp-cli-clf-")
+        .tempdir()
+        .unwrap();
+    let dir = guard.path().to_owned();
     let clf = dir.join("uw.clf.json");
     let crops = uw.join("rgbd-cropped-dataset");
     let out = posepipe(&[

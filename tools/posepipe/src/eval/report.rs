@@ -141,6 +141,9 @@ pub fn markdown(m: &Metrics, plots: &[String], overlays: &[String]) -> String {
     let _ = writeln!(s, "\n## FPS\n\n| measure | frames/s |\n|---|---|");
     for (k, label) in [
         ("classify", "stage 1 only, one box"),
+        ("prepare", "stage 2 scene preparation only, one object"),
+        ("coarse", "stage 2 view registration only, one object"),
+        ("icp", "stage 3 only, one object"),
         ("coarse_icp", "stages 2 + 3, one object"),
         ("one_target", "all stages, one target (the paper's figure)"),
         ("frames", "frames over the run's wall time, as run"),
@@ -227,7 +230,19 @@ pub fn console(m: &Metrics) -> String {
             stage_label(k)
         );
     }
-    let fps: Vec<String> = m.fps.iter().map(|(k, v)| format!("{k} {v:.1}")).collect();
+    let order = [
+        "classify",
+        "prepare",
+        "coarse",
+        "icp",
+        "coarse_icp",
+        "one_target",
+        "frames",
+    ];
+    let fps: Vec<String> = order
+        .iter()
+        .filter_map(|k| m.fps.get(*k).map(|v| format!("{k} {v:.1}")))
+        .collect();
     let _ = writeln!(s, "  FPS: {}", fps.join(", "));
     for n in &m.notes {
         let _ = writeln!(s, "  note: {n}");
