@@ -56,14 +56,16 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
-/// The Darboux-frame pair feature (alpha as atan2 angle, phi, theta... in Open3D's order:
-/// [atan2(w·n2, u·n2), v·n2, n1·d/|d|]); zero for coincident points or parallel d and n.
+/// The Darboux-frame pair feature before the arc tangent: `[w·n2, u·n2, v·n2, n1·d/|d|]`
+/// (alpha is atan2 of the first two; Open3D's order is [alpha, v·n2, n1·d/|d|]), with `w`
+/// and `v` scaled by the same positive factor; `None` for coincident points or parallel d
+/// and n (Open3D's zero feature).
 #[inline]
-fn pair_feature(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> [f64; 3] {
+fn pair_terms(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> Option<[f64; 4]> {
     let d = sub(p2, p1);
     let len2 = dot(d, d);
     if len2 == 0.0 {
-        return [0.0; 3];
+        return None;
     }
     let len = len2.sqrt();
     // Open3D compares acos(|n1·d|/|d|) > acos(|n2·d|/|d|): acos decreases and |d| is common,
@@ -77,25 +79,67 @@ fn pair_feature(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> [f64;
     let v = cross(d, a);
     let vn2 = dot(v, v);
     if vn2 == 0.0 {
-        return [0.0; 3];
+        return None;
     }
     // v and w = a x v stay unnormalized; one reciprocal scales both projections (the values
     // differ from normalizing first only by rounding).
     let inv_vn = 1.0 / vn2.sqrt();
     let w = cross(a, v);
-    [
-        (dot(w, b) * inv_vn).atan2(dot(a, b)),
-        dot(v, b) * inv_vn,
-        f2,
-    ]
+    Some([dot(w, b) * inv_vn, dot(a, b), dot(v, b) * inv_vn, f2])
+}
+
+/// The pair feature `[alpha, v·n2, n1·d/|d|]`, zero where [`pair_terms`] is `None`.
+#[cfg(test)]
+fn pair_feature(p1: [f64; 3], n1: [f64; 3], p2: [f64; 3], n2: [f64; 3]) -> [f64; 3] {
+    match pair_terms(p1, n1, p2, n2) {
+        Some([y, x, phi, theta]) => [y.atan2(x), phi, theta],
+        None => [0.0; 3],
+    }
 }
 
 #[inline]
 fn bin(x: f64) -> usize {
-    (x.floor().max(0.0) as usize).min(10)
+    // Truncation is floor for x >= 0; NaN maps to 0 as before.
+    (x.max(0.0) as usize).min(10)
 }
 
-/// SPFH of point `i` given its neighbour list (nearest first; entry 0 is the point itself).
+/// A value increasing with `atan2(y, x)` over (-pi, pi], without the arc tangent: in [0, 2]
+/// for y >= 0 and in (-2, 0) below.
+#[inline]
+fn pseudo_angle(y: f64, x: f64) -> f64 {
+    let p = 1.0 - x / (x.abs() + y.abs());
+    if y >= 0.0 {
+        p
+    } else {
+        -p
+    }
+}
+
+/// Pseudo-angles of the 10 inner edges of the 11 alpha bins, `-pi + 2 pi k / 11`.
+fn alpha_edges() -> &'static [f64; 10] {
+    static EDGES: std::sync::OnceLock<[f64; 10]> = std::sync::OnceLock::new();
+    EDGES.get_or_init(|| {
+        std::array::from_fn(|i| {
+            let a = -PI + 2.0 * PI * (i + 1) as f64 / 11.0;
+            pseudo_angle(a.sin(), a.cos())
+        })
+    })
+}
+
+/// The alpha bin of `atan2(y, x)` (as `bin(11 (alpha + pi) / 2 pi)`) by comparing
+/// pseudo-angles with the bin edges: the same bin except within rounding of an edge. The
+/// origin keeps atan2 for its signed-zero cases.
+#[inline]
+fn alpha_bin(y: f64, x: f64, edges: &[f64; 10]) -> usize {
+    if x == 0.0 && y == 0.0 {
+        return bin(11.0 * (y.atan2(x) + PI) / (2.0 * PI));
+    }
+    let p = pseudo_angle(y, x);
+    edges.iter().map(|e| (p >= *e) as usize).sum()
+}
+
+/// SPFH of point `i` given its neighbour list (entry 0 is the point itself, the nearest; the
+/// rest in any order).
 fn spfh(
     points: &[[f32; 3]],
     normals: &[[f32; 3]],
@@ -109,12 +153,22 @@ fn spfh(
     }
     let incr = 100.0 / (nb.len() - 1) as f64;
     let (p, n) = (v3(&points[i]), v3(&normals[i]));
+    let edges = alpha_edges();
+    // Open3D's zero feature falls in these bins.
+    let zero = [bin(11.0 * 0.5), bin(11.0 * 0.5)];
     for &j in &nb[1..] {
         let j = j as usize;
-        let f = pair_feature(p, n, v3(&points[j]), v3(&normals[j]));
-        out[bin(11.0 * (f[0] + PI) / (2.0 * PI))] += incr;
-        out[11 + bin(11.0 * (f[1] + 1.0) * 0.5)] += incr;
-        out[22 + bin(11.0 * (f[2] + 1.0) * 0.5)] += incr;
+        let (a, b, c) = match pair_terms(p, n, v3(&points[j]), v3(&normals[j])) {
+            Some([y, x, phi, theta]) => (
+                alpha_bin(y, x, edges),
+                bin(11.0 * (phi + 1.0) * 0.5),
+                bin(11.0 * (theta + 1.0) * 0.5),
+            ),
+            None => (bin(11.0 * PI / (2.0 * PI)), zero[0], zero[1]),
+        };
+        out[a] += incr;
+        out[11 + b] += incr;
+        out[22 + c] += incr;
     }
 }
 
@@ -144,7 +198,7 @@ pub fn compute_fpfh(
             if !is_finite(&points[q]) {
                 return Vec::new();
             }
-            index.neighbors(&points[q], params.search, nb);
+            index.neighbors_nearest_first(&points[q], params.search, nb);
             nb.iter().map(|x| x.index).collect()
         })
         .collect();
@@ -173,7 +227,7 @@ pub fn compute_fpfh(
             |(found, ids): &mut (Vec<_>, Vec<u32>), &i| {
                 let list: &[u32] = match query_pos[i] {
                     u32::MAX => {
-                        index.neighbors(&points[i], params.search, found);
+                        index.neighbors_nearest_first(&points[i], params.search, found);
                         ids.clear();
                         ids.extend(found.iter().map(|x| x.index));
                         ids
@@ -251,6 +305,52 @@ mod tests {
             pair_feature([0.0; 3], [0.0, 0.0, 1.0], [0.0; 3], [0.0, 0.0, 1.0]),
             [0.0; 3]
         );
+    }
+
+    #[test]
+    fn alpha_bins_without_atan2_match_atan2() {
+        let edges = alpha_edges();
+        let mut state = 7u64;
+        let mut rnd = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for _ in 0..200_000 {
+            let (y, x) = (rnd(), rnd());
+            assert_eq!(
+                alpha_bin(y, x, edges),
+                bin(11.0 * (y.atan2(x) + PI) / (2.0 * PI)),
+                "{y} {x}"
+            );
+        }
+        // Axes, the bin edges themselves nudged either side, and the signed-zero origin.
+        for k in 0..=11 {
+            let a = -PI + 2.0 * PI * k as f64 / 11.0;
+            for da in [-1e-9, 1e-9] {
+                let (y, x) = ((a + da).sin(), (a + da).cos());
+                assert_eq!(
+                    alpha_bin(y, x, edges),
+                    bin(11.0 * (y.atan2(x) + PI) / (2.0 * PI))
+                );
+            }
+        }
+        for (y, x) in [
+            (0.0, 1.0),
+            (0.0, -1.0),
+            (1.0, 0.0),
+            (-1.0, 0.0),
+            (0.0, 0.0),
+            (-0.0, -0.0),
+            (0.0, -0.0),
+        ] {
+            assert_eq!(
+                alpha_bin(y, x, edges),
+                bin(11.0 * (f64::atan2(y, x) + PI) / (2.0 * PI)),
+                "{y} {x}"
+            );
+        }
     }
 
     #[test]

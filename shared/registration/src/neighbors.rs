@@ -31,11 +31,47 @@ pub struct Neighbor {
 pub trait Neighborhoods: Sync {
     /// The neighbours of `q` under `search`, nearest first, written into `out` (cleared first).
     fn neighbors(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>);
+
+    /// The same set as [`neighbors`](Self::neighbors) (up to ties at the count limit) with
+    /// only the nearest guaranteed first; for users that need the set, not the order (FPFH).
+    fn neighbors_nearest_first(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
+        self.neighbors(q, search, out)
+    }
 }
 
 impl Neighborhoods for NeighborIndex {
     fn neighbors(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
         self.search(q, search, out)
+    }
+
+    fn neighbors_nearest_first(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
+        let Search::Hybrid { radius_m, max_nn } = search else {
+            return self.search(q, search, out);
+        };
+        out.clear();
+        let Some(t) = &self.tree else { return };
+        let Some(k) = NonZeroUsize::new(max_nn) else {
+            return;
+        };
+        // The bounded-heap search without its final sort.
+        out.extend(
+            t.query(q)
+                .nearest_n::<SquaredEuclidean<f32>>(k)
+                .within(radius_m * radius_m)
+                .exclusive_boundaries()
+                .unsorted()
+                .execute()
+                .into_iter()
+                .map(|r| Neighbor {
+                    index: self.map(r.item),
+                    dist2: r.distance,
+                }),
+        );
+        let by_dist =
+            |a: &Neighbor, b: &Neighbor| a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index));
+        if let Some(first) = (0..out.len()).min_by(|&a, &b| by_dist(&out[a], &out[b])) {
+            out.swap(0, first);
+        }
     }
 }
 
@@ -185,5 +221,21 @@ mod tests {
             assert_eq!(idx.nearest(&q).unwrap().index, qi as u32);
         }
         assert!(NeighborIndex::new(&[]).nearest(&[0.0; 3]).is_none());
+        // Nearest-first hybrid: the same set, the nearest first.
+        let mut sorted = Vec::new();
+        for qi in [0usize, 100, 1999] {
+            let search = Search::Hybrid {
+                radius_m: 0.2,
+                max_nn: 30,
+            };
+            idx.search(&pts[qi], search, &mut sorted);
+            idx.neighbors_nearest_first(&pts[qi], search, &mut out);
+            assert_eq!(out[0], sorted[0]);
+            let mut a: Vec<u32> = out.iter().map(|n| n.index).collect();
+            let mut b: Vec<u32> = sorted.iter().map(|n| n.index).collect();
+            a.sort();
+            b.sort();
+            assert_eq!(a, b);
+        }
     }
 }
