@@ -8,6 +8,15 @@
 //!
 //! Sums run over fixed chunks of 1024 points, reduced in chunk order, so results are identical
 //! for any rayon thread count.
+//!
+//! Nearest neighbours are warm-started, exactly: each source point keeps its nearest target
+//! point `j`, its distance and a lower bound on the distance to every other target point.
+//! When the point then moves by `delta`, `j` is still the strict nearest if
+//! `d_j + delta < d_other - delta`, and the search is skipped; the correspondences are the
+//! ones a fresh search would find. Converging iterations move points by far less than the
+//! gap between nearest and second nearest, so most searches go. Warm starts begin at the
+//! third pass: a search that also finds the second nearest costs about 1.8 plain ones, which
+//! the first, large steps would not repay.
 
 use nalgebra::{Matrix6, Rotation3, Vector6};
 use posepipe_cloud::cloud::is_finite;
@@ -142,19 +151,91 @@ struct Problem<'a> {
     max_d2: f64,
 }
 
+/// A source point's last search: the query it was made at, the nearest target point, its
+/// distance and a lower bound on the distance to all other target points (metres).
+#[derive(Clone, Copy)]
+struct Warm {
+    query: [f64; 3],
+    nearest: u32,
+    d_nearest: f64,
+    d_other: f64,
+}
+
+/// Slack for the f32 query and the f32 distances of the tree (far above their rounding).
+const WARM_SLACK_M: f64 = 1e-6;
+
+impl Warm {
+    const NONE: Warm = Warm {
+        query: [f64::NAN; 3],
+        nearest: u32::MAX,
+        d_nearest: 0.0,
+        d_other: 0.0,
+    };
+}
+
 impl Problem<'_> {
-    /// Correspondences of the source moved by `t`, and the sums the solver needs.
-    fn sums(&self, t: &Transform, method: Option<IcpMethod>) -> Sums {
+    /// The nearest target point of `q` (its f32 rounding `qf`), from `warm` when that proves
+    /// it, else by a search that refreshes `warm`.
+    #[inline]
+    fn nearest(&self, q: &[f64; 3], qf: &[f32; 3], warm: &mut Warm, learn: bool) -> Option<u32> {
+        if !learn {
+            return self.index.nearest(qf).map(|n| n.index);
+        }
+        if warm.nearest != u32::MAX {
+            let delta = ((q[0] - warm.query[0]).powi(2)
+                + (q[1] - warm.query[1]).powi(2)
+                + (q[2] - warm.query[2]).powi(2))
+            .sqrt();
+            if warm.d_nearest + delta + WARM_SLACK_M < warm.d_other - delta - WARM_SLACK_M {
+                let tp = &self.target[warm.nearest as usize];
+                warm.d_nearest = ((q[0] - tp[0] as f64).powi(2)
+                    + (q[1] - tp[1] as f64).powi(2)
+                    + (q[2] - tp[2] as f64).powi(2))
+                .sqrt();
+                warm.d_other -= delta;
+                warm.query = *q;
+                return Some(warm.nearest);
+            }
+        }
+        #[cfg(test)]
+        tests::SEARCHES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let (nb, second2) = self.index.nearest_two(qf)?;
+        *warm = Warm {
+            query: *q,
+            nearest: nb.index,
+            d_nearest: (nb.dist2 as f64).sqrt(),
+            d_other: (second2 as f64).sqrt(),
+        };
+        Some(nb.index)
+    }
+
+    /// Correspondences of the source moved by `t`, and the sums the solver needs. With
+    /// `warm` (one entry per source point) searches are warm-started across calls.
+    fn sums(&self, t: &Transform, method: Option<IcpMethod>, warm: Option<&mut [Warm]>) -> Sums {
+        let mut cold;
+        let learn = warm.is_some();
+        let warm = match warm {
+            Some(w) => w,
+            None => {
+                cold = vec![Warm::NONE; self.source.len()];
+                &mut cold[..]
+            }
+        };
         let partial: Vec<Sums> = self
             .source
             .par_chunks(CHUNK)
-            .map(|chunk| {
+            .zip(warm.par_chunks_mut(CHUNK))
+            .map(|(chunk, warm)| {
                 let mut s = Sums::zero();
-                for p in chunk {
+                for (p, w) in chunk.iter().zip(warm) {
                     let q = apply_f64(t, p);
                     let qf = [q[0] as f32, q[1] as f32, q[2] as f32];
-                    let Some(nb) = self.index.nearest(&qf) else {
+                    let Some(j) = self.nearest(&q, &qf, w, learn) else {
                         continue;
+                    };
+                    let nb = crate::neighbors::Neighbor {
+                        index: j,
+                        dist2: 0.0,
                     };
                     let tp = &self.target[nb.index as usize];
                     let tp = [tp[0] as f64, tp[1] as f64, tp[2] as f64];
@@ -296,14 +377,17 @@ pub fn icp(
         max_d2: params.max_correspondence_m.powi(2),
     };
     let mut t = *init;
-    let mut sums = problem.sums(&t, Some(params.method));
+    let mut warm = vec![Warm::NONE; src.len()];
+    let mut sums = problem.sums(&t, Some(params.method), None);
     let mut result = result_of(&sums, src.len(), t, 0);
     for it in 1..=params.max_iterations {
         let Some(update) = solve(&sums, params.method) else {
             break;
         };
         t = update * t;
-        sums = problem.sums(&t, Some(params.method));
+        // Warm starts pay once steps are small: from the third pass on (the second-nearest
+        // distance they need costs more than a plain search).
+        sums = problem.sums(&t, Some(params.method), (it >= 2).then_some(&mut warm[..]));
         let prev = result;
         result = result_of(&sums, src.len(), t, it);
         if (prev.fitness - result.fitness).abs() < params.relative_fitness
@@ -337,7 +421,7 @@ pub fn evaluate_registration(
         index: target_index,
         max_d2: max_correspondence_m.powi(2),
     };
-    let s = problem.sums(target_from_source, None);
+    let s = problem.sums(target_from_source, None, None);
     result_of(&s, src.len().max(1), *target_from_source, 0)
 }
 
@@ -345,6 +429,66 @@ pub fn evaluate_registration(
 mod tests {
     use super::*;
     use crate::transform::{from_axis_angle, pose_error};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// Fresh searches of warm-started passes (all tests of this binary).
+    pub(super) static SEARCHES: AtomicUsize = AtomicUsize::new(0);
+
+    #[test]
+    fn warm_started_searches_give_the_plain_correspondences() {
+        let target =
+            posepipe_cloud::synthetic::box_surface([0.0, 0.0, 0.9], [0.1, 0.15, 0.08], 0.003)
+                .points;
+        let idx = NeighborIndex::new(&target);
+        let normals =
+            crate::normals::estimate_normals(&target, &idx, &target, &Default::default()).normals;
+        // A source sampled off the target's grid, so nearest and second nearest are close.
+        let source: Vec<[f64; 3]> = target
+            .iter()
+            .map(|p| {
+                [
+                    p[0] as f64 + 0.0011,
+                    p[1] as f64 - 0.0007,
+                    p[2] as f64 + 0.0004,
+                ]
+            })
+            .collect();
+        let problem = Problem {
+            source: &source,
+            target: &target,
+            normals: Some(&normals),
+            index: &idx,
+            max_d2: 0.02f64.powi(2),
+        };
+        let mut warm = vec![Warm::NONE; source.len()];
+        let mut searches = Vec::new();
+        // Moves shrinking from 2 mm to nothing (with a small turn about the box), then a jump.
+        let c = from_axis_angle([1.0, 0.0, 0.0], 0.0, [0.0, 0.0, 0.9]);
+        for (k, step) in [2e-3, 1e-3, 3e-4, 1e-4, 1e-5, 0.0, 5e-3].iter().enumerate() {
+            let t = c
+                * from_axis_angle([0.3, 1.0, 0.2], step * 2.0, [*step, -step, step / 2.0])
+                * c.try_inverse().unwrap();
+            let plain = problem.sums(&t, Some(IcpMethod::PointToPlane), None);
+            let before = SEARCHES.load(Ordering::Relaxed);
+            let warmed = problem.sums(&t, Some(IcpMethod::PointToPlane), Some(&mut warm));
+            searches.push(SEARCHES.load(Ordering::Relaxed) - before);
+            assert_eq!(plain.count, warmed.count, "step {k}");
+            assert_eq!(plain.err2.to_bits(), warmed.err2.to_bits(), "step {k}");
+            assert_eq!(
+                plain.jtj.map(f64::to_bits),
+                warmed.jtj.map(f64::to_bits),
+                "step {k}"
+            );
+        }
+        // The first pass searches everything; small steps skip most searches; the jump
+        // searches again. (Other tests may search too, so these are upper bounds.)
+        let n = source.len();
+        assert!(searches[0] >= n, "{searches:?}");
+        assert!(
+            searches[4..6].iter().all(|s| *s < n / 4),
+            "{searches:?} of {n}"
+        );
+    }
 
     #[test]
     fn recovers_a_small_move_of_a_box() {

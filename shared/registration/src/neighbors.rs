@@ -135,6 +135,23 @@ impl NeighborIndex {
         })
     }
 
+    /// The nearest indexed point and the squared distance of the second nearest (infinite
+    /// with a single point).
+    #[inline]
+    pub fn nearest_two(&self, q: &[f32; 3]) -> Option<(Neighbor, f32)> {
+        let t = self.tree.as_ref()?;
+        let two = NonZeroUsize::new(2).expect("2 > 0");
+        let r = t.query(q).nearest_n::<SquaredEuclidean<f32>>(two).execute();
+        let first = r.first()?;
+        Some((
+            Neighbor {
+                index: self.map(first.item),
+                dist2: first.distance,
+            },
+            r.get(1).map_or(f32::INFINITY, |s| s.distance),
+        ))
+    }
+
     /// The neighbours of `q` under `search`, nearest first, written into `out` (cleared first).
     pub fn search(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
         out.clear();
