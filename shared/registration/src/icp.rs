@@ -14,9 +14,10 @@
 //! When the point then moves by `delta`, `j` is still the strict nearest if
 //! `d_j + delta < d_other - delta`, and the search is skipped; the correspondences are the
 //! ones a fresh search would find. Converging iterations move points by far less than the
-//! gap between nearest and second nearest, so most searches go. Warm starts begin at the
-//! third pass: a search that also finds the second nearest costs about 1.8 plain ones, which
-//! the first, large steps would not repay.
+//! gap between nearest and second nearest, so most searches go. A search that also finds the
+//! second nearest costs about 1.8 plain ones, so a pass is warm-started only from the third on
+//! and after a step that moved no point more than 0.5 mm (measured: full Kinect frames 874 ->
+//! 608 ms for 9 passes; noisy object crops, whose gaps are below their steps, unchanged).
 
 use nalgebra::{Matrix6, Rotation3, Vector6};
 use posepipe_cloud::cloud::is_finite;
@@ -160,6 +161,9 @@ struct Warm {
     d_nearest: f64,
     d_other: f64,
 }
+
+/// Largest last step (metres) after which the next pass is warm-started.
+const WARM_STEP_M: f64 = 5e-4;
 
 /// Slack for the f32 query and the f32 distances of the tree (far above their rounding).
 const WARM_SLACK_M: f64 = 1e-6;
@@ -378,6 +382,11 @@ pub fn icp(
     };
     let mut t = *init;
     let mut warm = vec![Warm::NONE; src.len()];
+    // Distance of the farthest source point from the origin: bounds a rotation's move.
+    let extent = src
+        .iter()
+        .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
+        .fold(0.0, f64::max);
     let mut sums = problem.sums(&t, Some(params.method), None);
     let mut result = result_of(&sums, src.len(), t, 0);
     for it in 1..=params.max_iterations {
@@ -385,9 +394,13 @@ pub fn icp(
             break;
         };
         t = update * t;
-        // Warm starts pay once steps are small: from the third pass on (the second-nearest
-        // distance they need costs more than a plain search).
-        sums = problem.sums(&t, Some(params.method), (it >= 2).then_some(&mut warm[..]));
+        // Warm starts pay once steps are small (the second-nearest distance they need costs
+        // more than a plain search): when the last update moved no point by more than
+        // WARM_STEP_M (rotation taken at the source's extent).
+        let moved = crate::transform::translation_m(&update)
+            + crate::transform::rotation_deg(&update).to_radians() * extent;
+        let warm_pass = it >= 2 && moved < WARM_STEP_M;
+        sums = problem.sums(&t, Some(params.method), warm_pass.then_some(&mut warm[..]));
         let prev = result;
         result = result_of(&sums, src.len(), t, it);
         if (prev.fitness - result.fitness).abs() < params.relative_fitness
