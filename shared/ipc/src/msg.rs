@@ -302,6 +302,24 @@ impl Default for PoseResult {
 }
 
 impl PoseResult {
+    /// The result of job `h` on `worker`, before any stage filled it (status 0, no pose);
+    /// it carries the job's trace.
+    pub fn for_job(h: &JobHeader, worker: u32) -> PoseResult {
+        PoseResult {
+            job_id: h.job_id,
+            seq: h.seq,
+            scene_id: h.scene_id,
+            im_id: h.im_id,
+            obj_index: h.obj_index,
+            obj_id: h.obj_id,
+            score: h.score,
+            worker,
+            attempt: h.attempt,
+            trace: h.trace,
+            ..Default::default()
+        }
+    }
+
     pub fn set_reason(&mut self, text: &str) {
         self.reason = [0; 96];
         let mut n = text.len().min(95);

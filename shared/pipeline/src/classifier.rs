@@ -52,6 +52,17 @@ pub fn box_points(h: &FrameHeader, depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
     out
 }
 
+/// The config's classifier, or `None` when stage 1 is disabled.
+pub fn load_classifier(cfg: &Config) -> Result<Option<Classifier>, StageError> {
+    if !cfg.classifier.enabled {
+        return Ok(None);
+    }
+    Ok(Some(Classifier::load(
+        &cfg.classifier.model,
+        cfg.classifier.threads,
+    )?))
+}
+
 /// Stage 1 of a frame: per ground-truth box of the header, the predicted instance and its
 /// probability (`None`: the box could not be cropped), or the ground-truth instance with
 /// probability 1 when there is no classifier.
@@ -115,14 +126,7 @@ fn pid_alive(pid: u32) -> bool {
 
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let bus = Bus::new(&cfg.run, "classifier")?;
-    let mut classifier = if cfg.classifier.enabled {
-        Some(Classifier::load(
-            &cfg.classifier.model,
-            cfg.classifier.threads,
-        )?)
-    } else {
-        None
-    };
+    let mut classifier = load_classifier(cfg)?;
     let frames_topic = bus.topic("frames");
     let q = &cfg.queues;
     let frames = subscriber(&bus.frames(q.frames)?, q.frames)?;
@@ -382,18 +386,8 @@ fn requeue(
             let job = jobs.remove(&job_id).expect("present");
             let h = job.header;
             let mut r = PoseResult {
-                job_id,
-                seq: h.seq,
-                scene_id: h.scene_id,
-                im_id: h.im_id,
-                obj_index: h.obj_index,
-                obj_id: h.obj_id,
-                score: h.score,
                 status: JobStatus::Failed as u32,
-                worker,
-                attempt: h.attempt,
-                trace: h.trace,
-                ..Default::default()
+                ..PoseResult::for_job(&h, worker)
             };
             r.set_reason(&format!(
                 "worker {worker} died on attempt {} of 2",

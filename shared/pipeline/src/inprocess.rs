@@ -10,9 +10,8 @@ use std::time::Instant;
 use posepipe_datasets::bop::Dataset;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_vision::Classifier;
 
-use crate::classifier::{box_points, predict, MIN_BOX_POINTS};
+use crate::classifier::{box_points, load_classifier, predict, MIN_BOX_POINTS};
 use crate::frame_source::frame_message;
 use crate::record::ObjectRecord;
 use crate::refiner::{refine, refine_params};
@@ -33,14 +32,7 @@ pub struct Run {
 pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Run, StageError> {
     let started = Instant::now();
     let ds = Dataset::open(&cfg.source.dataset)?;
-    let mut classifier = if cfg.classifier.enabled {
-        Some(Classifier::load(
-            &cfg.classifier.model,
-            cfg.classifier.threads,
-        )?)
-    } else {
-        None
-    };
+    let mut classifier = load_classifier(cfg)?;
     let views = if cfg.coarse.enabled {
         Some(Views::load(cfg)?)
     } else {
@@ -125,18 +117,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                         trace: d.trace,
                     };
                     job_id += 1;
-                    let mut r = PoseResult {
-                        job_id: jh.job_id,
-                        seq,
-                        scene_id: h.scene_id,
-                        im_id: h.im_id,
-                        obj_index: jh.obj_index,
-                        obj_id: jh.obj_id,
-                        score: jh.score,
-                        attempt: 1,
-                        trace: jh.trace,
-                        ..Default::default()
-                    };
+                    let mut r = PoseResult::for_job(&jh, 0);
                     r.trace.mark(Point::WorkerIn);
                     register(views, &coarse_params, &jh, &points, &mut r, || {});
                     r.trace.mark(Point::WorkerOut);

@@ -39,7 +39,7 @@ pub struct ObjectRecord {
 }
 
 /// The fields a pose result adds to its object's line.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct ResultFields {
     /// found, not_found, failed, or lost (no result reached the sink).
     pub status: String,
@@ -158,19 +158,7 @@ impl ObjectRecord {
         self.result = Some(ResultFields {
             status: "lost".into(),
             reason: "no result reached the sink before it stopped".into(),
-            worker: 0,
-            attempt: 0,
-            view: 0,
-            inliers: 0,
-            correspondences: 0,
-            coarse_rmse_m: 0.0,
-            refined: false,
-            icp_fitness: 0.0,
-            icp_rmse_m: 0.0,
-            prepare_ms: 0.0,
-            coarse_ms: 0.0,
-            icp_ms: 0.0,
-            camera_from_model: Vec::new(),
+            ..Default::default()
         });
     }
 

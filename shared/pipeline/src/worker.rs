@@ -170,18 +170,7 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
             Some(sample) => {
                 let mut h = *sample.user_header();
                 h.trace.mark(Point::WorkerIn);
-                let mut r = PoseResult {
-                    job_id: h.job_id,
-                    seq: h.seq,
-                    scene_id: h.scene_id,
-                    im_id: h.im_id,
-                    obj_index: h.obj_index,
-                    obj_id: h.obj_id,
-                    score: h.score,
-                    worker: id,
-                    attempt: h.attempt,
-                    ..Default::default()
-                };
+                let mut r = PoseResult::for_job(&h, id);
                 register(&views, &params, &h, sample.payload(), &mut r, || {
                     let now = now_ns();
                     if now - last_beat > 100_000_000 {
