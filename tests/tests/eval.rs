@@ -110,11 +110,22 @@ fn in_process_and_multi_process_runs_give_the_same_metrics() {
         .map(|c| c["total"].as_u64().unwrap())
         .sum();
     assert_eq!(per_scene, n);
+    // The synthetic set names its 12 instances; the report shows them.
+    let names = ma["instance_names"].as_object().unwrap();
+    assert_eq!(names.len(), 12, "{ma}");
     let report = std::fs::read_to_string(a.join("report.md")).unwrap();
     assert!(
         report.contains("| instance classification accuracy |"),
         "{report}"
     );
+    let (k, _) = ma["classification"]["per_instance"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .next()
+        .unwrap();
+    let name = names[k].as_str().unwrap();
+    assert!(report.contains(&format!("| {k} ({name}) |")), "{report}");
     assert!(printed.contains("pose recall: ADD(-S)"), "{printed}");
     for png in ["pr_curve.png", "stage_ms.png"] {
         assert!(report.contains(png), "{png} not in the report");

@@ -434,6 +434,20 @@ impl Dataset {
     }
 
     /// `models/obj_XXXXXX.ply`.
+    /// Instance names from `object_names.json` beside the splits (written by the synthetic
+    /// generator; not part of BOP): empty when the file is absent or not a name map.
+    pub fn object_names(&self) -> BTreeMap<u32, String> {
+        std::fs::read(self.root.join("object_names.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<BTreeMap<String, String>>(&b).ok())
+            .map(|m| {
+                m.into_iter()
+                    .filter_map(|(k, n)| Some((k.parse().ok()?, n)))
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
     pub fn model_path(&self, obj_id: u32) -> PathBuf {
         self.root.join(format!("models/obj_{obj_id:06}.ply"))
     }

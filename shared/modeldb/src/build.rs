@@ -155,11 +155,7 @@ pub fn from_bop(root: &Path, split: &str, params: &BuildParams) -> Result<ModelD
         ));
     }
     let ds = Dataset::open(root)?;
-    let names: std::collections::BTreeMap<u32, String> =
-        std::fs::read(root.join("object_names.json"))
-            .ok()
-            .and_then(|b| serde_json_names(&b))
-            .unwrap_or_default();
+    let names = ds.object_names();
     // (obj_id) -> candidates (scene, image, gt index, camera_from_model, visib_fract).
     let mut cands: std::collections::BTreeMap<u32, Vec<(u32, u32, usize, Matrix4<f64>, f64)>> =
         Default::default();
@@ -247,13 +243,6 @@ pub fn from_bop(root: &Path, split: &str, params: &BuildParams) -> Result<ModelD
 }
 
 /// `{"1": "soda_can_1", ...}` as written by `posepipe synth`.
-fn serde_json_names(bytes: &[u8]) -> Option<std::collections::BTreeMap<u32, String>> {
-    let v: std::collections::BTreeMap<String, String> = serde_json::from_slice(bytes).ok()?;
-    v.into_iter()
-        .map(|(k, n)| Some((k.parse().ok()?, n)))
-        .collect()
-}
-
 /// From a UW RGB-D Object folder (`<category>/<instance>/<view>_crop.png` ...): instances in
 /// name order get ids 1, 2, ...; views are evenly spaced through each instance's list and stay in
 /// their camera frame (the dataset has no poses).

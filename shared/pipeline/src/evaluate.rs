@@ -116,6 +116,9 @@ pub struct Metrics {
     /// Instance classification accuracy over the evaluated objects.
     pub accuracy: f64,
     pub classification: Accuracy,
+    /// Instance id -> name, where the dataset names them (`object_names.json`).
+    #[serde(default)]
+    pub instance_names: BTreeMap<String, String>,
     /// Objects with a pose (any instance).
     pub found: usize,
     pub true_positives: usize,
@@ -417,6 +420,11 @@ pub fn evaluate(
         objects: n,
         accuracy: accuracy.overall.accuracy,
         classification: accuracy,
+        instance_names: ds
+            .object_names()
+            .into_iter()
+            .map(|(k, v)| (k.to_string(), v))
+            .collect(),
         found: out.iter().filter(|o| o.outcome == "found").count(),
         true_positives: out.iter().filter(|o| o.true_positive).count(),
         auc: (has_poses && views.is_some()).then(|| auc(&curve)),

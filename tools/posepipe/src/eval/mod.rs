@@ -464,6 +464,7 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
         objects: items.len(),
         accuracy: classification.overall.accuracy,
         classification,
+        instance_names: BTreeMap::new(),
         found: 0,
         true_positives: 0,
         auc: None,

@@ -29,6 +29,13 @@ fn stage_label(name: &str) -> &str {
     }
 }
 
+/// Entries with numeric keys in numeric order (BOP ids), then the others by name.
+fn by_number(m: &std::collections::BTreeMap<String, Count>) -> Vec<(&String, &Count)> {
+    let mut v: Vec<_> = m.iter().collect();
+    v.sort_by_key(|(k, _)| (k.parse::<u64>().unwrap_or(u64::MAX), k.as_str()));
+    v
+}
+
 /// Stages in pipeline order, then any others.
 fn ordered(m: &Metrics) -> Vec<(&str, &posepipe_eval::stats::Stats)> {
     const ORDER: [&str; 6] = ["classify", "prepare", "coarse", "icp", "object", "latency"];
@@ -111,15 +118,19 @@ pub fn markdown(m: &Metrics, plots: &[String], overlays: &[String]) -> String {
         s,
         "\n## Classification per scene\n\n| scene | accuracy |\n|---|---|"
     );
-    for (k, c) in &m.classification.per_scene {
+    for (k, c) in by_number(&m.classification.per_scene) {
         let _ = writeln!(s, "| {k} | {} |", count(c));
     }
     let _ = writeln!(
         s,
         "\n## Classification per instance\n\n| instance | accuracy |\n|---|---|"
     );
-    for (k, c) in &m.classification.per_instance {
-        let _ = writeln!(s, "| {k} | {} |", count(c));
+    for (k, c) in by_number(&m.classification.per_instance) {
+        let name = m
+            .instance_names
+            .get(k)
+            .map_or(String::new(), |n| format!(" ({n})"));
+        let _ = writeln!(s, "| {k}{name} | {} |", count(c));
     }
     let _ = writeln!(
         s,
@@ -186,7 +197,7 @@ pub fn console(m: &Metrics) -> String {
         "  instance accuracy: {}",
         count(&m.classification.overall)
     );
-    for (k, c) in &m.classification.per_scene {
+    for (k, c) in by_number(&m.classification.per_scene) {
         let _ = writeln!(s, "    scene {k}: {}", count(c));
     }
     if m.auc.is_some() || m.found > 0 {
