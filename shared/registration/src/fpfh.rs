@@ -154,8 +154,12 @@ fn spfh(
     let incr = 100.0 / (nb.len() - 1) as f64;
     let (p, n) = (v3(&points[i]), v3(&normals[i]));
     let edges = alpha_edges();
-    // Open3D's zero feature falls in these bins.
-    let zero = [bin(11.0 * 0.5), bin(11.0 * 0.5)];
+    // The bins of Open3D's zero feature [0, 0, 0], binned as any feature.
+    let zero_bins = (
+        bin(11.0 * PI / (2.0 * PI)),
+        bin(11.0 * 0.5),
+        bin(11.0 * 0.5),
+    );
     for &j in &nb[1..] {
         let j = j as usize;
         let (a, b, c) = match pair_terms(p, n, v3(&points[j]), v3(&normals[j])) {
@@ -164,7 +168,7 @@ fn spfh(
                 bin(11.0 * (phi + 1.0) * 0.5),
                 bin(11.0 * (theta + 1.0) * 0.5),
             ),
-            None => (bin(11.0 * PI / (2.0 * PI)), zero[0], zero[1]),
+            None => zero_bins,
         };
         out[a] += incr;
         out[11 + b] += incr;
