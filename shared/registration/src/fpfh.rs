@@ -12,7 +12,7 @@ use posepipe_cloud::cloud::is_finite;
 use posepipe_cloud::Descriptors;
 use rayon::prelude::*;
 
-use crate::neighbors::{Neighborhoods, Search};
+use crate::neighbors::{Locality, Neighborhoods, Search};
 
 /// Histogram length.
 pub const FPFH_DIM: usize = 33;
@@ -198,13 +198,16 @@ pub fn compute_fpfh(
     // Neighbour lists of the queries, kept for the final pass.
     let lists: Vec<Vec<u32>> = queries
         .par_iter()
-        .map_init(Vec::new, |nb, &q| {
-            if !is_finite(&points[q]) {
-                return Vec::new();
-            }
-            index.neighbors_nearest_first(&points[q], params.search, nb);
-            nb.iter().map(|x| x.index).collect()
-        })
+        .map_init(
+            || (Vec::new(), Locality::default()),
+            |(nb, locality), &q| {
+                if !is_finite(&points[q]) {
+                    return Vec::new();
+                }
+                index.neighbors_nearest_first(&points[q], params.search, locality, nb);
+                nb.iter().map(|x| x.index).collect()
+            },
+        )
         .collect();
     // Which support points need an SPFH: the queries and all their neighbours.
     let mut query_pos = vec![u32::MAX; n];
@@ -227,11 +230,11 @@ pub fn compute_fpfh(
     let spfh_table: Vec<[f64; FPFH_DIM]> = needed_ids
         .par_iter()
         .map_init(
-            || (Vec::new(), Vec::new()),
-            |(found, ids): &mut (Vec<_>, Vec<u32>), &i| {
+            || (Vec::new(), Vec::new(), Locality::default()),
+            |(found, ids, locality): &mut (Vec<_>, Vec<u32>, Locality), &i| {
                 let list: &[u32] = match query_pos[i] {
                     u32::MAX => {
-                        index.neighbors_nearest_first(&points[i], params.search, found);
+                        index.neighbors_nearest_first(&points[i], params.search, locality, found);
                         ids.clear();
                         ids.extend(found.iter().map(|x| x.index));
                         ids

@@ -9,7 +9,7 @@
 
 use posepipe_cloud::cloud::is_finite;
 
-use crate::neighbors::{Neighbor, NeighborIndex, Neighborhoods, Search};
+use crate::neighbors::{by_dist, Locality, Neighbor, NeighborIndex, Neighborhoods, Search};
 
 /// Grid cells are addressed densely over the bounding box; past this many cells the grid
 /// falls back to the k-d tree rather than allocate.
@@ -46,7 +46,7 @@ impl RadiusIndex {
     /// Neighbours of `q`, nearest first (see [`NeighborIndex::search`]).
     pub fn search(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
         match self {
-            RadiusIndex::Grid(g) => g.search(q, search, out),
+            RadiusIndex::Grid(g) => g.search(q, search, true, out),
             RadiusIndex::Tree(t) => t.search(q, search, out),
         }
     }
@@ -55,6 +55,19 @@ impl RadiusIndex {
 impl Neighborhoods for RadiusIndex {
     fn neighbors(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
         self.search(q, search, out)
+    }
+
+    fn neighbors_nearest_first(
+        &self,
+        q: &[f32; 3],
+        search: Search,
+        locality: &mut Locality,
+        out: &mut Vec<Neighbor>,
+    ) {
+        match self {
+            RadiusIndex::Grid(g) => g.search(q, search, false, out),
+            RadiusIndex::Tree(t) => t.neighbors_nearest_first(q, search, locality, out),
+        }
     }
 }
 
@@ -109,7 +122,8 @@ impl Grid {
         })
     }
 
-    fn search(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
+    /// The neighbours, all sorted (`sorted`) or only the nearest first.
+    fn search(&self, q: &[f32; 3], search: Search, sorted: bool, out: &mut Vec<Neighbor>) {
         out.clear();
         let (radius, max_nn) = match search {
             Search::Radius(r) => (r, usize::MAX),
@@ -154,13 +168,15 @@ impl Grid {
                 }
             }
         }
-        let by =
-            |a: &Neighbor, b: &Neighbor| a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index));
         if out.len() > max_nn {
-            out.select_nth_unstable_by(max_nn - 1, by);
+            out.select_nth_unstable_by(max_nn - 1, by_dist);
             out.truncate(max_nn);
         }
-        out.sort_unstable_by(by);
+        if sorted {
+            out.sort_unstable_by(by_dist);
+        } else if let Some(first) = (0..out.len()).min_by(|&a, &b| by_dist(&out[a], &out[b])) {
+            out.swap(0, first);
+        }
     }
 
     fn scan_all(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
@@ -178,7 +194,7 @@ impl Grid {
                 dist2: d,
             })
         }));
-        out.sort_unstable_by(|a, b| a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index)));
+        out.sort_unstable_by(by_dist);
         out.truncate(k);
     }
 }
@@ -217,6 +233,8 @@ mod tests {
                 Search::Knn(5),
             ] {
                 tree.search(q, s, &mut a);
+                grid.neighbors_nearest_first(q, s, &mut Locality::default(), &mut b);
+                assert_eq!(a.first(), b.first(), "{s:?} at {i}");
                 grid.search(q, s, &mut b);
                 let ids = |v: &Vec<Neighbor>| {
                     let mut x: Vec<u32> = v.iter().map(|n| n.index).collect();

@@ -5,7 +5,9 @@
 
 use std::num::NonZeroUsize;
 
-use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use kiddo::kd_tree::KdTree;
+use kiddo::leaf_strategies::FlatVec;
+use kiddo::{Eytzinger, SquaredEuclidean};
 use posepipe_cloud::cloud::is_finite;
 
 /// A neighbourhood rule (Open3D's KDTreeSearchParamKNN / Radius / Hybrid).
@@ -26,17 +28,40 @@ pub struct Neighbor {
     pub dist2: f32,
 }
 
+/// What a run of nearby queries learns about the cloud's density: the radius at which the
+/// last hybrid query's count limit bound. Only speeds searches up; results never depend on it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Locality {
+    /// Squared distance of the last count-limited neighbourhood's farthest member (m²); 0
+    /// before the first query.
+    limit_dist2: f32,
+}
+
 /// Something that answers neighbourhood queries over a point slice (indices refer to it):
 /// the k-d tree [`NeighborIndex`], or the fixed-radius [`crate::grid::RadiusIndex`].
 pub trait Neighborhoods: Sync {
     /// The neighbours of `q` under `search`, nearest first, written into `out` (cleared first).
     fn neighbors(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>);
 
-    /// The same set as [`neighbors`](Self::neighbors) (up to ties at the count limit) with
-    /// only the nearest guaranteed first; for users that need the set, not the order (FPFH).
-    fn neighbors_nearest_first(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
+    /// The same set as [`neighbors`](Self::neighbors) with only the nearest guaranteed first,
+    /// for users that need the set, not the order (FPFH). Equidistant points at the count
+    /// limit are taken by index. `locality` carries density from one query to the next: pass
+    /// the same one along a sequence of nearby queries.
+    fn neighbors_nearest_first(
+        &self,
+        q: &[f32; 3],
+        search: Search,
+        _locality: &mut Locality,
+        out: &mut Vec<Neighbor>,
+    ) {
         self.neighbors(q, search, out)
     }
+}
+
+/// Total order of neighbours: by distance, then index.
+#[inline]
+pub(crate) fn by_dist(a: &Neighbor, b: &Neighbor) -> std::cmp::Ordering {
+    a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index))
 }
 
 impl Neighborhoods for NeighborIndex {
@@ -44,40 +69,80 @@ impl Neighborhoods for NeighborIndex {
         self.search(q, search, out)
     }
 
-    fn neighbors_nearest_first(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
+    /// A hybrid neighbourhood whose count limit binds lies within a smaller radius: query
+    /// all points within the last neighbourhood's limit radius (a little widened) and keep
+    /// the `max_nn` nearest. That is exact: when at least `max_nn` points lie closer than
+    /// `r`, every point left out is farther than all of them. Too few, and the radius grows
+    /// (at most to the search's own). On dense clouds this is about twice as fast as the
+    /// bounded-heap k-nearest search (100 within 5 cm on a Kinect scene: 2.6 vs 5.0 us).
+    fn neighbors_nearest_first(
+        &self,
+        q: &[f32; 3],
+        search: Search,
+        locality: &mut Locality,
+        out: &mut Vec<Neighbor>,
+    ) {
         let Search::Hybrid { radius_m, max_nn } = search else {
             return self.search(q, search, out);
         };
         out.clear();
         let Some(t) = &self.tree else { return };
-        let Some(k) = NonZeroUsize::new(max_nn) else {
+        if max_nn == 0 {
             return;
+        }
+        let full2 = radius_m * radius_m;
+        // Widen the last limit radius by 15% (32% in area, where the density changes).
+        let mut r2 = if locality.limit_dist2 > 0.0 {
+            (locality.limit_dist2 * 1.3225).min(full2)
+        } else {
+            full2
         };
-        // The bounded-heap search without its final sort.
-        out.extend(
-            t.query(q)
-                .nearest_n::<SquaredEuclidean<f32>>(k)
-                .within(radius_m * radius_m)
-                .exclusive_boundaries()
-                .unsorted()
-                .execute()
-                .into_iter()
-                .map(|r| Neighbor {
-                    index: self.map(r.item),
-                    dist2: r.distance,
-                }),
-        );
-        let by_dist =
-            |a: &Neighbor, b: &Neighbor| a.dist2.total_cmp(&b.dist2).then(a.index.cmp(&b.index));
+        loop {
+            out.clear();
+            out.extend(
+                t.query(q)
+                    .within::<SquaredEuclidean<f32>>(r2)
+                    .exclusive_boundaries()
+                    .unsorted()
+                    .execute()
+                    .into_iter()
+                    .map(|r| Neighbor {
+                        index: self.map(r.item),
+                        dist2: r.distance,
+                    }),
+            );
+            if out.len() >= max_nn || r2 >= full2 {
+                break;
+            }
+            // Counts grow with the area on a surface: aim 20% past the limit.
+            let scale = if out.is_empty() {
+                f32::INFINITY
+            } else {
+                1.2 * max_nn as f32 / out.len() as f32
+            };
+            r2 = (r2 * scale).min(full2);
+        }
+        if out.len() >= max_nn {
+            out.select_nth_unstable_by(max_nn - 1, by_dist);
+            out.truncate(max_nn);
+            locality.limit_dist2 = out[max_nn - 1].dist2;
+        } else {
+            locality.limit_dist2 = full2;
+        }
         if let Some(first) = (0..out.len()).min_by(|&a, &b| by_dist(&out[a], &out[b])) {
             out.swap(0, first);
         }
     }
 }
 
+/// kiddo's immutable layout with flat leaves of 32: on 271k-point Kinect frames nearest
+/// queries take 274 ns instead of 297 ns with the default arena leaves (other bucket sizes
+/// and the Donnelly stem order measured no faster).
+type Tree = KdTree<f32, u32, Eytzinger, FlatVec<f32, u32, 3, 32>, 3, 32>;
+
 /// A k-d tree over the finite points of a slice; indices refer to that slice.
 pub struct NeighborIndex {
-    tree: Option<ImmutableKdTree<f32, 3>>,
+    tree: Option<Tree>,
     /// Tree item -> index in the original slice (non-finite points are left out of the tree).
     original: Vec<u32>,
 }
@@ -101,7 +166,7 @@ impl NeighborIndex {
             None
         } else {
             // Only fails when indices overflow u32, which the point type cannot reach here.
-            ImmutableKdTree::new_from_slice(source).ok()
+            Tree::new_from_slice(source).ok()
         };
         NeighborIndex { tree, original }
     }
@@ -238,21 +303,34 @@ mod tests {
             assert_eq!(idx.nearest(&q).unwrap().index, qi as u32);
         }
         assert!(NeighborIndex::new(&[]).nearest(&[0.0; 3]).is_none());
-        // Nearest-first hybrid: the same set, the nearest first.
+        // Nearest-first hybrid: the same set, the nearest first, whatever the locality
+        // carried over (dense and sparse halves, so the count limit binds in one and the
+        // radius in the other; the hint is too large, too small and missing in turn).
+        let mixed: Vec<[f32; 3]> = (0..3000)
+            .map(|i| {
+                let (x, y, z) = (rnd(), rnd(), rnd());
+                if i % 3 == 0 {
+                    [x + 2.0, y, z]
+                } else {
+                    [x * 0.2, y * 0.2, z * 0.2]
+                }
+            })
+            .collect();
+        let idx = NeighborIndex::new(&mixed);
         let mut sorted = Vec::new();
-        for qi in [0usize, 100, 1999] {
-            let search = Search::Hybrid {
-                radius_m: 0.2,
-                max_nn: 30,
-            };
-            idx.search(&pts[qi], search, &mut sorted);
-            idx.neighbors_nearest_first(&pts[qi], search, &mut out);
-            assert_eq!(out[0], sorted[0]);
-            let mut a: Vec<u32> = out.iter().map(|n| n.index).collect();
-            let mut b: Vec<u32> = sorted.iter().map(|n| n.index).collect();
-            a.sort();
-            b.sort();
-            assert_eq!(a, b);
+        for (radius_m, max_nn) in [(0.2, 30), (0.05, 10), (0.3, 1), (1.0, 200)] {
+            let search = Search::Hybrid { radius_m, max_nn };
+            let mut locality = Locality::default();
+            for q in mixed.iter().step_by(7) {
+                idx.search(q, search, &mut sorted);
+                idx.neighbors_nearest_first(q, search, &mut locality, &mut out);
+                assert_eq!(out[0], sorted[0]);
+                let mut a: Vec<u32> = out.iter().map(|n| n.index).collect();
+                let mut b: Vec<u32> = sorted.iter().map(|n| n.index).collect();
+                a.sort();
+                b.sort();
+                assert_eq!(a, b, "{search:?} at {q:?}");
+            }
         }
     }
 }

@@ -6,7 +6,7 @@ use nalgebra::{Matrix3, SymmetricEigen};
 use posepipe_cloud::cloud::is_finite;
 use rayon::prelude::*;
 
-use crate::neighbors::{Neighborhoods, Search};
+use crate::neighbors::{Locality, Neighborhoods, Search};
 
 /// Normal estimation settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -47,19 +47,23 @@ pub fn estimate_normals(
 ) -> Normals {
     let (normals, curvature) = points
         .par_iter()
-        .map_init(Vec::new, |nb, p| {
-            if !is_finite(p) {
-                return ([f32::NAN; 3], f32::NAN);
-            }
-            index.neighbors(p, params.search, nb);
-            let (n, curv) = if nb.len() >= 3 {
-                let cov = covariance(nb.iter().map(|n| &support[n.index as usize]));
-                smallest_eigen(&cov)
-            } else {
-                ([0.0; 3], 0.0)
-            };
-            (orient(n, p, &params.viewpoint), curv as f32)
-        })
+        .map_init(
+            || (Vec::new(), Locality::default()),
+            |(nb, locality), p| {
+                if !is_finite(p) {
+                    return ([f32::NAN; 3], f32::NAN);
+                }
+                // The covariance needs the set, not the order.
+                index.neighbors_nearest_first(p, params.search, locality, nb);
+                let (n, curv) = if nb.len() >= 3 {
+                    let cov = covariance(nb.iter().map(|n| &support[n.index as usize]));
+                    smallest_eigen(&cov)
+                } else {
+                    ([0.0; 3], 0.0)
+                };
+                (orient(n, p, &params.viewpoint), curv as f32)
+            },
+        )
         .unzip();
     Normals { normals, curvature }
 }
