@@ -205,7 +205,14 @@ pub fn compute_fpfh(
                     return Vec::new();
                 }
                 index.neighbors_nearest_first(&points[q], params.search, locality, nb);
-                nb.iter().map(|x| x.index).collect()
+                let mut ids: Vec<u32> = nb.iter().map(|x| x.index).collect();
+                // The weighted sum runs in list order: index order keeps its rounding
+                // independent of the earlier queries (and so of threads). SPFH bins are
+                // counts, whatever the order.
+                if ids.len() > 1 && index.order_depends_on_history() {
+                    ids[1..].sort_unstable();
+                }
+                ids
             },
         )
         .collect();

@@ -69,6 +69,10 @@ impl Neighborhoods for RadiusIndex {
             RadiusIndex::Tree(t) => t.neighbors_nearest_first(q, search, locality, out),
         }
     }
+
+    fn order_depends_on_history(&self) -> bool {
+        matches!(self, RadiusIndex::Tree(_))
+    }
 }
 
 impl Grid {

@@ -28,13 +28,28 @@ pub struct Neighbor {
     pub dist2: f32,
 }
 
-/// What a run of nearby queries learns about the cloud's density: the radius at which the
-/// last hybrid query's count limit bound. Only speeds searches up; results never depend on it.
-#[derive(Debug, Clone, Copy, Default)]
+/// What a run of nearby queries carries from one to the next: the radius at which the last
+/// hybrid query's count limit bound, and the points around the last gathering centre. Only
+/// speeds searches up; results never depend on it. Pass one along a sequence of nearby
+/// queries (scan order, or the order of a voxel grid's output).
+#[derive(Debug, Clone, Default)]
 pub struct Locality {
     /// Squared distance of the last count-limited neighbourhood's farthest member (m²); 0
     /// before the first query.
     limit_dist2: f32,
+    /// Every indexed point closer than `reach_m` to `centre` is in `cand_*` (0: none).
+    centre: [f32; 3],
+    reach_m: f32,
+    /// Whether the last query lay within the gathering margin of the centre before it
+    /// (queries in scan order do; a cloud in hash order does not, and gains nothing from it).
+    coherent: bool,
+    cand_x: Vec<f32>,
+    cand_y: Vec<f32>,
+    cand_z: Vec<f32>,
+    /// Indices (in the indexed slice) of the candidates.
+    cand_index: Vec<u32>,
+    /// Candidates that pass, as sort keys (see `take_nearest`).
+    keys: Vec<u64>,
 }
 
 /// Something that answers neighbourhood queries over a point slice (indices refer to it):
@@ -45,8 +60,12 @@ pub trait Neighborhoods: Sync {
 
     /// The same set as [`neighbors`](Self::neighbors) with only the nearest guaranteed first,
     /// for users that need the set, not the order (FPFH). Equidistant points at the count
-    /// limit are taken by index. `locality` carries density from one query to the next: pass
-    /// the same one along a sequence of nearby queries.
+    /// limit are taken by index. `locality` carries what one query learnt to the next: pass
+    /// the same one along a sequence of nearby queries. The order after the first entry may
+    /// depend on those earlier queries (see [`order_depends_on_history`]): sort where
+    /// rounding must not.
+    ///
+    /// [`order_depends_on_history`]: Self::order_depends_on_history
     fn neighbors_nearest_first(
         &self,
         q: &[f32; 3],
@@ -55,6 +74,12 @@ pub trait Neighborhoods: Sync {
         out: &mut Vec<Neighbor>,
     ) {
         self.neighbors(q, search, out)
+    }
+
+    /// Whether the order [`neighbors_nearest_first`](Self::neighbors_nearest_first) gives
+    /// after its first entry can depend on the earlier queries made with the same locality.
+    fn order_depends_on_history(&self) -> bool {
+        false
     }
 }
 
@@ -69,12 +94,22 @@ impl Neighborhoods for NeighborIndex {
         self.search(q, search, out)
     }
 
-    /// A hybrid neighbourhood whose count limit binds lies within a smaller radius: query
-    /// all points within the last neighbourhood's limit radius (a little widened) and keep
-    /// the `max_nn` nearest. That is exact: when at least `max_nn` points lie closer than
-    /// `r`, every point left out is farther than all of them. Too few, and the radius grows
-    /// (at most to the search's own). On dense clouds this is about twice as fast as the
-    /// bounded-heap k-nearest search (100 within 5 cm on a Kinect scene: 2.6 vs 5.0 us).
+    /// Yes: which gathering a query is answered from decides the order of its candidates.
+    fn order_depends_on_history(&self) -> bool {
+        true
+    }
+
+    /// A hybrid neighbourhood whose count limit binds lies within a smaller radius, and the
+    /// next query of a scan lies close by. So one radius query gathers every point within
+    /// the last limit radius plus a margin (`GATHER_MARGIN`) around a centre, and the queries
+    /// that follow are answered from those candidates while that is provably exact: for a
+    /// query `delta` from the centre, every point closer than `reach - delta` is a
+    /// candidate, and when at least `max_nn` candidates lie that close, every point left
+    /// out is farther than all of them (or `reach - delta` covers the whole radius).
+    /// Otherwise the query gathers afresh, growing the radius until the count is met or
+    /// the search's own radius is reached. Measured on the Kinect scene (100 within 5 cm, in
+    /// scan order, one thread): 2.0 us per neighbourhood, against 5.0 us for kiddo's
+    /// bounded-heap k-nearest search without its sort and 6.2 us with it.
     fn neighbors_nearest_first(
         &self,
         q: &[f32; 3],
@@ -87,51 +122,110 @@ impl Neighborhoods for NeighborIndex {
         };
         out.clear();
         let Some(t) = &self.tree else { return };
-        if max_nn == 0 {
+        if max_nn == 0 || !is_finite(q) {
             return;
         }
-        let full2 = radius_m * radius_m;
-        // Widen the last limit radius by 15% (32% in area, where the density changes).
-        let mut r2 = if locality.limit_dist2 > 0.0 {
-            (locality.limit_dist2 * 1.3225).min(full2)
+        let l = locality;
+        if l.reach_m > 0.0 {
+            let delta = ((q[0] - l.centre[0]).powi(2)
+                + (q[1] - l.centre[1]).powi(2)
+                + (q[2] - l.centre[2]).powi(2))
+            .sqrt();
+            l.coherent = delta * delta < l.limit_dist2 * GATHER_MARGIN * GATHER_MARGIN;
+            // Slack for the f32 rounding of delta and of the distances.
+            let known = (l.reach_m - delta) * (1.0 - 1e-5) - 1e-7;
+            if known > 0.0 && self.take_nearest(q, known.min(radius_m), max_nn, l)
+                || known >= radius_m
+            {
+                return self.finish(max_nn, radius_m, l, out);
+            }
+        }
+        let mut gather = if l.limit_dist2 > 0.0 {
+            // The next queries of a scan are a few point spacings away; otherwise widen by
+            // 15% for the change in density only.
+            let margin = if l.coherent { GATHER_MARGIN } else { 0.15 };
+            (l.limit_dist2.sqrt() * (1.0 + margin)).min(radius_m)
         } else {
-            full2
+            radius_m
         };
         loop {
-            out.clear();
-            out.extend(
-                t.query(q)
-                    .within::<SquaredEuclidean<f32>>(r2)
-                    .exclusive_boundaries()
-                    .unsorted()
-                    .execute()
-                    .into_iter()
-                    .map(|r| Neighbor {
-                        index: self.map(r.item),
-                        dist2: r.distance,
-                    }),
-            );
-            if out.len() >= max_nn || r2 >= full2 {
-                break;
+            l.cand_x.clear();
+            l.cand_y.clear();
+            l.cand_z.clear();
+            l.cand_index.clear();
+            for r in t
+                .query(q)
+                .within::<SquaredEuclidean<f32>>(gather * gather)
+                .exclusive_boundaries()
+                .unsorted()
+                .execute()
+            {
+                let p = &self.points[r.item as usize];
+                l.cand_x.push(p[0]);
+                l.cand_y.push(p[1]);
+                l.cand_z.push(p[2]);
+                l.cand_index.push(self.map(r.item));
+            }
+            l.centre = *q;
+            l.reach_m = gather;
+            let within = gather.min(radius_m);
+            if self.take_nearest(q, within, max_nn, l) || gather >= radius_m {
+                return self.finish(max_nn, radius_m, l, out);
             }
             // Counts grow with the area on a surface: aim 20% past the limit.
-            let scale = if out.is_empty() {
+            let scale = if l.keys.is_empty() {
                 f32::INFINITY
             } else {
-                1.2 * max_nn as f32 / out.len() as f32
+                (1.2 * max_nn as f32 / l.keys.len() as f32).sqrt()
             };
-            r2 = (r2 * scale).min(full2);
+            gather = (gather * scale).min(radius_m);
         }
-        if out.len() >= max_nn {
-            out.select_nth_unstable_by(max_nn - 1, by_dist);
-            out.truncate(max_nn);
-            locality.limit_dist2 = out[max_nn - 1].dist2;
+    }
+}
+
+/// The gathering radius of [`NeighborIndex::neighbors_nearest_first`] exceeds the last limit
+/// radius by this fraction of it, for the queries that follow (measured on the Kinect scene:
+/// 0.1 gathers at 90% of queries, 0.5 at 30%, and is fastest; 0.8 holds too many candidates).
+const GATHER_MARGIN: f32 = 0.5;
+
+impl NeighborIndex {
+    /// The candidates closer than `within_m` to `q`, as keys (squared distance bits, then
+    /// index: ordered like [`by_dist`], as non-negative floats order like their bits); true
+    /// if there are at least `max_nn`. Branch-free: which candidates pass is unpredictable.
+    fn take_nearest(&self, q: &[f32; 3], within_m: f32, max_nn: usize, l: &mut Locality) -> bool {
+        let lim2 = within_m * within_m;
+        let n = l.cand_x.len();
+        l.keys.clear();
+        l.keys.resize(n, 0);
+        let mut len = 0;
+        for i in 0..n {
+            let (x, y, z) = (l.cand_x[i] - q[0], l.cand_y[i] - q[1], l.cand_z[i] - q[2]);
+            let d2 = x * x + y * y + z * z;
+            l.keys[len] = (u64::from(d2.to_bits()) << 32) | u64::from(l.cand_index[i]);
+            len += (d2 < lim2) as usize;
+        }
+        l.keys.truncate(len);
+        len >= max_nn
+    }
+
+    /// Keeps the `max_nn` nearest keys, the nearest first, in `out`, and notes the limit
+    /// radius.
+    fn finish(&self, max_nn: usize, radius_m: f32, l: &mut Locality, out: &mut Vec<Neighbor>) {
+        if l.keys.len() >= max_nn {
+            l.keys.select_nth_unstable(max_nn - 1);
+            l.keys.truncate(max_nn);
+            l.limit_dist2 = f32::from_bits((l.keys[max_nn - 1] >> 32) as u32);
         } else {
-            locality.limit_dist2 = full2;
+            l.limit_dist2 = radius_m * radius_m;
         }
-        if let Some(first) = (0..out.len()).min_by(|&a, &b| by_dist(&out[a], &out[b])) {
-            out.swap(0, first);
+        if let Some(first) = (0..l.keys.len()).min_by_key(|&i| l.keys[i]) {
+            l.keys.swap(0, first);
         }
+        out.clear();
+        out.extend(l.keys.iter().map(|k| Neighbor {
+            index: *k as u32,
+            dist2: f32::from_bits((k >> 32) as u32),
+        }));
     }
 }
 
@@ -145,6 +239,8 @@ pub struct NeighborIndex {
     tree: Option<Tree>,
     /// Tree item -> index in the original slice (non-finite points are left out of the tree).
     original: Vec<u32>,
+    /// Positions by tree item.
+    points: Vec<[f32; 3]>,
 }
 
 impl NeighborIndex {
@@ -168,7 +264,12 @@ impl NeighborIndex {
             // Only fails when indices overflow u32, which the point type cannot reach here.
             Tree::new_from_slice(source).ok()
         };
-        NeighborIndex { tree, original }
+        let points = if all_finite { points.to_vec() } else { finite };
+        NeighborIndex {
+            tree,
+            original,
+            points,
+        }
     }
 
     /// Number of indexed (finite) points.

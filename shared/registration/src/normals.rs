@@ -53,8 +53,12 @@ pub fn estimate_normals(
                 if !is_finite(p) {
                     return ([f32::NAN; 3], f32::NAN);
                 }
-                // The covariance needs the set, not the order.
+                // The covariance needs the set, not the distance order; index order keeps
+                // its rounding independent of the earlier queries (and so of threads).
                 index.neighbors_nearest_first(p, params.search, locality, nb);
+                if index.order_depends_on_history() {
+                    nb.sort_unstable_by_key(|n| n.index);
+                }
                 let (n, curv) = if nb.len() >= 3 {
                     let cov = covariance(nb.iter().map(|n| &support[n.index as usize]));
                     smallest_eigen(&cov)

@@ -304,3 +304,62 @@ fn icp_recovers_random_moves_of_real_clouds() {
         }
     }
 }
+
+/// Deliverable 7: normals, FPFH and ICP give the same bits for any rayon thread count
+/// (searches carry state from one query to the next, so this is not automatic).
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let (Some(milk), Some(src), Some(tgt)) = (
+        shared_data::file("pcl/milk.pcd"),
+        fixture("icp_source.pcd"),
+        fixture("icp_target.pcd"),
+    ) else {
+        return;
+    };
+    let milk = pcd::read_pcd(milk).unwrap().0.finite_only();
+    let run = || {
+        let idx = NeighborIndex::new(&milk.points);
+        let n = estimate_normals(&milk.points, &idx, &milk.points, &NormalParams::default());
+        let keys = posepipe_registration::downsample::uniform_sampling(&milk.points, 0.01);
+        let all = compute_fpfh(&milk.points, &n.normals, &idx, None, &FpfhParams::default());
+        let some = compute_fpfh(
+            &milk.points,
+            &n.normals,
+            &idx,
+            Some(&keys),
+            &FpfhParams::default(),
+        );
+        let r = icp(
+            &src.points,
+            &tgt.points,
+            tgt.normals.as_deref(),
+            &NeighborIndex::new(&tgt.points),
+            &Transform::identity(),
+            &IcpParams {
+                max_correspondence_m: 0.02,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        (n, all.values, some.values, r)
+    };
+    let in_pool = |threads| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(run)
+    };
+    let one = in_pool(1);
+    assert!(one.0.normals.len() > 10_000 && one.2.len() > 100 * 33);
+    for threads in [2, 3] {
+        let other = in_pool(threads);
+        assert!(one.0 == other.0, "normals differ with {threads} threads");
+        assert!(one.1 == other.1, "FPFH differs with {threads} threads");
+        assert!(
+            one.2 == other.2,
+            "keypoint FPFH differs with {threads} threads"
+        );
+        assert_eq!(one.3, other.3, "ICP differs with {threads} threads");
+    }
+}
