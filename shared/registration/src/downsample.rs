@@ -53,13 +53,14 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
         return cloud.finite_only();
     }
     let origin: [f64; 3] = b.min.map(|v| v as f64 - voxel_m * 0.5);
-    // Voxel keys in parallel (None for non-finite points).
+    // Voxel keys in parallel (None for non-finite points). Every finite point lies at least
+    // half a voxel above the origin, so truncation is the floor (and, unlike libm's floor on
+    // baseline x86-64, inlined).
     let keys: Vec<Option<[i64; 3]>> = cloud
         .points
         .par_iter()
         .map(|p| {
-            is_finite(p)
-                .then(|| [0, 1, 2].map(|k| ((p[k] as f64 - origin[k]) / voxel_m).floor() as i64))
+            is_finite(p).then(|| [0, 1, 2].map(|k| ((p[k] as f64 - origin[k]) / voxel_m) as i64))
         })
         .collect();
     // Key -> dense cell id. Scan-ordered (organized) clouds put runs of consecutive points in
@@ -115,8 +116,7 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
         .as_ref()
         .map(|c| sum3(&|i| c[i].map(f64::from)));
     // Output ordered by voxel key.
-    let mut order: Vec<u32> = (0..n_cells as u32).collect();
-    order.sort_unstable_by_key(|&c| cell_keys[c as usize]);
+    let order = key_order(&cell_keys);
     let mut out = PointCloud::from_points(
         order
             .iter()
@@ -146,6 +146,33 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
     out
 }
 
+/// Cell ids in lexicographic order of their (non-negative) keys. Keys below 2^21 per axis
+/// (10 km at 5 mm) pack into one u64 with the same order, which sorts several times faster.
+fn key_order(cell_keys: &[[i64; 3]]) -> Vec<u32> {
+    const LIMIT: i64 = 1 << 21;
+    if cell_keys
+        .iter()
+        .all(|k| k.iter().all(|&v| (0..LIMIT).contains(&v)))
+    {
+        let mut packed: Vec<(u64, u32)> = cell_keys
+            .iter()
+            .enumerate()
+            .map(|(c, k)| {
+                (
+                    ((k[0] as u64) << 42) | ((k[1] as u64) << 21) | k[2] as u64,
+                    c as u32,
+                )
+            })
+            .collect();
+        packed.sort_unstable();
+        packed.into_iter().map(|(_, c)| c).collect()
+    } else {
+        let mut order: Vec<u32> = (0..cell_keys.len() as u32).collect();
+        order.sort_unstable_by_key(|&c| cell_keys[c as usize]);
+        order
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -160,6 +187,24 @@ mod tests {
             [f32::NAN, 0.0, 0.0],
         ];
         assert_eq!(uniform_sampling(&pts, 0.01), vec![1, 3]);
+    }
+
+    #[test]
+    fn packed_key_order_is_the_lexicographic_order() {
+        let keys = vec![
+            [3, 0, 0],
+            [0, 5, 1],
+            [0, 5, 0],
+            [2, 1 << 20, 7],
+            [0, 0, (1 << 21) - 1],
+        ];
+        let mut wide = keys.clone();
+        wide.push([1 << 22, 0, 0]);
+        for k in [keys, wide] {
+            let mut expected: Vec<u32> = (0..k.len() as u32).collect();
+            expected.sort_by_key(|&c| k[c as usize]);
+            assert_eq!(key_order(&k), expected);
+        }
     }
 
     #[test]
