@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Registration core: posepipe vs Open3D 0.20 and small_gicp on the same inputs, same run, same
-# thread counts (1 and 2). Prints medians (ms) and ratios posepipe / reference (< 1: faster).
+# thread counts (1 and 2), each side pinned to that many cores (see pin in bench_env.sh).
+# Prints medians (ms) and ratios posepipe / reference (< 1: faster).
 # Targets: every stage <= 0.5x Open3D; ICP <= 1.5x small_gicp.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,8 +12,8 @@ repeats="${REPEATS:-5}"
 cargo build -q --release -p posepipe-registration --example bench_core
 mkdir -p target/bench
 for t in 1 2; do
-  ours=$(target/release/examples/bench_core "$t" "$repeats" target/bench)
-  ref=$(OMP_NUM_THREADS=$t "$PY" scripts/bench_core_reference.py "$data" target/bench/keypoints.txt "$t" "$repeats")
+  ours=$(pin "$t" target/release/examples/bench_core "$t" "$repeats" target/bench)
+  ref=$(OMP_NUM_THREADS=$t pin "$t" "$PY" scripts/bench_core_reference.py "$data" target/bench/keypoints.txt "$t" "$repeats")
   "$PY" - "$t" "$ours" "$ref" <<'PYEOF'
 import json, sys
 t, ours, ref = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])

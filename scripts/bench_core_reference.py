@@ -1,7 +1,8 @@
 """Open3D 0.20 and small_gicp on the same inputs as examples/bench_core.rs (benchmarks only).
 
 Usage: bench_core_reference.py DATA_DIR KEYPOINTS_FILE THREADS REPEATS
-Thread count: OMP_NUM_THREADS must be set by the caller for Open3D; small_gicp takes it as an
+Thread count: OMP_NUM_THREADS must be set by the caller for Open3D, and the process pinned to
+that many cores (Open3D's TBB threads ignore OMP_NUM_THREADS); small_gicp takes it as an
 argument. Prints one JSON object of median milliseconds per stage.
 """
 import json

@@ -10,3 +10,20 @@ if ! "$venv/bin/python" -c "import open3d, small_gicp" 2>/dev/null; then
 fi
 PY="$venv/bin/python"
 export PY
+
+# pin THREADS CMD...: runs CMD on the last THREADS cores. Open3D's pip wheel runs parts of its
+# work (ICP among them) on TBB threads that OMP_NUM_THREADS does not limit: with
+# OMP_NUM_THREADS=1 its frame ICP used 1.8 cores. Pinning gives both sides the same cores.
+# The last ones, because core 0 of this VM runs slower (interrupts): FPFH on the milk model
+# took 43 ms there against 23 ms on core 1.
+pin() {
+  local t="$1"
+  shift
+  if [ "$t" -gt "$(nproc)" ]; then
+    echo "pin: $t threads asked, $(nproc) cores here" >&2
+    return 1
+  fi
+  local n
+  n="$(nproc)"
+  taskset -c "$((n - t))-$((n - 1))" "$@"
+}

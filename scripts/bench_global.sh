@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Global registration: posepipe vs Open3D 0.20 on the same real inputs, same run, same thread
-# count (THREADS, default 2). Success = within 2 degrees and 1 cm after ICP; times are medians.
+# count (THREADS, default 2; each side pinned to that many cores). Success = within 2 degrees and 1 cm after ICP; times are medians.
 # Targets: success >= Open3D's everywhere; ten views vs one crop <= 0.3x Open3D's time with FGR
 # and <= 0.1x with RANSAC. Open3D RANSAC criteria: (RANSAC_MAX_ITERATION, 0.999).
 set -euo pipefail
@@ -12,8 +12,8 @@ threads="${THREADS:-2}"
 max_it="${RANSAC_MAX_ITERATION:-100000}"
 cargo build -q --release -p posepipe-registration --example bench_global
 out=target/bench/global
-ours=$(RAYON_NUM_THREADS=$threads target/release/examples/bench_global "$out" "$trials")
-ref=$(OMP_NUM_THREADS=$threads "$PY" scripts/bench_global_reference.py "$out" "$trials" "$max_it" | tail -n 1)
+ours=$(RAYON_NUM_THREADS=$threads pin "$threads" target/release/examples/bench_global "$out" "$trials")
+ref=$(OMP_NUM_THREADS=$threads pin "$threads" "$PY" scripts/bench_global_reference.py "$out" "$trials" "$max_it" | tail -n 1)
 "$PY" - "$ours" "$ref" "$trials" "$threads" "$max_it" <<'PYEOF'
 import json, sys
 o, r, n, th, it = json.loads(sys.argv[1]), json.loads(sys.argv[2]), sys.argv[3], sys.argv[4], sys.argv[5]

@@ -30,8 +30,9 @@ pub struct Neighbor {
 
 /// What a run of nearby queries carries from one to the next: the radius at which the last
 /// hybrid query's count limit bound, and the points around the last gathering centre. Only
-/// speeds searches up; results never depend on it. Pass one along a sequence of nearby
-/// queries (scan order, or the order of a voxel grid's output).
+/// speeds searches up: neighbour sets never depend on it (their order may, see
+/// [`Neighborhoods::order_depends_on_history`]). Pass one along a sequence of nearby queries
+/// (scan order, or the order of a voxel grid's output).
 #[derive(Debug, Clone, Default)]
 pub struct Locality {
     /// Squared distance of the last count-limited neighbourhood's farthest member (m²); 0
@@ -40,9 +41,6 @@ pub struct Locality {
     /// Every indexed point closer than `reach_m` to `centre` is in `cand_*` (0: none).
     centre: [f32; 3],
     reach_m: f32,
-    /// Whether the last query lay within the gathering margin of the centre before it
-    /// (queries in scan order do; a cloud in hash order does not, and gains nothing from it).
-    coherent: bool,
     cand_x: Vec<f32>,
     cand_y: Vec<f32>,
     cand_z: Vec<f32>,
@@ -131,7 +129,6 @@ impl Neighborhoods for NeighborIndex {
                 + (q[1] - l.centre[1]).powi(2)
                 + (q[2] - l.centre[2]).powi(2))
             .sqrt();
-            l.coherent = delta * delta < l.limit_dist2 * GATHER_MARGIN * GATHER_MARGIN;
             // Slack for the f32 rounding of delta and of the distances.
             let known = (l.reach_m - delta) * (1.0 - 1e-5) - 1e-7;
             if known > 0.0 && self.take_nearest(q, known.min(radius_m), max_nn, l)
@@ -141,10 +138,8 @@ impl Neighborhoods for NeighborIndex {
             }
         }
         let mut gather = if l.limit_dist2 > 0.0 {
-            // The next queries of a scan are a few point spacings away; otherwise widen by
-            // 15% for the change in density only.
-            let margin = if l.coherent { GATHER_MARGIN } else { 0.15 };
-            (l.limit_dist2.sqrt() * (1.0 + margin)).min(radius_m)
+            // The next queries of a scan are a few point spacings away.
+            (l.limit_dist2.sqrt() * (1.0 + GATHER_MARGIN)).min(radius_m)
         } else {
             radius_m
         };
