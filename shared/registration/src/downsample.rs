@@ -53,24 +53,53 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
         return cloud.finite_only();
     }
     let origin: [f64; 3] = b.min.map(|v| v as f64 - voxel_m * 0.5);
-    // Voxel keys in parallel (None for non-finite points). Every finite point lies at least
-    // half a voxel above the origin, so truncation is the floor (and, unlike libm's floor on
-    // baseline x86-64, inlined).
-    let keys: Vec<Option<[i64; 3]>> = cloud
-        .points
-        .par_iter()
-        .map(|p| {
-            is_finite(p).then(|| [0, 1, 2].map(|k| ((p[k] as f64 - origin[k]) / voxel_m) as i64))
+    // Every finite point lies at least half a voxel above the origin, so truncation is the
+    // floor (and, unlike libm's floor on baseline x86-64, inlined).
+    let voxel = |p: &[f32; 3]| [0, 1, 2].map(|k| ((p[k] as f64 - origin[k]) / voxel_m) as i64);
+    let top = voxel(&b.max);
+    let cells = if top.iter().all(|&v| v < PACKED_LIMIT) {
+        // One u64 per key: hashing and comparing it is several times cheaper than a triple,
+        // and its order is the triple's lexicographic order.
+        cell_index(&cloud.points, |p| {
+            let v = voxel(p);
+            ((v[0] as u64) << 42) | ((v[1] as u64) << 21) | v[2] as u64
         })
+    } else {
+        cell_index(&cloud.points, voxel)
+    };
+    average(cloud, &cells)
+}
+
+/// Keys up to this (exclusive) per axis pack into a u64: 10 km at 5 mm.
+const PACKED_LIMIT: i64 = 1 << 21;
+
+/// Each point's cell (`u32::MAX` for non-finite points), and the cell ids in key order.
+struct Cells {
+    cell_of: Vec<u32>,
+    n_cells: usize,
+    order: Vec<u32>,
+}
+
+/// Groups the finite points by `key` (computed in parallel). Scan-ordered (organized) clouds
+/// put runs of consecutive points in one voxel, so the previous key is checked before the
+/// hash map.
+fn cell_index<K, F>(points: &[[f32; 3]], key: F) -> Cells
+where
+    K: Copy + Eq + std::hash::Hash + Ord + Send + Default,
+    F: Fn(&[f32; 3]) -> K + Sync,
+{
+    let keys: Vec<K> = points
+        .par_iter()
+        .map(|p| if is_finite(p) { key(p) } else { K::default() })
         .collect();
-    // Key -> dense cell id. Scan-ordered (organized) clouds put runs of consecutive points in
-    // one voxel, so the previous key is checked before the hash map.
-    let mut ids: HashMap<[i64; 3], u32> = HashMap::default();
-    let mut cell_keys: Vec<[i64; 3]> = Vec::new();
+    let mut ids: HashMap<K, u32> = HashMap::default();
+    let mut cell_keys: Vec<K> = Vec::new();
     let mut cell_of = vec![u32::MAX; keys.len()];
-    let mut last: Option<([i64; 3], u32)> = None;
-    for (i, key) in keys.iter().enumerate() {
-        let Some(key) = *key else { continue };
+    let mut last: Option<(K, u32)> = None;
+    for (i, &key) in keys.iter().enumerate() {
+        if !is_finite(&points[i]) {
+            continue;
+        }
         cell_of[i] = match last {
             Some((k, c)) if k == key => c,
             _ => {
@@ -83,40 +112,45 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
             }
         };
     }
-    let n_cells = cell_keys.len();
-    let mut count = vec![0u32; n_cells];
-    let mut psum = vec![[0.0f64; 3]; n_cells];
-    for (i, &c) in cell_of.iter().enumerate() {
-        if c != u32::MAX {
-            let (c, p) = (c as usize, &cloud.points[i]);
-            count[c] += 1;
+    let mut order: Vec<(K, u32)> = cell_keys.iter().copied().zip(0..).collect();
+    order.sort_unstable();
+    Cells {
+        cell_of,
+        n_cells: cell_keys.len(),
+        order: order.into_iter().map(|(_, c)| c).collect(),
+    }
+}
+
+/// Per-cell averages of the points and their normals (re-normalized) and colours, in one
+/// pass, in cell key order.
+fn average(cloud: &PointCloud, cells: &Cells) -> PointCloud {
+    let n = cells.n_cells;
+    let mut count = vec![0u32; n];
+    let mut psum = vec![[0.0f64; 3]; n];
+    let mut nsum = cloud.normals.as_ref().map(|_| vec![[0.0f64; 3]; n]);
+    let mut csum = cloud.colors.as_ref().map(|_| vec![[0.0f64; 3]; n]);
+    for (i, &c) in cells.cell_of.iter().enumerate() {
+        if c == u32::MAX {
+            continue;
+        }
+        let c = c as usize;
+        count[c] += 1;
+        let p = &cloud.points[i];
+        for k in 0..3 {
+            psum[c][k] += p[k] as f64;
+        }
+        if let (Some(acc), Some(v)) = (nsum.as_mut(), cloud.normals.as_ref()) {
             for k in 0..3 {
-                psum[c][k] += p[k] as f64;
+                acc[c][k] += v[i][k] as f64;
+            }
+        }
+        if let (Some(acc), Some(v)) = (csum.as_mut(), cloud.colors.as_ref()) {
+            for k in 0..3 {
+                acc[c][k] += v[i][k] as f64;
             }
         }
     }
-    let sum3 = |channel: &dyn Fn(usize) -> [f64; 3]| {
-        let mut acc = vec![[0.0f64; 3]; n_cells];
-        for (i, &c) in cell_of.iter().enumerate() {
-            if c != u32::MAX {
-                let v = channel(i);
-                for k in 0..3 {
-                    acc[c as usize][k] += v[k];
-                }
-            }
-        }
-        acc
-    };
-    let nsum = cloud
-        .normals
-        .as_ref()
-        .map(|n| sum3(&|i| n[i].map(f64::from)));
-    let csum = cloud
-        .colors
-        .as_ref()
-        .map(|c| sum3(&|i| c[i].map(f64::from)));
-    // Output ordered by voxel key.
-    let order = key_order(&cell_keys);
+    let order = &cells.order;
     let mut out = PointCloud::from_points(
         order
             .iter()
@@ -146,33 +180,6 @@ pub fn voxel_down_sample(cloud: &PointCloud, voxel_m: f64) -> PointCloud {
     out
 }
 
-/// Cell ids in lexicographic order of their (non-negative) keys. Keys below 2^21 per axis
-/// (10 km at 5 mm) pack into one u64 with the same order, which sorts several times faster.
-fn key_order(cell_keys: &[[i64; 3]]) -> Vec<u32> {
-    const LIMIT: i64 = 1 << 21;
-    if cell_keys
-        .iter()
-        .all(|k| k.iter().all(|&v| (0..LIMIT).contains(&v)))
-    {
-        let mut packed: Vec<(u64, u32)> = cell_keys
-            .iter()
-            .enumerate()
-            .map(|(c, k)| {
-                (
-                    ((k[0] as u64) << 42) | ((k[1] as u64) << 21) | k[2] as u64,
-                    c as u32,
-                )
-            })
-            .collect();
-        packed.sort_unstable();
-        packed.into_iter().map(|(_, c)| c).collect()
-    } else {
-        let mut order: Vec<u32> = (0..cell_keys.len() as u32).collect();
-        order.sort_unstable_by_key(|&c| cell_keys[c as usize]);
-        order
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,21 +197,30 @@ mod tests {
     }
 
     #[test]
-    fn packed_key_order_is_the_lexicographic_order() {
-        let keys = vec![
-            [3, 0, 0],
-            [0, 5, 1],
-            [0, 5, 0],
-            [2, 1 << 20, 7],
-            [0, 0, (1 << 21) - 1],
-        ];
-        let mut wide = keys.clone();
-        wide.push([1 << 22, 0, 0]);
-        for k in [keys, wide] {
-            let mut expected: Vec<u32> = (0..k.len() as u32).collect();
-            expected.sort_by_key(|&c| k[c as usize]);
-            assert_eq!(key_order(&k), expected);
-        }
+    fn packed_and_wide_keys_give_the_same_cells() {
+        let mut pts: Vec<[f32; 3]> = (0..2000)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                [t.sin() * 0.1, t.cos() * 0.05, 1.0 + (t * 0.7).sin() * 0.02]
+            })
+            .collect();
+        pts[17] = [f32::NAN; 3];
+        let wide = |p: &[f32; 3]| p.map(|v| ((v + 0.2) / 0.003) as i64);
+        let packed = |p: &[f32; 3]| {
+            let v = wide(p);
+            ((v[0] as u64) << 42) | ((v[1] as u64) << 21) | v[2] as u64
+        };
+        let (a, b) = (cell_index(&pts, wide), cell_index(&pts, packed));
+        assert!(a.n_cells > 100 && a.cell_of[17] == u32::MAX);
+        assert_eq!(
+            (a.cell_of, a.n_cells, a.order),
+            (b.cell_of, b.n_cells, b.order)
+        );
+        // A cloud too wide to pack still grids (the far point is a voxel of its own).
+        let mut far = pts.clone();
+        far.push([-20_000.0, 0.0, 1.0]);
+        let d = voxel_down_sample(&PointCloud::from_points(far), 0.01);
+        assert_eq!(d.points[0], [-20_000.0, 0.0, 1.0]);
     }
 
     #[test]
