@@ -6,7 +6,7 @@
 //! 6-DoF least squares for point-to-plane) and stops when both fitness and inlier RMSE change by
 //! less than their relative thresholds, or after `max_iterations`.
 //!
-//! Sums run over fixed chunks of 1024 points, reduced in chunk order, so results are identical
+//! Sums run over fixed chunks of 256 points (small enough to balance two threads on an object crop), reduced in chunk order, so results are identical
 //! for any rayon thread count.
 //!
 //! Nearest neighbours are warm-started, exactly: each source point keeps its nearest target
@@ -96,7 +96,7 @@ pub enum IcpError {
     BadParameter(&'static str),
 }
 
-const CHUNK: usize = 1024;
+const CHUNK: usize = 256;
 
 /// Per-chunk sums for one iteration.
 #[derive(Clone, Copy)]
