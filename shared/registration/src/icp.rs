@@ -6,8 +6,8 @@
 //! 6-DoF least squares for point-to-plane) and stops when both fitness and inlier RMSE change by
 //! less than their relative thresholds, or after `max_iterations`.
 //!
-//! Sums run over fixed chunks of 256 points (small enough to balance two threads on an object crop), reduced in chunk order, so results are identical
-//! for any rayon thread count.
+//! Sums run over fixed chunks of 256 points (small enough to balance two threads on an object
+//! crop), reduced in chunk order, so results are identical for any rayon thread count.
 //!
 //! Nearest neighbours are warm-started, exactly: each source point keeps its nearest target
 //! point `j`, its distance and a lower bound on the distance to every other target point.
