@@ -24,6 +24,7 @@ use posepipe_cloud::cloud::is_finite;
 use rayon::prelude::*;
 use thiserror::Error;
 
+use crate::nearest::Hint;
 use crate::neighbors::NeighborIndex;
 use crate::transform::{apply_f64, Transform};
 
@@ -150,12 +151,37 @@ struct Problem<'a> {
     normals: Option<&'a [[f32; 3]]>,
     index: &'a NeighborIndex,
     max_d2: f64,
+    /// The searches' f32 bound: the correspondence distance, a little widened so rounding
+    /// never hides a point the f64 test accepts.
+    bound2: f32,
 }
 
-/// A source point's last search: the query it was made at, the nearest target point, its
-/// distance and a lower bound on the distance to all other target points (metres).
+impl<'a> Problem<'a> {
+    fn new(
+        source: &'a [[f64; 3]],
+        target: &'a [[f32; 3]],
+        normals: Option<&'a [[f32; 3]]>,
+        index: &'a NeighborIndex,
+        max_correspondence_m: f64,
+    ) -> Self {
+        let max_d2 = max_correspondence_m.powi(2);
+        Problem {
+            source,
+            target,
+            normals,
+            index,
+            max_d2,
+            bound2: (max_d2 * (1.0 + 1e-4)) as f32,
+        }
+    }
+}
+
+/// A source point's search state: where its last search started (`hint`), and for warm
+/// starts the query it was made at, the nearest target point, its distance and a lower bound
+/// on the distance to all other target points (metres).
 #[derive(Clone, Copy)]
 struct Warm {
+    hint: Hint,
     query: [f64; 3],
     nearest: u32,
     d_nearest: f64,
@@ -170,6 +196,7 @@ const WARM_SLACK_M: f64 = 1e-6;
 
 impl Warm {
     const NONE: Warm = Warm {
+        hint: Hint::ROOT,
         query: [f64::NAN; 3],
         nearest: u32::MAX,
         d_nearest: 0.0,
@@ -178,12 +205,15 @@ impl Warm {
 }
 
 impl Problem<'_> {
-    /// The nearest target point of `q` (its f32 rounding `qf`), from `warm` when that proves
-    /// it, else by a search that refreshes `warm`.
+    /// The nearest target point of `q` (its f32 rounding `qf`) within the search bound: with
+    /// `learn`, from `warm` when that proves it, else by a search that refreshes `warm`.
     #[inline]
     fn nearest(&self, q: &[f64; 3], qf: &[f32; 3], warm: &mut Warm, learn: bool) -> Option<u32> {
         if !learn {
-            return self.index.nearest(qf).map(|n| n.index);
+            return self
+                .index
+                .nearest_within(qf, self.bound2, &mut warm.hint)
+                .map(|n| n.index);
         }
         if warm.nearest != u32::MAX {
             let delta = ((q[0] - warm.query[0]).powi(2)
@@ -203,8 +233,15 @@ impl Problem<'_> {
         }
         #[cfg(test)]
         tests::SEARCHES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let (nb, second2) = self.index.nearest_two(qf)?;
+        let Some((nb, second2)) = self
+            .index
+            .nearest_two_within(qf, self.bound2, &mut warm.hint)
+        else {
+            warm.nearest = u32::MAX;
+            return None;
+        };
         *warm = Warm {
+            hint: warm.hint,
             query: *q,
             nearest: nb.index,
             d_nearest: (nb.dist2 as f64).sqrt(),
@@ -213,12 +250,20 @@ impl Problem<'_> {
         Some(nb.index)
     }
 
-    /// Correspondences of the source moved by `t`, and the sums the solver needs. With
-    /// `warm` (one entry per source point) searches are warm-started across calls.
-    fn sums(&self, t: &Transform, method: Option<IcpMethod>, warm: Option<&mut [Warm]>) -> Sums {
+    /// Correspondences of the source moved by `t`, and the sums the solver needs. `state`
+    /// (one entry per source point, kept across calls) holds each point's search hint and,
+    /// with `learn`, its warm start. Without it each point starts where the one before it
+    /// in the chunk was answered.
+    fn sums(
+        &self,
+        t: &Transform,
+        method: Option<IcpMethod>,
+        state: Option<&mut [Warm]>,
+        learn: bool,
+    ) -> Sums {
         let mut cold;
-        let learn = warm.is_some();
-        let warm = match warm {
+        let chained = state.is_none();
+        let state = match state {
             Some(w) => w,
             None => {
                 cold = vec![Warm::NONE; self.source.len()];
@@ -228,20 +273,22 @@ impl Problem<'_> {
         let partial: Vec<Sums> = self
             .source
             .par_chunks(CHUNK)
-            .zip(warm.par_chunks_mut(CHUNK))
+            .zip(state.par_chunks_mut(CHUNK))
             .map(|(chunk, warm)| {
                 let mut s = Sums::zero();
+                let mut last = Hint::ROOT;
                 for (p, w) in chunk.iter().zip(warm) {
                     let q = apply_f64(t, p);
                     let qf = [q[0] as f32, q[1] as f32, q[2] as f32];
-                    let Some(j) = self.nearest(&q, &qf, w, learn) else {
+                    if chained {
+                        w.hint = last;
+                    }
+                    let found = self.nearest(&q, &qf, w, learn);
+                    last = w.hint;
+                    let Some(j) = found else {
                         continue;
                     };
-                    let nb = crate::neighbors::Neighbor {
-                        index: j,
-                        dist2: 0.0,
-                    };
-                    let tp = &self.target[nb.index as usize];
+                    let tp = &self.target[j as usize];
                     let tp = [tp[0] as f64, tp[1] as f64, tp[2] as f64];
                     let d = [q[0] - tp[0], q[1] - tp[1], q[2] - tp[2]];
                     let d2 = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
@@ -261,7 +308,7 @@ impl Problem<'_> {
                             }
                         }
                         Some(IcpMethod::PointToPlane) => {
-                            let n = self.normals.expect("checked by icp()")[nb.index as usize];
+                            let n = self.normals.expect("checked by icp()")[j as usize];
                             let n = [n[0] as f64, n[1] as f64, n[2] as f64];
                             let r = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
                             let c = [
@@ -373,13 +420,13 @@ pub fn icp(
             normals: target_normals.map_or(0, <[_]>::len),
         });
     }
-    let problem = Problem {
-        source: &src,
+    let problem = Problem::new(
+        &src,
         target,
-        normals: target_normals,
-        index: target_index,
-        max_d2: params.max_correspondence_m.powi(2),
-    };
+        target_normals,
+        target_index,
+        params.max_correspondence_m,
+    );
     let mut t = *init;
     let mut warm = vec![Warm::NONE; src.len()];
     // Distance of the farthest source point from the origin: bounds a rotation's move.
@@ -387,7 +434,7 @@ pub fn icp(
         .iter()
         .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
         .fold(0.0, f64::max);
-    let mut sums = problem.sums(&t, Some(params.method), None);
+    let mut sums = problem.sums(&t, Some(params.method), Some(&mut warm), false);
     let mut result = result_of(&sums, src.len(), t, 0);
     for it in 1..=params.max_iterations {
         let Some(update) = solve(&sums, params.method) else {
@@ -400,7 +447,7 @@ pub fn icp(
         let moved = crate::transform::translation_m(&update)
             + crate::transform::rotation_deg(&update).to_radians() * extent;
         let warm_pass = it >= 2 && moved < WARM_STEP_M;
-        sums = problem.sums(&t, Some(params.method), warm_pass.then_some(&mut warm[..]));
+        sums = problem.sums(&t, Some(params.method), Some(&mut warm), warm_pass);
         let prev = result;
         result = result_of(&sums, src.len(), t, it);
         if (prev.fitness - result.fitness).abs() < params.relative_fitness
@@ -427,14 +474,8 @@ pub fn evaluate_registration(
     target_from_source: &Transform,
 ) -> RegistrationResult {
     let src = to_f64(source);
-    let problem = Problem {
-        source: &src,
-        target,
-        normals: None,
-        index: target_index,
-        max_d2: max_correspondence_m.powi(2),
-    };
-    let s = problem.sums(target_from_source, None, None);
+    let problem = Problem::new(&src, target, None, target_index, max_correspondence_m);
+    let s = problem.sums(target_from_source, None, None, false);
     result_of(&s, src.len().max(1), *target_from_source, 0)
 }
 
@@ -466,13 +507,7 @@ mod tests {
                 ]
             })
             .collect();
-        let problem = Problem {
-            source: &source,
-            target: &target,
-            normals: Some(&normals),
-            index: &idx,
-            max_d2: 0.02f64.powi(2),
-        };
+        let problem = Problem::new(&source, &target, Some(&normals), &idx, 0.02);
         let mut warm = vec![Warm::NONE; source.len()];
         let mut searches = Vec::new();
         // Moves shrinking from 2 mm to nothing (with a small turn about the box), then a jump.
@@ -481,9 +516,9 @@ mod tests {
             let t = c
                 * from_axis_angle([0.3, 1.0, 0.2], step * 2.0, [*step, -step, step / 2.0])
                 * c.try_inverse().unwrap();
-            let plain = problem.sums(&t, Some(IcpMethod::PointToPlane), None);
+            let plain = problem.sums(&t, Some(IcpMethod::PointToPlane), None, false);
             let before = SEARCHES.load(Ordering::Relaxed);
-            let warmed = problem.sums(&t, Some(IcpMethod::PointToPlane), Some(&mut warm));
+            let warmed = problem.sums(&t, Some(IcpMethod::PointToPlane), Some(&mut warm), true);
             searches.push(SEARCHES.load(Ordering::Relaxed) - before);
             assert_eq!(plain.count, warmed.count, "step {k}");
             assert_eq!(plain.err2.to_bits(), warmed.err2.to_bits(), "step {k}");

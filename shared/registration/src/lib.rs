@@ -23,6 +23,7 @@ pub mod grid;
 pub mod icp;
 pub mod matching;
 pub mod metrics;
+pub mod nearest;
 pub mod neighbors;
 pub mod normals;
 pub mod pipeline;

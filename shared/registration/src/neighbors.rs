@@ -4,11 +4,14 @@
 //! distance; the order of exactly equidistant points is the tree's and may differ from Open3D's.
 
 use std::num::NonZeroUsize;
+use std::sync::OnceLock;
 
 use kiddo::kd_tree::KdTree;
 use kiddo::leaf_strategies::FlatVec;
 use kiddo::{Eytzinger, SquaredEuclidean};
 use posepipe_cloud::cloud::is_finite;
+
+use crate::nearest::{Hint, NearestTree};
 
 /// A neighbourhood rule (Open3D's KDTreeSearchParamKNN / Radius / Hybrid).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -119,7 +122,7 @@ impl Neighborhoods for NeighborIndex {
             return self.search(q, search, out);
         };
         out.clear();
-        let Some(t) = &self.tree else { return };
+        let Some(t) = self.tree() else { return };
         if max_nn == 0 || !is_finite(q) {
             return;
         }
@@ -229,21 +232,24 @@ impl NeighborIndex {
 /// and the Donnelly stem order measured no faster).
 type Tree = KdTree<f32, u32, Eytzinger, FlatVec<f32, u32, 3, 32>, 3, 32>;
 
-/// A k-d tree over the finite points of a slice; indices refer to that slice.
+/// Neighbour search over the finite points of a slice; indices refer to that slice. Two
+/// structures, each built on first use: kiddo's k-d tree for the k-nearest, radius and hybrid
+/// rules, and [`NearestTree`] for single nearest points (ICP's correspondences), which it
+/// answers in about two thirds of kiddo's time.
 pub struct NeighborIndex {
-    tree: Option<Tree>,
     /// Tree item -> index in the original slice (non-finite points are left out of the tree).
     original: Vec<u32>,
     /// Positions by tree item.
     points: Vec<[f32; 3]>,
+    tree: OnceLock<Option<Tree>>,
+    nearest: OnceLock<NearestTree>,
 }
 
 impl NeighborIndex {
     /// Builds the index. Non-finite points are skipped, so they are never returned.
     pub fn new(points: &[[f32; 3]]) -> Self {
-        let all_finite = points.iter().all(is_finite);
-        let (finite, original): (Vec<[f32; 3]>, Vec<u32>) = if all_finite {
-            (Vec::new(), Vec::new())
+        let (points, original) = if points.iter().all(is_finite) {
+            (points.to_vec(), Vec::new())
         } else {
             points
                 .iter()
@@ -252,24 +258,34 @@ impl NeighborIndex {
                 .map(|(i, p)| (*p, i as u32))
                 .unzip()
         };
-        let source = if all_finite { points } else { &finite };
-        let tree = if source.is_empty() {
-            None
-        } else {
-            // Only fails when indices overflow u32, which the point type cannot reach here.
-            Tree::new_from_slice(source).ok()
-        };
-        let points = if all_finite { points.to_vec() } else { finite };
         NeighborIndex {
-            tree,
             original,
             points,
+            tree: OnceLock::new(),
+            nearest: OnceLock::new(),
         }
+    }
+
+    /// kiddo's tree, built on first use.
+    fn tree(&self) -> Option<&Tree> {
+        self.tree
+            .get_or_init(|| {
+                // Only fails when indices overflow u32, which the point type cannot reach.
+                (!self.points.is_empty())
+                    .then(|| Tree::new_from_slice(&self.points).ok())
+                    .flatten()
+            })
+            .as_ref()
+    }
+
+    /// The single-nearest tree, built on first use.
+    fn nearest_tree(&self) -> &NearestTree {
+        self.nearest.get_or_init(|| NearestTree::new(&self.points))
     }
 
     /// Number of indexed (finite) points.
     pub fn len(&self) -> usize {
-        self.tree.as_ref().map_or(0, |t| t.size())
+        self.points.len()
     }
 
     pub fn is_empty(&self) -> bool {
@@ -288,35 +304,44 @@ impl NeighborIndex {
     /// The nearest indexed point, if any.
     #[inline]
     pub fn nearest(&self, q: &[f32; 3]) -> Option<Neighbor> {
-        let t = self.tree.as_ref()?;
-        let r = t.query(q).nearest_one::<SquaredEuclidean<f32>>().execute();
+        self.nearest_within(q, f32::INFINITY, &mut Hint::default())
+    }
+
+    /// The nearest indexed point closer than `sqrt(bound2)`. `hint` (updated) says where the
+    /// search starts: pass the one of the last query nearby (see [`NearestTree`]).
+    #[inline]
+    pub fn nearest_within(&self, q: &[f32; 3], bound2: f32, hint: &mut Hint) -> Option<Neighbor> {
+        let (item, dist2) = self.nearest_tree().nearest_within(q, bound2, hint)?;
         Some(Neighbor {
-            index: self.map(r.item),
-            dist2: r.distance,
+            index: self.map(item),
+            dist2,
         })
     }
 
-    /// The nearest indexed point and the squared distance of the second nearest (infinite
-    /// with a single point).
+    /// As [`nearest_within`](Self::nearest_within), with the squared distance of the second
+    /// nearest point, or `bound2` when no other is that close (a lower bound on every other
+    /// point's distance either way).
     #[inline]
-    pub fn nearest_two(&self, q: &[f32; 3]) -> Option<(Neighbor, f32)> {
-        let t = self.tree.as_ref()?;
-        let two = NonZeroUsize::new(2).expect("2 > 0");
-        let r = t.query(q).nearest_n::<SquaredEuclidean<f32>>(two).execute();
-        let first = r.first()?;
+    pub fn nearest_two_within(
+        &self,
+        q: &[f32; 3],
+        bound2: f32,
+        hint: &mut Hint,
+    ) -> Option<(Neighbor, f32)> {
+        let (item, dist2, second2) = self.nearest_tree().nearest_two_within(q, bound2, hint)?;
         Some((
             Neighbor {
-                index: self.map(first.item),
-                dist2: first.distance,
+                index: self.map(item),
+                dist2,
             },
-            r.get(1).map_or(f32::INFINITY, |s| s.distance),
+            second2,
         ))
     }
 
     /// The neighbours of `q` under `search`, nearest first, written into `out` (cleared first).
     pub fn search(&self, q: &[f32; 3], search: Search, out: &mut Vec<Neighbor>) {
         out.clear();
-        let Some(t) = &self.tree else { return };
+        let Some(t) = self.tree() else { return };
         let results = match search {
             Search::Knn(k) => match NonZeroUsize::new(k) {
                 Some(k) => t.query(q).nearest_n::<SquaredEuclidean<f32>>(k).execute(),
