@@ -67,21 +67,28 @@ impl NearestTree {
         let mut ids: Vec<u32> = (0..points.len() as u32)
             .filter(|&i| is_finite(&points[i as usize]))
             .collect();
-        let mut tree = NearestTree {
-            nodes: Vec::with_capacity(4 * ids.len() / LEAF + 1),
-            parent: Vec::new(),
-            cell_lo: Vec::new(),
-            cell_hi: Vec::new(),
-            points: Vec::new(),
-            ids: Vec::new(),
-        };
+        let mut built = vec![Built::default(); subtree_nodes(ids.len())];
         if !ids.is_empty() {
             let inf = f32::INFINITY;
-            tree.build(points, &mut ids, 0, u32::MAX, [-inf; 3], [inf; 3]);
+            build(
+                points,
+                &mut ids,
+                0,
+                0,
+                u32::MAX,
+                [-inf; 3],
+                [inf; 3],
+                &mut built,
+            );
         }
-        tree.points = ids.iter().map(|&i| points[i as usize]).collect();
-        tree.ids = ids;
-        tree
+        NearestTree {
+            nodes: built.iter().map(|b| b.node).collect(),
+            parent: built.iter().map(|b| b.parent).collect(),
+            cell_lo: built.iter().map(|b| b.lo).collect(),
+            cell_hi: built.iter().map(|b| b.hi).collect(),
+            points: ids.iter().map(|&i| points[i as usize]).collect(),
+            ids,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -232,61 +239,144 @@ impl NearestTree {
             }
         }
     }
+}
 
-    /// Builds the subtree over `ids` (reordered in place into leaf order) with the given cell;
-    /// its points will sit at `offset..`.
-    fn build(
-        &mut self,
-        points: &[[f32; 3]],
-        ids: &mut [u32],
-        offset: usize,
-        parent: u32,
-        lo: [f32; 3],
-        hi: [f32; 3],
-    ) {
-        let at = self.nodes.len();
-        self.parent.push(parent);
-        self.cell_lo.push(lo);
-        self.cell_hi.push(hi);
-        if ids.len() <= LEAF {
-            self.nodes.push(Node {
+/// A node as built, before its parts go to separate arrays for the search.
+#[derive(Clone, Copy)]
+struct Built {
+    node: Node,
+    parent: u32,
+    lo: [f32; 3],
+    hi: [f32; 3],
+}
+
+impl Default for Built {
+    fn default() -> Self {
+        Built {
+            node: Node {
                 dim: LEAF_DIM,
                 split: 0.0,
-                right_or_start: offset as u32,
-                end: (offset + ids.len()) as u32,
-            });
-            return;
+                right_or_start: 0,
+                end: 0,
+            },
+            parent: u32::MAX,
+            lo: [0.0; 3],
+            hi: [0.0; 3],
         }
-        // Split the points' widest extent at the median.
-        let (mut min, mut max) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
-        for &i in ids.iter() {
-            let p = &points[i as usize];
-            for k in 0..3 {
-                min[k] = min[k].min(p[k]);
-                max[k] = max[k].max(p[k]);
+    }
+}
+
+/// Subtrees this large are built in parallel (rayon::join) with their siblings.
+const PARALLEL_BUILD: usize = 2048;
+
+/// Nodes of the tree over `n` points: median splits make every level's subtrees of two
+/// sizes, `a` and `a + 1`, so count level by level.
+fn subtree_nodes(n: usize) -> usize {
+    if n == 0 {
+        return 0;
+    }
+    let (mut total, mut a, mut count_a, mut count_b) = (0, n, 1usize, 0usize);
+    loop {
+        total += count_a + count_b;
+        let lo = a / 2;
+        let (mut next_a, mut next_b) = (0, 0);
+        for (size, count) in [(a, count_a), (a + 1, count_b)] {
+            if count == 0 || size <= LEAF {
+                continue;
+            }
+            for half in [size / 2, size - size / 2] {
+                if half == lo {
+                    next_a += count;
+                } else {
+                    next_b += count;
+                }
             }
         }
-        let dim = (0..3)
-            .max_by(|&a, &b| (max[a] - min[a]).total_cmp(&(max[b] - min[b])))
-            .unwrap_or(0);
-        let mid = ids.len() / 2;
-        ids.select_nth_unstable_by(mid, |&a, &b| {
-            points[a as usize][dim].total_cmp(&points[b as usize][dim])
-        });
-        let split = points[ids[mid] as usize][dim];
-        self.nodes.push(Node {
-            dim: dim as u32,
-            split,
-            right_or_start: 0,
-            end: 0,
-        });
-        let (left, right) = ids.split_at_mut(mid);
-        let (mut left_hi, mut right_lo) = (hi, lo);
-        left_hi[dim] = split;
-        right_lo[dim] = split;
-        self.build(points, left, offset, at as u32, lo, left_hi);
-        self.nodes[at].right_or_start = self.nodes.len() as u32;
-        self.build(points, right, offset + mid, at as u32, right_lo, hi);
+        if next_a + next_b == 0 {
+            return total;
+        }
+        (a, count_a, count_b) = (lo, next_a, next_b);
+    }
+}
+
+/// Builds the subtree over `ids` (reordered in place into leaf order; its points will sit
+/// at `offset..`) with cell `lo..hi` into `out`, whose first entry is node `at`. Children
+/// land in preorder: left at `at + 1`, right after the left subtree.
+#[allow(clippy::too_many_arguments)]
+fn build(
+    points: &[[f32; 3]],
+    ids: &mut [u32],
+    offset: usize,
+    at: usize,
+    parent: u32,
+    lo: [f32; 3],
+    hi: [f32; 3],
+    out: &mut [Built],
+) {
+    debug_assert_eq!(out.len(), subtree_nodes(ids.len()));
+    out[0] = Built {
+        node: Node {
+            dim: LEAF_DIM,
+            split: 0.0,
+            right_or_start: offset as u32,
+            end: (offset + ids.len()) as u32,
+        },
+        parent,
+        lo,
+        hi,
+    };
+    if ids.len() <= LEAF {
+        return;
+    }
+    // Split the points' widest extent at the median.
+    let (mut min, mut max) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for &i in ids.iter() {
+        let p = &points[i as usize];
+        for k in 0..3 {
+            min[k] = min[k].min(p[k]);
+            max[k] = max[k].max(p[k]);
+        }
+    }
+    let dim = (0..3)
+        .max_by(|&a, &b| (max[a] - min[a]).total_cmp(&(max[b] - min[b])))
+        .unwrap_or(0);
+    let mid = ids.len() / 2;
+    ids.select_nth_unstable_by(mid, |&a, &b| {
+        points[a as usize][dim].total_cmp(&points[b as usize][dim])
+    });
+    let split = points[ids[mid] as usize][dim];
+    let left_nodes = subtree_nodes(mid);
+    out[0].node = Node {
+        dim: dim as u32,
+        split,
+        right_or_start: (at + 1 + left_nodes) as u32,
+        end: 0,
+    };
+    let (left_ids, right_ids) = ids.split_at_mut(mid);
+    let (left_out, right_out) = out[1..].split_at_mut(left_nodes);
+    let (mut left_hi, mut right_lo) = (hi, lo);
+    left_hi[dim] = split;
+    right_lo[dim] = split;
+    let me = at as u32;
+    let mut left = || build(points, left_ids, offset, at + 1, me, lo, left_hi, left_out);
+    let mut right = || {
+        let right_at = at + 1 + left_nodes;
+        build(
+            points,
+            right_ids,
+            offset + mid,
+            right_at,
+            me,
+            right_lo,
+            hi,
+            right_out,
+        )
+    };
+    if mid >= PARALLEL_BUILD {
+        rayon::join(left, right);
+    } else {
+        left();
+        right();
     }
 }
 
@@ -298,6 +388,20 @@ fn dist2(p: &[f32; 3], q: &[f32; 3]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn node_counts_match_the_recursion() {
+        fn nodes(n: usize) -> usize {
+            match n {
+                0 => 0,
+                n if n <= LEAF => 1,
+                n => 1 + nodes(n / 2) + nodes(n - n / 2),
+            }
+        }
+        for n in (0..3000).chain([65_536, 271_395, 1_000_003]) {
+            assert_eq!(subtree_nodes(n), nodes(n), "{n} points");
+        }
+    }
 
     fn cloud() -> Vec<[f32; 3]> {
         let mut s = 9u64;
