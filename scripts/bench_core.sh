@@ -9,15 +9,24 @@ source scripts/bench_env.sh
 data="$(cd "${POSEPIPE_SHARED_DATA:-../shared/data}" && pwd)"
 export POSEPIPE_SHARED_DATA="$data"
 repeats="${REPEATS:-5}"
+# Rounds alternate posepipe and the references, so a slow spell of a shared machine falls on
+# both; each side reports the median over rounds of its per-round medians.
+rounds="${ROUNDS:-3}"
 cargo build -q --release -p posepipe-registration --example bench_core
 mkdir -p target/bench
 for t in 1 2; do
-  ours=$(pin "$t" target/release/examples/bench_core "$t" "$repeats" target/bench)
-  ref=$(OMP_NUM_THREADS=$t pin "$t" "$PY" scripts/bench_core_reference.py "$data" target/bench/keypoints.txt "$t" "$repeats")
-  "$PY" - "$t" "$ours" "$ref" <<'PYEOF'
-import json, sys
-t, ours, ref = sys.argv[1], json.loads(sys.argv[2]), json.loads(sys.argv[3])
-print(f"\n== {t} thread(s); scene keypoints {int(ours['scene_keypoints'])}")
+  ours="" ref=""
+  for _ in $(seq "$rounds"); do
+    ours+="$(pin "$t" target/release/examples/bench_core "$t" "$repeats" target/bench)"$'\n'
+    ref+="$(OMP_NUM_THREADS=$t pin "$t" "$PY" scripts/bench_core_reference.py "$data" target/bench/keypoints.txt "$t" "$repeats")"$'\n'
+  done
+  "$PY" - "$t" "$ours" "$ref" "$rounds" <<'PYEOF'
+import json, statistics, sys
+def merged(text):
+    runs = [json.loads(line) for line in text.splitlines() if line.strip()]
+    return {k: (statistics.median(r[k] for r in runs) if isinstance(runs[0][k], (int, float)) else runs[0][k]) for k in runs[0]}
+t, ours, ref = sys.argv[1], merged(sys.argv[2]), merged(sys.argv[3])
+print(f"\n== {t} thread(s); scene keypoints {int(ours['scene_keypoints'])}; median of {sys.argv[4]} alternating rounds")
 print(f"{'stage':28} {'posepipe ms':>12} {'reference ms':>13} {'ratio':>7}  reference")
 rows = [
     ("voxel_scene_5mm", "voxel_scene_5mm", "open3d"),

@@ -15,9 +15,15 @@
 //! `d_j + delta < d_other - delta`, and the search is skipped; the correspondences are the
 //! ones a fresh search would find. Converging iterations move points by far less than the
 //! gap between nearest and second nearest, so most searches go. A search that also finds the
-//! second nearest costs about 1.8 plain ones, so a pass is warm-started only from the third on
-//! and after a step that moved no point more than 0.5 mm (measured: full Kinect frames 874 ->
-//! 608 ms for 9 passes; noisy object crops, whose gaps are below their steps, unchanged).
+//! second nearest costs more than a plain one, so a pass is warm-started only from the third on
+//! and after a step that moved no point more than 0.5 mm (measured with kiddo's searches: full
+//! Kinect frames 874 -> 608 ms for 9 passes; noisy object crops, whose gaps are below their
+//! steps, unchanged; rechecked with the nearest tree: 0.1 to 3 mm and an earlier start are
+//! no faster).
+//!
+//! Searches that do run go to [`crate::nearest::NearestTree`], bounded by the correspondence
+//! distance and started from the leaf that answered the same point in the pass before (or,
+//! in a single evaluation, the point before it): frame ICP 616 -> 463 ms at one thread.
 
 use nalgebra::{Matrix6, Rotation3, Vector6};
 use posepipe_cloud::cloud::is_finite;
@@ -266,7 +272,10 @@ impl Problem<'_> {
         let state = match state {
             Some(w) => w,
             None => {
-                cold = vec![Warm::NONE; self.source.len()];
+                cold = (0..self.source.len())
+                    .into_par_iter()
+                    .map(|_| Warm::NONE)
+                    .collect::<Vec<_>>();
                 &mut cold[..]
             }
         };
@@ -384,7 +393,7 @@ fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
 
 fn to_f64(points: &[[f32; 3]]) -> Vec<[f64; 3]> {
     points
-        .iter()
+        .par_iter()
         .filter(|p| is_finite(p))
         .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
         .collect()
@@ -428,12 +437,13 @@ pub fn icp(
         params.max_correspondence_m,
     );
     let mut t = *init;
-    let mut warm = vec![Warm::NONE; src.len()];
+    // Set-up in parallel too (a frame's state is 13 MB to fault in and fill).
+    let mut warm: Vec<Warm> = (0..src.len()).into_par_iter().map(|_| Warm::NONE).collect();
     // Distance of the farthest source point from the origin: bounds a rotation's move.
     let extent = src
-        .iter()
+        .par_iter()
         .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
-        .fold(0.0, f64::max);
+        .reduce(|| 0.0, f64::max);
     let mut sums = problem.sums(&t, Some(params.method), Some(&mut warm), false);
     let mut result = result_of(&sums, src.len(), t, 0);
     for it in 1..=params.max_iterations {

@@ -267,7 +267,7 @@ impl Default for Built {
 }
 
 /// Subtrees this large are built in parallel (rayon::join) with their siblings.
-const PARALLEL_BUILD: usize = 2048;
+const PARALLEL_BUILD: usize = 1024;
 
 /// Nodes of the tree over `n` points: median splits make every level's subtrees of two
 /// sizes, `a` and `a + 1`, so count level by level.

@@ -10,6 +10,7 @@ use kiddo::kd_tree::KdTree;
 use kiddo::leaf_strategies::FlatVec;
 use kiddo::{Eytzinger, SquaredEuclidean};
 use posepipe_cloud::cloud::is_finite;
+use rayon::prelude::*;
 
 use crate::nearest::{Hint, NearestTree};
 
@@ -248,7 +249,7 @@ pub struct NeighborIndex {
 impl NeighborIndex {
     /// Builds the index. Non-finite points are skipped, so they are never returned.
     pub fn new(points: &[[f32; 3]]) -> Self {
-        let (points, original) = if points.iter().all(is_finite) {
+        let (points, original) = if points.par_iter().all(is_finite) {
             (points.to_vec(), Vec::new())
         } else {
             points
