@@ -258,8 +258,7 @@ impl Problem<'_> {
 
     /// Correspondences of the source moved by `t`, and the sums the solver needs. `state`
     /// (one entry per source point, kept across calls) holds each point's search hint and,
-    /// with `learn`, its warm start. Without it each point starts where the one before it
-    /// in the chunk was answered.
+    /// with `learn`, its warm start.
     fn sums(
         &self,
         t: &Transform,
@@ -268,7 +267,6 @@ impl Problem<'_> {
         learn: bool,
     ) -> Sums {
         let mut cold;
-        let chained = state.is_none();
         let state = match state {
             Some(w) => w,
             None => {
@@ -289,7 +287,9 @@ impl Problem<'_> {
                 for (p, w) in chunk.iter().zip(warm) {
                     let q = apply_f64(t, p);
                     let qf = [q[0] as f32, q[1] as f32, q[2] as f32];
-                    if chained {
+                    // A point without a hint of its own (first pass, or a single evaluation)
+                    // starts where the point before it was answered.
+                    if w.hint == Hint::ROOT {
                         w.hint = last;
                     }
                     let found = self.nearest(&q, &qf, w, learn);
