@@ -93,6 +93,7 @@ where
         .map(|p| if is_finite(p) { key(p) } else { K::default() })
         .collect();
     let mut ids: HashMap<K, u32> = HashMap::default();
+    ids.reserve(keys.len() / 8);
     let mut cell_keys: Vec<K> = Vec::new();
     let mut cell_of = vec![u32::MAX; keys.len()];
     let mut last: Option<(K, u32)> = None;
@@ -174,7 +175,10 @@ fn average(cloud: &PointCloud, cells: &Cells) -> PointCloud {
     out.colors = csum.map(|cs| {
         order
             .iter()
-            .map(|&c| cs[c as usize].map(|v| (v / count[c as usize] as f64).round() as u8))
+            // Rounding half up by truncation (libm's round is a call on baseline x86-64): the
+            // same as round() for averages of integers, which are never within 1e-6 of a half
+            // without being one.
+            .map(|&c| cs[c as usize].map(|v| (v / count[c as usize] as f64 + 0.5) as u8))
             .collect()
     });
     out

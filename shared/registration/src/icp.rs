@@ -23,7 +23,8 @@
 //!
 //! Searches that do run go to [`crate::nearest::NearestTree`], bounded by the correspondence
 //! distance and started from the leaf that answered the same point in the pass before (or,
-//! in a single evaluation, the point before it): frame ICP 616 -> 463 ms at one thread.
+//! in a first pass or a single evaluation, the point before it): frame ICP 616 -> 403 ms at one
+//! thread.
 
 use nalgebra::{Matrix6, Rotation3, Vector6};
 use posepipe_cloud::cloud::is_finite;
@@ -104,6 +105,10 @@ pub enum IcpError {
 }
 
 const CHUNK: usize = 256;
+
+/// Set-up loops split across threads only in pieces this large (an object crop's set-up is
+/// cheaper than waking a thread).
+const SETUP_MIN_LEN: usize = 8192;
 
 /// Per-chunk sums for one iteration.
 #[derive(Clone, Copy)]
@@ -272,6 +277,7 @@ impl Problem<'_> {
             None => {
                 cold = (0..self.source.len())
                     .into_par_iter()
+                    .with_min_len(SETUP_MIN_LEN)
                     .map(|_| Warm::NONE)
                     .collect::<Vec<_>>();
                 &mut cold[..]
@@ -394,6 +400,7 @@ fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
 fn to_f64(points: &[[f32; 3]]) -> Vec<[f64; 3]> {
     points
         .par_iter()
+        .with_min_len(SETUP_MIN_LEN)
         .filter(|p| is_finite(p))
         .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
         .collect()
@@ -438,10 +445,15 @@ pub fn icp(
     );
     let mut t = *init;
     // Set-up in parallel too (a frame's state is 13 MB to fault in and fill).
-    let mut warm: Vec<Warm> = (0..src.len()).into_par_iter().map(|_| Warm::NONE).collect();
+    let mut warm: Vec<Warm> = (0..src.len())
+        .into_par_iter()
+        .with_min_len(SETUP_MIN_LEN)
+        .map(|_| Warm::NONE)
+        .collect();
     // Distance of the farthest source point from the origin: bounds a rotation's move.
     let extent = src
         .par_iter()
+        .with_min_len(SETUP_MIN_LEN)
         .map(|p| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt())
         .reduce(|| 0.0, f64::max);
     let mut sums = problem.sums(&t, Some(params.method), Some(&mut warm), false);

@@ -124,7 +124,8 @@ impl Neighborhoods for NeighborIndex {
         };
         out.clear();
         let Some(t) = self.tree() else { return };
-        if max_nn == 0 || !is_finite(q) {
+        // Nothing lies closer than a non-positive (or NaN) radius.
+        if max_nn == 0 || !is_finite(q) || !(radius_m > 0.0) {
             return;
         }
         let l = locality;
@@ -453,6 +454,22 @@ mod tests {
                 b.sort();
                 assert_eq!(a, b, "{search:?} at {q:?}");
             }
+        }
+        // A radius nothing lies within gives nothing, whatever the locality holds.
+        let mut locality = Locality::default();
+        let dense = Search::Hybrid {
+            radius_m: 0.2,
+            max_nn: 5,
+        };
+        idx.neighbors_nearest_first(&mixed[1], dense, &mut locality, &mut out);
+        assert_eq!(out.len(), 5);
+        for radius_m in [0.0, -1.0, f32::NAN] {
+            let none = Search::Hybrid {
+                radius_m,
+                max_nn: 5,
+            };
+            idx.neighbors_nearest_first(&mixed[1], none, &mut locality, &mut out);
+            assert!(out.is_empty(), "radius {radius_m}");
         }
     }
 }
