@@ -388,6 +388,7 @@ fn dist2(p: &[f32; 3], q: &[f32; 3]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
 
     #[test]
     fn node_counts_match_the_recursion() {
@@ -403,14 +404,8 @@ mod tests {
         }
     }
 
-    fn cloud() -> Vec<[f32; 3]> {
-        let mut s = 9u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+    fn cloud(rng: &mut impl Rng) -> Vec<[f32; 3]> {
+        let mut rnd = || rng.random::<f32>();
         // A wavy surface (as a scan is), with duplicates, equal coordinates along the split
         // axes and a non-finite point.
         let mut pts: Vec<[f32; 3]> = (0..5000)
@@ -427,16 +422,11 @@ mod tests {
 
     #[test]
     fn matches_brute_force_from_any_hint() {
-        let pts = cloud();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let pts = cloud(&mut rng);
         let tree = NearestTree::new(&pts);
         assert_eq!(tree.len(), 4999);
-        let mut s = 5u64;
-        let mut rnd = || {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            (s >> 40) as f32 / (1u64 << 24) as f32
-        };
+        let mut rnd = || rng.random::<f32>();
         // Hints: carried from the last query (nearby or not), stale, and out of range.
         let mut hint = Hint::default();
         for k in 0..3000 {
