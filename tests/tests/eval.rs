@@ -217,3 +217,50 @@ fn uw_scenes_scores_stage_one_per_instance_and_says_there_are_no_poses() {
     let rows = std::fs::read_to_string(dir.join("eval/objects.jsonl")).unwrap();
     assert_eq!(rows.lines().count(), 8);
 }
+
+/// (seq, object) -> (state, status, pose) of a results.jsonl: what the records decided.
+fn decisions(path: &Path) -> std::collections::BTreeMap<(u64, u64), (Value, Value, Value)> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Value = serde_json::from_str(l).unwrap();
+            (
+                (v["seq"].as_u64().unwrap(), v["obj_index"].as_u64().unwrap()),
+                (
+                    v["state"].clone(),
+                    v["status"].clone(),
+                    v["camera_from_model"].clone(),
+                ),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
+    let (a, _) = eval("cadence-inprocess", &["--every-n-frames", "2"]);
+    let (b, _) = eval(
+        "cadence-processes",
+        &["--every-n-frames", "2", "--processes", "--workers", "2"],
+    );
+    let results = b.join("pipeline/results.jsonl");
+    let (c, _) = eval("cadence-rescored", &["--results", results.to_str().unwrap()]);
+    let da = decisions(&a.join("results.jsonl"));
+    assert_eq!(da, decisions(&results), "records differ");
+    let skipped = da
+        .values()
+        .filter(|(state, _, _)| state == "skipped_cadence")
+        .count();
+    let dispatched = da.values().filter(|(s, _, _)| s == "dispatched").count();
+    assert!(skipped > 0 && dispatched > 0, "{da:?}");
+    let (ma, mb, mc) = (
+        json(&a.join("metrics.json")),
+        json(&b.join("metrics.json")),
+        json(&c.join("metrics.json")),
+    );
+    assert_eq!(quality(&ma), quality(&mb));
+    assert_eq!(quality(&mb), quality(&mc));
+    let rows = |d: &Path| std::fs::read_to_string(d.join("objects.jsonl")).unwrap();
+    assert_eq!(rows(&a), rows(&b));
+}

@@ -13,10 +13,9 @@ use std::os::unix::net::{UnixListener, UnixStream};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use iceoryx2::prelude::*;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{FrameHeader, Point, Trace, POINTS};
-use posepipe_ipc::{Bus, Policy, Queue};
+use posepipe_ipc::{topics, Node, Policy, Queue};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -28,22 +27,15 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 }
 
 fn child_iox(run: &str, n: usize) {
-    let bus = Bus::new(run, "reader").unwrap();
-    let q = Queue::new(4, Policy::Block);
-    let sub = bus
-        .frames(q)
-        .unwrap()
-        .subscriber_builder()
-        .buffer_size(4)
-        .create()
-        .unwrap();
+    let node = Node::new(run, "reader").unwrap();
+    let input = node.input(&topics::frames(Queue::new(4, Policy::Block))).unwrap();
     println!("ready");
     let mut lat = Vec::with_capacity(n);
     let mut lat_fill = Vec::with_capacity(n);
     while lat.len() < n {
-        if let Some(s) = sub.receive().unwrap() {
+        if let Some(s) = input.recv().unwrap() {
             let t = now_ns();
-            let h = s.user_header();
+            let h = s.header();
             std::hint::black_box(s.payload()[LEN - 1]);
             lat.push((t - h.trace.t_ns[Point::SourceSent as usize]) as f64 / 1e3);
             lat_fill.push((t - h.trace.t_ns[Point::Capture as usize]) as f64 / 1e3);
@@ -100,16 +92,8 @@ fn main() {
 
     // iceoryx2
     let run = format!("hop{}", std::process::id());
-    let bus = Bus::new(&run, "writer").unwrap();
-    let q = Queue::new(4, Policy::Block);
-    let publisher = bus
-        .frames(q)
-        .unwrap()
-        .publisher_builder()
-        .initial_max_slice_len(LEN)
-        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .create()
-        .unwrap();
+    let node = Node::new(&run, "writer").unwrap();
+    let output = node.output(&topics::frames(Queue::new(4, Policy::Block))).unwrap();
     let mut child = Command::new(&exe)
         .args(["child-iox", &run, &n.to_string()])
         .stdout(Stdio::piped())
@@ -121,7 +105,6 @@ fn main() {
     std::thread::sleep(Duration::from_millis(100));
     for seq in 0..n as u64 {
         let t_fill = now_ns();
-        let mut sample = publisher.loan_slice_uninit(LEN).unwrap();
         let mut h = FrameHeader {
             seq,
             width: W,
@@ -129,12 +112,12 @@ fn main() {
             ..Default::default()
         };
         h.trace.t_ns[Point::Capture as usize] = t_fill;
-        let mut sample = {
-            *sample.user_header_mut() = h;
-            sample.write_from_slice(&frame)
-        };
-        sample.user_header_mut().trace.t_ns[Point::SourceSent as usize] = now_ns();
-        sample.send().unwrap();
+        output
+            .send_copy_with(&frame, || {
+                h.trace.t_ns[Point::SourceSent as usize] = now_ns();
+                h
+            })
+            .unwrap();
         std::thread::sleep(Duration::from_millis(2)); // one frame at a time: latency, not queueing
     }
     line.clear();

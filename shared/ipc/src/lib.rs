@@ -2,12 +2,17 @@
 //!
 //! - [`msg`]: `#[repr(C)]` + `ZeroCopySend` payloads and user headers; every message carries
 //!   a [`msg::Trace`], the monotonic time at each point it passed.
-//! - [`bus`]: one iceoryx2 node per process and the named services of a run, with each
-//!   input's queue depth and its policy when the reader falls behind.
+//! - [`node`]: the node API of a stage process: typed input/output ports opened from
+//!   topics, and one run loop.
+//! - [`topics`]: the services of a run and their message types.
+//! - [`bus`]: queue depths and policies, the transport's errors, stale shared-memory clean-up.
 //! - [`clock`]: the system-wide monotonic clock the traces use.
 
 pub mod bus;
 pub mod clock;
 pub mod msg;
+pub mod node;
+pub mod topics;
 
-pub use bus::{Bus, BusError, Policy, Queue};
+pub use bus::{BusError, Policy, Queue};
+pub use node::{Flow, Node};

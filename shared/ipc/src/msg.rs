@@ -3,13 +3,16 @@
 //! everywhere: a dropped sample shows as a gap, never silently.
 //!
 //! Flow: frame-source --[`FrameHeader`] + RGB8/depth bytes--> classifier --[`Detections`]-->
-//! sink; classifier --[`JobHeader`] + scene points--> one worker --[`PoseResult`] + scene
-//! points--> refiner --[`PoseResult`]--> sink. Workers announce themselves with
-//! [`Heartbeat`]s; the frame-source ends a run with [`StreamEnd`].
+//! sink; classifier --[`JobHeader`] + scene points--> one worker --[`PoseResult`] + prepared
+//! scene crop--> refiner --[`PoseResult`]--> sink. Workers announce themselves with
+//! [`Heartbeat`]s and report finished jobs with [`JobDone`]; the frame-source ends a run with
+//! [`StreamEnd`]. The services are listed in [`crate::topics`].
 
 use iceoryx2::prelude::ZeroCopySend;
+use serde::{Deserialize, Serialize};
 
-/// Most objects per frame a message carries; more are counted as dropped (`Detections::overflow`).
+/// Most objects per frame a message carries; more are counted (`FrameHeader::overflow`,
+/// `Detections::overflow`) and not carried.
 pub const MAX_OBJECTS: usize = 16;
 
 /// Where a trace time was taken, in pipeline order.
@@ -102,6 +105,8 @@ pub struct FrameHeader {
     /// Metres per depth unit.
     pub depth_scale_m: f32,
     pub gt_count: u32,
+    /// Visible objects beyond [`MAX_OBJECTS`], not carried.
+    pub overflow: u32,
     pub gt: [GtObject; MAX_OBJECTS],
     pub trace: Trace,
 }
@@ -110,11 +115,17 @@ impl FrameHeader {
     pub fn payload_len(&self) -> usize {
         self.width as usize * self.height as usize * 5
     }
+
+    /// The carried objects (a count past [`MAX_OBJECTS`] is clamped, never trusted).
+    pub fn objects(&self) -> &[GtObject] {
+        &self.gt[..(self.gt_count as usize).min(MAX_OBJECTS)]
+    }
 }
 
 /// What happened to one object after classification.
 #[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum ObjectState {
     /// Sent to a worker; a [`PoseResult`] follows.
     Dispatched = 1,
@@ -197,6 +208,13 @@ pub struct Detections {
     pub trace: Trace,
 }
 
+impl Detections {
+    /// The carried objects (a count past [`MAX_OBJECTS`] is clamped, never trusted).
+    pub fn objects(&self) -> &[Detection] {
+        &self.objects[..(self.count as usize).min(MAX_OBJECTS)]
+    }
+}
+
 /// User header of a registration job; the payload is the scene points inside the box
 /// (x, y, z in metres, camera frame) back to back.
 #[repr(C)]
@@ -216,7 +234,8 @@ pub struct JobHeader {
 
 /// How a job ended.
 #[repr(u32)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum JobStatus {
     Found = 1,
     /// No view reached the minimum of consistent correspondences.
@@ -234,8 +253,9 @@ impl JobStatus {
 }
 
 /// A registration result: coarse from a worker, refined from the refiner. As the user header
-/// of the worker's output the payload is the job's scene points (the refiner needs them);
-/// the refiner's output has no payload.
+/// of the worker's output the payload is the scene crop as the worker prepared it (fine
+/// points with normals, six floats a point), so the refiner does not prepare it again; the
+/// refiner's output has no payload.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 pub struct PoseResult {
@@ -349,12 +369,24 @@ pub struct Heartbeat {
     pub t_ns: u64,
 }
 
+/// A worker finished a job (whatever its status): the dispatcher retires it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+pub struct JobDone {
+    pub job_id: u64,
+    pub worker: u32,
+    pub pid: u32,
+}
+
 /// The frame-source's last word: how many frames it sent.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 pub struct StreamEnd {
     pub frames_sent: u64,
     pub last_seq: u64,
+    /// Frames the source could not read (a missing or unreadable image, colour and depth of
+    /// different sizes): skipped, not sent.
+    pub frames_skipped: u64,
     pub t_ns: u64,
 }
 

@@ -131,16 +131,17 @@ fn make_view(
         viewpoint: [eye[0] as f32, eye[1] as f32, eye[2] as f32],
         ..params.prepare.clone()
     };
-    let mut p = prepare(cloud_model, &prep).map_err(|source| BuildError::Prepare {
+    let p = prepare(cloud_model, &prep).map_err(|source| BuildError::Prepare {
         object,
         view: label,
         source,
     })?;
+    let mut fine = p.fine.into_cloud();
     // Curvature is not needed downstream and not stored.
-    p.fine.curvature = None;
+    fine.curvature = None;
     Ok(View {
         camera_from_model,
-        fine: p.fine,
+        fine,
         keypoints: p.keypoints.iter().map(|&k| k as u32).collect(),
         features: p.features,
     })
@@ -239,7 +240,13 @@ pub fn from_bop(root: &Path, split: &str, params: &BuildParams) -> Result<ModelD
             views,
         });
     }
-    Ok(ModelDb { objects })
+    Ok(ModelDb {
+        prepare: PrepareParams {
+            viewpoint: [0.0; 3],
+            ..params.prepare.clone()
+        },
+        objects,
+    })
 }
 
 /// `{"1": "soda_can_1", ...}` as written by `posepipe synth`.
@@ -323,5 +330,11 @@ pub fn from_uw_object(root: &Path, params: &BuildParams) -> Result<ModelDb, Buil
             .unwrap_or_default();
         objects.push(Object { id, name, views });
     }
-    Ok(ModelDb { objects })
+    Ok(ModelDb {
+        prepare: PrepareParams {
+            viewpoint: [0.0; 3],
+            ..params.prepare.clone()
+        },
+        objects,
+    })
 }

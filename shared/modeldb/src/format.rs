@@ -2,7 +2,8 @@
 //!
 //! ```text
 //! magic "PPMODELS" | version u32 | reserved u32 | payload length u64 | CRC-32 of payload u32 | u32 0
-//! payload: objects u32, then per object: id u32, name length u32, name bytes padded to 4,
+//! payload: preparation: voxel_m f64, normal_radius_m f32, fpfh_radius_m f32,
+//!   objects u32, then per object: id u32, name length u32, name bytes padded to 4,
 //!   views u32, then per view: camera_from_model 16 x f64 (row-major, metres),
 //!   points u32, keypoints u32, feature dim u32, has_colors u32,
 //!   positions 3n x f32, normals 3n x f32, colours 3n x u8 padded to 4 (if any),
@@ -14,13 +15,14 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::Matrix4;
 use posepipe_cloud::{Descriptors, PointCloud};
+use posepipe_registration::pipeline::PrepareParams;
 use thiserror::Error;
 
 use crate::{ModelDb, Object, View};
 
 const MAGIC: &[u8; 8] = b"PPMODELS";
 /// Bumped whenever the layout changes; older files are refused with a clear message.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
 
 /// Why a database file could not be read or written.
 #[derive(Debug, Error)]
@@ -54,6 +56,9 @@ fn pad4(b: &mut Vec<u8>) {
 /// Serializes the database.
 pub fn encode(db: &ModelDb) -> Vec<u8> {
     let mut p = Vec::new();
+    p.extend(db.prepare.voxel_m.to_le_bytes());
+    p.extend(db.prepare.normal_radius_m.to_le_bytes());
+    p.extend(db.prepare.fpfh_radius_m.to_le_bytes());
     put_u32(&mut p, db.objects.len() as u32);
     for o in &db.objects {
         put_u32(&mut p, o.id);
@@ -157,6 +162,19 @@ impl<'a> Cursor<'a> {
 
 fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
     let mut c = Cursor { b: p, pos: 0 };
+    let voxel_m = f64::from_le_bytes(c.take(8, "preparation")?.try_into().unwrap());
+    let sizes = c.f32s(2, "preparation")?;
+    let prepare = PrepareParams {
+        voxel_m,
+        normal_radius_m: sizes[0],
+        fpfh_radius_m: sizes[1],
+        viewpoint: [0.0; 3],
+    };
+    if !(voxel_m > 0.0 && sizes.iter().all(|v| *v > 0.0)) {
+        return Err(format!(
+            "preparation sizes must be positive: voxel {voxel_m} m, radii {sizes:?} m"
+        ));
+    }
     let n_obj = c.u32("object count")?;
     let mut objects = Vec::new();
     for oi in 0..n_obj {
@@ -225,7 +243,7 @@ fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
             p.len() - c.pos
         ));
     }
-    Ok(ModelDb { objects })
+    Ok(ModelDb { prepare, objects })
 }
 
 /// Why bytes are not a valid database (what [`load`] reports with the file name).

@@ -5,13 +5,17 @@
 //!
 //! - [`build`]: from a BOP split or a UW RGB-D Object folder.
 //! - [`format`]: the versioned, checksummed file; loading is one read, one CRC and array copies.
+//! - [`PreparedViews`]: the database as stages 2 and 3 use it.
 
 pub mod build;
 pub mod format;
 
+use std::collections::HashMap;
+use std::path::Path;
+
 use nalgebra::Matrix4;
 use posepipe_cloud::{Descriptors, PointCloud};
-use posepipe_registration::pipeline::Prepared;
+use posepipe_registration::pipeline::{PrepareParams, Prepared};
 
 /// One stored view.
 #[derive(Debug, Clone, PartialEq)]
@@ -45,14 +49,54 @@ pub struct Object {
     pub views: Vec<View>,
 }
 
-/// The database: objects by ascending id.
+/// The database: objects by ascending id, and how their views were prepared (a scene must
+/// be prepared alike for its features to match).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct ModelDb {
+    pub prepare: PrepareParams,
     pub objects: Vec<Object>,
 }
 
 impl ModelDb {
     pub fn object(&self, id: u32) -> Option<&Object> {
         self.objects.iter().find(|o| o.id == id)
+    }
+}
+
+/// The database as stages 2 and 3 use it: each instance's views prepared for registration.
+pub struct PreparedViews {
+    by_obj: HashMap<u32, Vec<Prepared>>,
+    /// How the views were prepared.
+    pub prepare: PrepareParams,
+}
+
+impl PreparedViews {
+    pub fn new(db: &ModelDb) -> PreparedViews {
+        PreparedViews {
+            by_obj: db
+                .objects
+                .iter()
+                .map(|o| (o.id, o.views.iter().map(View::prepared).collect()))
+                .collect(),
+            prepare: db.prepare.clone(),
+        }
+    }
+
+    /// Reads a database file and prepares its views.
+    pub fn load(path: impl AsRef<Path>) -> Result<PreparedViews, format::DbError> {
+        Ok(PreparedViews::new(&format::load(path)?))
+    }
+
+    /// The views of an instance, `None` when it is not in the database.
+    pub fn views(&self, obj_id: u32) -> Option<&[Prepared]> {
+        self.by_obj.get(&obj_id).map(Vec::as_slice)
+    }
+
+    pub fn view(&self, obj_id: u32, view: usize) -> Option<&Prepared> {
+        self.views(obj_id)?.get(view)
+    }
+
+    pub fn contains(&self, obj_id: u32) -> bool {
+        self.by_obj.contains_key(&obj_id)
     }
 }

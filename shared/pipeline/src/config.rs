@@ -1,4 +1,6 @@
-//! The launch config (TOML). Every field has a default; a minimal file names the dataset.
+//! The launch config (TOML). Every field has a default; a minimal file names the dataset. The
+//! basic keys a user changes are shown first; every stage parameter below them has the
+//! default written next to it (leaving a key out gives that value).
 //!
 //! ```toml
 //! run = "posepipe"            # service namespace: runs with different names do not meet
@@ -18,13 +20,44 @@
 //! db = "target/demo/models.ppdb"
 //! workers = 2
 //! method = "ransac"            # or "fgr"
-//! seed = 0
+//! seed = 0                     # RANSAC's and FGR's random streams
 //! every_n_frames = 1           # cadence: one instance at most every N frames ...
 //! every_ms = 0                 # ... and at most every T ms (0: no limit)
 //! [refine]
-//! enabled = true               # point-to-plane ICP of every coarse result
+//! enabled = true               # ICP of every coarse result
 //! [sink]
-//! out = "target/pipeline"      # results.jsonl, frames.jsonl, results_bop.csv, summary.json
+//! out = "target/pipeline"      # results.jsonl, results_bop.csv, summary.json, config.toml
+//!
+//! # Advanced: every stage parameter, with its default.
+//! [prepare]                    # scene crops; left out: as the database's views were prepared
+//! # voxel_m = 0.01              # keypoint spacing (the fine cloud uses half)
+//! # normal_radius_m = 0.02
+//! # fpfh_radius_m = 0.05
+//! min_points = 100             # fewer scene points in a box: not registered (no_points)
+//! [coarse.ransac]
+//! max_correspondence_m = 0.01
+//! edge_length_ratio = 0.9
+//! max_iterations = 100000
+//! confidence = 0.999
+//! # max_validation = 500       # stop after this many verified hypotheses (default: no limit)
+//! min_inliers = 3
+//! candidates = 5
+//! [coarse.fgr]
+//! max_correspondence_m = 0.01
+//! division_factor = 1.4
+//! iterations = 64
+//! tuple_scale = 0.95
+//! max_tuples = 1000
+//! tuple_test = true
+//! min_inliers = 3
+//! [refine.icp]
+//! method = "point-to-plane"    # or "point-to-point"
+//! max_correspondence_m = 0.01
+//! relative_fitness = 1e-6
+//! relative_rmse = 1e-6
+//! max_iterations = 30
+//! update_rotation_rad = 0.0    # small_gicp's stop rule (0: off, as Open3D)
+//! update_translation_m = 0.0
 //! [queues]                     # per input: depth and drop-oldest | block
 //! frames = { depth = 4, policy = "block" }
 //! jobs = { depth = 4, policy = "block" }
@@ -41,6 +74,9 @@
 use std::path::{Path, PathBuf};
 
 use posepipe_ipc::{Policy, Queue};
+use posepipe_registration::global::{FgrParams, RansacParams};
+use posepipe_registration::icp::IcpParams;
+use posepipe_registration::pipeline::{Coarse, CoarseMethod, PrepareParams};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -50,6 +86,7 @@ pub struct Config {
     pub run: String,
     pub source: Source,
     pub classifier: ClassifierStage,
+    pub prepare: PrepareStage,
     pub coarse: CoarseStage,
     pub refine: RefineStage,
     pub sink: Sink,
@@ -76,11 +113,16 @@ pub struct ClassifierStage {
     pub threads: usize,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Method {
-    Ransac,
-    Fgr,
+/// How scene crops are prepared. The sizes must be those the database's views were prepared
+/// with (views and scene are described alike); left out, they are read from the database.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PrepareStage {
+    pub voxel_m: Option<f64>,
+    pub normal_radius_m: Option<f32>,
+    pub fpfh_radius_m: Option<f32>,
+    /// Fewest scene points in a box worth registering.
+    pub min_points: usize,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -89,16 +131,19 @@ pub struct CoarseStage {
     pub enabled: bool,
     pub db: PathBuf,
     pub workers: u32,
-    pub method: Method,
+    pub method: CoarseMethod,
     pub seed: u64,
     pub every_n_frames: u64,
     pub every_ms: u64,
+    pub ransac: RansacParams,
+    pub fgr: FgrParams,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RefineStage {
     pub enabled: bool,
+    pub icp: IcpParams,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -131,8 +176,9 @@ impl Default for Config {
             run: "posepipe".into(),
             source: Source::default(),
             classifier: ClassifierStage::default(),
+            prepare: PrepareStage::default(),
             coarse: CoarseStage::default(),
-            refine: RefineStage { enabled: true },
+            refine: RefineStage::default(),
             sink: Sink {
                 out: "target/pipeline".into(),
             },
@@ -171,17 +217,33 @@ impl Default for CoarseStage {
             enabled: true,
             db: "target/demo/models.ppdb".into(),
             workers: 2,
-            method: Method::Ransac,
+            method: CoarseMethod::Ransac,
             seed: 0,
             every_n_frames: 1,
             every_ms: 0,
+            ransac: RansacParams::default(),
+            fgr: FgrParams::default(),
+        }
+    }
+}
+
+impl Default for PrepareStage {
+    fn default() -> Self {
+        PrepareStage {
+            voxel_m: None,
+            normal_radius_m: None,
+            fpfh_radius_m: None,
+            min_points: 100,
         }
     }
 }
 
 impl Default for RefineStage {
     fn default() -> Self {
-        RefineStage { enabled: true }
+        RefineStage {
+            enabled: true,
+            icp: IcpParams::default(),
+        }
     }
 }
 
@@ -263,6 +325,9 @@ impl Config {
         if !(self.source.fps >= 0.0 && self.source.fps.is_finite()) {
             return Err(format!("source.fps {} must be >= 0", self.source.fps));
         }
+        if self.coarse.every_n_frames == 0 {
+            return Err("coarse.every_n_frames must be at least 1".into());
+        }
         if self.coarse.enabled && self.coarse.workers == 0 {
             return Err(
                 "coarse.workers must be at least 1 when coarse registration is enabled".into(),
@@ -288,6 +353,49 @@ impl Config {
             }
         }
         Ok(())
+    }
+
+    /// The coarse method with its settings, seeded by `coarse.seed`.
+    pub fn coarse_params(&self) -> Coarse {
+        match self.coarse.method {
+            CoarseMethod::Ransac => Coarse::Ransac(RansacParams {
+                seed: self.coarse.seed,
+                ..self.coarse.ransac.clone()
+            }),
+            CoarseMethod::Fgr => Coarse::Fgr(FgrParams {
+                seed: self.coarse.seed,
+                ..self.coarse.fgr.clone()
+            }),
+        }
+    }
+
+    /// Scene preparation: the database's (`stored`), where the config says nothing. A size
+    /// the config gives must equal the database's: features of differently prepared clouds
+    /// do not match.
+    pub fn prepare_params(&self, stored: &PrepareParams) -> Result<PrepareParams, String> {
+        let p = &self.prepare;
+        let check = |name: &str, given: Option<f64>, db: f64| match given {
+            Some(v) if (v - db).abs() > 1e-9 => Err(format!(
+                "prepare.{name} = {v} but the database {} was built with {db}; rebuild it with `posepipe build-db` or leave the key out",
+                self.coarse.db.display()
+            )),
+            _ => Ok(()),
+        };
+        check("voxel_m", p.voxel_m, stored.voxel_m)?;
+        check(
+            "normal_radius_m",
+            p.normal_radius_m.map(f64::from),
+            stored.normal_radius_m as f64,
+        )?;
+        check(
+            "fpfh_radius_m",
+            p.fpfh_radius_m.map(f64::from),
+            stored.fpfh_radius_m as f64,
+        )?;
+        Ok(PrepareParams {
+            viewpoint: [0.0; 3],
+            ..stored.clone()
+        })
     }
 
     /// What the stages need on disk; the launcher refuses to start without it.
@@ -336,5 +444,27 @@ mod tests {
             toml::from_str("[queues]\nframes = { depth = 2, policy = \"drop-oldest\" }\n").unwrap();
         assert_eq!(c.queues.frames.policy, Policy::DropOldest);
         assert!(toml::from_str::<Config>("[coarse]\nwokers = 3\n").is_err());
+    }
+
+    #[test]
+    fn stage_parameters_are_read_and_seeded() {
+        let c: Config = toml::from_str(
+            "[coarse]\nmethod = \"fgr\"\nseed = 7\n[coarse.fgr]\niterations = 10\n[refine.icp]\nmethod = \"point-to-point\"\nmax_iterations = 5\n",
+        )
+        .unwrap();
+        match c.coarse_params() {
+            Coarse::Fgr(f) => assert_eq!((f.seed, f.iterations, f.max_tuples), (7, 10, 1000)),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(c.refine.icp.max_iterations, 5);
+        assert!(toml::from_str::<Config>("[coarse.ransac]\nseed = 1\n").is_err());
+        // Preparation follows the database unless the config says otherwise, and then must agree.
+        let db = PrepareParams::default();
+        assert_eq!(c.prepare_params(&db).unwrap(), db);
+        let c: Config = toml::from_str("[prepare]\nvoxel_m = 0.02\n").unwrap();
+        assert!(c.prepare_params(&db).unwrap_err().contains("prepare.voxel_m"));
+        // The defaults written at the top of this file round-trip.
+        let text = toml::to_string(&Config::default()).unwrap();
+        assert_eq!(toml::from_str::<Config>(&text).unwrap(), Config::default());
     }
 }

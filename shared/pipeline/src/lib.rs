@@ -1,16 +1,29 @@
-//! The process pipeline: each stage as a function its service binary calls, the launcher
-//! that starts and supervises them, and the profiler that reads the sink's traces.
+//! The stages of the pipeline as functions, and the process each one runs as.
 //!
 //! frame-source -> classifier (+ job dispatcher) -> coarse workers (N) -> refiner -> sink.
-//! See ARCHITECTURE.md for the messages.
+//! Per stage, the algorithm is a plain function and the process is a loop over the node API
+//! (`posepipe_ipc::node`) around it; the in-process runner calls the same functions, so both
+//! paths make the same decisions and the same records. See ARCHITECTURE.md for the messages.
+//!
+//! - [`config`]: the launch config (every stage parameter, documented defaults).
+//! - [`plan`]: which frames a source sends and what happens to each object of a frame.
+//! - [`classify`]: stage 1 on a frame's boxes.
+//! - [`dispatch`]: the job dispatcher as a state machine (no transport).
+//! - [`crop`]: scene points of a box, and the prepared crop as a message payload.
+//! - [`worker`] (stage 2), [`refiner`] (stage 3), [`frame_source`], [`classifier`],
+//!   [`sink`]: each stage's function and its process.
+//! - [`record`]: the sink's `results.jsonl` line and `summary.json`, typed.
+//! - [`inprocess`]: the pipeline in one process, yielding the same records.
 
 pub mod classifier;
+pub mod classify;
 pub mod config;
-pub mod evaluate;
+pub mod crop;
+pub mod dispatch;
 pub mod frame_source;
 pub mod inprocess;
-pub mod launch;
-pub mod profile;
+pub mod logging;
+pub mod plan;
 pub mod record;
 pub mod refiner;
 pub mod service;
@@ -38,24 +51,14 @@ pub enum StageError {
     Inference(#[from] posepipe_vision::InferenceError),
     #[error(transparent)]
     Db(#[from] posepipe_modeldb::format::DbError),
-    #[error(transparent)]
-    Results(#[from] record::ReadError),
-    /// Records and dataset do not fit together.
-    #[error("evaluation: {0}")]
-    Eval(String),
+    /// The config and the database do not fit together.
+    #[error("{0}")]
+    Settings(String),
     #[error("{path}: {source}")]
     Io {
         path: std::path::PathBuf,
         source: std::io::Error,
     },
-}
-
-/// Tells the launcher this process has its ports up (one line on stdout).
-pub fn ready(stage: &str) {
-    use std::io::Write;
-    let mut out = std::io::stdout();
-    let _ = writeln!(out, "ready {stage}");
-    let _ = out.flush();
 }
 
 /// The `Detections::stages` bits of a config (refinement needs coarse registration).
@@ -65,19 +68,4 @@ pub fn stage_bits(cfg: &Config) -> u32 {
     on(cfg.classifier.enabled, stage::CLASSIFY)
         | on(cfg.coarse.enabled, stage::COARSE)
         | on(cfg.coarse.enabled && cfg.refine.enabled, stage::REFINE)
-}
-
-/// Row-major array from a 4x4 matrix.
-pub fn to_array(m: &nalgebra::Matrix4<f64>) -> [f64; 16] {
-    let mut a = [0.0; 16];
-    for r in 0..4 {
-        for c in 0..4 {
-            a[r * 4 + c] = m[(r, c)];
-        }
-    }
-    a
-}
-
-pub fn from_array(a: &[f64; 16]) -> nalgebra::Matrix4<f64> {
-    nalgebra::Matrix4::from_row_slice(a)
 }

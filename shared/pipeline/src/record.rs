@@ -1,13 +1,37 @@
-//! One line of the sink's `results.jsonl`: an object of a frame with its ground truth, what
-//! stage 1 predicted, and the pose result when it was registered. The sink writes these from
-//! the messages it receives and the in-process runner builds them from the same messages, so
-//! the evaluation reads one format whichever way the pipeline ran.
+//! What the sink writes, typed: one line of `results.jsonl` per object of a frame (its ground
+//! truth, what stage 1 predicted, what the plan decided, and the pose result when it was
+//! registered) and `summary.json`. The sink writes these from the messages it receives and the
+//! in-process runner builds them from the same messages, so the evaluation reads one format
+//! whichever way the pipeline ran.
 
 use std::collections::BTreeMap;
 use std::path::Path;
 
 use posepipe_ipc::msg::{Detection, Detections, JobStatus, ObjectState, Point, PoseResult, Trace};
+use posepipe_registration::transform::from_row_major;
 use serde::{Deserialize, Serialize};
+
+/// How a registered object ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Status {
+    Found,
+    NotFound,
+    Failed,
+    /// No result reached the sink before it stopped.
+    Lost,
+}
+
+impl Status {
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Found => "found",
+            Status::NotFound => "not_found",
+            Status::Failed => "failed",
+            Status::Lost => "lost",
+        }
+    }
+}
 
 /// An object of a frame, as the sink accounts for it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -27,8 +51,8 @@ pub struct ObjectRecord {
     pub gt_bbox: [i32; 4],
     /// Row-major 4x4, metres.
     pub gt_camera_from_model: Vec<f64>,
-    /// What the classifier did with it ([`ObjectState::name`]).
-    pub state: String,
+    /// What the plan decided for it.
+    pub state: ObjectState,
     /// Stage 1 of the whole frame (all its boxes).
     pub classify_ms: f64,
     /// Monotonic ns at each trace point reached.
@@ -39,10 +63,9 @@ pub struct ObjectRecord {
 }
 
 /// The fields a pose result adds to its object's line.
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ResultFields {
-    /// found, not_found, failed, or lost (no result reached the sink).
-    pub status: String,
+    pub status: Status,
     pub reason: String,
     #[serde(default)]
     pub worker: u32,
@@ -114,10 +137,8 @@ impl ObjectRecord {
             gt_visib_fract: det.gt.visib_fract,
             gt_bbox: det.gt.bbox,
             gt_camera_from_model: det.gt.camera_from_model.to_vec(),
-            state: ObjectState::from_u32(det.state)
-                .map(|s| s.name())
-                .unwrap_or("unknown")
-                .to_string(),
+            // The plan only writes known states; an unknown number reads as a bad box.
+            state: ObjectState::from_u32(det.state).unwrap_or(ObjectState::BadBox),
             classify_ms: d.classify_ns as f64 / 1e6,
             trace: trace_map(trace),
             result: None,
@@ -130,12 +151,11 @@ impl ObjectRecord {
         self.trace = trace_map(trace);
         self.result = Some(ResultFields {
             status: match JobStatus::from_u32(r.status) {
-                Some(JobStatus::Found) => "found",
-                Some(JobStatus::NotFound) => "not_found",
-                Some(JobStatus::Failed) => "failed",
-                None => "unknown",
-            }
-            .to_string(),
+                Some(JobStatus::Found) => Status::Found,
+                Some(JobStatus::NotFound) => Status::NotFound,
+                // A result no stage finished is a failure.
+                Some(JobStatus::Failed) | None => Status::Failed,
+            },
             reason: r.reason().to_string(),
             worker: r.worker,
             attempt: r.attempt,
@@ -156,37 +176,47 @@ impl ObjectRecord {
     /// Marks a dispatched object whose result never arrived.
     pub fn set_lost(&mut self) {
         self.result = Some(ResultFields {
-            status: "lost".into(),
+            status: Status::Lost,
             reason: "no result reached the sink before it stopped".into(),
-            ..Default::default()
+            worker: 0,
+            attempt: 0,
+            view: 0,
+            inliers: 0,
+            correspondences: 0,
+            coarse_rmse_m: 0.0,
+            refined: false,
+            icp_fitness: 0.0,
+            icp_rmse_m: 0.0,
+            prepare_ms: 0.0,
+            coarse_ms: 0.0,
+            icp_ms: 0.0,
+            camera_from_model: Vec::new(),
         });
     }
 
-    /// found / not_found / failed / lost for registered objects, else the classifier's state.
-    pub fn outcome(&self) -> &str {
+    /// found / not_found / failed / lost for registered objects, else the plan's state.
+    pub fn outcome(&self) -> &'static str {
         match &self.result {
-            Some(r) => &r.status,
-            None => &self.state,
+            Some(r) => r.status.name(),
+            None => self.state.name(),
         }
     }
 
     /// The estimated pose, when one was found.
     pub fn found_pose(&self) -> Option<nalgebra::Matrix4<f64>> {
         let r = self.result.as_ref()?;
-        (r.status == "found" && r.camera_from_model.len() == 16)
-            .then(|| nalgebra::Matrix4::from_row_slice(&r.camera_from_model))
+        (r.status == Status::Found).then(|| pose(&r.camera_from_model))?
     }
 
     pub fn gt_pose(&self) -> Option<nalgebra::Matrix4<f64>> {
-        (self.gt_camera_from_model.len() == 16)
-            .then(|| nalgebra::Matrix4::from_row_slice(&self.gt_camera_from_model))
+        pose(&self.gt_camera_from_model)
     }
 
     /// BOP's results line (scene_id,im_id,obj_id,score,R,t,time; R row-major, t in mm, time in
     /// s from capture to `end_point`) for a found pose.
     pub fn bop_line(&self) -> Option<String> {
         let r = self.result.as_ref()?;
-        if r.status != "found" || r.camera_from_model.len() != 16 {
+        if r.status != Status::Found || r.camera_from_model.len() != 16 {
             return None;
         }
         let m = &r.camera_from_model;
@@ -217,6 +247,62 @@ impl ObjectRecord {
     }
 }
 
+fn pose(row_major: &[f64]) -> Option<nalgebra::Matrix4<f64>> {
+    <&[f64; 16]>::try_from(row_major).ok().map(from_row_major)
+}
+
+/// `summary.json`: what the sink accounted for.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Summary {
+    pub run: String,
+    /// classify / coarse / refine, or the ground-truth instances note.
+    pub stages_ran: Vec<String>,
+    /// From the frame-source's stream end (`None`: it never arrived).
+    pub frames_sent: Option<u64>,
+    /// Frames the source could not read, skipped before sending.
+    pub frames_skipped_at_source: u64,
+    pub frames_received: u64,
+    pub frames_dropped: FramesDropped,
+    /// Objects accounted for (one record each).
+    pub objects: u64,
+    /// Visible objects beyond the per-frame message limit, not carried.
+    pub objects_over_message_limit: u64,
+    /// Records by outcome (found, not_found, failed, lost, or the plan's state).
+    pub outcomes: BTreeMap<String, u64>,
+    pub lost: u64,
+    /// Messages heard twice (must be 0).
+    pub duplicates: u64,
+    pub results_without_detection: u64,
+    pub interrupted: bool,
+    /// First frame to the end, seconds.
+    pub elapsed_s: f64,
+    pub fps: f64,
+    pub wall_s: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FramesDropped {
+    /// Sequence gaps seen by the classifier (its input queue dropped the oldest).
+    pub classifier_input_queue: u64,
+    /// Sent and neither received nor seen dropped.
+    pub unaccounted: Option<u64>,
+}
+
+impl Summary {
+    /// Reads a sink's `summary.json`.
+    pub fn read(path: &Path) -> Result<Summary, ReadError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ReadError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        serde_json::from_str(&text).map_err(|source| ReadError::Line {
+            path: path.to_owned(),
+            line: 1,
+            source,
+        })
+    }
+}
+
 /// Reads a sink's `results.jsonl` (blank lines skipped).
 pub fn read_results(path: &Path) -> Result<Vec<ObjectRecord>, ReadError> {
     let text = std::fs::read_to_string(path).map_err(|source| ReadError::Io {
@@ -240,6 +326,7 @@ pub fn read_results(path: &Path) -> Result<Vec<ObjectRecord>, ReadError> {
 mod tests {
     use super::*;
     use posepipe_ipc::msg::GtObject;
+    use posepipe_registration::transform::to_row_major;
 
     fn record() -> ObjectRecord {
         let d = Detections {
@@ -258,7 +345,7 @@ mod tests {
                 obj_id: 5,
                 visib_fract: 0.9,
                 bbox: [1, 2, 3, 4],
-                camera_from_model: crate::to_array(&nalgebra::Matrix4::identity()),
+                camera_from_model: to_row_major(&nalgebra::Matrix4::identity()),
             },
         };
         ObjectRecord::detection(&d, &det, &Trace::default())
@@ -274,7 +361,7 @@ mod tests {
         let mut r = PoseResult {
             status: JobStatus::Found as u32,
             inliers: 12,
-            camera_from_model: crate::to_array(&nalgebra::Matrix4::new_translation(
+            camera_from_model: to_row_major(&nalgebra::Matrix4::new_translation(
                 &nalgebra::Vector3::new(0.1, 0.2, 1.0 / 3.0),
             )),
             ..Default::default()

@@ -7,13 +7,7 @@ use std::process::ExitCode;
 use crate::{Config, StageError};
 
 pub fn main(config: &Path, stage: impl FnOnce(&Config) -> Result<(), StageError>) -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    crate::logging::init("info");
     match Config::load(config)
         .map_err(StageError::from)
         .and_then(|c| stage(&c))

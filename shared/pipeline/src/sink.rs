@@ -4,256 +4,275 @@
 //!   registered, the ground truth, and the trace (monotonic ns at each point);
 //! - `results_bop.csv`: BOP's results format (scene_id,im_id,obj_id,score,R,t,time; R
 //!   row-major, t in mm, time in s: capture to sink) for every found pose;
-//! - `summary.json`: stages that ran, frames sent / received / dropped (and where), objects by
-//!   outcome, jobs lost, duplicates (must be 0), throughput.
+//! - `summary.json` ([`Summary`]): stages that ran, frames sent / skipped / received /
+//!   dropped, objects by outcome, jobs lost, duplicates (must be 0), throughput;
+//! - `config.toml`: the effective config of the run, every default written out.
 //!
-//! The run ends when the frame-source's [`StreamEnd`] has arrived and every dispatched object
-//! has its result, or no message came for `drain_timeout` (then the missing ones are written
-//! as `lost`). Lines are flushed as they are written: an interrupted run keeps its results.
+//! Results come from the refiner (or the workers, when refinement is off) and, for jobs the
+//! dispatcher gave up on, from the `failed` service. The run ends when the frame-source's
+//! [`StreamEnd`] has arrived and every dispatched object has its result, or no message came
+//! for `DRAIN_TIMEOUT` (then the missing ones are written as `lost`). Lines are flushed as
+//! they are written: an interrupted run keeps its results.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
-use std::io::Write;
-use std::path::Path;
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use posepipe_ipc::bus::{recv_err, subscriber, Bus, STREAM_END_QUEUE};
 use posepipe_ipc::msg::*;
-use serde_json::json;
+use posepipe_ipc::{topics, Flow, Node};
 
-use crate::record::ObjectRecord;
-
+use crate::record::{FramesDropped, ObjectRecord, Summary};
 use crate::{Config, StageError};
 
 /// How long the sink waits without any message, once the stream has ended.
 pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(15);
 
-struct Writer {
-    results: std::io::BufWriter<std::fs::File>,
-    bop: std::io::BufWriter<std::fs::File>,
+/// An output file, flushed line by line.
+struct Out {
+    path: PathBuf,
+    w: BufWriter<File>,
 }
 
-fn create(path: &Path) -> Result<std::io::BufWriter<std::fs::File>, StageError> {
-    std::fs::File::create(path)
-        .map(std::io::BufWriter::new)
-        .map_err(|source| StageError::Io {
-            path: path.to_owned(),
-            source,
-        })
-}
+impl Out {
+    fn create(path: PathBuf) -> Result<Out, StageError> {
+        let w = File::create(&path)
+            .map(BufWriter::new)
+            .map_err(|source| StageError::Io {
+                path: path.clone(),
+                source,
+            })?;
+        Ok(Out { path, w })
+    }
 
-fn io(path: &Path) -> impl Fn(std::io::Error) -> StageError + '_ {
-    move |source| StageError::Io {
-        path: path.to_owned(),
-        source,
+    fn line(&mut self, text: &str) -> Result<(), StageError> {
+        writeln!(self.w, "{text}")
+            .and_then(|_| self.w.flush())
+            .map_err(|source| StageError::Io {
+                path: self.path.clone(),
+                source,
+            })
     }
 }
 
-pub fn run(cfg: &Config) -> Result<(), StageError> {
-    let out = &cfg.sink.out;
-    std::fs::create_dir_all(out).map_err(io(out))?;
-    let bus = Bus::new(&cfg.run, "sink")?;
-    let det_topic = bus.topic("detections");
-    let q = &cfg.queues;
-    let detections = subscriber(&bus.detections(q.detections)?, q.detections)?;
-    // Final results: the refiner's, or the workers' when refinement is off.
-    let (poses, coarse) = if !cfg.coarse.enabled {
-        (None, None)
-    } else if cfg.refine.enabled {
-        (Some(subscriber(&bus.poses(q.poses)?, q.poses)?), None)
-    } else {
-        (None, Some(subscriber(&bus.coarse(q.coarse)?, q.coarse)?))
-    };
-    let end = subscriber(&bus.stream_end()?, STREAM_END_QUEUE)?;
-    let results_path = out.join("results.jsonl");
-    let bop_path = out.join("results_bop.csv");
-    let mut w = Writer {
-        results: create(&results_path)?,
-        bop: create(&bop_path)?,
-    };
-    writeln!(w.bop, "scene_id,im_id,obj_id,score,R,t,time").map_err(io(&bop_path))?;
-    crate::ready("sink");
+fn write_file(path: &Path, text: &str) -> Result<(), StageError> {
+    std::fs::write(path, text).map_err(|source| StageError::Io {
+        path: path.to_owned(),
+        source,
+    })
+}
 
-    let started = Instant::now();
-    let mut first_frame: Option<Instant> = None;
-    let mut last_msg = Instant::now();
-    let mut last_live = Instant::now();
-    let mut stream_end: Option<StreamEnd> = None;
-    let mut frames_seen: HashSet<u64> = HashSet::new();
-    let mut dropped_at_classifier = 0u64;
-    let mut stages = 0u32;
-    // (seq, obj_index) -> the object's detection line, waiting for its result.
-    let mut waiting: HashMap<(u64, u32), ObjectRecord> = HashMap::new();
-    let mut early: HashMap<(u64, u32), PoseResult> = HashMap::new();
-    let mut done: HashSet<(u64, u32)> = HashSet::new();
-    let mut outcomes: BTreeMap<String, u64> = BTreeMap::new();
-    let mut duplicates = 0u64;
-    let mut overflow = 0u64;
-    let mut interrupted = false;
+/// The sink's books: records waiting for results, results waiting for their records.
+struct Books {
+    results: Out,
+    bop: Out,
+    /// (seq, obj_index) -> the object's line, waiting for its result.
+    waiting: HashMap<(u64, u32), ObjectRecord>,
+    early: HashMap<(u64, u32), PoseResult>,
+    done: HashSet<(u64, u32)>,
+    outcomes: BTreeMap<String, u64>,
+    duplicates: u64,
+}
 
-    let finish = |w: &mut Writer,
-                  mut rec: ObjectRecord,
-                  r: Option<&PoseResult>,
-                  outcomes: &mut BTreeMap<String, u64>|
-     -> Result<(), StageError> {
+impl Books {
+    fn finish(&mut self, mut rec: ObjectRecord, r: Option<&PoseResult>) -> Result<(), StageError> {
         if let Some(r) = r {
             let mut tr = r.trace;
             tr.mark(Point::SinkIn);
             rec.set_result(r, &tr);
             if let Some(line) = rec.bop_line() {
-                writeln!(w.bop, "{line}").map_err(io(&bop_path))?;
-                w.bop.flush().map_err(io(&bop_path))?;
+                self.bop.line(&line)?;
             }
         }
-        *outcomes.entry(rec.outcome().to_string()).or_default() += 1;
+        *self.outcomes.entry(rec.outcome().to_string()).or_default() += 1;
         let line = serde_json::to_string(&rec).expect("records serialize");
-        writeln!(w.results, "{line}").map_err(io(&results_path))?;
-        w.results.flush().map_err(io(&results_path))?;
-        Ok(())
-    };
+        self.results.line(&line)
+    }
 
-    loop {
-        let mut idle = true;
-        while let Some(s) = detections.receive().map_err(|e| recv_err(&det_topic, e))? {
-            idle = false;
-            last_msg = Instant::now();
+    fn detection(&mut self, rec: ObjectRecord, dispatched: bool) -> Result<(), StageError> {
+        let key = (rec.seq, rec.obj_index);
+        if !dispatched {
+            self.done.insert(key);
+            return self.finish(rec, None);
+        }
+        match self.early.remove(&key) {
+            Some(r) => {
+                self.done.insert(key);
+                self.finish(rec, Some(&r))
+            }
+            None => {
+                self.waiting.insert(key, rec);
+                Ok(())
+            }
+        }
+    }
+
+    fn result(&mut self, r: PoseResult) -> Result<(), StageError> {
+        let key = (r.seq, r.obj_index);
+        if self.done.contains(&key) {
+            self.duplicates += 1;
+        } else if let Some(rec) = self.waiting.remove(&key) {
+            self.done.insert(key);
+            self.finish(rec, Some(&r))?;
+        } else {
+            self.early.insert(key, r);
+        }
+        Ok(())
+    }
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let out = &cfg.sink.out;
+    std::fs::create_dir_all(out).map_err(|source| StageError::Io {
+        path: out.clone(),
+        source,
+    })?;
+    write_file(
+        &out.join("config.toml"),
+        &toml::to_string(cfg).expect("configs serialize"),
+    )?;
+    let node = Node::new(&cfg.run, "sink")?;
+    let q = &cfg.queues;
+    let detections = node.input(&topics::detections(q.detections))?;
+    // Final results: the refiner's, or the workers' when refinement is off.
+    let (poses, coarse, failed) = if !cfg.coarse.enabled {
+        (None, None, None)
+    } else if cfg.refine.enabled {
+        let poses = node.input(&topics::poses(q.poses))?;
+        (Some(poses), None, Some(node.input(&topics::failed())?))
+    } else {
+        let coarse = node.input(&topics::coarse(q.coarse))?;
+        (None, Some(coarse), Some(node.input(&topics::failed())?))
+    };
+    let end = node.input(&topics::stream_end())?;
+    let mut books = Books {
+        results: Out::create(out.join("results.jsonl"))?,
+        bop: Out::create(out.join("results_bop.csv"))?,
+        waiting: HashMap::new(),
+        early: HashMap::new(),
+        done: HashSet::new(),
+        outcomes: BTreeMap::new(),
+        duplicates: 0,
+    };
+    books.bop.line("scene_id,im_id,obj_id,score,R,t,time")?;
+
+    let started = Instant::now();
+    let mut first_frame: Option<Instant> = None;
+    let (mut last_msg, mut last_live) = (Instant::now(), Instant::now());
+    let mut stream_end: Option<StreamEnd> = None;
+    let mut frames_seen: HashSet<u64> = HashSet::new();
+    let (mut dropped_at_classifier, mut overflow, mut stages) = (0u64, 0u64, 0u32);
+    let mut interrupted = false;
+
+    node.run(|stopping| {
+        if stopping {
+            interrupted = true;
+            return Ok::<_, StageError>(Flow::Done);
+        }
+        let mut busy = false;
+        while let Some(d) = detections.recv()? {
+            busy = true;
             first_frame.get_or_insert_with(Instant::now);
-            let d = *s.payload();
             let mut tr = d.trace;
             tr.mark(Point::SinkIn);
             stages = d.stages;
             dropped_at_classifier += d.frames_dropped_before;
             overflow += d.overflow as u64;
             if !frames_seen.insert(d.seq) {
-                duplicates += 1;
+                books.duplicates += 1;
                 continue;
             }
-            for det in &d.objects[..d.count as usize] {
-                let line = ObjectRecord::detection(&d, det, &tr);
-                let key = (d.seq, det.obj_index);
-                if det.state == ObjectState::Dispatched as u32 {
-                    match early.remove(&key) {
-                        Some(r) => {
-                            done.insert(key);
-                            finish(&mut w, line, Some(&r), &mut outcomes)?;
-                        }
-                        None => {
-                            waiting.insert(key, line);
-                        }
-                    }
-                } else {
-                    done.insert(key);
-                    finish(&mut w, line, None, &mut outcomes)?;
-                }
+            for det in d.objects() {
+                let dispatched = det.state == ObjectState::Dispatched as u32;
+                books.detection(ObjectRecord::detection(&d, det, &tr), dispatched)?;
             }
         }
-        let mut take = |r: PoseResult,
-                        w: &mut Writer,
-                        outcomes: &mut BTreeMap<String, u64>|
-         -> Result<(), StageError> {
-            let key = (r.seq, r.obj_index);
-            if done.contains(&key) {
-                duplicates += 1;
-            } else if let Some(line) = waiting.remove(&key) {
-                done.insert(key);
-                finish(w, line, Some(&r), outcomes)?;
-            } else {
-                early.insert(key, r);
-            }
-            Ok(())
-        };
-        if let Some(p) = &poses {
-            while let Some(s) = p.receive().map_err(|e| recv_err("poses", e))? {
-                idle = false;
-                last_msg = Instant::now();
-                take(*s.payload(), &mut w, &mut outcomes)?;
+        for input in [&poses, &failed].into_iter().flatten() {
+            while let Some(r) = input.recv()? {
+                busy = true;
+                books.result(r)?;
             }
         }
         if let Some(c) = &coarse {
-            while let Some(s) = c.receive().map_err(|e| recv_err("coarse", e))? {
-                idle = false;
-                last_msg = Instant::now();
-                take(*s.user_header(), &mut w, &mut outcomes)?;
+            while let Some(s) = c.recv()? {
+                busy = true;
+                books.result(*s.header())?;
             }
         }
-        if let Some(s) = end.receive().map_err(|e| recv_err("stream_end", e))? {
-            stream_end = Some(*s.payload());
+        if let Some(e) = end.recv()? {
+            stream_end = Some(e);
+            busy = true;
+        }
+        if busy {
             last_msg = Instant::now();
         }
         if last_live.elapsed() > Duration::from_secs(2) {
-            let secs = first_frame
-                .map(|t| t.elapsed().as_secs_f64())
-                .unwrap_or(0.0);
+            let secs = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
             eprintln!(
                 "sink: {} frames ({:.1}/s), {} objects done, {} waiting",
                 frames_seen.len(),
                 frames_seen.len() as f64 / secs.max(1e-9),
-                done.len(),
-                waiting.len()
+                books.done.len(),
+                books.waiting.len()
             );
             last_live = Instant::now();
         }
         if let Some(e) = &stream_end {
             let all_frames = frames_seen.len() as u64 + dropped_at_classifier >= e.frames_sent;
-            if (all_frames && waiting.is_empty() && early.is_empty())
-                || last_msg.elapsed() > DRAIN_TIMEOUT
-            {
-                break;
+            let all_objects = books.waiting.is_empty() && books.early.is_empty();
+            if (all_frames && all_objects) || last_msg.elapsed() > DRAIN_TIMEOUT {
+                return Ok(Flow::Done);
             }
         }
-        if !bus.tick(if idle {
-            Duration::from_micros(500)
-        } else {
-            Duration::ZERO
-        }) {
-            interrupted = true;
-            break;
-        }
-    }
-    let lost = waiting.len() as u64;
-    for (_, mut line) in waiting.drain() {
+        Ok(if busy { Flow::Busy } else { Flow::Idle })
+    })?;
+    let lost = books.waiting.len() as u64;
+    let mut waiting: Vec<_> = books.waiting.drain().collect();
+    waiting.sort_by_key(|(k, _)| *k);
+    for (_, mut line) in waiting {
         line.set_lost();
-        finish(&mut w, line, None, &mut outcomes)?;
+        books.finish(line, None)?;
     }
     let frames_sent = stream_end.map(|e| e.frames_sent);
     let received = frames_seen.len() as u64;
-    let elapsed = first_frame
-        .map(|t| t.elapsed().as_secs_f64())
-        .unwrap_or(0.0);
-    let mut ran = Vec::new();
-    for (bit, name) in [
+    let elapsed = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    let mut ran: Vec<String> = [
         (stage::CLASSIFY, "classify"),
         (stage::COARSE, "coarse"),
         (stage::REFINE, "refine"),
-    ] {
-        if stages & bit != 0 {
-            ran.push(name);
-        }
-    }
+    ]
+    .iter()
+    .filter(|(bit, _)| stages & bit != 0)
+    .map(|(_, name)| name.to_string())
+    .collect();
     if stages & stage::CLASSIFY == 0 && received > 0 {
-        ran.insert(0, "ground-truth instances (classifier disabled)");
+        ran.insert(0, "ground-truth instances (classifier disabled)".into());
     }
-    let summary = json!({
-        "run": cfg.run,
-        "stages_ran": ran,
-        "frames_sent": frames_sent,
-        "frames_received": received,
-        "frames_dropped": {
-            "classifier_input_queue": dropped_at_classifier,
-            "unaccounted": frames_sent.map(|s| s.saturating_sub(received + dropped_at_classifier)),
+    let summary = Summary {
+        run: cfg.run.clone(),
+        stages_ran: ran,
+        frames_sent,
+        frames_skipped_at_source: stream_end.map_or(0, |e| e.frames_skipped),
+        frames_received: received,
+        frames_dropped: FramesDropped {
+            classifier_input_queue: dropped_at_classifier,
+            unaccounted: frames_sent
+                .map(|s| s.saturating_sub(received + dropped_at_classifier)),
         },
-        "objects": done.len() as u64 + lost,
-        "objects_over_message_limit": overflow,
-        "outcomes": outcomes,
-        "lost": lost,
-        "duplicates": duplicates,
-        "results_without_detection": early.len(),
-        "interrupted": interrupted,
-        "elapsed_s": elapsed,
-        "fps": received as f64 / elapsed.max(1e-9),
-        "wall_s": started.elapsed().as_secs_f64(),
-    });
-    let path = out.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary).expect("json"))
-        .map_err(io(&path))?;
-    Ok(())
+        objects: books.done.len() as u64 + lost,
+        objects_over_message_limit: overflow,
+        outcomes: books.outcomes.clone(),
+        lost,
+        duplicates: books.duplicates,
+        results_without_detection: books.early.len() as u64,
+        interrupted,
+        elapsed_s: elapsed,
+        fps: received as f64 / elapsed.max(1e-9),
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    write_file(
+        &out.join("summary.json"),
+        &serde_json::to_string_pretty(&summary).expect("json"),
+    )
 }

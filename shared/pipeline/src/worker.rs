@@ -1,93 +1,76 @@
 //! coarse-registration worker: stage 2 for the jobs sent to it. For the job's instance it
-//! registers every stored view to the scene points of the box (FPFH + RANSAC or FGR, 1 cm)
-//! and keeps the view with the most consistent correspondences (at least 3). Results go to
-//! the refiner with the scene points. A heartbeat every 100 ms says it is alive and how busy;
-//! on SIGTERM it announces it is leaving, finishes its jobs and exits.
+//! prepares the scene crop once (fine cloud with normals, keypoints, FPFH), registers every
+//! stored view to it (RANSAC or FGR, 1 cm) and keeps the view with the most consistent
+//! correspondences (at least the method's `min_inliers`). The result goes forward with the
+//! prepared crop, so stage 3 does not prepare it again; a completion goes to the dispatcher.
+//! A heartbeat every 100 ms says it is alive and how busy; on SIGTERM it announces it is
+//! leaving, finishes its queued jobs and exits.
 
-use std::collections::HashMap;
-use std::time::Duration;
-
-use posepipe_cloud::PointCloud;
-use posepipe_ipc::bus::{
-    publisher, recv_err, send_err, send_slice, slice_publisher, subscriber, Bus, HEARTBEAT_QUEUE,
-};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_registration::global::{FgrParams, RansacParams};
+use posepipe_ipc::{topics, Flow, Node};
+use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{
-    coarse_view, prepare, Coarse, PrepareParams, Prepared, RegisterParams,
+    coarse_view, prepare, PrepareParams, Prepared, RegisterParams, ViewResult,
 };
+use posepipe_registration::transform::to_row_major;
 
-use crate::classifier::JOB_SLICE_LEN;
-use crate::config::Method;
-use crate::{to_array, Config, StageError};
+use crate::crop::{cloud_of, fine_float, FINE_STRIDE};
+use crate::{Config, StageError};
 
-/// The model database as stage 2 and 3 use it: prepared views per instance.
-pub struct Views {
-    pub by_obj: HashMap<u32, Vec<Prepared>>,
+/// Heartbeat period, ns.
+const BEAT_NS: u64 = 100_000_000;
+
+/// Stage 2's settings: the config's coarse method, and the scene preparation the database's
+/// views were made with.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoarseSettings {
+    pub prepare: PrepareParams,
+    pub register: RegisterParams,
 }
 
-impl Views {
-    pub fn load(cfg: &Config) -> Result<Views, StageError> {
-        let db = posepipe_modeldb::format::load(&cfg.coarse.db)?;
-        Ok(Views {
-            by_obj: db
-                .objects
-                .iter()
-                .map(|o| (o.id, o.views.iter().map(|v| v.prepared()).collect()))
-                .collect(),
+impl CoarseSettings {
+    pub fn of(cfg: &Config, views: &PreparedViews) -> Result<CoarseSettings, StageError> {
+        Ok(CoarseSettings {
+            prepare: cfg
+                .prepare_params(&views.prepare)
+                .map_err(StageError::Settings)?,
+            register: RegisterParams {
+                coarse: cfg.coarse_params(),
+                icp: None,
+                mutual: true,
+            },
         })
     }
 }
 
-/// A cloud from a message's back-to-back x, y, z floats.
-pub fn cloud_of(xyz: &[f32]) -> PointCloud {
-    PointCloud {
-        points: xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
-        ..Default::default()
-    }
-}
-
-pub fn register_params(cfg: &Config) -> RegisterParams {
-    RegisterParams {
-        coarse: match cfg.coarse.method {
-            Method::Ransac => Coarse::Ransac(RansacParams {
-                seed: cfg.coarse.seed,
-                ..Default::default()
-            }),
-            Method::Fgr => Coarse::Fgr(FgrParams::default()),
-        },
-        icp: None,
-        mutual: true,
-    }
-}
-
-/// Stage 2 of one job; fills the result's pose fields. `between_views` runs after each view
-/// (the worker sends a heartbeat there, so a long job does not look like a dead worker).
+/// Stage 2 of one job: fills the result's status and pose fields, and returns the prepared
+/// scene crop (`None` when it could not be prepared). `between_views` runs after each view
+/// (the worker beats there, so a long job does not look like a dead worker).
 pub fn register(
-    views: &Views,
-    params: &RegisterParams,
+    views: &PreparedViews,
+    settings: &CoarseSettings,
     h: &JobHeader,
     points: &[f32],
     r: &mut PoseResult,
     mut between_views: impl FnMut(),
-) {
+) -> Option<Prepared> {
     let t = now_ns();
-    let Some(model_views) = views.by_obj.get(&h.obj_id) else {
+    let Some(model_views) = views.views(h.obj_id) else {
         r.status = JobStatus::Failed as u32;
         r.set_reason(&format!(
             "instance {} is not in the model database",
             h.obj_id
         ));
-        return;
+        return None;
     };
-    let scene = match prepare(&cloud_of(points), &PrepareParams::default()) {
+    let scene = match prepare(&cloud_of(points), &settings.prepare) {
         Ok(s) => s,
         Err(e) => {
             r.status = JobStatus::NotFound as u32;
             r.set_reason(&e.to_string());
             r.prepare_ns = now_ns() - t;
-            return;
+            return None;
         }
     };
     r.prepare_ns = now_ns() - t;
@@ -95,9 +78,9 @@ pub fn register(
     let t = now_ns();
     // Views in order on this process's threads; the best view is the found one with the
     // most inliers, ties to the lowest index (as pipeline::register_views).
-    let mut best: Option<(usize, posepipe_registration::pipeline::ViewResult)> = None;
+    let mut best: Option<(usize, ViewResult)> = None;
     for (i, v) in model_views.iter().enumerate() {
-        let res = coarse_view(v, &scene, params);
+        let res = coarse_view(v, &scene, &settings.register);
         between_views();
         match res {
             Ok(res) if res.coarse.found => {
@@ -112,7 +95,8 @@ pub fn register(
             Err(e) => {
                 r.status = JobStatus::Failed as u32;
                 r.set_reason(&e.to_string());
-                return;
+                r.coarse_ns = now_ns() - t;
+                return Some(scene);
             }
         }
     }
@@ -124,30 +108,28 @@ pub fn register(
             r.inliers = res.coarse.inliers as u32;
             r.correspondences = res.coarse.correspondences as u32;
             r.coarse_rmse = res.coarse.inlier_rmse as f32;
-            r.camera_from_model = to_array(&res.target_from_source);
+            r.camera_from_model = to_row_major(&res.target_from_source);
         }
         None => {
             r.status = JobStatus::NotFound as u32;
-            r.set_reason("no view reached 3 consistent correspondences");
+            r.set_reason("no view reached the minimum of consistent correspondences");
         }
     }
+    Some(scene)
 }
 
 pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
-    let bus = Bus::new(&cfg.run, &format!("worker-{id}"))?;
-    let views = Views::load(cfg)?;
-    let params = register_params(cfg);
-    let jobs_topic = bus.topic(&format!("jobs/{id}"));
+    let node = Node::new(&cfg.run, &format!("worker {id}"))?;
+    let views = PreparedViews::load(&cfg.coarse.db)?;
+    let settings = CoarseSettings::of(cfg, &views)?;
     let q = &cfg.queues;
-    let jobs = subscriber(&bus.jobs(id, q.jobs)?, q.jobs)?;
-    let out_topic = bus.topic("coarse");
-    let out = slice_publisher(&bus.coarse(q.coarse)?, q.coarse, JOB_SLICE_LEN)?;
-    let hb = publisher(&bus.heartbeats()?, HEARTBEAT_QUEUE)?;
+    let jobs = node.input(&topics::jobs(id, q.jobs))?;
+    let out = node.output(&topics::coarse(q.coarse))?;
+    let done_out = node.output(&topics::done())?;
+    let hb = node.output(&topics::heartbeats())?;
     let pid = std::process::id();
-    let mut done = 0u64;
-    let mut last_beat = 0u64;
     let beat = |busy: u32, leaving: bool, done: u64| {
-        hb.send_copy(Heartbeat {
+        hb.send(Heartbeat {
             worker: id,
             pid,
             busy,
@@ -155,45 +137,45 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
             done,
             t_ns: now_ns(),
         })
-        .map_err(|e| send_err("heartbeats", e))
     };
     beat(0, false, 0)?;
-    crate::ready(&format!("worker {id}"));
-    let mut leaving = false;
-    loop {
-        let now = now_ns();
-        if now - last_beat > 100_000_000 {
+    let (mut done, mut last_beat, mut leaving) = (0u64, now_ns(), false);
+    node.run(|stopping| {
+        if stopping && !leaving {
+            // Asked to stop: say so, then drain what is already queued.
+            leaving = true;
+            beat(0, true, done)?;
+        }
+        if now_ns() - last_beat > BEAT_NS {
             beat(0, leaving, done)?;
-            last_beat = now;
+            last_beat = now_ns();
         }
-        match jobs.receive().map_err(|e| recv_err(&jobs_topic, e))? {
-            Some(sample) => {
-                let mut h = *sample.user_header();
-                h.trace.mark(Point::WorkerIn);
-                let mut r = PoseResult::for_job(&h, id);
-                register(&views, &params, &h, sample.payload(), &mut r, || {
-                    let now = now_ns();
-                    if now - last_beat > 100_000_000 {
-                        // A failed send shows up as a missing heartbeat; the job goes on.
-                        let _ = beat(1, leaving, done);
-                        last_beat = now;
-                    }
-                });
-                r.trace = h.trace;
-                r.trace.mark(Point::WorkerOut);
-                send_slice(&out, &out_topic, r, sample.payload())?;
-                done += 1;
+        let Some(sample) = jobs.recv()? else {
+            return Ok::<_, StageError>(if leaving { Flow::Done } else { Flow::Idle });
+        };
+        let mut h = *sample.header();
+        h.trace.mark(Point::WorkerIn);
+        let mut r = PoseResult::for_job(&h, id);
+        let scene = register(&views, &settings, &h, sample.payload(), &mut r, || {
+            if now_ns() - last_beat > BEAT_NS {
+                // A failed send shows up as a missing heartbeat; the job goes on.
+                let _ = beat(1, leaving, done);
+                last_beat = now_ns();
             }
-            None if leaving => break,
-            None => {
-                if !bus.tick(Duration::from_micros(500)) {
-                    // Asked to stop: say so, then drain what is already queued.
-                    leaving = true;
-                    beat(0, true, done)?;
-                }
-            }
-        }
-    }
+        });
+        r.trace = h.trace;
+        r.trace.mark(Point::WorkerOut);
+        let fine = scene.as_ref().map(|s| &s.fine.cloud);
+        let len = fine.map_or(0, |f| f.len() * FINE_STRIDE);
+        out.send_with(len, |i| fine.map_or(0.0, |f| fine_float(f, i)), || r)?;
+        done_out.send(JobDone {
+            job_id: h.job_id,
+            worker: id,
+            pid,
+        })?;
+        done += 1;
+        Ok(Flow::Busy)
+    })?;
     beat(0, true, done)?;
     tracing::info!("worker {id}: {done} jobs done, leaving");
     Ok(())

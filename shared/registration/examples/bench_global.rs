@@ -108,7 +108,7 @@ fn main() {
                 let (deg, m) =
                     pose_error(&mv.try_inverse().unwrap(), &r.views[0].target_from_source);
                 ok += (r.best_view.is_some() && deg < 2.0 && m < 0.01) as usize;
-                coarse_ms.push(r.views[0].timings_ms[0] + r.views[0].timings_ms[1]);
+                coarse_ms.push(r.views[0].timings.matching_ms + r.views[0].timings.coarse_ms);
             }
             coarse_ms.sort_by(f64::total_cmp);
             report.insert(format!("{name}_{case}_success"), ok.into());

@@ -166,7 +166,9 @@ fn not_found(corr: usize, reason: String) -> GlobalResult {
 }
 
 /// RANSAC settings. `Default` is the practical setting; [`RansacParams::paper`] is the paper's.
-#[derive(Debug, Clone, PartialEq)]
+/// (As config, the seed is not read: a launch config sets one seed for every coarse method.)
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct RansacParams {
     /// Inlier distance (metres). Paper: 0.01.
     pub max_correspondence_m: f64,
@@ -184,6 +186,7 @@ pub struct RansacParams {
     pub min_inliers: usize,
     /// Best hypotheses kept as candidates (see [`GlobalResult::candidates`]).
     pub candidates: usize,
+    #[serde(skip)]
     pub seed: u64,
 }
 
@@ -360,8 +363,10 @@ pub fn ransac(
     Ok(result)
 }
 
-/// FGR settings (Open3D's FastGlobalRegistrationOption names).
-#[derive(Debug, Clone, PartialEq)]
+/// FGR settings (Open3D's FastGlobalRegistrationOption names). (As config, the seed is not
+/// read: a launch config sets one seed for every coarse method.)
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct FgrParams {
     /// Final Geman-McClure scale and inlier distance (metres). Paper: 0.01.
     pub max_correspondence_m: f64,
@@ -373,6 +378,7 @@ pub struct FgrParams {
     pub max_tuples: usize,
     pub tuple_test: bool,
     pub min_inliers: usize,
+    #[serde(skip)]
     pub seed: u64,
 }
 

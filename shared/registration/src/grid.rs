@@ -1,8 +1,7 @@
 //! A uniform grid for the fixed-radius neighbourhoods normals ask for at every point. A query
 //! scans the 27 cells around it (cell = radius), so it touches only points within about two
-//! radii, with no tree descent: for the 30-within-2-cm normals of the 5 mm scene (66k points)
-//! normal estimation takes 87 ms instead of 117 ms with the k-d tree (one thread). It does not
-//! pay where the hybrid's count limit binds far inside the radius (FPFH's 100 within 5 cm on a
+//! radii, with no tree descent (faster than the k-d tree for normals' neighbourhoods: see
+//! scripts/BENCHMARKS.md). It does not pay where the hybrid's count limit binds far inside the radius (FPFH's 100 within 5 cm on a
 //! dense cloud scans thousands of candidates): use the tree there. It answers `Search::Radius` and `Search::Hybrid` with a
 //! radius up to its cell size and gives the same neighbours as [`NeighborIndex`] (distances are
 //! computed the same way, in f32); equidistant points are ordered by index.

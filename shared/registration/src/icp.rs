@@ -16,15 +16,12 @@
 //! ones a fresh search would find. Converging iterations move points by far less than the
 //! gap between nearest and second nearest, so most searches go. A search that also finds the
 //! second nearest costs more than a plain one, so a pass is warm-started only from the third on
-//! and after a step that moved no point more than 0.5 mm (measured with kiddo's searches: full
-//! Kinect frames 874 -> 608 ms for 9 passes; noisy object crops, whose gaps are below their
-//! steps, unchanged; rechecked with the nearest tree: 0.1 to 3 mm and an earlier start are
-//! no faster).
+//! and after a step that moved no point more than 0.5 mm (the measurements behind these
+//! choices: scripts/BENCHMARKS.md).
 //!
 //! Searches that do run go to [`crate::nearest::NearestTree`], bounded by the correspondence
 //! distance and started from the leaf that answered the same point in the pass before (or,
-//! in a first pass or a single evaluation, the point before it): frame ICP 616 -> 403 ms at one
-//! thread.
+//! in a first pass or a single evaluation, the point before it).
 
 use nalgebra::{Matrix6, Rotation3, Vector6};
 use posepipe_cloud::cloud::is_finite;
@@ -36,14 +33,29 @@ use crate::neighbors::NeighborIndex;
 use crate::transform::{apply_f64, Transform};
 
 /// Error metric minimized by ICP.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum IcpMethod {
     PointToPoint,
     PointToPlane,
 }
 
+impl std::str::FromStr for IcpMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "point-to-plane" => Ok(IcpMethod::PointToPlane),
+            "point-to-point" => Ok(IcpMethod::PointToPoint),
+            other => Err(format!(
+                "`{other}` is not an ICP method (point-to-plane or point-to-point)"
+            )),
+        }
+    }
+}
+
 /// ICP settings (Open3D's ICPConvergenceCriteria plus the distance).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct IcpParams {
     pub method: IcpMethod,
     /// Correspondences farther apart than this (metres) are ignored. Paper: 0.01.

@@ -2,14 +2,15 @@
 //!
 //! Small composed parts, each usable alone:
 //! - [`downsample`]: PCL uniform sampling (keypoints stay measured points) and Open3D voxel grid.
-//! - [`neighbors`]: k-NN / radius / hybrid search on a k-d tree; [`grid`]: a uniform grid for
-//!   the fixed-radius neighbourhoods of normals and FPFH.
+//! - [`neighbors`]: k-NN / radius / hybrid search on a k-d tree (FPFH's neighbourhoods);
+//!   [`grid`]: a uniform grid for the fixed-radius neighbourhoods of normals; [`nearest`]:
+//!   single nearest points searched from the last answer's leaf (ICP correspondences).
 //! - [`normals`]: PCA normals with curvature, oriented towards a viewpoint.
 //! - [`fpfh`]: Fast Point Feature Histograms (33 bins), for all points or a keypoint subset.
 //! - [`matching`]: nearest neighbours in feature space, mutual filter.
-//! - [`metrics`]: ADD and ADD-S pose errors on model points.
 //! - [`global`]: RANSAC and FGR on correspondences (the paper's stage 2).
-//! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call).
+//! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call:
+//!   [`pipeline::register_views`]; stage 3 alone from explicit starts: [`pipeline::refine_view`]).
 //! - [`icp`]: point-to-point and point-to-plane ICP, and `evaluate_registration`.
 //! - [`transform`]: rigid transforms as `nalgebra::Matrix4<f64>`, named `target_from_source`.
 //!
@@ -22,7 +23,6 @@ pub mod global;
 pub mod grid;
 pub mod icp;
 pub mod matching;
-pub mod metrics;
 pub mod nearest;
 pub mod neighbors;
 pub mod normals;

@@ -3,9 +3,8 @@
 //! `|a|² + |b|² - 2 a·b` in one pass that yields both directions, 8 reference rows per vector
 //! operation (AVX2 where the CPU has it), parallel over blocks of query rows.
 //! `examples/bench_matching.rs` measures it against a kiddo k-d tree over the same FPFH rows
-//! (one thread, milk model vs the 30 cm crop: 634 x 1248 rows, 3.5 ms here vs 5.9 ms for tree
-//! build + queries; vs the whole scene, 634 x 23358: 93 vs 101 ms), and this pass also yields
-//! the reverse direction the mutual filter needs, which a tree would query separately.
+//! (faster at these sizes: scripts/BENCHMARKS.md), and this pass also yields the reverse
+//! direction the mutual filter needs, which a tree would query separately.
 //! Ties go to the lowest index, so results do not depend on threads.
 
 use posepipe_cloud::Descriptors;

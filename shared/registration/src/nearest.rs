@@ -5,8 +5,8 @@
 //! answered the last one (the hint), climbs to the first cell that contains it, searches that
 //! subtree, then climbs on, searching each sibling the ball around the query still reaches,
 //! until the ball of the best distance lies inside the current cell (every point outside is
-//! then no closer). Exact; on 271k-point Kinect frames about 200 ns per query against 290 ns
-//! for kiddo's nearest query from the root (one thread, same queries).
+//! then no closer). Exact, and faster than a search from the root on ICP's query sequences
+//! (scripts/BENCHMARKS.md).
 //!
 //! Cells are closed boxes: points equal to a split value may sit on either side, so the far
 //! side is entered whenever it may hold a point as near as the best; equidistant points are

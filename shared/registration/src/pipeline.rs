@@ -1,17 +1,20 @@
 //! The paper's stages 2 and 3 for one object: prepare clouds (downsample, normals, keypoints,
 //! FPFH), register each stored view to the scene crop with RANSAC or FGR, keep the view with the
 //! most inliers, refine it with ICP. One call, [`register_views`], runs it; the parts stay
-//! public for callers that cache prepared views (the model database).
+//! public for callers that cache prepared views (the model database) or run stages 2 and 3 in
+//! different processes: [`coarse_view`] per view, then [`refine_view`] from explicit starts.
 //!
 //! Levels: the *fine* cloud (voxel grid of `voxel_m / 2`, with normals) is the FPFH support and
 //! the ICP cloud; *keypoints* are real points of it kept by uniform sampling at `voxel_m`
 //! (the paper: 1 cm), described by FPFH over the fine neighbourhoods (5 cm radius).
 
+use std::ops::Deref;
 use std::sync::OnceLock;
 use std::time::Instant;
 
 use posepipe_cloud::{Descriptors, PointCloud};
 use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::downsample::{uniform_sampling, voxel_down_sample};
@@ -25,7 +28,8 @@ use crate::normals::{estimate_normals, NormalParams};
 use crate::transform::Transform;
 
 /// How clouds are prepared. Defaults are the paper's.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
 pub struct PrepareParams {
     /// Keypoint spacing (metres); the fine cloud uses half of it. Paper: 0.01.
     pub voxel_m: f64,
@@ -34,6 +38,8 @@ pub struct PrepareParams {
     /// FPFH radius (metres), with at most 100 neighbours. Paper: 0.05.
     pub fpfh_radius_m: f32,
     /// Normals face this point unless the input carries normals, whose orientation then wins.
+    /// (A scene crop's camera is at the origin; a stored view's eye is set per view.)
+    #[serde(skip)]
     pub viewpoint: [f32; 3],
 }
 
@@ -48,18 +54,56 @@ impl Default for PrepareParams {
     }
 }
 
+/// A cloud at the fine level (voxel grid at half the keypoint spacing, with normals) and its
+/// nearest-point index, built on first use: what ICP registers against.
+pub struct Fine {
+    pub cloud: PointCloud,
+    index: OnceLock<NeighborIndex>,
+}
+
+impl Fine {
+    pub fn new(cloud: PointCloud) -> Fine {
+        Fine {
+            cloud,
+            index: OnceLock::new(),
+        }
+    }
+
+    /// The neighbour index of the cloud.
+    pub fn index(&self) -> &NeighborIndex {
+        self.index
+            .get_or_init(|| NeighborIndex::new(&self.cloud.points))
+    }
+
+    pub fn into_cloud(self) -> PointCloud {
+        self.cloud
+    }
+}
+
+impl Deref for Fine {
+    type Target = PointCloud;
+    fn deref(&self) -> &PointCloud {
+        &self.cloud
+    }
+}
+
+/// Milliseconds of each preparation step.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct PrepareTimings {
+    pub downsample_ms: f64,
+    pub normals_ms: f64,
+    pub fpfh_ms: f64,
+}
+
 /// A cloud ready for registration.
 pub struct Prepared {
-    /// Fine cloud with normals.
-    pub fine: PointCloud,
-    /// Neighbour index of `fine`, built on first use (only a scene needs it, for ICP).
-    fine_index: OnceLock<NeighborIndex>,
+    /// Fine cloud with normals (the FPFH support and the ICP cloud).
+    pub fine: Fine,
     /// Indices into `fine`.
     pub keypoints: Vec<usize>,
     /// One FPFH row per keypoint.
     pub features: Descriptors,
-    /// Milliseconds spent in downsample, normals, fpfh.
-    pub timings_ms: [f64; 3],
+    pub timings: PrepareTimings,
 }
 
 impl Prepared {
@@ -67,18 +111,11 @@ impl Prepared {
     /// `keypoints` into it and one feature row per keypoint.
     pub fn from_parts(fine: PointCloud, keypoints: Vec<usize>, features: Descriptors) -> Prepared {
         Prepared {
-            fine,
-            fine_index: OnceLock::new(),
+            fine: Fine::new(fine),
             keypoints,
             features,
-            timings_ms: [0.0; 3],
+            timings: PrepareTimings::default(),
         }
-    }
-
-    /// The neighbour index of the fine cloud.
-    pub fn fine_index(&self) -> &NeighborIndex {
-        self.fine_index
-            .get_or_init(|| NeighborIndex::new(&self.fine.points))
     }
 }
 
@@ -98,11 +135,11 @@ fn ms(t: Instant) -> f64 {
 }
 
 /// The fine level alone (voxel grid at half the keypoint spacing, with normals): what ICP
-/// needs. Returns the cloud and the milliseconds in downsampling and normals.
+/// needs. Returns the cloud and the times of downsampling and normals (`fpfh_ms` 0).
 pub fn prepare_fine(
     cloud: &PointCloud,
     params: &PrepareParams,
-) -> Result<(PointCloud, [f64; 2]), PrepareError> {
+) -> Result<(PointCloud, PrepareTimings), PrepareError> {
     if !(params.voxel_m > 0.0 && params.normal_radius_m > 0.0 && params.fpfh_radius_m > 0.0) {
         return Err(PrepareError::BadParameter(
             "voxel, normal radius and FPFH radius must be positive",
@@ -138,21 +175,28 @@ pub fn prepare_fine(
     }
     fine.normals = Some(est.normals);
     fine.curvature = Some(est.curvature);
-    Ok((fine, [t_down, ms(t1)]))
+    Ok((
+        fine,
+        PrepareTimings {
+            downsample_ms: t_down,
+            normals_ms: ms(t1),
+            fpfh_ms: 0.0,
+        },
+    ))
 }
 
 /// Downsample, normals, keypoints and FPFH for one cloud.
 pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, PrepareError> {
-    let (fine, [t_down, t_normals]) = prepare_fine(cloud, params)?;
+    let (fine, mut timings) = prepare_fine(cloud, params)?;
     let t2 = Instant::now();
     let keypoints = uniform_sampling(&fine.points, params.voxel_m as f32);
-    let fine_index = OnceLock::new();
+    let fine = Fine::new(fine);
     // FPFH's 100 nearest lie well inside its 5 cm radius on dense clouds, where a grid of 5 cm
     // cells scans far too many points: the k-d tree serves it (and ICP later).
     let features = compute_fpfh(
         &fine.points,
         fine.normals.as_ref().expect("set above"),
-        fine_index.get_or_init(|| NeighborIndex::new(&fine.points)),
+        fine.index(),
         Some(&keypoints),
         &FpfhParams {
             search: Search::Hybrid {
@@ -161,17 +205,44 @@ pub fn prepare(cloud: &PointCloud, params: &PrepareParams) -> Result<Prepared, P
             },
         },
     );
-    let t_fpfh = ms(t2);
+    timings.fpfh_ms = ms(t2);
     Ok(Prepared {
         fine,
-        fine_index,
         keypoints,
         features,
-        timings_ms: [t_down, t_normals, t_fpfh],
+        timings,
     })
 }
 
-/// Coarse method of stage 2.
+/// Which coarse method stage 2 runs (the name a config or command line gives).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoarseMethod {
+    Ransac,
+    Fgr,
+}
+
+impl CoarseMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            CoarseMethod::Ransac => "ransac",
+            CoarseMethod::Fgr => "fgr",
+        }
+    }
+}
+
+impl std::str::FromStr for CoarseMethod {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "ransac" => Ok(CoarseMethod::Ransac),
+            "fgr" => Ok(CoarseMethod::Fgr),
+            other => Err(format!("`{other}` is not a coarse method (ransac or fgr)")),
+        }
+    }
+}
+
+/// Coarse method of stage 2 with its settings.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Coarse {
     Ransac(RansacParams),
@@ -205,6 +276,14 @@ impl Default for RegisterParams {
     }
 }
 
+/// Milliseconds of each registration step of one view.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ViewTimings {
+    pub matching_ms: f64,
+    pub coarse_ms: f64,
+    pub icp_ms: f64,
+}
+
 /// One view's outcome.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ViewResult {
@@ -214,8 +293,16 @@ pub struct ViewResult {
     pub refined: Option<RegistrationResult>,
     /// Final pose: refined for the chosen view, else coarse.
     pub target_from_source: Transform,
-    /// Milliseconds in matching, coarse, icp.
-    pub timings_ms: [f64; 3],
+    pub timings: ViewTimings,
+}
+
+/// Stage 3's outcome: the best ICP result over the starts, and which start gave it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Refined {
+    pub result: RegistrationResult,
+    /// Index into the starts.
+    pub start: usize,
+    pub ms: f64,
 }
 
 /// All views' outcomes and the chosen one.
@@ -233,6 +320,9 @@ pub enum RegisterError {
     Global(#[from] GlobalError),
     #[error(transparent)]
     Icp(#[from] IcpError),
+    /// ICP was asked to refine from no starting pose.
+    #[error("refinement needs at least one starting pose")]
+    NoStart,
 }
 
 fn to_f64(c: &PointCloud, ids: &[usize]) -> Vec<[f64; 3]> {
@@ -270,49 +360,48 @@ pub fn coarse_view(
         target_from_source: coarse.target_from_source,
         coarse,
         refined: None,
-        timings_ms: [t_match, t_coarse, 0.0],
+        timings: ViewTimings {
+            matching_ms: t_match,
+            coarse_ms: t_coarse,
+            icp_ms: 0.0,
+        },
     })
 }
 
-/// Stage 3: ICP of a view from its coarse pose (no-op without ICP parameters). Where the
-/// coarse step kept several candidate poses, ICP runs from each and the one with the best
-/// fitness (then lowest RMSE) wins: overlap with the scene settles what correspondence counts
+/// Stage 3: ICP of `view` against the prepared `scene` from each of `starts` (a coarse pose,
+/// or the coarse method's candidates); the result with the best fitness (then lowest RMSE,
+/// then earliest start) wins: overlap with the scene settles what correspondence counts
 /// could not.
 pub fn refine_view(
     view: &Prepared,
-    scene: &Prepared,
-    result: &mut ViewResult,
-    params: &RegisterParams,
-) -> Result<(), RegisterError> {
-    let Some(p) = &params.icp else { return Ok(()) };
+    scene: &Fine,
+    starts: &[Transform],
+    params: &IcpParams,
+) -> Result<Refined, RegisterError> {
     let t = Instant::now();
-    let starts = if result.coarse.candidates.is_empty() {
-        vec![result.coarse.target_from_source]
-    } else {
-        result.coarse.candidates.clone()
-    };
-    let mut best: Option<RegistrationResult> = None;
-    for start in &starts {
+    let mut best: Option<(RegistrationResult, usize)> = None;
+    for (i, start) in starts.iter().enumerate() {
         let r = icp(
             &view.fine.points,
-            &scene.fine.points,
-            scene.fine.normals.as_deref(),
-            scene.fine_index(),
+            &scene.points,
+            scene.normals.as_deref(),
+            scene.index(),
             start,
-            p,
+            params,
         )?;
-        let better = best.is_none_or(|b| {
+        let better = best.is_none_or(|(b, _)| {
             r.fitness > b.fitness || (r.fitness == b.fitness && r.inlier_rmse < b.inlier_rmse)
         });
         if better {
-            best = Some(r);
+            best = Some((r, i));
         }
     }
-    let r = best.expect("at least one start");
-    result.refined = Some(r);
-    result.target_from_source = r.target_from_source;
-    result.timings_ms[2] = ms(t);
-    Ok(())
+    let (result, start) = best.ok_or(RegisterError::NoStart)?;
+    Ok(Refined {
+        result,
+        start,
+        ms: ms(t),
+    })
 }
 
 /// The paper's stages 2 and 3 over several views: coarse registration of every view in
@@ -333,8 +422,17 @@ pub fn register_views(
         .filter(|(_, v)| v.coarse.found)
         .max_by(|(i, a), (j, b)| a.coarse.inliers.cmp(&b.coarse.inliers).then(j.cmp(i)))
         .map(|(i, _)| i);
-    if let Some(b) = best_view {
-        refine_view(&views[b], scene, &mut results[b], params)?;
+    if let (Some(b), Some(icp)) = (best_view, &params.icp) {
+        let r = &mut results[b];
+        let starts = if r.coarse.candidates.is_empty() {
+            vec![r.coarse.target_from_source]
+        } else {
+            r.coarse.candidates.clone()
+        };
+        let refined = refine_view(&views[b], &scene.fine, &starts, icp)?;
+        r.refined = Some(refined.result);
+        r.target_from_source = refined.result.target_from_source;
+        r.timings.icp_ms = refined.ms;
     }
     Ok(MultiViewResult {
         views: results,

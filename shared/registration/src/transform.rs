@@ -4,7 +4,7 @@
 use nalgebra::{Matrix3, Matrix4, Rotation3, Unit, Vector3};
 use posepipe_cloud::PointCloud;
 
-/// A rigid transform, homogeneous 4x4, row-major semantics as in nalgebra.
+/// A rigid transform, homogeneous 4x4 (nalgebra stores it column-major; index it as `t[(row, col)]`).
 pub type Transform = Matrix4<f64>;
 
 /// Applies `t` to a point.

@@ -21,7 +21,11 @@ use posepipe_vision::features::FeatureSet;
 use posepipe_vision::logreg::LogRegParams;
 use posepipe_vision::Backbone;
 
-use crate::eval::{self, CoarseMethod, Icp};
+use posepipe_registration::icp::IcpMethod;
+use posepipe_registration::pipeline::CoarseMethod;
+
+use crate::args::IcpArg;
+use crate::eval;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -101,7 +105,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             db: Some(db_path.clone()),
             classifier: Some(clf_path.clone()),
             method,
-            icp: Icp::PointToPlane,
+            icp: IcpArg(Some(IcpMethod::PointToPlane)),
+            every_n_frames: 1,
             boxes: eval::Boxes::Gt,
             out: out.clone(),
             overlays: args.overlays,

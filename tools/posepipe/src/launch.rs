@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use posepipe_pipeline::{launch, profile};
+use posepipe_eval::profile;
+use posepipe_pipeline::record::Summary;
 
 #[derive(clap::Args)]
 pub struct LaunchArgs {
@@ -12,12 +13,15 @@ pub struct LaunchArgs {
 }
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
-    let report = launch::launch(&args.config)?;
+    let report = posepipe_launch::launch(&args.config)?;
     if report.worker_restarts > 0 {
         println!("workers restarted: {}", report.worker_restarts);
     }
-    let summary = std::fs::read_to_string(report.sink_out.join("summary.json")).unwrap_or_default();
-    println!("{summary}");
+    let path = report.sink_out.join("summary.json");
+    match Summary::read(&path) {
+        Ok(s) => println!("{}", serde_json::to_string_pretty(&s)?),
+        Err(e) => eprintln!("no summary: {e}"),
+    }
     if let Ok(traces) = profile::read_traces(&report.sink_out) {
         print!("{}", profile::table(&profile::spans(&traces)));
     }
@@ -46,15 +50,11 @@ pub fn profile(args: ProfileArgs) -> anyhow::Result<ExitCode> {
     } else {
         args.results.with_file_name("summary.json")
     };
-    if let Ok(text) = std::fs::read_to_string(&summary) {
-        if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
-            println!(
-                "throughput: {:.1} frames/s over {:.2} s ({} frames)",
-                v["fps"].as_f64().unwrap_or(0.0),
-                v["elapsed_s"].as_f64().unwrap_or(0.0),
-                v["frames_received"]
-            );
-        }
+    if let Ok(s) = Summary::read(&summary) {
+        println!(
+            "throughput: {:.1} frames/s over {:.2} s ({} frames)",
+            s.fps, s.elapsed_s, s.frames_received
+        );
     }
     if let Some(path) = &args.csv {
         let mut out = String::from("span,kind,ms\n");

@@ -1,6 +1,7 @@
 //! `posepipe`: the command-line front end. Each subcommand lives in its own module and is thin
 //! glue over the libraries in `shared/`.
 
+mod args;
 mod build_db;
 mod classify;
 mod demo;
@@ -54,13 +55,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    tracing_subscriber::fmt()
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
-        )
-        .with_writer(std::io::stderr)
-        .init();
+    posepipe_pipeline::logging::init("warn");
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(args) => info::run(args),

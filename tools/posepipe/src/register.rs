@@ -5,29 +5,16 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::{bail, Context};
-use clap::ValueEnum;
 use posepipe_cloud::read_cloud;
 use posepipe_registration::global::{FgrParams, RansacParams};
-use posepipe_registration::icp::{IcpMethod, IcpParams};
+use posepipe_registration::icp::IcpParams;
 use posepipe_registration::pipeline::{
-    prepare, register_views, Coarse, PrepareParams, Prepared, RegisterParams,
+    prepare, register_views, Coarse, CoarseMethod, PrepareParams, Prepared, RegisterParams,
 };
 use posepipe_registration::transform::{from_row_major, to_row_major, Transform};
 use serde_json::json;
 
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Method {
-    Ransac,
-    Fgr,
-    None,
-}
-
-#[derive(Clone, Copy, ValueEnum)]
-pub enum Icp {
-    PointToPlane,
-    PointToPoint,
-    None,
-}
+use crate::args::{IcpArg, MethodArg};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -37,13 +24,15 @@ pub struct Args {
     /// Target cloud (the scene or the scene crop).
     #[arg(long)]
     pub target: PathBuf,
-    #[arg(long, value_enum, default_value = "fgr")]
-    pub method: Method,
+    /// Coarse method: ransac, fgr, or none (ICP from --init).
+    #[arg(long, default_value = "fgr")]
+    pub method: MethodArg,
     /// Initial target_from_source, 16 numbers row-major (for --method none).
     #[arg(long, num_args = 16, allow_negative_numbers = true)]
     pub init: Option<Vec<f64>>,
-    #[arg(long, value_enum, default_value = "point-to-plane")]
-    pub icp: Icp,
+    /// Refinement: point-to-plane, point-to-point or none.
+    #[arg(long, default_value = "point-to-plane")]
+    pub icp: IcpArg,
     /// Keypoint spacing in metres (the fine cloud uses half).
     #[arg(long, default_value_t = 0.01)]
     pub voxel: f64,
@@ -65,7 +54,7 @@ pub struct Args {
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
-    /// Print the result as JSON (the only output format; kept for scripts that pass it).
+    /// Print the whole result as one JSON object (default: a short summary).
     #[arg(long)]
     pub json: bool,
 }
@@ -105,8 +94,8 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
     for s in &args.sources {
         views.push(load(s, &prep)?.0);
     }
-    let coarse = match args.method {
-        Method::Ransac => {
+    let coarse = match args.method.0 {
+        Some(CoarseMethod::Ransac) => {
             let base = match args.ransac_budget.as_str() {
                 "practical" => RansacParams::default(),
                 "paper" => RansacParams::paper(),
@@ -118,25 +107,18 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
                 ..base
             })
         }
-        Method::Fgr => Coarse::Fgr(FgrParams {
+        Some(CoarseMethod::Fgr) => Coarse::Fgr(FgrParams {
             max_correspondence_m: args.max_corr,
             seed: args.seed,
             ..Default::default()
         }),
-        Method::None => Coarse::None { init },
+        None => Coarse::None { init },
     };
-    let icp = match args.icp {
-        Icp::None => None,
-        m => Some(IcpParams {
-            method: if matches!(m, Icp::PointToPoint) {
-                IcpMethod::PointToPoint
-            } else {
-                IcpMethod::PointToPlane
-            },
-            max_correspondence_m: args.max_corr,
-            ..Default::default()
-        }),
-    };
+    let icp = args.icp.0.map(|method| IcpParams {
+        method,
+        max_correspondence_m: args.max_corr,
+        ..Default::default()
+    });
     let result = register_views(
         &views,
         &scene,
@@ -165,8 +147,9 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
                 "coarse_iterations": v.coarse.iterations,
                 "icp_iterations": v.refined.map(|r| r.iterations),
                 "timings_ms": {
-                    "downsample": p.timings_ms[0], "normals": p.timings_ms[1], "fpfh": p.timings_ms[2],
-                    "matching": v.timings_ms[0], "coarse": v.timings_ms[1], "icp": v.timings_ms[2],
+                    "downsample": p.timings.downsample_ms, "normals": p.timings.normals_ms,
+                    "fpfh": p.timings.fpfh_ms, "matching": v.timings.matching_ms,
+                    "coarse": v.timings.coarse_ms, "icp": v.timings.icp_ms,
                 },
             })
         })
@@ -181,30 +164,62 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
     let obj = out.as_object_mut().expect("object");
     obj.insert("best_view".into(), json!(best));
     // Stage times summed over the scene and every view (views run in parallel: `total` is wall).
-    let mut prep_ms = scene.timings_ms;
-    for v in &views {
-        for (acc, t) in prep_ms.iter_mut().zip(v.timings_ms) {
-            *acc += t;
-        }
-    }
-    let stage = |i: usize| result.views.iter().map(|v| v.timings_ms[i]).sum::<f64>();
+    let prep = |f: fn(&Prepared) -> f64| f(&scene) + views.iter().map(f).sum::<f64>();
+    let stage = |f: fn(&posepipe_registration::pipeline::ViewTimings) -> f64| {
+        result.views.iter().map(|v| f(&v.timings)).sum::<f64>()
+    };
     obj.insert(
         "timings_ms".into(),
         json!({
-            "downsample": prep_ms[0], "normals": prep_ms[1], "fpfh": prep_ms[2],
-            "matching": stage(0), "coarse": stage(1), "icp": stage(2),
+            "downsample": prep(|p| p.timings.downsample_ms),
+            "normals": prep(|p| p.timings.normals_ms),
+            "fpfh": prep(|p| p.timings.fpfh_ms),
+            "matching": stage(|t| t.matching_ms),
+            "coarse": stage(|t| t.coarse_ms),
+            "icp": stage(|t| t.icp_ms),
             "total": total.elapsed().as_secs_f64() * 1e3,
         }),
     );
     if args.sources.len() > 1 {
         obj.insert("views".into(), json!(view_json));
     }
-    println!("{}", serde_json::to_string_pretty(&out)?);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        print!("{}", summary(&out, &args.sources));
+    }
     Ok(if best.is_some() {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(2)
     })
+}
+
+/// A few lines for a person: the chosen view, its scores and the transformation.
+fn summary(out: &serde_json::Value, sources: &[PathBuf]) -> String {
+    let Some(best) = out["best_view"].as_u64() else {
+        return format!("no view found: {}\n", out["reason"].as_str().unwrap_or(""));
+    };
+    let f = |k: &str| out[k].as_f64().unwrap_or(f64::NAN);
+    let mut s = format!(
+        "best view {best} ({}): fitness {:.3}, inlier RMSE {:.2} mm, {} of {} correspondences inliers, {:.0} ms in all\ntarget_from_source:\n",
+        sources[best as usize].display(),
+        f("fitness"),
+        f("inlier_rmse") * 1e3,
+        out["inliers"],
+        out["correspondences"],
+        out["timings_ms"]["total"].as_f64().unwrap_or(f64::NAN)
+    );
+    for row in out["transformation"].as_array().into_iter().flatten() {
+        let cells: Vec<String> = row
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|v| format!("{:>10.6}", v.as_f64().unwrap_or(f64::NAN)))
+            .collect();
+        s += &format!("  {}\n", cells.join(" "));
+    }
+    s
 }
 
 fn rows(t: &Transform) -> Vec<Vec<f64>> {

@@ -193,6 +193,7 @@ fn register_finds_the_milk_carton_in_the_scene() {
         "none",
         "--max-corr",
         "0.03",
+        "--json",
         "--init",
     ];
     args.extend(init.iter().map(String::as_str));

@@ -19,25 +19,15 @@ use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::Dataset;
 use posepipe_datasets::crops::{self, Format, Selection};
 use posepipe_eval::classification::{Accuracy, Classified};
+use posepipe_eval::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
 use posepipe_eval::stats::Stats;
-use posepipe_pipeline::config::Method;
-use posepipe_pipeline::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
-use posepipe_pipeline::record::{read_results, ObjectRecord};
-use posepipe_pipeline::worker::Views;
-use posepipe_pipeline::{inprocess, launch, Config};
+use posepipe_modeldb::PreparedViews;
+use posepipe_pipeline::record::{read_results, ObjectRecord, Summary};
+use posepipe_pipeline::{inprocess, Config};
+use posepipe_registration::pipeline::CoarseMethod;
 use posepipe_vision::{Classifier, PixelBox};
 
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum CoarseMethod {
-    Ransac,
-    Fgr,
-}
-
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Icp {
-    PointToPlane,
-    None,
-}
+use crate::args::IcpArg;
 
 /// Where the boxes come from (the paper evaluates on ground-truth boxes; there is no
 /// detector).
@@ -73,10 +63,15 @@ pub struct Args {
     /// is used (the paper's oracle).
     #[arg(long)]
     pub classifier: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "ransac")]
+    /// Coarse method: ransac or fgr.
+    #[arg(long, default_value = "ransac")]
     pub method: CoarseMethod,
-    #[arg(long, value_enum, default_value = "point-to-plane")]
-    pub icp: Icp,
+    /// Refinement: point-to-plane, point-to-point or none.
+    #[arg(long, default_value = "point-to-plane")]
+    pub icp: IcpArg,
+    /// Cadence: an object is registered at most every N frames (skipped ones are misses).
+    #[arg(long, default_value_t = 1)]
+    pub every_n_frames: u64,
     #[arg(long, value_enum, default_value = "gt")]
     pub boxes: Boxes,
     /// Output folder.
@@ -140,7 +135,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     })
 }
 
-/// The pipeline config an evaluation runs: every frame once, every object registered.
+/// The pipeline config an evaluation runs: every frame once, objects registered at the
+/// cadence asked for.
 pub fn config(args: &Args) -> anyhow::Result<Config> {
     let mut cfg = Config {
         run: format!("eval-{}", std::process::id()),
@@ -161,14 +157,17 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
         .clone()
         .context("--db is needed for BOP data (build one with `posepipe build-db`)")?;
     cfg.coarse.workers = args.workers;
-    cfg.coarse.method = match args.method {
-        CoarseMethod::Ransac => Method::Ransac,
-        CoarseMethod::Fgr => Method::Fgr,
-    };
+    cfg.coarse.method = args.method;
     cfg.coarse.seed = args.seed;
-    cfg.coarse.every_n_frames = 1;
+    if args.every_n_frames == 0 {
+        bail!("--every-n-frames must be at least 1");
+    }
+    cfg.coarse.every_n_frames = args.every_n_frames;
     cfg.coarse.every_ms = 0;
-    cfg.refine.enabled = args.icp == Icp::PointToPlane;
+    cfg.refine.enabled = args.icp.0.is_some();
+    if let Some(m) = args.icp.0 {
+        cfg.refine.icp.method = m;
+    }
     cfg.sink.out = args.out.join("pipeline");
     let missing = cfg.missing_inputs();
     if !missing.is_empty() {
@@ -177,15 +176,9 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     Ok(cfg)
 }
 
+/// Frames and seconds of a sink's run (zero when its summary is missing or unreadable).
 fn summary_run(path: &Path) -> (usize, f64) {
-    let v: serde_json::Value = std::fs::read_to_string(path)
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or_default();
-    (
-        v["frames_received"].as_u64().unwrap_or(0) as usize,
-        v["elapsed_s"].as_f64().unwrap_or(0.0),
-    )
+    Summary::read(path).map_or((0, 0.0), |s| (s.frames_received as usize, s.elapsed_s))
 }
 
 fn write_json(path: &Path, v: &impl serde::Serialize) -> anyhow::Result<()> {
@@ -209,11 +202,7 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
     let cfg = config(args)?;
     let info = |mode: &str, frames: usize, wall_s: f64| RunInfo {
         mode: mode.into(),
-        method: match args.method {
-            CoarseMethod::Ransac => "ransac",
-            CoarseMethod::Fgr => "fgr",
-        }
-        .into(),
+        method: args.method.name().into(),
         icp: cfg.refine.enabled,
         classifier: cfg.classifier.enabled,
         frames,
@@ -227,7 +216,7 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         let path = args.out.join("pipeline.toml");
         std::fs::write(&path, toml::to_string(&cfg)?)
             .with_context(|| format!("writing {}", path.display()))?;
-        let report = launch::launch(&path)?;
+        let report = posepipe_launch::launch(&path)?;
         if report.interrupted {
             bail!(
                 "the pipeline was interrupted; partial results in {}",
@@ -254,7 +243,7 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         let run = info("in-process", r.frames, r.wall_s);
         (r.records, run)
     };
-    let views = Views::load(&cfg)?;
+    let views = PreparedViews::load(&cfg.coarse.db)?;
     let opts = Options {
         min_visib_fract: args.min_visib,
         ..Default::default()
@@ -308,7 +297,7 @@ fn stage_plot(args: &Args, metrics: &mut Metrics, plots: &mut Vec<String>) {
 fn draw_overlays(
     args: &Args,
     records: &[ObjectRecord],
-    objects: &[posepipe_pipeline::evaluate::ObjectEval],
+    objects: &[posepipe_eval::evaluate::ObjectEval],
     metrics: &mut Metrics,
 ) -> anyhow::Result<Vec<String>> {
     if args.overlays == 0 {

@@ -3,7 +3,7 @@
 use std::fmt::Write;
 
 use posepipe_eval::classification::Count;
-use posepipe_pipeline::evaluate::Metrics;
+use posepipe_eval::evaluate::Metrics;
 
 fn pct(v: Option<f64>) -> String {
     v.map_or("n/a".into(), |v| format!("{:.1}%", 100.0 * v))

@@ -1,4 +1,4 @@
-//! `posepipe launch`: starts the stages of one config as processes, in dependency order
+//! posepipe-launch: starts the stages of one config as processes, in dependency order
 //! (sink, refiner, workers, classifier, frame-source; each announces `ready` once its ports
 //! are up), supervises them, and stops them all when the sink is done, when the first
 //! process fails, or on Ctrl-C: SIGTERM, `grace_ms`, then SIGKILL. A worker that dies is
@@ -14,13 +14,13 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use crate::Config;
+use posepipe_pipeline::Config;
 
 /// Why a launch failed.
 #[derive(Debug, Error)]
 pub enum LaunchError {
     #[error(transparent)]
-    Config(#[from] crate::config::ConfigError),
+    Config(#[from] posepipe_pipeline::config::ConfigError),
     /// A stage is enabled but what it runs on is not there (no placeholder stands in).
     #[error("refusing to launch {config}:\n  {}", .missing.join("\n  "))]
     Missing {

@@ -12,7 +12,21 @@ use std::path::Path;
 use posepipe_ipc::msg::Point;
 use serde_json::Value;
 
-use crate::StageError;
+/// Why traces could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ProfileError {
+    #[error("{path}: {source}")]
+    Io {
+        path: std::path::PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path} line {line}: {source}")]
+    Line {
+        path: std::path::PathBuf,
+        line: usize,
+        source: serde_json::Error,
+    },
+}
 
 /// One span's samples, milliseconds.
 #[derive(Debug, Clone, PartialEq)]
@@ -84,24 +98,22 @@ pub fn spans(traces: &[Value]) -> Vec<Span> {
 }
 
 /// Reads `results.jsonl` of a sink folder (or the file itself).
-pub fn read_traces(path: &Path) -> Result<Vec<Value>, StageError> {
+pub fn read_traces(path: &Path) -> Result<Vec<Value>, ProfileError> {
     let file = if path.is_dir() {
         path.join("results.jsonl")
     } else {
         path.to_owned()
     };
-    let text = std::fs::read_to_string(&file).map_err(|source| StageError::Io {
+    let text = std::fs::read_to_string(&file).map_err(|source| ProfileError::Io {
         path: file.clone(),
         source,
     })?;
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
-        let v: Value = serde_json::from_str(line).map_err(|e| StageError::Io {
+        let v: Value = serde_json::from_str(line).map_err(|source| ProfileError::Line {
             path: file.clone(),
-            source: std::io::Error::new(
-                std::io::ErrorKind::InvalidData,
-                format!("line {}: {e}", i + 1),
-            ),
+            line: i + 1,
+            source,
         })?;
         if let Some(t) = v.get("trace") {
             out.push(t.clone());

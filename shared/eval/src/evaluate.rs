@@ -29,20 +29,33 @@ use std::path::Path;
 use nalgebra::Matrix4;
 use posepipe_cloud::rgbd::Intrinsics;
 use posepipe_datasets::bop::{Dataset, ModelInfo};
-use posepipe_eval::classification::{Accuracy, Classified};
-use posepipe_eval::pr::{auc, pr_curve, PrPoint};
-use posepipe_eval::stats::{median, Stats};
-use posepipe_eval::{boxes, pose};
 use posepipe_ipc::msg::Point;
-use posepipe_registration::metrics::{add, add_s};
+use posepipe_modeldb::PreparedViews;
+use posepipe_pipeline::crop::box_points;
+use posepipe_pipeline::frame_source::frame_message;
+use posepipe_pipeline::record::{ObjectRecord, Status};
 use posepipe_registration::transform;
 use serde::{Deserialize, Serialize};
+use thiserror::Error;
 
-use crate::classifier::box_points;
-use crate::frame_source::frame_message;
-use crate::record::ObjectRecord;
-use crate::worker::Views;
-use crate::StageError;
+use crate::add::{add, add_s};
+use crate::classification::{Accuracy, Classified};
+use crate::pr::{auc, pr_curve, PrPoint};
+use crate::stats::{median, Stats};
+use crate::{boxes, pose};
+
+/// Why records could not be scored.
+#[derive(Debug, Error)]
+pub enum EvalError {
+    #[error(transparent)]
+    Dataset(#[from] posepipe_datasets::bop::BopError),
+    /// A frame of the dataset could not be read again.
+    #[error(transparent)]
+    Frame(#[from] posepipe_pipeline::StageError),
+    /// Records and dataset do not fit together.
+    #[error("evaluation: {0}")]
+    Mismatch(String),
+}
 
 /// What is evaluated and how strictly.
 #[derive(Debug, Clone, PartialEq)]
@@ -168,10 +181,10 @@ pub fn evaluate(
     records: &[ObjectRecord],
     dataset: &Path,
     split: &str,
-    views: Option<&Views>,
+    views: Option<&PreparedViews>,
     run: RunInfo,
     opts: &Options,
-) -> Result<Evaluation, StageError> {
+) -> Result<Evaluation, EvalError> {
     let ds = Dataset::open(dataset)?;
     let info = ds.models_info()?;
     let mut models: HashMap<u32, ModelData> = HashMap::new();
@@ -207,7 +220,7 @@ pub fn evaluate(
         classify_ms.push(rec.classify_ms / per_frame[&rec.seq].max(1) as f64);
         if !models.contains_key(&rec.gt_obj_id) {
             let i = info.get(&rec.gt_obj_id).cloned().ok_or_else(|| {
-                StageError::Eval(format!(
+                EvalError::Mismatch(format!(
                     "{}: object {} is not in models_info.json",
                     dataset.display(),
                     rec.gt_obj_id
@@ -253,7 +266,7 @@ pub fn evaluate(
             gt_camera_from_model: rec.gt_camera_from_model.clone(),
         };
         if let Some(r) = &rec.result {
-            if r.status != "lost" {
+            if r.status != Status::Lost {
                 prepare_ms.push(r.prepare_ms);
                 coarse_ms.push(r.coarse_ms);
                 if run.icp {
@@ -291,7 +304,7 @@ pub fn evaluate(
                     }
                 };
                 let frame = scene.frames.get(&rec.im_id).ok_or_else(|| {
-                    StageError::Eval(format!(
+                    EvalError::Mismatch(format!(
                         "scene {} has no image {} (do the results belong to this dataset?)",
                         rec.scene_id, rec.im_id
                     ))
@@ -301,7 +314,7 @@ pub fn evaluate(
                 let mut boxes_pts = HashMap::new();
                 if let Some(h) = &h {
                     let depth = &payload[h.width as usize * h.height as usize * 3..];
-                    for (i, g) in h.gt[..h.gt_count as usize].iter().enumerate() {
+                    for (i, g) in h.objects().iter().enumerate() {
                         let xyz = box_points(h, depth, g.bbox);
                         boxes_pts.insert(
                             i as u32,
@@ -316,8 +329,7 @@ pub fn evaluate(
             }
             let (k, width, box_pts) = &frames[&key];
             let view_pts = views
-                .and_then(|v| v.by_obj.get(&rec.obj_id))
-                .and_then(|v| v.get(r.view as usize))
+                .and_then(|v| v.view(rec.obj_id, r.view as usize))
                 .map(|v| {
                     v.fine
                         .points

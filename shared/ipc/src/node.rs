@@ -1,0 +1,515 @@
+//! The node API every stage process uses: one [`Node`] per process, typed ports opened from
+//! [`Topic`]s (which know their service name, message type and queue), and one run loop.
+//!
+//! ```no_run
+//! use posepipe_ipc::{node::Flow, topics, Node, Policy, Queue};
+//! # fn main() -> Result<(), posepipe_ipc::BusError> {
+//! let node = Node::new("demo", "echo")?;
+//! let q = Queue::new(4, Policy::Block);
+//! let input = node.input(&topics::poses(q))?;
+//! let output = node.output(&topics::failed())?;
+//! node.run(|stopping| {
+//!     if stopping {
+//!         return Ok::<_, posepipe_ipc::BusError>(Flow::Done);
+//!     }
+//!     match input.recv()? {
+//!         Some(r) => {
+//!             output.send(r)?;
+//!             Ok(Flow::Busy)
+//!         }
+//!         None => Ok(Flow::Idle),
+//!     }
+//! })
+//! # }
+//! ```
+
+use std::fmt::Debug;
+use std::marker::PhantomData;
+use std::time::Duration;
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+
+use crate::bus::{BusError, Ipc, Queue, MAX_PUBLISHERS, MAX_SUBSCRIBERS};
+
+/// How long an idle stage sleeps before it polls again.
+pub const IDLE: Duration = Duration::from_micros(500);
+
+/// A service of a run carrying fixed-size messages `T`.
+#[derive(Debug, Clone)]
+pub struct Topic<T> {
+    /// Relative name (`detections`, `jobs/2`); the service is `posepipe/<run>/<name>`.
+    pub name: String,
+    pub queue: Queue,
+    _t: PhantomData<fn() -> T>,
+}
+
+/// A service of a run carrying a header `H` and a slice of `E`.
+#[derive(Debug, Clone)]
+pub struct SliceTopic<H, E> {
+    pub name: String,
+    pub queue: Queue,
+    /// Elements a writer's samples start with (they grow by powers of two).
+    pub initial_len: usize,
+    _t: PhantomData<fn() -> (H, E)>,
+}
+
+impl<T> Topic<T> {
+    pub fn new(name: impl Into<String>, queue: Queue) -> Topic<T> {
+        Topic {
+            name: name.into(),
+            queue,
+            _t: PhantomData,
+        }
+    }
+}
+
+impl<H, E> SliceTopic<H, E> {
+    pub fn new(name: impl Into<String>, queue: Queue, initial_len: usize) -> SliceTopic<H, E> {
+        SliceTopic {
+            name: name.into(),
+            queue,
+            initial_len,
+            _t: PhantomData,
+        }
+    }
+}
+
+/// Something a node can open ports on.
+pub trait Channel {
+    type Input;
+    type Output;
+    fn open_input(&self, node: &Node) -> Result<Self::Input, BusError>;
+    fn open_output(&self, node: &Node) -> Result<Self::Output, BusError>;
+}
+
+/// A reader of fixed-size messages.
+pub struct Input<T: Debug + ZeroCopySend + Copy + 'static> {
+    port: Subscriber<Ipc, T, ()>,
+    service: String,
+}
+
+/// A writer of fixed-size messages, following its topic's queue policy.
+pub struct Output<T: Debug + ZeroCopySend + Copy + 'static> {
+    port: Publisher<Ipc, T, ()>,
+    service: String,
+}
+
+/// A reader of header + slice messages.
+pub struct SliceInput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> {
+    port: Subscriber<Ipc, [E], H>,
+    service: String,
+}
+
+/// A writer of header + slice messages, following its topic's queue policy.
+pub struct SliceOutput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> {
+    port: Publisher<Ipc, [E], H>,
+    service: String,
+}
+
+/// A received header + slice, still in shared memory.
+pub struct Received<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static>(
+    Sample<Ipc, [E], H>,
+);
+
+impl<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> Received<H, E> {
+    pub fn header(&self) -> &H {
+        self.0.user_header()
+    }
+    pub fn payload(&self) -> &[E] {
+        self.0.payload()
+    }
+}
+
+fn cause(e: impl std::error::Error + Send + Sync + 'static) -> crate::bus::Cause {
+    Box::new(e)
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Input<T> {
+    /// The next message, if one is queued.
+    pub fn recv(&self) -> Result<Option<T>, BusError> {
+        match self.port.receive() {
+            Ok(s) => Ok(s.map(|s| *s.payload())),
+            Err(e) => Err(BusError::Receive {
+                name: self.service.clone(),
+                source: cause(e),
+            }),
+        }
+    }
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Output<T> {
+    pub fn send(&self, value: T) -> Result<(), BusError> {
+        self.port
+            .send_copy(value)
+            .map(|_| ())
+            .map_err(|e| BusError::Send {
+                name: self.service.clone(),
+                source: cause(e),
+            })
+    }
+}
+
+impl<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> SliceInput<H, E> {
+    /// The next message, if one is queued (zero copy: it stays in shared memory).
+    pub fn recv(&self) -> Result<Option<Received<H, E>>, BusError> {
+        match self.port.receive() {
+            Ok(s) => Ok(s.map(Received)),
+            Err(e) => Err(BusError::Receive {
+                name: self.service.clone(),
+                source: cause(e),
+            }),
+        }
+    }
+}
+
+impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy + 'static>
+    SliceOutput<H, E>
+{
+    fn send_err(&self, e: impl std::error::Error + Send + Sync + 'static) -> BusError {
+        BusError::Send {
+            name: self.service.clone(),
+            source: cause(e),
+        }
+    }
+
+    /// Sends `header` with a copy of `payload` (one copy, into shared memory).
+    pub fn send(&self, header: H, payload: &[E]) -> Result<(), BusError> {
+        self.send_copy_with(payload, || header)
+    }
+
+    /// Copies `payload` into shared memory, then sets the header from `header()` (called
+    /// after the copy, so it may stamp a time) and sends.
+    pub fn send_copy_with(&self, payload: &[E], header: impl FnOnce() -> H) -> Result<(), BusError> {
+        let sample = self
+            .port
+            .loan_slice_uninit(payload.len())
+            .map_err(|e| self.send_err(e))?;
+        let mut sample = sample.write_from_slice(payload);
+        *sample.user_header_mut() = header();
+        sample.send().map(|_| ()).map_err(|e| self.send_err(e))
+    }
+
+    /// Loans `len` elements of shared memory, fills them in place with `fill(i)`, then sets
+    /// the header from `header()` (called after the fill, so it may stamp a time) and sends.
+    pub fn send_with(
+        &self,
+        len: usize,
+        fill: impl FnMut(usize) -> E,
+        header: impl FnOnce() -> H,
+    ) -> Result<(), BusError> {
+        let sample = self
+            .port
+            .loan_slice_uninit(len)
+            .map_err(|e| self.send_err(e))?;
+        let mut sample = sample.write_from_fn(fill);
+        *sample.user_header_mut() = header();
+        sample.send().map(|_| ()).map_err(|e| self.send_err(e))
+    }
+}
+
+impl<T: Debug + ZeroCopySend + Copy + 'static> Channel for Topic<T> {
+    type Input = Input<T>;
+    type Output = Output<T>;
+
+    fn open_input(&self, node: &Node) -> Result<Input<T>, BusError> {
+        let (factory, service) = node.fixed::<T>(&self.name, self.queue)?;
+        let port = factory
+            .subscriber_builder()
+            .buffer_size(self.queue.depth.max(1))
+            .create()
+            .map_err(|e| BusError::Port {
+                name: service.clone(),
+                source: cause(e),
+            })?;
+        Ok(Input { port, service })
+    }
+
+    fn open_output(&self, node: &Node) -> Result<Output<T>, BusError> {
+        let (factory, service) = node.fixed::<T>(&self.name, self.queue)?;
+        let port = factory
+            .publisher_builder()
+            .backpressure_strategy(self.queue.policy.backpressure())
+            .create()
+            .map_err(|e| BusError::Port {
+                name: service.clone(),
+                source: cause(e),
+            })?;
+        Ok(Output { port, service })
+    }
+}
+
+impl<H, E> Channel for SliceTopic<H, E>
+where
+    H: Debug + ZeroCopySend + Default + 'static,
+    E: Debug + ZeroCopySend + Copy + 'static,
+{
+    type Input = SliceInput<H, E>;
+    type Output = SliceOutput<H, E>;
+
+    fn open_input(&self, node: &Node) -> Result<SliceInput<H, E>, BusError> {
+        let (factory, service) = node.slice::<H, E>(&self.name, self.queue)?;
+        let port = factory
+            .subscriber_builder()
+            .buffer_size(self.queue.depth.max(1))
+            .create()
+            .map_err(|e| BusError::Port {
+                name: service.clone(),
+                source: cause(e),
+            })?;
+        Ok(SliceInput { port, service })
+    }
+
+    fn open_output(&self, node: &Node) -> Result<SliceOutput<H, E>, BusError> {
+        let (factory, service) = node.slice::<H, E>(&self.name, self.queue)?;
+        let port = factory
+            .publisher_builder()
+            .initial_max_slice_len(self.initial_len.max(1))
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(self.queue.policy.backpressure())
+            .create()
+            .map_err(|e| BusError::Port {
+                name: service.clone(),
+                source: cause(e),
+            })?;
+        Ok(SliceOutput { port, service })
+    }
+}
+
+/// What one step of a stage's loop did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Work was done: step again at once.
+    Busy,
+    /// Nothing to do: sleep [`IDLE`], then step again.
+    Idle,
+    /// The stage is finished.
+    Done,
+}
+
+/// One process's iceoryx2 node, named `<run>-<process>`, and its run's services.
+pub struct Node {
+    node: iceoryx2::node::Node<Ipc>,
+    run: String,
+    process: String,
+}
+
+impl Node {
+    pub fn new(run: &str, process: &str) -> Result<Node, BusError> {
+        let name = format!("{run}-{process}");
+        let err = |source: crate::bus::Cause| BusError::Node {
+            name: name.clone(),
+            source,
+        };
+        let node_name = NodeName::new(&name).map_err(|e| err(cause(e)))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .create::<Ipc>()
+            .map_err(|e| err(cause(e)))?;
+        Ok(Node {
+            node,
+            run: run.into(),
+            process: process.into(),
+        })
+    }
+
+    /// The full service name of a topic of this run.
+    pub fn service_name(&self, topic: &str) -> String {
+        format!("posepipe/{}/{topic}", self.run)
+    }
+
+    pub fn input<C: Channel>(&self, topic: &C) -> Result<C::Input, BusError> {
+        topic.open_input(self)
+    }
+
+    pub fn output<C: Channel>(&self, topic: &C) -> Result<C::Output, BusError> {
+        topic.open_output(self)
+    }
+
+    /// Sleeps up to `dt`; false once the process was asked to stop (SIGINT/SIGTERM).
+    pub fn tick(&self, dt: Duration) -> bool {
+        self.node.wait(dt).is_ok()
+    }
+
+    /// Tells the launcher this process has its ports up (one line on stdout).
+    pub fn ready(&self) {
+        use std::io::Write;
+        let mut out = std::io::stdout();
+        let _ = writeln!(out, "ready {}", self.process);
+        let _ = out.flush();
+    }
+
+    /// The stage loop: announces `ready`, then calls `step(stopping)` until it returns
+    /// [`Flow::Done`]. `stopping` turns true once a stop was asked for; the step then finishes
+    /// what it must (drain, write its summary) and returns `Done`.
+    pub fn run<E: From<BusError>>(
+        &self,
+        mut step: impl FnMut(bool) -> Result<Flow, E>,
+    ) -> Result<(), E> {
+        self.ready();
+        let mut stopping = false;
+        loop {
+            let dt = match step(stopping)? {
+                Flow::Done => return Ok(()),
+                Flow::Busy => Duration::ZERO,
+                Flow::Idle => IDLE,
+            };
+            if !self.tick(dt) {
+                stopping = true;
+            }
+        }
+    }
+
+    fn fixed<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        q: Queue,
+    ) -> Result<(iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, String), BusError>
+    {
+        let name = self.service_name(topic);
+        let svc = |source| BusError::Service {
+            name: name.clone(),
+            source,
+        };
+        let sn: ServiceName = name.as_str().try_into().map_err(|e| svc(cause(e)))?;
+        let f = self
+            .node
+            .service_builder(&sn)
+            .publish_subscribe::<T>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(q.depth.max(1))
+            .enable_safe_overflow(q.policy == crate::Policy::DropOldest)
+            .open_or_create()
+            .map_err(|e| svc(cause(e)))?;
+        Ok((f, name))
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn slice<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        q: Queue,
+    ) -> Result<
+        (
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [E], H>,
+            String,
+        ),
+        BusError,
+    > {
+        let name = self.service_name(topic);
+        let svc = |source| BusError::Service {
+            name: name.clone(),
+            source,
+        };
+        let sn: ServiceName = name.as_str().try_into().map_err(|e| svc(cause(e)))?;
+        let f = self
+            .node
+            .service_builder(&sn)
+            .publish_subscribe::<[E]>()
+            .user_header::<H>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .subscriber_max_buffer_size(q.depth.max(1))
+            .enable_safe_overflow(q.policy == crate::Policy::DropOldest)
+            .open_or_create()
+            .map_err(|e| svc(cause(e)))?;
+        Ok((f, name))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::{Detections, FrameHeader, Point};
+    use crate::{topics, Policy};
+
+    fn run_name(tag: &str) -> String {
+        format!("t{}{tag}", std::process::id())
+    }
+
+    #[test]
+    fn a_frame_crosses_with_header_and_bytes_intact() {
+        let run = run_name("frame");
+        let a = Node::new(&run, "a").unwrap();
+        let b = Node::new(&run, "b").unwrap();
+        let t = topics::frames(Queue::new(2, Policy::DropOldest));
+        let input = b.input(&t).unwrap();
+        let output = a.output(&t).unwrap();
+        let mut h = FrameHeader {
+            seq: 7,
+            width: 4,
+            height: 2,
+            ..Default::default()
+        };
+        h.trace.mark(Point::SourceSent);
+        let bytes: Vec<u8> = (0..h.payload_len() as u8).collect();
+        output.send(h, &bytes).unwrap();
+        let s = input.recv().unwrap().expect("a sample");
+        assert_eq!(s.header().seq, 7);
+        assert_eq!(s.payload(), &bytes[..]);
+        assert!(s.header().trace.at(Point::SourceSent).is_some());
+        // Filled in place: the header is set after the payload.
+        h.seq = 8;
+        output.send_with(3, |i| i as u8 + 1, || h).unwrap();
+        let s = input.recv().unwrap().expect("a sample");
+        assert_eq!((s.header().seq, s.payload()), (8, &[1u8, 2, 3][..]));
+    }
+
+    #[test]
+    fn drop_oldest_keeps_the_newest_and_leaves_a_sequence_gap() {
+        let run = run_name("drop");
+        let a = Node::new(&run, "a").unwrap();
+        let t = topics::detections(Queue::new(2, Policy::DropOldest));
+        let input = a.input(&t).unwrap();
+        let output = a.output(&t).unwrap();
+        for seq in 0..5 {
+            output
+                .send(Detections {
+                    seq,
+                    ..Default::default()
+                })
+                .unwrap();
+        }
+        let mut got = Vec::new();
+        while let Some(d) = input.recv().unwrap() {
+            got.push(d.seq);
+        }
+        assert_eq!(got, [3, 4]);
+    }
+
+    #[test]
+    fn a_policy_mismatch_keeps_iceoryx2s_error_as_the_source() {
+        let run = run_name("mismatch");
+        let a = Node::new(&run, "a").unwrap();
+        let _first = a
+            .input(&topics::detections(Queue::new(2, Policy::DropOldest)))
+            .unwrap();
+        let err = a
+            .input(&topics::detections(Queue::new(2, Policy::Block)))
+            .err()
+            .expect("opened with another overflow setting");
+        assert!(matches!(err, BusError::Service { .. }), "{err}");
+        assert!(std::error::Error::source(&err).is_some());
+        assert!(err.to_string().contains("detections"), "{err}");
+    }
+
+    #[test]
+    fn the_run_loop_steps_until_done() {
+        let node = Node::new(&run_name("loop"), "a").unwrap();
+        let mut n = 0;
+        node.run(|stopping| {
+            assert!(!stopping);
+            n += 1;
+            Ok::<_, BusError>(match n {
+                1 => Flow::Idle,
+                2 => Flow::Busy,
+                _ => Flow::Done,
+            })
+        })
+        .unwrap();
+        assert_eq!(n, 3);
+    }
+}

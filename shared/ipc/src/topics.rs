@@ -1,0 +1,66 @@
+//! The services of one run, `posepipe/<run>/<name>`, each with its message type: the one
+//! place the wiring of the pipeline is written down.
+//!
+//! ```text
+//! frame-source --frames--> classifier --detections--> sink
+//! classifier --jobs/<worker>--> worker --coarse--> refiner --poses--> sink
+//! worker --done--> classifier (job completions: the dispatcher's only input from workers
+//!                  besides heartbeats, so results flow forward only)
+//! classifier --failed--> sink (jobs the dispatcher gave up on)
+//! worker --heartbeats--> classifier;  frame-source --stream_end--> sink
+//! ```
+
+use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, STREAM_END_QUEUE};
+use crate::msg::{
+    Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, StreamEnd,
+};
+use crate::node::{SliceTopic, Topic};
+
+/// Bytes a frame sample starts with (a 640x480 RGB8 + depth u16 frame; larger ones grow it).
+pub const FRAME_SLICE_LEN: usize = 640 * 480 * 5;
+/// Floats a job or coarse-result sample starts with; they grow by powers of two.
+pub const POINTS_SLICE_LEN: usize = 30_000;
+
+/// Frames: [`FrameHeader`] + RGB8 then depth u16 LE bytes.
+pub fn frames(q: Queue) -> SliceTopic<FrameHeader, u8> {
+    SliceTopic::new("frames", q, FRAME_SLICE_LEN)
+}
+
+/// Every object of every frame, classifier -> sink.
+pub fn detections(q: Queue) -> Topic<Detections> {
+    Topic::new("detections", q)
+}
+
+/// Jobs for one worker: [`JobHeader`] + scene points (x, y, z f32, metres, camera frame).
+pub fn jobs(worker: u32, q: Queue) -> SliceTopic<JobHeader, f32> {
+    SliceTopic::new(format!("jobs/{worker}"), q, POINTS_SLICE_LEN)
+}
+
+/// Coarse results, workers -> refiner (or the sink when refinement is off): [`PoseResult`] +
+/// the prepared scene crop, six floats a point (x, y, z, nx, ny, nz).
+pub fn coarse(q: Queue) -> SliceTopic<PoseResult, f32> {
+    SliceTopic::new("coarse", q, POINTS_SLICE_LEN)
+}
+
+/// Final results, refiner -> sink.
+pub fn poses(q: Queue) -> Topic<PoseResult> {
+    Topic::new("poses", q)
+}
+
+/// Job completions, workers -> dispatcher.
+pub fn done() -> Topic<JobDone> {
+    Topic::new("done", CONTROL_QUEUE)
+}
+
+/// Jobs the dispatcher gave up on (their worker died twice), dispatcher -> sink.
+pub fn failed() -> Topic<PoseResult> {
+    Topic::new("failed", CONTROL_QUEUE)
+}
+
+pub fn heartbeats() -> Topic<Heartbeat> {
+    Topic::new("heartbeats", HEARTBEAT_QUEUE)
+}
+
+pub fn stream_end() -> Topic<StreamEnd> {
+    Topic::new("stream_end", STREAM_END_QUEUE)
+}

@@ -1,0 +1,89 @@
+//! A box's scene points, and the prepared crop as it travels from stage 2 to stage 3.
+
+use posepipe_cloud::rgbd::Intrinsics;
+use posepipe_cloud::PointCloud;
+use posepipe_ipc::msg::FrameHeader;
+use posepipe_registration::pipeline::Fine;
+
+/// Scene points (camera frame, metres, x y z back to back) inside a box of a frame's depth
+/// (little-endian u16 per pixel); pixels without depth are left out.
+pub fn box_points(h: &FrameHeader, depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
+    let (w, hh) = (h.width as i32, h.height as i32);
+    let [fx, fy, cx, cy] = h.intrinsics;
+    let k = Intrinsics { fx, fy, cx, cy };
+    let [x, y, bw, bh] = bbox;
+    let mut out = Vec::new();
+    if depth.len() < (w.max(0) as usize) * (hh.max(0) as usize) * 2 {
+        return out;
+    }
+    for r in y.max(0)..(y.saturating_add(bh)).min(hh) {
+        for c in x.max(0)..(x.saturating_add(bw)).min(w) {
+            let i = (r * w + c) as usize * 2;
+            let d = u16::from_le_bytes([depth[i], depth[i + 1]]);
+            if d == 0 {
+                continue;
+            }
+            out.extend_from_slice(&k.unproject(c as f32, r as f32, d as f32 * h.depth_scale_m));
+        }
+    }
+    out
+}
+
+/// A cloud from back-to-back x, y, z floats.
+pub fn cloud_of(xyz: &[f32]) -> PointCloud {
+    PointCloud::from_points(xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
+}
+
+/// Floats per point of a prepared crop in a message: x, y, z, nx, ny, nz.
+pub const FINE_STRIDE: usize = 6;
+
+/// The `i`-th float of a prepared crop's payload (for filling a loaned sample in place).
+pub fn fine_float(fine: &PointCloud, i: usize) -> f32 {
+    let (p, k) = (i / FINE_STRIDE, i % FINE_STRIDE);
+    if k < 3 {
+        fine.points[p][k]
+    } else {
+        fine.normals.as_ref().map_or(0.0, |n| n[p][k - 3])
+    }
+}
+
+/// The prepared crop back from a payload (a trailing partial point is ignored).
+pub fn fine_of(payload: &[f32]) -> Fine {
+    let rows = payload.chunks_exact(FINE_STRIDE);
+    let mut cloud = PointCloud::from_points(rows.clone().map(|r| [r[0], r[1], r[2]]).collect());
+    cloud.normals = Some(rows.map(|r| [r[3], r[4], r[5]]).collect());
+    Fine::new(cloud)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_prepared_crop_survives_its_payload() {
+        let mut c = PointCloud::from_points(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
+        c.normals = Some(vec![[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]]);
+        let payload: Vec<f32> = (0..c.len() * FINE_STRIDE).map(|i| fine_float(&c, i)).collect();
+        let back = fine_of(&payload);
+        assert_eq!(back.points, c.points);
+        assert_eq!(back.normals, c.normals);
+    }
+
+    #[test]
+    fn box_points_clip_to_the_image_and_skip_missing_depth() {
+        let h = FrameHeader {
+            width: 2,
+            height: 2,
+            intrinsics: [1.0, 1.0, 0.0, 0.0],
+            depth_scale_m: 0.001,
+            ..Default::default()
+        };
+        let depth: Vec<u8> = [1000u16, 0, 2000, 500]
+            .iter()
+            .flat_map(|d| d.to_le_bytes())
+            .collect();
+        let pts = box_points(&h, &depth, [-5, -5, 100, 100]);
+        assert_eq!(pts, vec![0.0, 0.0, 1.0, 0.0, 2.0, 2.0, 0.5, 0.5, 0.5]);
+        assert!(box_points(&h, &depth[..3], [0, 0, 2, 2]).is_empty());
+    }
+}

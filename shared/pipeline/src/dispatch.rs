@@ -1,0 +1,305 @@
+//! The job dispatcher of stage 2 as a state machine: it hears heartbeats, completions and the
+//! clock, and answers with assignments and failures. It holds no transport, so it is tested
+//! on its own; the classifier process feeds it from the bus.
+//!
+//! Rules:
+//! - A worker joins with its first heartbeat and is live while its process exists and it was
+//!   heard from within `timeout`. A worker that says it is leaving gets nothing more.
+//! - A job goes to exactly one worker: the live, non-leaving worker with the fewest
+//!   unfinished jobs (ties: lowest id), while it has fewer than `max_per_worker`.
+//! - A worker that is gone (dead process, silent past the timeout, or a new process under the
+//!   same id) has its unfinished jobs sent once more (attempt 2) to another worker; a job
+//!   whose second worker is gone too is failed, with the reason.
+//! - A completion retires its job wherever it is (a retried job whose first worker answered
+//!   after all is done, and its queued retry is dropped).
+
+use std::collections::{BTreeMap, HashMap, VecDeque};
+
+use posepipe_ipc::msg::{Heartbeat, JobHeader, JobStatus, PoseResult};
+
+/// Times a job is sent at most.
+pub const MAX_ATTEMPTS: u32 = 2;
+
+struct Worker {
+    pid: u32,
+    last_ns: u64,
+    leaving: bool,
+    outstanding: Vec<u64>,
+}
+
+struct Job {
+    header: JobHeader,
+    points: Vec<f32>,
+    worker: Option<u32>,
+}
+
+/// A job to send now.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Assignment {
+    pub worker: u32,
+    pub header: JobHeader,
+}
+
+pub struct Dispatcher {
+    workers: BTreeMap<u32, Worker>,
+    jobs: HashMap<u64, Job>,
+    pending: VecDeque<u64>,
+    next_job: u64,
+    timeout_ns: u64,
+    max_per_worker: usize,
+}
+
+impl Dispatcher {
+    pub fn new(timeout_ns: u64, max_per_worker: usize) -> Dispatcher {
+        Dispatcher {
+            workers: BTreeMap::new(),
+            jobs: HashMap::new(),
+            pending: VecDeque::new(),
+            next_job: 1,
+            timeout_ns,
+            max_per_worker: max_per_worker.max(1),
+        }
+    }
+
+    /// Queues a job; its id and first attempt are set here. Returns the id.
+    pub fn submit(&mut self, mut header: JobHeader, points: Vec<f32>) -> u64 {
+        let id = self.next_job;
+        self.next_job += 1;
+        header.job_id = id;
+        header.attempt = 1;
+        self.jobs.insert(
+            id,
+            Job {
+                header,
+                points,
+                worker: None,
+            },
+        );
+        self.pending.push_back(id);
+        id
+    }
+
+    /// A worker's heartbeat, heard at `now_ns`. Returns the jobs that failed because the
+    /// worker restarted under its id with their second attempt on it.
+    pub fn heartbeat(&mut self, hb: &Heartbeat, now_ns: u64) -> Vec<PoseResult> {
+        let w = self.workers.entry(hb.worker).or_insert_with(|| {
+            tracing::info!("worker {} (pid {}) joined", hb.worker, hb.pid);
+            Worker {
+                pid: hb.pid,
+                last_ns: now_ns,
+                leaving: false,
+                outstanding: Vec::new(),
+            }
+        });
+        let mut failed = Vec::new();
+        if w.pid != hb.pid {
+            tracing::info!("worker {} restarted (pid {} -> {})", hb.worker, w.pid, hb.pid);
+            let lost = std::mem::take(&mut w.outstanding);
+            w.pid = hb.pid;
+            self.requeue(lost, hb.worker, &mut failed);
+        }
+        let w = self.workers.get_mut(&hb.worker).expect("inserted above");
+        w.last_ns = now_ns;
+        w.leaving = hb.leaving != 0;
+        failed
+    }
+
+    /// A worker finished `job_id` (found, not found or failed: its result went forward).
+    pub fn done(&mut self, job_id: u64) {
+        if let Some(job) = self.jobs.remove(&job_id) {
+            if let Some(w) = job.worker.and_then(|w| self.workers.get_mut(&w)) {
+                w.outstanding.retain(|j| *j != job_id);
+            }
+        }
+    }
+
+    /// Drops the workers that are gone at `now_ns` (`alive(pid)` tells whether a process
+    /// exists) and requeues their jobs; returns the jobs that failed for good.
+    pub fn tick(&mut self, now_ns: u64, alive: impl Fn(u32) -> bool) -> Vec<PoseResult> {
+        let dead: Vec<u32> = self
+            .workers
+            .iter()
+            .filter(|(_, w)| !alive(w.pid) || now_ns.saturating_sub(w.last_ns) > self.timeout_ns)
+            .map(|(id, _)| *id)
+            .collect();
+        let mut failed = Vec::new();
+        for id in dead {
+            let w = self.workers.remove(&id).expect("listed");
+            tracing::warn!(
+                "worker {id} (pid {}) is gone; {} unfinished jobs",
+                w.pid,
+                w.outstanding.len()
+            );
+            self.requeue(w.outstanding, id, &mut failed);
+        }
+        failed
+    }
+
+    /// The next job to send and its worker, if a job waits and a worker has room; the job
+    /// counts as the worker's from now on.
+    pub fn next_assignment(&mut self) -> Option<Assignment> {
+        loop {
+            let &job_id = self.pending.front()?;
+            if !self.jobs.contains_key(&job_id) {
+                self.pending.pop_front(); // done already (a late answer to a retried job)
+                continue;
+            }
+            let (&wid, _) = self
+                .workers
+                .iter()
+                .filter(|(_, w)| !w.leaving && w.outstanding.len() < self.max_per_worker)
+                .min_by_key(|(id, w)| (w.outstanding.len(), **id))?;
+            self.pending.pop_front();
+            let job = self.jobs.get_mut(&job_id).expect("checked");
+            job.worker = Some(wid);
+            self.workers
+                .get_mut(&wid)
+                .expect("chosen")
+                .outstanding
+                .push(job_id);
+            return Some(Assignment {
+                worker: wid,
+                header: job.header,
+            });
+        }
+    }
+
+    /// The scene points of a job not yet finished.
+    pub fn points(&self, job_id: u64) -> &[f32] {
+        self.jobs.get(&job_id).map_or(&[], |j| &j.points)
+    }
+
+    /// Jobs wait for workers faster than they are taken: stop reading frames for now.
+    pub fn backlogged(&self) -> bool {
+        self.pending.len() > 4 * self.workers.len().max(1)
+    }
+
+    /// Jobs submitted and not finished or failed.
+    pub fn unfinished(&self) -> usize {
+        self.jobs.len()
+    }
+
+    pub fn workers(&self) -> usize {
+        self.workers.len()
+    }
+
+    fn requeue(&mut self, lost: Vec<u64>, worker: u32, failed: &mut Vec<PoseResult>) {
+        for job_id in lost {
+            let Some(job) = self.jobs.get_mut(&job_id) else {
+                continue;
+            };
+            if job.header.attempt < MAX_ATTEMPTS {
+                job.header.attempt += 1;
+                job.worker = None;
+                self.pending.push_front(job_id);
+                tracing::info!("job {job_id} of gone worker {worker}: retrying");
+            } else {
+                let job = self.jobs.remove(&job_id).expect("present");
+                let h = job.header;
+                let mut r = PoseResult {
+                    status: JobStatus::Failed as u32,
+                    ..PoseResult::for_job(&h, worker)
+                };
+                r.set_reason(&format!(
+                    "worker {worker} gone on attempt {} of {MAX_ATTEMPTS}",
+                    h.attempt
+                ));
+                failed.push(r);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    fn hb(worker: u32, pid: u32) -> Heartbeat {
+        Heartbeat {
+            worker,
+            pid,
+            ..Default::default()
+        }
+    }
+
+    fn job(d: &mut Dispatcher, seq: u64) -> u64 {
+        d.submit(
+            JobHeader {
+                seq,
+                ..Default::default()
+            },
+            vec![seq as f32; 3],
+        )
+    }
+
+    #[test]
+    fn least_loaded_worker_with_room_gets_the_job() {
+        let mut d = Dispatcher::new(5 * S, 2);
+        assert_eq!(job(&mut d, 0), 1);
+        assert!(d.next_assignment().is_none(), "no worker yet");
+        d.heartbeat(&hb(1, 11), 0);
+        d.heartbeat(&hb(0, 10), 0);
+        for seq in 1..5 {
+            job(&mut d, seq);
+        }
+        let got: Vec<(u32, u64)> = std::iter::from_fn(|| d.next_assignment())
+            .map(|a| (a.worker, a.header.job_id))
+            .collect();
+        // Ties go to the lower id; each worker takes at most 2.
+        assert_eq!(got, [(0, 1), (1, 2), (0, 3), (1, 4)]);
+        assert_eq!(d.points(3), &[2.0; 3]);
+        d.done(3);
+        assert_eq!(d.next_assignment().map(|a| (a.worker, a.header.job_id)), Some((0, 5)));
+        assert_eq!(d.unfinished(), 4);
+    }
+
+    #[test]
+    fn a_silent_or_dead_worker_has_its_jobs_retried_once_then_failed() {
+        let mut d = Dispatcher::new(5 * S, 4);
+        d.heartbeat(&hb(0, 10), 0);
+        d.heartbeat(&hb(1, 11), 0);
+        let a = job(&mut d, 0);
+        assert_eq!(d.next_assignment().unwrap().worker, 0);
+        // Worker 0 goes silent; worker 1 keeps beating.
+        d.heartbeat(&hb(1, 11), 4 * S);
+        assert!(d.tick(6 * S, |_| true).is_empty());
+        assert_eq!(d.workers(), 1);
+        let retry = d.next_assignment().unwrap();
+        assert_eq!((retry.worker, retry.header.job_id, retry.header.attempt), (1, a, 2));
+        // Worker 1's process dies: the second attempt fails, with the reason.
+        let failed = d.tick(6 * S, |pid| pid != 11);
+        assert_eq!(failed.len(), 1);
+        assert_eq!(failed[0].job_id, a);
+        assert_eq!(JobStatus::from_u32(failed[0].status), Some(JobStatus::Failed));
+        assert!(failed[0].reason().contains("attempt 2"), "{}", failed[0].reason());
+        assert_eq!(d.unfinished(), 0);
+    }
+
+    #[test]
+    fn a_restart_under_the_same_id_requeues_and_a_late_answer_wins() {
+        let mut d = Dispatcher::new(5 * S, 4);
+        d.heartbeat(&hb(0, 10), 0);
+        let a = job(&mut d, 0);
+        d.next_assignment().unwrap();
+        assert!(d.heartbeat(&hb(0, 20), S).is_empty(), "first loss: retried");
+        // The old process's answer arrives after all: the queued retry is dropped.
+        d.done(a);
+        assert!(d.next_assignment().is_none());
+        assert_eq!(d.unfinished(), 0);
+    }
+
+    #[test]
+    fn a_leaving_worker_gets_nothing_and_backlog_is_reported() {
+        let mut d = Dispatcher::new(5 * S, 1);
+        let mut leaving = hb(0, 10);
+        leaving.leaving = 1;
+        d.heartbeat(&leaving, 0);
+        for seq in 0..5 {
+            job(&mut d, seq);
+        }
+        assert!(d.next_assignment().is_none());
+        assert!(d.backlogged());
+    }
+}

@@ -1,0 +1,308 @@
+//! The decisions of the pipeline, made in one place for both ways it runs (the processes and
+//! [`crate::inprocess`]): which frames a source sends, and what happens to each object of a
+//! frame once stage 1 has spoken.
+//!
+//! Per object, in this order (the first that applies):
+//! 1. `bad_box`: stage 1 could not use the box (outside the image, no area);
+//! 2. `classified_only`: coarse registration is off;
+//! 3. `not_in_database`: the predicted instance has no stored views;
+//! 4. `skipped_cadence`: the same object (predicted instance and index in the frame) was
+//!    registered fewer than `every_n_frames` frames or `every_ms` ms ago;
+//! 5. `no_points`: fewer than `prepare.min_points` scene points in its box;
+//! 6. `dispatched`: its scene points become a registration job (and the cadence restarts).
+
+use std::collections::{HashMap, HashSet};
+
+use posepipe_ipc::msg::{Detection, Detections, FrameHeader, ObjectState, MAX_OBJECTS};
+
+use crate::config::Source;
+use crate::crop::box_points;
+use crate::Config;
+
+/// Which frames of a split a source sends: `loops` passes (0: forever) in replay order
+/// (scenes ascending, images ascending), the first pass from `start_frame`, at most
+/// `max_frames` sent (0: no limit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameSelection {
+    pub loops: u32,
+    pub start_frame: usize,
+    pub max_frames: usize,
+}
+
+impl FrameSelection {
+    pub fn of(source: &Source) -> FrameSelection {
+        FrameSelection {
+            loops: source.loops,
+            start_frame: source.start_frame,
+            max_frames: source.max_frames,
+        }
+    }
+
+    /// Indices into the split's `total` frames, in the order they are offered (an unreadable
+    /// frame is skipped by the caller and does not count as sent).
+    pub fn order(&self, total: usize) -> impl Iterator<Item = usize> {
+        let (loops, start) = (self.loops, self.start_frame);
+        let passes = if total == 0 {
+            0
+        } else if loops == 0 {
+            u32::MAX
+        } else {
+            loops
+        };
+        (0..passes).flat_map(move |pass| {
+            let first = if pass == 0 { start.min(total) } else { 0 };
+            first..total
+        })
+    }
+
+    /// True once `sent` frames are all that may be sent.
+    pub fn enough(&self, sent: u64) -> bool {
+        self.max_frames != 0 && sent >= self.max_frames as u64
+    }
+}
+
+/// When each object was last registered, for the cadence rule.
+#[derive(Debug, Clone)]
+pub struct Cadence {
+    every_n_frames: u64,
+    every_ns: u64,
+    /// (predicted instance, index in the frame) -> (seq, ns) of its last registration.
+    last: HashMap<(u32, u32), (u64, u64)>,
+}
+
+impl Cadence {
+    pub fn new(every_n_frames: u64, every_ms: u64) -> Cadence {
+        Cadence {
+            every_n_frames: every_n_frames.max(1),
+            every_ns: every_ms.saturating_mul(1_000_000),
+            last: HashMap::new(),
+        }
+    }
+
+    fn due(&self, key: (u32, u32), seq: u64, now_ns: u64) -> bool {
+        self.last.get(&key).is_none_or(|&(s, t)| {
+            seq >= s.saturating_add(self.every_n_frames)
+                && now_ns.saturating_sub(t) >= self.every_ns
+        })
+    }
+}
+
+/// What the object rules need besides the frame.
+#[derive(Debug, Clone)]
+pub struct Rules {
+    /// Coarse registration runs.
+    pub coarse: bool,
+    /// Instances with stored views (`None`: not checked).
+    pub known: Option<HashSet<u32>>,
+    pub min_points: usize,
+    /// `Detections::stages` bits.
+    pub stages: u32,
+}
+
+impl Rules {
+    pub fn of(cfg: &Config, known: Option<HashSet<u32>>) -> Rules {
+        Rules {
+            coarse: cfg.coarse.enabled,
+            known,
+            min_points: cfg.prepare.min_points,
+            stages: crate::stage_bits(cfg),
+        }
+    }
+}
+
+/// A registration job the plan asks for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedJob {
+    pub obj_index: u32,
+    pub obj_id: u32,
+    pub score: f32,
+    /// Scene points in the box (x, y, z, metres, camera frame).
+    pub points: Vec<f32>,
+}
+
+/// A frame's objects with their states, and the jobs to dispatch.
+#[derive(Debug, Clone)]
+pub struct FramePlan {
+    pub detections: Detections,
+    pub jobs: Vec<PlannedJob>,
+}
+
+/// Decides every object of a frame (see the module docs for the rules). `predictions` are
+/// stage 1's (instance, probability) per carried object, `None` for an unusable box; `depth`
+/// is the frame's depth bytes.
+pub fn plan_frame(
+    h: &FrameHeader,
+    depth: &[u8],
+    predictions: &[Option<(u32, f32)>],
+    rules: &Rules,
+    cadence: &mut Cadence,
+    now_ns: u64,
+) -> FramePlan {
+    let objects = h.objects();
+    let mut d = Detections {
+        seq: h.seq,
+        scene_id: h.scene_id,
+        im_id: h.im_id,
+        count: objects.len() as u32,
+        overflow: h.overflow,
+        stages: rules.stages,
+        trace: h.trace,
+        ..Default::default()
+    };
+    let mut jobs = Vec::new();
+    for (i, g) in objects.iter().enumerate().take(MAX_OBJECTS) {
+        let mut det = Detection {
+            obj_index: i as u32,
+            gt: *g,
+            ..Default::default()
+        };
+        let state = match predictions.get(i).copied().flatten() {
+            None => ObjectState::BadBox,
+            Some((obj_id, score)) => {
+                (det.obj_id, det.score) = (obj_id, score);
+                let key = (obj_id, i as u32);
+                if !rules.coarse {
+                    ObjectState::ClassifiedOnly
+                } else if rules.known.as_ref().is_some_and(|k| !k.contains(&obj_id)) {
+                    ObjectState::NotInDatabase
+                } else if !cadence.due(key, h.seq, now_ns) {
+                    ObjectState::SkippedCadence
+                } else {
+                    let points = box_points(h, depth, g.bbox);
+                    if points.len() / 3 < rules.min_points {
+                        ObjectState::NoPoints
+                    } else {
+                        cadence.last.insert(key, (h.seq, now_ns));
+                        jobs.push(PlannedJob {
+                            obj_index: i as u32,
+                            obj_id,
+                            score,
+                            points,
+                        });
+                        ObjectState::Dispatched
+                    }
+                }
+            }
+        };
+        det.state = state as u32;
+        d.objects[i] = det;
+    }
+    FramePlan { detections: d, jobs }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use posepipe_ipc::msg::GtObject;
+
+    fn frame(seq: u64, n: usize) -> (FrameHeader, Vec<u8>) {
+        let mut h = FrameHeader {
+            seq,
+            width: 4,
+            height: 4,
+            intrinsics: [1.0, 1.0, 2.0, 2.0],
+            depth_scale_m: 0.001,
+            gt_count: n as u32,
+            ..Default::default()
+        };
+        for g in h.gt.iter_mut().take(n) {
+            *g = GtObject {
+                obj_id: 1,
+                bbox: [0, 0, 4, 4],
+                ..Default::default()
+            };
+        }
+        let depth = vec![0xe8, 0x03].repeat(16); // 1000 mm everywhere
+        (h, depth)
+    }
+
+    fn rules(known: &[u32]) -> Rules {
+        Rules {
+            coarse: true,
+            known: Some(known.iter().copied().collect()),
+            min_points: 10,
+            stages: 7,
+        }
+    }
+
+    fn states(p: &FramePlan) -> Vec<ObjectState> {
+        p.detections
+            .objects()
+            .iter()
+            .map(|d| ObjectState::from_u32(d.state).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn each_rule_in_its_order() {
+        let (h, depth) = frame(0, 4);
+        let mut cadence = Cadence::new(1, 0);
+        let preds = [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))];
+        let p = plan_frame(&h, &depth, &preds, &rules(&[1]), &mut cadence, 0);
+        use ObjectState::*;
+        assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Dispatched]);
+        assert_eq!(p.jobs.len(), 2);
+        assert_eq!(p.jobs[0].points.len(), 16 * 3);
+        let strict = Rules {
+            min_points: 17,
+            ..rules(&[1])
+        };
+        let p = plan_frame(&h, &depth, &preds, &strict, &mut Cadence::new(1, 0), 0);
+        assert_eq!(states(&p)[2], NoPoints);
+        let off = Rules {
+            coarse: false,
+            ..rules(&[1])
+        };
+        let p = plan_frame(&h, &depth, &preds, &off, &mut Cadence::new(1, 0), 0);
+        assert_eq!(states(&p), [BadBox, ClassifiedOnly, ClassifiedOnly, ClassifiedOnly]);
+        assert!(p.jobs.is_empty());
+    }
+
+    #[test]
+    fn cadence_by_frames_and_by_time() {
+        let mut c = Cadence::new(2, 0);
+        let preds = [Some((1, 1.0))];
+        let mut dispatched = Vec::new();
+        for seq in 0..5 {
+            let (h, depth) = frame(seq, 1);
+            let p = plan_frame(&h, &depth, &preds, &rules(&[1]), &mut c, 0);
+            dispatched.push(!p.jobs.is_empty());
+        }
+        assert_eq!(dispatched, [true, false, true, false, true]);
+        let mut c = Cadence::new(1, 10);
+        let (h0, depth) = frame(0, 1);
+        let (h1, _) = frame(1, 1);
+        assert_eq!(plan_frame(&h0, &depth, &preds, &rules(&[1]), &mut c, 0).jobs.len(), 1);
+        assert!(plan_frame(&h1, &depth, &preds, &rules(&[1]), &mut c, 5_000_000).jobs.is_empty());
+        assert_eq!(plan_frame(&h1, &depth, &preds, &rules(&[1]), &mut c, 10_000_000).jobs.len(), 1);
+    }
+
+    #[test]
+    fn an_untrusted_count_is_clamped() {
+        let (mut h, depth) = frame(0, 2);
+        h.gt_count = 1000;
+        h.overflow = 3;
+        let p = plan_frame(&h, &depth, &[], &rules(&[1]), &mut Cadence::new(1, 0), 0);
+        assert_eq!(p.detections.count as usize, MAX_OBJECTS);
+        assert_eq!(p.detections.overflow, 3);
+    }
+
+    #[test]
+    fn frame_selection() {
+        let s = |loops, start_frame| FrameSelection {
+            loops,
+            start_frame,
+            max_frames: 0,
+        };
+        assert_eq!(s(1, 0).order(3).collect::<Vec<_>>(), [0, 1, 2]);
+        assert_eq!(s(2, 2).order(3).collect::<Vec<_>>(), [2, 0, 1, 2]);
+        assert_eq!(s(0, 0).order(2).take(5).collect::<Vec<_>>(), [0, 1, 0, 1, 0]);
+        assert_eq!(s(0, 0).order(0).count(), 0);
+        assert_eq!(s(1, 9).order(3).count(), 0);
+        let m = FrameSelection {
+            max_frames: 2,
+            ..s(1, 0)
+        };
+        assert!(!m.enough(1) && m.enough(2));
+    }
+}
