@@ -264,3 +264,55 @@ fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
     let rows = |d: &Path| std::fs::read_to_string(d.join("objects.jsonl")).unwrap();
     assert_eq!(rows(&a), rows(&b));
 }
+
+#[test]
+fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
+    use posepipe_modeldb::PreparedViews;
+    use posepipe_pipeline::crop::{box_points, cloud_of};
+    use posepipe_pipeline::frame_source::{frame_message, Replay};
+    use posepipe_registration::global::RansacParams;
+    use posepipe_registration::icp::IcpParams;
+    use posepipe_registration::pipeline::{prepare, register_views, Coarse, RegisterParams};
+    use posepipe_registration::transform::to_row_major;
+
+    let f = fixture();
+    let (dir, _) = eval("candidates", &["--max-frames", "1"]);
+    let records = decisions(&dir.join("results.jsonl"));
+    let lines: Vec<Value> = std::fs::read_to_string(dir.join("results.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    // The frame again, and stages 2 + 3 in one library call per object, as `posepipe register`.
+    let mut cfg = posepipe_pipeline::Config::default();
+    cfg.source.dataset = f.dir.join("synth");
+    let replay = Replay::open(&cfg).unwrap();
+    let (scene, im, frame) = replay.frames()[0];
+    let mut payload = Vec::new();
+    let h = frame_message(0, scene, im, frame, &mut payload).unwrap().unwrap();
+    let depth = &payload[h.width as usize * h.height as usize * 3..];
+    let views = PreparedViews::load(f.dir.join("models.ppdb")).unwrap();
+    let params = RegisterParams {
+        coarse: Coarse::Ransac(RansacParams::default()),
+        icp: Some(IcpParams::default()),
+        mutual: true,
+    };
+    let (mut compared, mut several) = (0, 0);
+    for l in lines.iter().filter(|l| l["status"] == "found") {
+        let i = l["obj_index"].as_u64().unwrap() as usize;
+        let obj = l["obj_id"].as_u64().unwrap() as u32;
+        let points = box_points(&h, depth, h.objects()[i].bbox);
+        let crop = prepare(&cloud_of(&points), &views.prepare).unwrap();
+        let r = register_views(views.views(obj).unwrap(), &crop, &params).unwrap();
+        let best = r.best_view.expect("the library finds it too");
+        assert_eq!(l["view"].as_u64().unwrap() as usize, best, "{l}");
+        let pose = to_row_major(&r.views[best].target_from_source);
+        let got: Vec<f64> = serde_json::from_value(l["camera_from_model"].clone()).unwrap();
+        for (a, b) in got.iter().zip(pose) {
+            assert!((a - b).abs() < 1e-9, "object {i}: {got:?} vs {pose:?}");
+        }
+        compared += 1;
+        several += (l["candidates"].as_u64().unwrap() > 1) as usize;
+    }
+    assert!(compared > 0 && several > 0, "{records:?}");
+}

@@ -22,18 +22,18 @@ pub fn add(model: &[[f32; 3]], estimate: &Transform, truth: &Transform) -> f64 {
     sum / model.len() as f64
 }
 
-/// Mean distance (metres) from each model point moved by `estimate` to the nearest model point
-/// moved by `truth`.
+/// Mean distance (metres) from each model point moved by `truth` to the nearest model point
+/// moved by `estimate` (Hinterstoisser et al.; the BOP toolkit's direction).
 pub fn add_s(model: &[[f32; 3]], estimate: &Transform, truth: &Transform) -> f64 {
     if model.is_empty() {
         return 0.0;
     }
-    let posed: Vec<[f32; 3]> = model.iter().map(|p| apply(truth, p)).collect();
+    let posed: Vec<[f32; 3]> = model.iter().map(|p| apply(estimate, p)).collect();
     let idx = NeighborIndex::new(&posed);
     let sum: f64 = model
         .iter()
         .map(|p| {
-            idx.nearest(&apply(estimate, p))
+            idx.nearest(&apply(truth, p))
                 .map_or(0.0, |n| (n.dist2 as f64).sqrt())
         })
         .sum();
@@ -60,5 +60,39 @@ mod tests {
         let quarter = from_axis_angle([0.0, 0.0, 1.0], std::f64::consts::FRAC_PI_2, [0.0; 3]);
         assert!(add_s(&model, &quarter, &id) < 1e-6);
         assert!((add(&model, &quarter, &id) - 0.1 * 2f64.sqrt()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn add_s_runs_from_the_truth_to_the_estimate() {
+        // An uneven point set and a pose far off: the two directions differ.
+        let model: Vec<[f32; 3]> = (0..40)
+            .map(|i| {
+                let t = i as f32 / 40.0;
+                [t * t * 0.2, (t * 7.0).sin() * 0.05, t * 0.03]
+            })
+            .collect();
+        let truth = Transform::identity();
+        let est = from_axis_angle([0.3, 1.0, 0.2], 0.9, [0.02, -0.01, 0.03]);
+        let nearest_mean = |from: &Transform, to: &Transform| {
+            model
+                .iter()
+                .map(|p| {
+                    let a = apply(from, p);
+                    model
+                        .iter()
+                        .map(|q| {
+                            let b = apply(to, q);
+                            (0..3).map(|k| ((a[k] - b[k]) as f64).powi(2)).sum::<f64>()
+                        })
+                        .fold(f64::INFINITY, f64::min)
+                        .sqrt()
+                })
+                .sum::<f64>()
+                / model.len() as f64
+        };
+        let standard = nearest_mean(&truth, &est);
+        let reverse = nearest_mean(&est, &truth);
+        assert!((standard - reverse).abs() > 1e-4, "{standard} {reverse}");
+        assert!((add_s(&model, &est, &truth) - standard).abs() < 1e-6);
     }
 }

@@ -12,13 +12,20 @@
 //!   min_visib_fract`. Each counts once in every recall's denominator.
 //! - A pose counts only when its instance was predicted right; a wrong instance, no pose or a
 //!   failed job is a miss (error infinite) and has no rotation/translation error.
-//! - Detection: the robust 3-D box (2%-98% per axis) of the scene points in the ground-truth
-//!   box against that of the chosen stored view moved by the estimate; a true positive when the
-//!   instance is right and IoU >= 0.25 or MIR >= 0.90. Curve points: minimum inliers from 3 up.
-//! - Inlier ratio: inliers / feature correspondences of the chosen view; RMSE: RMS distance of
-//!   the inliers (metres), both means over found poses.
-//! - ADD(-S): ADD-S for objects with symmetries in `models_info.json`, ADD otherwise. MSSD
-//!   thresholds 5%..50% of the diameter, MSPD 5..50 px scaled by width / 640 (BOP 2019+).
+//! - Detection: the robust 3-D box (2%-98% per axis) of the object's true points against that
+//!   of the chosen stored view moved by the estimate; a true positive when the instance is
+//!   right and IoU >= 0.25 or MIR >= 0.90. The true points are the depth pixels under the
+//!   object's visible mask (`mask_visib`) where the dataset has one, else every depth pixel in
+//!   its ground-truth box (the paper's rule; table and occluders included); `metrics.notes`
+//!   says which. Curve points: minimum inliers from 3 up; beside the trapezoid AUC, the
+//!   step-wise average precision (`ap`).
+//! - Inlier ratio (the paper's): coarse inlier correspondences over the scene crop's
+//!   keypoints; `feature_inlier_ratio`: inliers over the feature correspondences considered.
+//!   RMSE: RMS distance of the inliers (metres). All means over found poses.
+//! - ADD(-S): ADD-S for objects with symmetries in `models_info.json`, ADD otherwise; ADD-S from
+//!   each truth-posed model point to the nearest estimate-posed one. MSSD thresholds 5%..50% of
+//!   the diameter, MSPD 5..50 px scaled by width / 640 (BOP 2019+). The rotation error is the
+//!   smallest over the object's symmetries.
 //! - Times: stage 1 per box (the frame's time / its boxes), preparation, coarse and ICP per
 //!   registered object; FPS per stage is 1000 / its mean, `one_target` 1000 / the sum of the
 //!   means (the paper's figure for one target), `frames` frames over the run's wall time.
@@ -27,11 +34,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use nalgebra::Matrix4;
-use posepipe_cloud::rgbd::Intrinsics;
+use posepipe_cloud::rgbd::{self, Intrinsics};
 use posepipe_datasets::bop::{Dataset, ModelInfo};
 use posepipe_ipc::msg::Point;
 use posepipe_modeldb::PreparedViews;
-use posepipe_pipeline::crop::box_points;
+use posepipe_pipeline::crop::{box_points, pixel_points};
 use posepipe_pipeline::frame_source::frame_message;
 use posepipe_pipeline::record::{ObjectRecord, Status};
 use posepipe_registration::transform;
@@ -40,7 +47,7 @@ use thiserror::Error;
 
 use crate::add::{add, add_s};
 use crate::classification::{Accuracy, Classified};
-use crate::pr::{auc, pr_curve, PrPoint};
+use crate::pr::{auc, average_precision, pr_curve, PrPoint};
 use crate::stats::{median, Stats};
 use crate::{boxes, pose};
 
@@ -101,7 +108,10 @@ pub struct ObjectEval {
     pub outcome: String,
     pub view: Option<u32>,
     pub inliers: u32,
+    /// Coarse inliers over the scene crop's keypoints (the paper's inlier ratio).
     pub inlier_ratio: Option<f64>,
+    /// Coarse inliers over the feature correspondences considered.
+    pub feature_inlier_ratio: Option<f64>,
     pub coarse_rmse_m: Option<f64>,
     pub iou: Option<f64>,
     pub mir: Option<f64>,
@@ -137,8 +147,13 @@ pub struct Metrics {
     pub true_positives: usize,
     /// Area under the precision-recall curve over the minimum inlier count.
     pub auc: Option<f64>,
+    /// Step-wise average precision of the same curve.
+    pub ap: Option<f64>,
     pub pr_curve: Vec<PrPoint>,
+    /// The paper's: coarse inliers over the scene crop's keypoints, mean over found poses.
     pub inlier_ratio: Option<f64>,
+    /// Coarse inliers over the feature correspondences, mean over found poses.
+    pub feature_inlier_ratio: Option<f64>,
     /// Mean coarse inlier RMSE, metres.
     pub rmse: Option<f64>,
     /// Mean ICP inlier RMSE, metres (when ICP ran).
@@ -201,7 +216,9 @@ pub fn evaluate(
     let (mut classify_ms, mut prepare_ms, mut coarse_ms, mut icp_ms) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut object_ms, mut latency_ms) = (Vec::new(), Vec::new());
-    let (mut ratios, mut rmses, mut icp_rmses) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut ratios, mut feature_ratios) = (Vec::new(), Vec::new());
+    let (mut rmses, mut icp_rmses) = (Vec::new(), Vec::new());
+    let mut box_rules: std::collections::BTreeSet<&str> = Default::default();
     let (mut add_ok, mut adds_ok, mut mssd_rel, mut mspd_rel) = (0, 0, Vec::new(), Vec::new());
     let (mut re_deg, mut te_mm) = (Vec::new(), Vec::new());
     // Replay order, whatever order the sink heard results in: rows and sums are then the
@@ -250,6 +267,7 @@ pub fn evaluate(
             view: None,
             inliers: 0,
             inlier_ratio: None,
+            feature_inlier_ratio: None,
             coarse_rmse_m: None,
             iou: None,
             mir: None,
@@ -285,10 +303,15 @@ pub fn evaluate(
             row.view = Some(r.view);
             row.inliers = r.inliers;
             row.camera_from_model = Some(r.camera_from_model.clone());
-            let ratio = r.inliers as f64 / r.correspondences.max(1) as f64;
-            row.inlier_ratio = Some(ratio);
+            let feature_ratio = r.inliers as f64 / r.correspondences.max(1) as f64;
+            row.feature_inlier_ratio = Some(feature_ratio);
+            feature_ratios.push(feature_ratio);
+            if r.scene_keypoints > 0 {
+                let ratio = r.inliers as f64 / r.scene_keypoints as f64;
+                row.inlier_ratio = Some(ratio);
+                ratios.push(ratio);
+            }
             row.coarse_rmse_m = Some(r.coarse_rmse_m as f64);
-            ratios.push(ratio);
             rmses.push(r.coarse_rmse_m as f64);
             if r.refined {
                 icp_rmses.push(r.icp_rmse_m as f64);
@@ -314,8 +337,25 @@ pub fn evaluate(
                 let mut boxes_pts = HashMap::new();
                 if let Some(h) = &h {
                     let depth = &payload[h.width as usize * h.height as usize * 3..];
-                    for (i, g) in h.objects().iter().enumerate() {
-                        let xyz = box_points(h, depth, g.bbox);
+                    // Carried objects are the annotations with a visible box, in order.
+                    let annotated = frame
+                        .objects
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, o)| o.bbox_visib.is_some())
+                        .map(|(gt_index, _)| gt_index);
+                    for ((i, g), gt_index) in h.objects().iter().enumerate().zip(annotated) {
+                        let mask = scene.mask_visib_path(rec.im_id, gt_index);
+                        let xyz = match rgbd::load_rgb(&mask) {
+                            Ok(m) if (m.width, m.height) == (h.width, h.height) => {
+                                box_rules.insert("visible mask");
+                                pixel_points(h, depth, g.bbox, |i| m.data[i] != [0, 0, 0])
+                            }
+                            _ => {
+                                box_rules.insert("every depth pixel in the box");
+                                box_points(h, depth, g.bbox)
+                            }
+                        };
                         boxes_pts.insert(
                             i as u32,
                             xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
@@ -362,7 +402,8 @@ pub fn evaluate(
                 let p = pose::mspd(v, k, &est, &truth, &model.symmetries);
                 mssd_rel.push(m / d);
                 mspd_rel.push(p * 640.0 / *width as f64);
-                let re = pose::rotation_error_rad(&est, &truth).to_degrees();
+                let re =
+                    pose::rotation_error_sym_rad(&est, &truth, &model.symmetries).to_degrees();
                 let te = pose::translation_error_m(&est, &truth) * 1000.0;
                 re_deg.push(re);
                 te_mm.push(te);
@@ -423,6 +464,9 @@ pub fn evaluate(
     if !has_poses {
         notes.push("no stage 2 ran: no detection or pose metrics".into());
     }
+    for rule in &box_rules {
+        notes.push(format!("3-D box test truth: {rule}"));
+    }
     if views.is_none() {
         notes.push("no model database given: no 3-D box test (IoU/MIR, AUC)".into());
     }
@@ -440,8 +484,10 @@ pub fn evaluate(
         found: out.iter().filter(|o| o.outcome == "found").count(),
         true_positives: out.iter().filter(|o| o.true_positive).count(),
         auc: (has_poses && views.is_some()).then(|| auc(&curve)),
+        ap: (has_poses && views.is_some()).then(|| average_precision(&curve)),
         pr_curve: curve,
         inlier_ratio: mean(&ratios),
+        feature_inlier_ratio: mean(&feature_ratios),
         rmse: mean(&rmses),
         icp_rmse: mean(&icp_rmses),
         add_recall: frac(add_ok),

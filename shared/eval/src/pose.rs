@@ -66,6 +66,19 @@ pub fn rotation_error_rad(estimate: &Matrix4<f64>, truth: &Matrix4<f64>) -> f64 
     c.acos()
 }
 
+/// [`rotation_error_rad`] to the nearest symmetric equivalent of the truth (`truth * S` for
+/// each of the object's symmetry transforms, the identity always included).
+pub fn rotation_error_sym_rad(
+    estimate: &Matrix4<f64>,
+    truth: &Matrix4<f64>,
+    symmetries: &[Matrix4<f64>],
+) -> f64 {
+    symmetries
+        .iter()
+        .map(|s| rotation_error_rad(estimate, &(truth * s)))
+        .fold(rotation_error_rad(estimate, truth), f64::min)
+}
+
 /// Distance (metres) between the estimated and true translations.
 pub fn translation_error_m(estimate: &Matrix4<f64>, truth: &Matrix4<f64>) -> f64 {
     (estimate.fixed_view::<3, 1>(0, 3) - truth.fixed_view::<3, 1>(0, 3)).norm()

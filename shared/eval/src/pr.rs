@@ -57,6 +57,22 @@ pub fn auc(curve: &[PrPoint]) -> f64 {
     area
 }
 
+/// Step-wise average precision: the sum over the curve's recall steps of the step times the
+/// precision reached at it (no interpolation between points), recall ascending from 0.
+pub fn average_precision(curve: &[PrPoint]) -> f64 {
+    let mut pts: Vec<(f64, f64)> = curve.iter().map(|p| (p.recall, p.precision)).collect();
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.total_cmp(&a.1)));
+    let mut last = 0.0;
+    let mut ap = 0.0;
+    for (r, p) in pts {
+        if r > last {
+            ap += (r - last) * p;
+            last = r;
+        }
+    }
+    ap
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -79,5 +95,20 @@ mod tests {
         // A perfect detector: area 1.
         let perfect = pr_curve(&[(5.0, true), (4.0, true)], 2, 3.0);
         assert!((auc(&perfect) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn step_average_precision_by_hand() {
+        let pt = |recall, precision| PrPoint {
+            threshold: 0.0,
+            precision,
+            recall,
+        };
+        // Steps 0 -> 0.25 at precision 1, 0.25 -> 0.5 at 0.5 (the better point at 0.25 wins).
+        let c = [pt(0.5, 0.5), pt(0.25, 1.0), pt(0.25, 0.8)];
+        assert!((average_precision(&c) - (0.25 + 0.125)).abs() < 1e-12);
+        assert_eq!(average_precision(&[]), 0.0);
+        // The trapezoid AUC of the same curve is larger: it interpolates.
+        assert!(auc(&c) > average_precision(&c));
     }
 }

@@ -11,6 +11,9 @@
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
+/// Most coarse candidate poses a result carries to stage 3.
+pub const MAX_CANDIDATES: usize = 8;
+
 /// Most objects per frame a message carries; more are counted (`FrameHeader::overflow`,
 /// `Detections::overflow`) and not carried.
 pub const MAX_OBJECTS: usize = 16;
@@ -275,8 +278,16 @@ pub struct PoseResult {
     pub inliers: u32,
     pub correspondences: u32,
     pub coarse_rmse: f32,
+    /// Keypoints of the prepared scene crop (the paper's inlier ratio is inliers over these).
+    pub scene_keypoints: u32,
+    /// Coarse candidate poses of the chosen view (row-major, metres), best first; stage 3
+    /// refines from each and keeps the best.
+    pub candidates: [[f64; 16]; MAX_CANDIDATES],
+    pub candidate_count: u32,
     /// 1 when ICP refined the pose.
     pub refined: u32,
+    /// The candidate ICP's result came from.
+    pub icp_start: u32,
     pub icp_fitness: f32,
     pub icp_rmse: f32,
     /// Scene-crop preparation (downsampling, normals, FPFH) in the worker.
@@ -308,7 +319,11 @@ impl Default for PoseResult {
             inliers: 0,
             correspondences: 0,
             coarse_rmse: 0.0,
+            scene_keypoints: 0,
+            candidates: [[0.0; 16]; MAX_CANDIDATES],
+            candidate_count: 0,
             refined: 0,
+            icp_start: 0,
             icp_fitness: 0.0,
             icp_rmse: 0.0,
             prepare_ns: 0,
@@ -352,6 +367,11 @@ impl PoseResult {
     pub fn reason(&self) -> String {
         let end = self.reason.iter().position(|b| *b == 0).unwrap_or(96);
         String::from_utf8_lossy(&self.reason[..end]).into_owned()
+    }
+
+    /// The carried candidates (a count past [`MAX_CANDIDATES`] is clamped, never trusted).
+    pub fn candidates(&self) -> &[[f64; 16]] {
+        &self.candidates[..(self.candidate_count as usize).min(MAX_CANDIDATES)]
     }
 }
 

@@ -328,6 +328,13 @@ impl Config {
         if self.coarse.every_n_frames == 0 {
             return Err("coarse.every_n_frames must be at least 1".into());
         }
+        let max = posepipe_ipc::msg::MAX_CANDIDATES;
+        if !(1..=max).contains(&self.coarse.ransac.candidates) {
+            return Err(format!(
+                "coarse.ransac.candidates {} must be in 1..={max} (a result carries at most {max} to stage 3)",
+                self.coarse.ransac.candidates
+            ));
+        }
         if self.coarse.enabled && self.coarse.workers == 0 {
             return Err(
                 "coarse.workers must be at least 1 when coarse registration is enabled".into(),

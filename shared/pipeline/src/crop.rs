@@ -8,6 +8,16 @@ use posepipe_registration::pipeline::Fine;
 /// Scene points (camera frame, metres, x y z back to back) inside a box of a frame's depth
 /// (little-endian u16 per pixel); pixels without depth are left out.
 pub fn box_points(h: &FrameHeader, depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
+    pixel_points(h, depth, bbox, |_| true)
+}
+
+/// [`box_points`] of the pixels `keep(row-major pixel index)` accepts (a mask).
+pub fn pixel_points(
+    h: &FrameHeader,
+    depth: &[u8],
+    bbox: [i32; 4],
+    keep: impl Fn(usize) -> bool,
+) -> Vec<f32> {
     let (w, hh) = (h.width as i32, h.height as i32);
     let [fx, fy, cx, cy] = h.intrinsics;
     let k = Intrinsics { fx, fy, cx, cy };
@@ -18,9 +28,9 @@ pub fn box_points(h: &FrameHeader, depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
     }
     for r in y.max(0)..(y.saturating_add(bh)).min(hh) {
         for c in x.max(0)..(x.saturating_add(bw)).min(w) {
-            let i = (r * w + c) as usize * 2;
-            let d = u16::from_le_bytes([depth[i], depth[i + 1]]);
-            if d == 0 {
+            let i = (r * w + c) as usize;
+            let d = u16::from_le_bytes([depth[2 * i], depth[2 * i + 1]]);
+            if d == 0 || !keep(i) {
                 continue;
             }
             out.extend_from_slice(&k.unproject(c as f32, r as f32, d as f32 * h.depth_scale_m));

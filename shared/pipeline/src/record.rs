@@ -82,8 +82,17 @@ pub struct ResultFields {
     pub correspondences: u32,
     #[serde(default)]
     pub coarse_rmse_m: f32,
+    /// Keypoints of the prepared scene crop.
+    #[serde(default)]
+    pub scene_keypoints: u32,
+    /// Coarse candidate poses stage 3 started from.
+    #[serde(default)]
+    pub candidates: u32,
     #[serde(default)]
     pub refined: bool,
+    /// The candidate the refined pose came from.
+    #[serde(default)]
+    pub icp_start: u32,
     #[serde(default)]
     pub icp_fitness: f32,
     #[serde(default)]
@@ -163,7 +172,10 @@ impl ObjectRecord {
             inliers: r.inliers,
             correspondences: r.correspondences,
             coarse_rmse_m: r.coarse_rmse,
+            scene_keypoints: r.scene_keypoints,
+            candidates: r.candidate_count,
             refined: r.refined == 1,
+            icp_start: r.icp_start,
             icp_fitness: r.icp_fitness,
             icp_rmse_m: r.icp_rmse,
             prepare_ms: r.prepare_ns as f64 / 1e6,
@@ -184,7 +196,10 @@ impl ObjectRecord {
             inliers: 0,
             correspondences: 0,
             coarse_rmse_m: 0.0,
+            scene_keypoints: 0,
+            candidates: 0,
             refined: false,
+            icp_start: 0,
             icp_fitness: 0.0,
             icp_rmse_m: 0.0,
             prepare_ms: 0.0,

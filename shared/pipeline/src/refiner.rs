@@ -1,6 +1,6 @@
 //! ICP refiner: stage 3. Every found coarse result is refined by ICP (point-to-plane, 1 cm by
-//! default) of the chosen stored view against the scene crop the worker prepared, from the
-//! coarse pose; results that found nothing or failed pass through unchanged, so the sink
+//! default) of the chosen stored view against the scene crop the worker prepared, from each
+//! coarse candidate (the best fitness wins, as `register_views` does); results that found nothing or failed pass through unchanged, so the sink
 //! hears about every job. An ICP error keeps the coarse pose and names the error.
 
 use posepipe_ipc::clock::now_ns;
@@ -14,7 +14,8 @@ use posepipe_registration::transform::{from_row_major, to_row_major};
 use crate::crop::fine_of;
 use crate::{Config, StageError};
 
-/// Stage 3 of one found result, in place: ICP from its pose against `scene`.
+/// Stage 3 of one found result, in place: ICP from each of its candidates (or its pose) against
+/// `scene`.
 pub fn refine(views: &PreparedViews, icp: &IcpParams, r: &mut PoseResult, scene: &Fine) {
     let t = now_ns();
     let Some(view) = views.view(r.obj_id, r.view as usize) else {
@@ -24,10 +25,14 @@ pub fn refine(views: &PreparedViews, icp: &IcpParams, r: &mut PoseResult, scene:
         ));
         return;
     };
-    let start = from_row_major(&r.camera_from_model);
-    match refine_view(view, scene, &[start], icp) {
+    let mut starts: Vec<_> = r.candidates().iter().map(from_row_major).collect();
+    if starts.is_empty() {
+        starts.push(from_row_major(&r.camera_from_model));
+    }
+    match refine_view(view, scene, &starts, icp) {
         Ok(refined) => {
             r.refined = 1;
+            r.icp_start = refined.start as u32;
             r.icp_fitness = refined.result.fitness as f32;
             r.icp_rmse = refined.result.inlier_rmse as f32;
             r.camera_from_model = to_row_major(&refined.result.target_from_source);

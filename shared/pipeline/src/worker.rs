@@ -74,6 +74,7 @@ pub fn register(
         }
     };
     r.prepare_ns = now_ns() - t;
+    r.scene_keypoints = scene.keypoints.len() as u32;
     between_views();
     let t = now_ns();
     // Views in order on this process's threads; the best view is the found one with the
@@ -109,6 +110,11 @@ pub fn register(
             r.correspondences = res.coarse.correspondences as u32;
             r.coarse_rmse = res.coarse.inlier_rmse as f32;
             r.camera_from_model = to_row_major(&res.target_from_source);
+            let starts = res.coarse.starts();
+            for (slot, t) in r.candidates.iter_mut().zip(&starts) {
+                *slot = to_row_major(t);
+            }
+            r.candidate_count = starts.len().min(MAX_CANDIDATES) as u32;
         }
         None => {
             r.status = JobStatus::NotFound as u32;

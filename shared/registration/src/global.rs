@@ -37,6 +37,17 @@ pub struct GlobalResult {
     pub candidates: Vec<Transform>,
 }
 
+impl GlobalResult {
+    /// The poses stage 3 starts from: the candidates, or the pose alone when there are none.
+    pub fn starts(&self) -> Vec<Transform> {
+        if self.candidates.is_empty() {
+            vec![self.target_from_source]
+        } else {
+            self.candidates.clone()
+        }
+    }
+}
+
 /// Why a coarse registration could not run at all.
 #[derive(Debug, Error, PartialEq)]
 pub enum GlobalError {

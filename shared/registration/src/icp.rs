@@ -38,6 +38,9 @@ use crate::transform::{apply_f64, Transform};
 pub enum IcpMethod {
     PointToPoint,
     PointToPlane,
+    /// Point-to-plane plus the photometric term of coloured ICP (Park et al. 2017), weighted
+    /// by `lambda_geometric` (Open3D's `registration_colored_icp`).
+    Colored,
 }
 
 impl std::str::FromStr for IcpMethod {
@@ -46,8 +49,9 @@ impl std::str::FromStr for IcpMethod {
         match s {
             "point-to-plane" => Ok(IcpMethod::PointToPlane),
             "point-to-point" => Ok(IcpMethod::PointToPoint),
+            "colored" => Ok(IcpMethod::Colored),
             other => Err(format!(
-                "`{other}` is not an ICP method (point-to-plane or point-to-point)"
+                "`{other}` is not an ICP method (point-to-plane, point-to-point or colored)"
             )),
         }
     }
@@ -69,6 +73,9 @@ pub struct IcpParams {
     /// `update_translation_m` (small_gicp's criterion); 0 turns it off, as in Open3D.
     pub update_rotation_rad: f64,
     pub update_translation_m: f64,
+    /// Coloured ICP: weight of the geometric term (the photometric one gets 1 - this).
+    /// Open3D's default 0.968.
+    pub lambda_geometric: f64,
 }
 
 impl Default for IcpParams {
@@ -81,6 +88,7 @@ impl Default for IcpParams {
             max_iterations: 30,
             update_rotation_rad: 0.0,
             update_translation_m: 0.0,
+            lambda_geometric: 0.968,
         }
     }
 }
@@ -111,6 +119,9 @@ pub enum IcpError {
     /// Point-to-plane needs target normals, one per target point.
     #[error("point-to-plane ICP needs target normals ({target} points, {normals} normals)")]
     MissingTargetNormals { target: usize, normals: usize },
+    /// Coloured ICP needs a colour per source and target point and a gradient per target point.
+    #[error("coloured ICP needs colours: {0}")]
+    MissingColors(&'static str),
     /// A parameter is out of range.
     #[error("invalid parameter: {0}")]
     BadParameter(&'static str),
@@ -136,7 +147,34 @@ struct Sums {
     jtr: [f64; 6],
 }
 
+/// The 6-vector `[q x a, a]`: a residual's Jacobian row for the update `[rotation, translation]`
+/// when the residual changes along `a` at the moved point `q`.
+#[inline]
+fn row(q: &[f64; 3], a: &[f64; 3]) -> [f64; 6] {
+    [
+        q[1] * a[2] - q[2] * a[1],
+        q[2] * a[0] - q[0] * a[2],
+        q[0] * a[1] - q[1] * a[0],
+        a[0],
+        a[1],
+        a[2],
+    ]
+}
+
 impl Sums {
+    /// Adds one residual `r` with Jacobian row `j` to the normal equations.
+    #[inline]
+    fn add_row(&mut self, j: &[f64; 6], r: f64) {
+        let mut k = 0;
+        for a in 0..6 {
+            for b in a..6 {
+                self.jtj[k] += j[a] * j[b];
+                k += 1;
+            }
+            self.jtr[a] += j[a] * r;
+        }
+    }
+
     fn zero() -> Self {
         Sums {
             count: 0,
@@ -168,10 +206,29 @@ impl Sums {
     }
 }
 
+/// What coloured ICP needs besides the geometry: a colour per source and target point, and
+/// the target's intensity gradients ([`crate::colored::color_gradients`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Colors<'a> {
+    pub source: &'a [[u8; 3]],
+    pub target: &'a [[u8; 3]],
+    pub target_gradients: &'a [[f64; 3]],
+}
+
+/// Coloured ICP's per-point data, aligned with the finite source points.
+struct Photometric<'a> {
+    source_intensity: Vec<f64>,
+    target: &'a [[u8; 3]],
+    gradients: &'a [[f64; 3]],
+    sqrt_geometric: f64,
+    sqrt_photometric: f64,
+}
+
 struct Problem<'a> {
     source: &'a [[f64; 3]],
     target: &'a [[f32; 3]],
     normals: Option<&'a [[f32; 3]]>,
+    photometric: Option<Photometric<'a>>,
     index: &'a NeighborIndex,
     max_d2: f64,
     /// The searches' f32 bound: the correspondence distance, a little widened so rounding
@@ -192,6 +249,7 @@ impl<'a> Problem<'a> {
             source,
             target,
             normals,
+            photometric: None,
             index,
             max_d2,
             bound2: (max_d2 * (1.0 + 1e-4)) as f32,
@@ -299,10 +357,12 @@ impl Problem<'_> {
             .source
             .par_chunks(CHUNK)
             .zip(state.par_chunks_mut(CHUNK))
-            .map(|(chunk, warm)| {
+            .enumerate()
+            .map(|(c, (chunk, warm))| {
                 let mut s = Sums::zero();
                 let mut last = Hint::ROOT;
-                for (p, w) in chunk.iter().zip(warm) {
+                for (o, (p, w)) in chunk.iter().zip(warm).enumerate() {
+                    let i = c * CHUNK + o;
                     let q = apply_f64(t, p);
                     let qf = [q[0] as f32, q[1] as f32, q[2] as f32];
                     // A point without a hint of its own (first pass, or a single evaluation)
@@ -338,20 +398,28 @@ impl Problem<'_> {
                             let n = self.normals.expect("checked by icp()")[j as usize];
                             let n = [n[0] as f64, n[1] as f64, n[2] as f64];
                             let r = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
-                            let c = [
-                                q[1] * n[2] - q[2] * n[1],
-                                q[2] * n[0] - q[0] * n[2],
-                                q[0] * n[1] - q[1] * n[0],
-                            ];
-                            let j = [c[0], c[1], c[2], n[0], n[1], n[2]];
-                            let mut k = 0;
-                            for a in 0..6 {
-                                for b in a..6 {
-                                    s.jtj[k] += j[a] * j[b];
-                                    k += 1;
-                                }
-                                s.jtr[a] += j[a] * r;
-                            }
+                            s.add_row(&row(&q, &n), r);
+                        }
+                        Some(IcpMethod::Colored) => {
+                            let ph = self.photometric.as_ref().expect("checked by icp()");
+                            let n = self.normals.expect("checked by icp()")[j as usize];
+                            let n = [n[0] as f64, n[1] as f64, n[2] as f64];
+                            let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+                            let (wg, wp) = (ph.sqrt_geometric, ph.sqrt_photometric);
+                            s.add_row(&row(&q, &n).map(|v| wg * v), wg * dn);
+                            // The source point projected on the target's tangent plane, and
+                            // the target intensity extrapolated there along the gradient.
+                            let g = ph.gradients[j as usize];
+                            let proj = [q[0] - dn * n[0], q[1] - dn * n[1], q[2] - dn * n[2]];
+                            let predicted = crate::colored::intensity(&ph.target[j as usize])
+                                + g[0] * (proj[0] - tp[0])
+                                + g[1] * (proj[1] - tp[1])
+                                + g[2] * (proj[2] - tp[2]);
+                            let gn = g[0] * n[0] + g[1] * n[1] + g[2] * n[2];
+                            // -g^T (I - n n^T)
+                            let gm = [0, 1, 2].map(|k| -(g[k] - gn * n[k]));
+                            let r = ph.source_intensity[i] - predicted;
+                            s.add_row(&row(&q, &gm).map(|v| wp * v), wp * r);
                         }
                         None => {}
                     }
@@ -387,7 +455,7 @@ fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
         IcpMethod::PointToPoint => {
             crate::transform::rigid_from_moments(s.count, s.src, s.tgt, &s.cross)
         }
-        IcpMethod::PointToPlane => {
+        IcpMethod::PointToPlane | IcpMethod::Colored => {
             if s.count < 6 {
                 return None;
             }
@@ -419,12 +487,26 @@ fn to_f64(points: &[[f32; 3]]) -> Vec<[f64; 3]> {
 }
 
 /// Runs ICP from `init`. `target_index` must index `target`; `target_normals` is needed for
-/// point-to-plane. Non-finite source points are ignored (and do not count in fitness).
+/// point-to-plane and coloured ICP. Non-finite source points are ignored (and do not count in
+/// fitness).
 pub fn icp(
     source: &[[f32; 3]],
     target: &[[f32; 3]],
     target_normals: Option<&[[f32; 3]]>,
     target_index: &NeighborIndex,
+    init: &Transform,
+    params: &IcpParams,
+) -> Result<RegistrationResult, IcpError> {
+    icp_with_colors(source, target, target_normals, target_index, None, init, params)
+}
+
+/// [`icp`] with the colours coloured ICP needs (ignored by the other methods).
+pub fn icp_with_colors(
+    source: &[[f32; 3]],
+    target: &[[f32; 3]],
+    target_normals: Option<&[[f32; 3]]>,
+    target_index: &NeighborIndex,
+    colors: Option<Colors>,
     init: &Transform,
     params: &IcpParams,
 ) -> Result<RegistrationResult, IcpError> {
@@ -440,7 +522,7 @@ pub fn icp(
     if target_index.is_empty() {
         return Err(IcpError::EmptyTarget);
     }
-    if params.method == IcpMethod::PointToPlane
+    if params.method != IcpMethod::PointToPoint
         && target_normals.map(<[_]>::len) != Some(target.len())
     {
         return Err(IcpError::MissingTargetNormals {
@@ -448,13 +530,38 @@ pub fn icp(
             normals: target_normals.map_or(0, <[_]>::len),
         });
     }
-    let problem = Problem::new(
+    let mut problem = Problem::new(
         &src,
         target,
         target_normals,
         target_index,
         params.max_correspondence_m,
     );
+    if params.method == IcpMethod::Colored {
+        let c = colors.ok_or(IcpError::MissingColors("none given"))?;
+        if c.source.len() != source.len() {
+            return Err(IcpError::MissingColors("one per source point"));
+        }
+        if c.target.len() != target.len() || c.target_gradients.len() != target.len() {
+            return Err(IcpError::MissingColors("one colour and gradient per target point"));
+        }
+        if !(0.0..=1.0).contains(&params.lambda_geometric) {
+            return Err(IcpError::BadParameter("lambda_geometric must be in [0, 1]"));
+        }
+        problem.photometric = Some(Photometric {
+            // Aligned with `src`: the finite source points.
+            source_intensity: source
+                .iter()
+                .zip(c.source)
+                .filter(|(p, _)| is_finite(p))
+                .map(|(_, col)| crate::colored::intensity(col))
+                .collect(),
+            target: c.target,
+            gradients: c.target_gradients,
+            sqrt_geometric: params.lambda_geometric.sqrt(),
+            sqrt_photometric: (1.0 - params.lambda_geometric).sqrt(),
+        });
+    }
     let mut t = *init;
     // Set-up in parallel too (a frame's state is 13 MB to fault in and fill).
     let mut warm: Vec<Warm> = (0..src.len())

@@ -11,12 +11,14 @@
 //! - [`global`]: RANSAC and FGR on correspondences (the paper's stage 2).
 //! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call:
 //!   [`pipeline::register_views`]; stage 3 alone from explicit starts: [`pipeline::refine_view`]).
-//! - [`icp`]: point-to-point and point-to-plane ICP, and `evaluate_registration`.
+//! - [`icp`]: point-to-point, point-to-plane and coloured ICP, and `evaluate_registration`;
+//!   [`colored`]: the target's colour gradients coloured ICP needs.
 //! - [`transform`]: rigid transforms as `nalgebra::Matrix4<f64>`, named `target_from_source`.
 //!
 //! Every per-point loop runs on rayon; results do not depend on the thread count (each point's
 //! result is computed independently and reductions are done in a fixed order).
 
+pub mod colored;
 pub mod downsample;
 pub mod fpfh;
 pub mod global;

@@ -21,7 +21,8 @@ use crate::downsample::{uniform_sampling, voxel_down_sample};
 use crate::fpfh::{compute_fpfh, FpfhParams};
 use crate::global::{fgr, ransac, FgrParams, GlobalError, GlobalResult, RansacParams};
 use crate::grid::RadiusIndex;
-use crate::icp::{icp, IcpError, IcpMethod, IcpParams, RegistrationResult};
+use crate::colored::color_gradients;
+use crate::icp::{icp_with_colors, Colors, IcpError, IcpMethod, IcpParams, RegistrationResult};
 use crate::matching::match_features;
 use crate::neighbors::{NeighborIndex, Search};
 use crate::normals::{estimate_normals, NormalParams};
@@ -379,13 +380,40 @@ pub fn refine_view(
     params: &IcpParams,
 ) -> Result<Refined, RegisterError> {
     let t = Instant::now();
+    let gradients;
+    let colors = if params.method == IcpMethod::Colored {
+        let (Some(source), Some(target), Some(normals)) = (
+            view.fine.colors.as_deref(),
+            scene.colors.as_deref(),
+            scene.normals.as_deref(),
+        ) else {
+            return Err(IcpError::MissingColors("the view or the scene has none").into());
+        };
+        // Open3D's neighbourhood for the gradients: twice the correspondence distance, 30.
+        gradients = color_gradients(
+            &scene.points,
+            normals,
+            target,
+            scene.index(),
+            (2.0 * params.max_correspondence_m) as f32,
+            30,
+        );
+        Some(Colors {
+            source,
+            target,
+            target_gradients: &gradients,
+        })
+    } else {
+        None
+    };
     let mut best: Option<(RegistrationResult, usize)> = None;
     for (i, start) in starts.iter().enumerate() {
-        let r = icp(
+        let r = icp_with_colors(
             &view.fine.points,
             &scene.points,
             scene.normals.as_deref(),
             scene.index(),
+            colors,
             start,
             params,
         )?;
@@ -424,12 +452,7 @@ pub fn register_views(
         .map(|(i, _)| i);
     if let (Some(b), Some(icp)) = (best_view, &params.icp) {
         let r = &mut results[b];
-        let starts = if r.coarse.candidates.is_empty() {
-            vec![r.coarse.target_from_source]
-        } else {
-            r.coarse.candidates.clone()
-        };
-        let refined = refine_view(&views[b], &scene.fine, &starts, icp)?;
+        let refined = refine_view(&views[b], &scene.fine, &r.coarse.starts(), icp)?;
         r.refined = Some(refined.result);
         r.target_from_source = refined.result.target_from_source;
         r.timings.icp_ms = refined.ms;

@@ -87,6 +87,7 @@ pub struct Object {
     /// `category_instance`, e.g. `soda_can_2`.
     pub name: String,
     pub mesh: TexturedMesh,
+    pub symmetries: shapes::Symmetries,
 }
 
 /// The 12 objects: 6 categories x 2 instances, ids 1..=12 in category order.
@@ -99,6 +100,7 @@ pub fn catalogue() -> Vec<Object> {
                 id: (c * 2 + k + 1) as u32,
                 name: format!("{}_{}", cat.name(), k + 1),
                 mesh: shapes::object(*cat, k),
+                symmetries: shapes::symmetries(*cat, k),
             })
         })
         .collect()
@@ -409,11 +411,37 @@ fn models_info(o: &Object) -> Value {
             hi[k] = hi[k].max(q[k] as f64 * 1000.0);
         }
     }
-    json!({
+    let mut info = json!({
         "diameter": d2.sqrt() * 1000.0,
         "min_x": lo[0], "min_y": lo[1], "min_z": lo[2],
         "size_x": hi[0] - lo[0], "size_y": hi[1] - lo[1], "size_z": hi[2] - lo[2],
-    })
+    });
+    // BOP notation: row-major 4x4 with the translation in millimetres; axis and offset (mm).
+    let sym = &o.symmetries;
+    if !sym.discrete.is_empty() {
+        let rows: Vec<Vec<f64>> = sym
+            .discrete
+            .iter()
+            .map(|t| {
+                (0..16)
+                    .map(|i| {
+                        let v = t[(i / 4, i % 4)];
+                        if i % 4 == 3 && i < 12 { v * 1000.0 } else { v }
+                    })
+                    .collect()
+            })
+            .collect();
+        info["symmetries_discrete"] = json!(rows);
+    }
+    if !sym.continuous.is_empty() {
+        let list: Vec<Value> = sym
+            .continuous
+            .iter()
+            .map(|(axis, offset)| json!({"axis": axis, "offset": offset.map(|v| v * 1000.0)}))
+            .collect();
+        info["symmetries_continuous"] = json!(list);
+    }
+    info
 }
 
 /// What was generated.

@@ -245,6 +245,53 @@ impl Category {
     }
 }
 
+/// The symmetries of a shape in BOP's notation, in the model frame (metres): each holds for both
+/// its geometry and its texture, so neither shape nor colour can tell the poses apart.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Symmetries {
+    /// Rotations (as `model_from_model`) other than the identity.
+    pub discrete: Vec<nalgebra::Matrix4<f64>>,
+    /// (axis, a point on it) of every continuous symmetry.
+    pub continuous: Vec<([f64; 3], [f64; 3])>,
+}
+
+/// The symmetries of instance `k` of a category (see [`object`] for the shapes and textures):
+/// - cans and flashlights: cylinders about z whose bands vary along the height only, so any
+///   turn about z (a continuous symmetry);
+/// - bowls: turns about z by two checker cells (the pattern's period around), `n / 2 - 1`
+///   discrete rotations for `n` cells;
+/// - cereal boxes (random blocks per face), mugs (handle) and caps (brim): none.
+pub fn symmetries(cat: Category, k: usize) -> Symmetries {
+    match cat {
+        Category::SodaCan | Category::Flashlight => Symmetries {
+            discrete: Vec::new(),
+            continuous: vec![([0.0, 0.0, 1.0], [0.0; 3])],
+        },
+        Category::Bowl => {
+            let cells = bowl_cells(k) as usize;
+            let period = 2.0 * std::f64::consts::PI * 2.0 / cells as f64;
+            Symmetries {
+                discrete: (1..cells / 2)
+                    .map(|j| {
+                        nalgebra::Rotation3::from_axis_angle(
+                            &nalgebra::Vector3::z_axis(),
+                            j as f64 * period,
+                        )
+                        .to_homogeneous()
+                    })
+                    .collect(),
+                continuous: Vec::new(),
+            }
+        }
+        Category::CerealBox | Category::CoffeeMug | Category::Cap => Symmetries::default(),
+    }
+}
+
+/// Checker cells around a bowl (even, so the pattern closes).
+fn bowl_cells(k: usize) -> f32 {
+    6.0 + 4.0 * k as f32
+}
+
 /// Instance `k` (0 or 1) of a category: instances differ in texture, and some in size.
 pub fn object(cat: Category, k: usize) -> TexturedMesh {
     let pal: [[Rgb; 4]; 2] = [
@@ -300,7 +347,7 @@ pub fn object(cat: Category, k: usize) -> TexturedMesh {
             let tex = Texture::Checker {
                 a: p[3],
                 b: p[2],
-                n: 6.0 + 4.0 * k as f32,
+                n: bowl_cells(k),
             };
             let r = 0.085 * scale;
             let mut m = sphere_band(r, r * 0.75, PI * 0.55, PI, 0.75, tex.clone());
@@ -339,5 +386,48 @@ pub fn object(cat: Category, k: usize) -> TexturedMesh {
             m.append(cylinder(0.026, 0.16 * scale, 0.2 * scale, tex));
             m
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each annotated symmetry maps every vertex onto the surface with the same colour: checked
+    /// on the texture at the turned vertex's (u, v).
+    #[test]
+    fn annotated_symmetries_hold_for_texture_and_shape() {
+        for cat in Category::ALL {
+            for k in 0..2 {
+                let m = object(cat, k);
+                let sym = symmetries(cat, k);
+                let mut turns = sym.discrete.clone();
+                if !sym.continuous.is_empty() {
+                    turns.push(
+                        nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), 0.7)
+                            .to_homogeneous(),
+                    );
+                }
+                for t in &turns {
+                    // A turn about z moves u by angle / 2 pi and keeps v and the radius.
+                    let angle = t[(1, 0)].atan2(t[(0, 0)]) as f32;
+                    for (p, uv) in m.positions.iter().zip(&m.uvs).step_by(7) {
+                        let u2 = uv[0] + angle / (2.0 * PI);
+                        let r = (p[0] * p[0] + p[1] * p[1]).sqrt();
+                        if r < 1e-4 {
+                            continue;
+                        }
+                        assert_eq!(
+                            m.texture.sample(uv[0] + 1e-4, uv[1]),
+                            m.texture.sample(u2 + 1e-4, uv[1]),
+                            "{} {k}: colour changes under the turn",
+                            cat.name()
+                        );
+                    }
+                }
+            }
+        }
+        assert_eq!(symmetries(Category::Bowl, 0).discrete.len(), 2);
+        assert_eq!(symmetries(Category::Bowl, 1).discrete.len(), 4);
     }
 }

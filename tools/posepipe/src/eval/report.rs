@@ -79,12 +79,17 @@ pub fn markdown(m: &Metrics, plots: &[String], overlays: &[String]) -> String {
             format!("{}/{}", m.true_positives, m.objects),
         ),
         (
-            "precision-recall AUC (min inliers from 3 up)",
+            "precision-recall AUC, trapezoid (min inliers from 3 up)",
             num(m.auc, 3),
         ),
+        ("precision-recall step-wise average precision", num(m.ap, 3)),
         (
-            "coarse inlier ratio (inliers / correspondences)",
+            "coarse inlier ratio (the paper's: inliers / scene crop keypoints)",
             num(m.inlier_ratio, 3),
+        ),
+        (
+            "coarse feature inlier ratio (inliers / feature correspondences)",
+            num(m.feature_inlier_ratio, 3),
         ),
         (
             "coarse inlier RMSE",
@@ -203,17 +208,19 @@ pub fn console(m: &Metrics) -> String {
     if m.auc.is_some() || m.found > 0 {
         let _ = writeln!(
             s,
-            "  poses found: {}/{}; detections correct by 3-D box: {}/{}; PR AUC {}",
+            "  poses found: {}/{}; detections correct by 3-D box: {}/{}; PR AUC {}, AP {}",
             m.found,
             m.objects,
             m.true_positives,
             m.objects,
-            num(m.auc, 3)
+            num(m.auc, 3),
+            num(m.ap, 3)
         );
         let _ = writeln!(
             s,
-            "  coarse: inlier ratio {}, RMSE {} mm; ICP RMSE {} mm",
+            "  coarse: inlier ratio {} (per feature match {}), RMSE {} mm; ICP RMSE {} mm",
             num(m.inlier_ratio, 3),
+            num(m.feature_inlier_ratio, 3),
             num(m.rmse.map(|v| v * 1e3), 2),
             num(m.icp_rmse.map(|v| v * 1e3), 2)
         );
