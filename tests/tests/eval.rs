@@ -268,7 +268,7 @@ fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
 #[test]
 fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     use posepipe_modeldb::PreparedViews;
-    use posepipe_pipeline::crop::{box_points, cloud_of};
+    use posepipe_pipeline::crop::{box_cloud, cloud_of};
     use posepipe_pipeline::frame_source::{frame_message, Replay};
     use posepipe_registration::global::RansacParams;
     use posepipe_registration::icp::IcpParams;
@@ -290,7 +290,7 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     let (scene, im, frame) = replay.frames()[0];
     let mut payload = Vec::new();
     let h = frame_message(0, scene, im, frame, &mut payload).unwrap().unwrap();
-    let depth = &payload[h.width as usize * h.height as usize * 3..];
+    let (rgb, depth) = payload.split_at(h.width as usize * h.height as usize * 3);
     let views = PreparedViews::load(f.dir.join("models.ppdb")).unwrap();
     let params = RegisterParams {
         coarse: Coarse::Ransac(RansacParams::default()),
@@ -301,7 +301,7 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     for l in lines.iter().filter(|l| l["status"] == "found") {
         let i = l["obj_index"].as_u64().unwrap() as usize;
         let obj = l["obj_id"].as_u64().unwrap() as u32;
-        let points = box_points(&h, depth, h.objects()[i].bbox);
+        let points = box_cloud(&h, rgb, depth, h.objects()[i].bbox);
         let crop = prepare(&cloud_of(&points), &views.prepare).unwrap();
         let r = register_views(views.views(obj).unwrap(), &crop, &params).unwrap();
         let best = r.best_view.expect("the library finds it too");

@@ -92,6 +92,9 @@ pub struct RunInfo {
     pub mode: String,
     pub method: String,
     pub icp: bool,
+    /// point-to-plane, point-to-point or colored (when `icp`).
+    #[serde(default)]
+    pub icp_method: String,
     pub classifier: bool,
     pub frames: usize,
     pub wall_s: f64,

@@ -31,13 +31,14 @@ pub fn detections(q: Queue) -> Topic<Detections> {
     Topic::new("detections", q)
 }
 
-/// Jobs for one worker: [`JobHeader`] + scene points (x, y, z f32, metres, camera frame).
+/// Jobs for one worker: [`JobHeader`] + scene points, four floats a point (x, y, z in metres,
+/// camera frame; the colour as `0xRRGGBB`, exact in an f32).
 pub fn jobs(worker: u32, q: Queue) -> SliceTopic<JobHeader, f32> {
     SliceTopic::new(format!("jobs/{worker}"), q, POINTS_SLICE_LEN)
 }
 
 /// Coarse results, workers -> refiner (or the sink when refinement is off): [`PoseResult`] +
-/// the prepared scene crop, six floats a point (x, y, z, nx, ny, nz).
+/// the prepared scene crop, seven floats a point (x, y, z, nx, ny, nz, colour `0xRRGGBB`).
 pub fn coarse(q: Queue) -> SliceTopic<PoseResult, f32> {
     SliceTopic::new("coarse", q, POINTS_SLICE_LEN)
 }

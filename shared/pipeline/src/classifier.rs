@@ -119,7 +119,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         let t0 = now_ns();
         let predictions = predict(classifier.as_mut(), &h, rgb_bytes)?;
         let classify_ns = now_ns() - t0;
-        let plan = plan_frame(&h, depth, &predictions, &rules, &mut cadence, now_ns());
+        let plan = plan_frame(&h, rgb_bytes, depth, &predictions, &rules, &mut cadence, now_ns());
         let mut d = plan.detections;
         d.frames_dropped_before = dropped;
         d.classify_ns = classify_ns;

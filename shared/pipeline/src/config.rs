@@ -51,13 +51,15 @@
 //! tuple_test = true
 //! min_inliers = 3
 //! [refine.icp]
-//! method = "point-to-plane"    # or "point-to-point"
+//! method = "point-to-plane"    # "point-to-point", or "colored": point-to-plane, then
+//!                              # coloured ICP kept where more of the view lands on its colour
 //! max_correspondence_m = 0.01
 //! relative_fitness = 1e-6
 //! relative_rmse = 1e-6
 //! max_iterations = 30
 //! update_rotation_rad = 0.0    # small_gicp's stop rule (0: off, as Open3D)
 //! update_translation_m = 0.0
+//! lambda_geometric = 0.968     # coloured ICP: geometric weight (photometric: 1 - this)
 //! [queues]                     # per input: depth and drop-oldest | block
 //! frames = { depth = 4, policy = "block" }
 //! jobs = { depth = 4, policy = "block" }

@@ -16,7 +16,7 @@ pub fn pixel_points(
     h: &FrameHeader,
     depth: &[u8],
     bbox: [i32; 4],
-    keep: impl Fn(usize) -> bool,
+    mut keep: impl FnMut(usize) -> bool,
 ) -> Vec<f32> {
     let (w, hh) = (h.width as i32, h.height as i32);
     let [fx, fy, cx, cy] = h.intrinsics;
@@ -39,21 +39,55 @@ pub fn pixel_points(
     out
 }
 
-/// A cloud from back-to-back x, y, z floats.
-pub fn cloud_of(xyz: &[f32]) -> PointCloud {
-    PointCloud::from_points(xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
+/// Floats per point of a job's scene points: x, y, z and the colour.
+pub const JOB_STRIDE: usize = 4;
+
+/// An RGB8 colour as one float: `0xRRGGBB`, exact (below 2^24).
+pub fn pack_rgb(c: [u8; 3]) -> f32 {
+    ((c[0] as u32) << 16 | (c[1] as u32) << 8 | c[2] as u32) as f32
 }
 
-/// Floats per point of a prepared crop in a message: x, y, z, nx, ny, nz.
-pub const FINE_STRIDE: usize = 6;
+pub fn unpack_rgb(v: f32) -> [u8; 3] {
+    let v = v as u32;
+    [(v >> 16) as u8, (v >> 8) as u8, v as u8]
+}
+
+/// A box's scene points with their colours ([`JOB_STRIDE`] floats a point): what a job
+/// carries. `rgb` is the frame's RGB8 bytes.
+pub fn box_cloud(h: &FrameHeader, rgb: &[u8], depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
+    let n = h.width as usize * h.height as usize;
+    if rgb.len() < n * 3 {
+        return Vec::new();
+    }
+    let mut pixels = Vec::new();
+    let xyz = pixel_points(h, depth, bbox, |i| {
+        pixels.push(i);
+        true
+    });
+    xyz.chunks_exact(3)
+        .zip(pixels)
+        .flat_map(|(p, i)| [p[0], p[1], p[2], pack_rgb([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]])])
+        .collect()
+}
+
+/// A coloured cloud from a job's points ([`JOB_STRIDE`] floats a point).
+pub fn cloud_of(job: &[f32]) -> PointCloud {
+    let rows = job.chunks_exact(JOB_STRIDE);
+    let mut c = PointCloud::from_points(rows.clone().map(|p| [p[0], p[1], p[2]]).collect());
+    c.colors = Some(rows.map(|p| unpack_rgb(p[3])).collect());
+    c
+}
+
+/// Floats per point of a prepared crop in a message: x, y, z, nx, ny, nz, colour.
+pub const FINE_STRIDE: usize = 7;
 
 /// The `i`-th float of a prepared crop's payload (for filling a loaned sample in place).
 pub fn fine_float(fine: &PointCloud, i: usize) -> f32 {
     let (p, k) = (i / FINE_STRIDE, i % FINE_STRIDE);
-    if k < 3 {
-        fine.points[p][k]
-    } else {
-        fine.normals.as_ref().map_or(0.0, |n| n[p][k - 3])
+    match k {
+        0..=2 => fine.points[p][k],
+        3..=5 => fine.normals.as_ref().map_or(0.0, |n| n[p][k - 3]),
+        _ => fine.colors.as_ref().map_or(0.0, |c| pack_rgb(c[p])),
     }
 }
 
@@ -61,7 +95,8 @@ pub fn fine_float(fine: &PointCloud, i: usize) -> f32 {
 pub fn fine_of(payload: &[f32]) -> Fine {
     let rows = payload.chunks_exact(FINE_STRIDE);
     let mut cloud = PointCloud::from_points(rows.clone().map(|r| [r[0], r[1], r[2]]).collect());
-    cloud.normals = Some(rows.map(|r| [r[3], r[4], r[5]]).collect());
+    cloud.normals = Some(rows.clone().map(|r| [r[3], r[4], r[5]]).collect());
+    cloud.colors = Some(rows.map(|r| unpack_rgb(r[6])).collect());
     Fine::new(cloud)
 }
 
@@ -73,10 +108,15 @@ mod tests {
     fn a_prepared_crop_survives_its_payload() {
         let mut c = PointCloud::from_points(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
         c.normals = Some(vec![[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]]);
+        c.colors = Some(vec![[255, 0, 7], [1, 254, 255]]);
         let payload: Vec<f32> = (0..c.len() * FINE_STRIDE).map(|i| fine_float(&c, i)).collect();
         let back = fine_of(&payload);
         assert_eq!(back.points, c.points);
         assert_eq!(back.normals, c.normals);
+        assert_eq!(back.colors, c.colors);
+        for v in [[0, 0, 0], [255, 255, 255], [18, 52, 86]] {
+            assert_eq!(unpack_rgb(pack_rgb(v)), v);
+        }
     }
 
     #[test]
@@ -95,5 +135,11 @@ mod tests {
         let pts = box_points(&h, &depth, [-5, -5, 100, 100]);
         assert_eq!(pts, vec![0.0, 0.0, 1.0, 0.0, 2.0, 2.0, 0.5, 0.5, 0.5]);
         assert!(box_points(&h, &depth[..3], [0, 0, 2, 2]).is_empty());
+        let rgb: Vec<u8> = (0..12).collect();
+        let job = box_cloud(&h, &rgb, &depth, [0, 0, 2, 2]);
+        assert_eq!(job.len(), 3 * JOB_STRIDE);
+        let c = cloud_of(&job);
+        assert_eq!(c.points.len(), 3);
+        assert_eq!(c.colors.unwrap(), vec![[0, 1, 2], [6, 7, 8], [9, 10, 11]]);
     }
 }

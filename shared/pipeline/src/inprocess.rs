@@ -64,7 +64,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         let t0 = now_ns();
         let predictions = predict(classifier.as_mut(), &h, rgb_bytes)?;
         let classify_ns = now_ns() - t0;
-        let plan = plan_frame(&h, depth, &predictions, &rules, &mut cadence, now_ns());
+        let plan = plan_frame(&h, rgb_bytes, depth, &predictions, &rules, &mut cadence, now_ns());
         let mut d = plan.detections;
         d.classify_ns = classify_ns;
         d.trace.mark(Point::ClassifierOut);

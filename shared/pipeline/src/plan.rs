@@ -16,7 +16,7 @@ use std::collections::{HashMap, HashSet};
 use posepipe_ipc::msg::{Detection, Detections, FrameHeader, ObjectState, MAX_OBJECTS};
 
 use crate::config::Source;
-use crate::crop::box_points;
+use crate::crop::{box_cloud, JOB_STRIDE};
 use crate::Config;
 
 /// Which frames of a split a source sends: `loops` passes (0: forever) in replay order
@@ -116,7 +116,7 @@ pub struct PlannedJob {
     pub obj_index: u32,
     pub obj_id: u32,
     pub score: f32,
-    /// Scene points in the box (x, y, z, metres, camera frame).
+    /// Scene points in the box with their colours (`crop::JOB_STRIDE` floats a point).
     pub points: Vec<f32>,
 }
 
@@ -128,10 +128,11 @@ pub struct FramePlan {
 }
 
 /// Decides every object of a frame (see the module docs for the rules). `predictions` are
-/// stage 1's (instance, probability) per carried object, `None` for an unusable box; `depth`
-/// is the frame's depth bytes.
+/// stage 1's (instance, probability) per carried object, `None` for an unusable box; `rgb` and
+/// `depth` are the frame's colour and depth bytes.
 pub fn plan_frame(
     h: &FrameHeader,
+    rgb: &[u8],
     depth: &[u8],
     predictions: &[Option<(u32, f32)>],
     rules: &Rules,
@@ -168,8 +169,8 @@ pub fn plan_frame(
                 } else if !cadence.due(key, h.seq, now_ns) {
                     ObjectState::SkippedCadence
                 } else {
-                    let points = box_points(h, depth, g.bbox);
-                    if points.len() / 3 < rules.min_points {
+                    let points = box_cloud(h, rgb, depth, g.bbox);
+                    if points.len() / JOB_STRIDE < rules.min_points {
                         ObjectState::NoPoints
                     } else {
                         cadence.last.insert(key, (h.seq, now_ns));
@@ -238,22 +239,22 @@ mod tests {
         let (h, depth) = frame(0, 4);
         let mut cadence = Cadence::new(1, 0);
         let preds = [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))];
-        let p = plan_frame(&h, &depth, &preds, &rules(&[1]), &mut cadence, 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &preds, &rules(&[1]), &mut cadence, 0);
         use ObjectState::*;
         assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Dispatched]);
         assert_eq!(p.jobs.len(), 2);
-        assert_eq!(p.jobs[0].points.len(), 16 * 3);
+        assert_eq!(p.jobs[0].points.len(), 16 * JOB_STRIDE);
         let strict = Rules {
             min_points: 17,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &depth, &preds, &strict, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &preds, &strict, &mut Cadence::new(1, 0), 0);
         assert_eq!(states(&p)[2], NoPoints);
         let off = Rules {
             coarse: false,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &depth, &preds, &off, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &preds, &off, &mut Cadence::new(1, 0), 0);
         assert_eq!(states(&p), [BadBox, ClassifiedOnly, ClassifiedOnly, ClassifiedOnly]);
         assert!(p.jobs.is_empty());
     }
@@ -265,16 +266,16 @@ mod tests {
         let mut dispatched = Vec::new();
         for seq in 0..5 {
             let (h, depth) = frame(seq, 1);
-            let p = plan_frame(&h, &depth, &preds, &rules(&[1]), &mut c, 0);
+            let p = plan_frame(&h, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 0);
             dispatched.push(!p.jobs.is_empty());
         }
         assert_eq!(dispatched, [true, false, true, false, true]);
         let mut c = Cadence::new(1, 10);
         let (h0, depth) = frame(0, 1);
         let (h1, _) = frame(1, 1);
-        assert_eq!(plan_frame(&h0, &depth, &preds, &rules(&[1]), &mut c, 0).jobs.len(), 1);
-        assert!(plan_frame(&h1, &depth, &preds, &rules(&[1]), &mut c, 5_000_000).jobs.is_empty());
-        assert_eq!(plan_frame(&h1, &depth, &preds, &rules(&[1]), &mut c, 10_000_000).jobs.len(), 1);
+        assert_eq!(plan_frame(&h0, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 0).jobs.len(), 1);
+        assert!(plan_frame(&h1, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 5_000_000).jobs.is_empty());
+        assert_eq!(plan_frame(&h1, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 10_000_000).jobs.len(), 1);
     }
 
     #[test]
@@ -282,7 +283,7 @@ mod tests {
         let (mut h, depth) = frame(0, 2);
         h.gt_count = 1000;
         h.overflow = 3;
-        let p = plan_frame(&h, &depth, &[], &rules(&[1]), &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &[], &rules(&[1]), &mut Cadence::new(1, 0), 0);
         assert_eq!(p.detections.count as usize, MAX_OBJECTS);
         assert_eq!(p.detections.overflow, 3);
     }

@@ -11,7 +11,7 @@ use posepipe_ipc::msg::*;
 use posepipe_ipc::{topics, Flow, Node};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{
-    coarse_view, prepare, PrepareParams, Prepared, RegisterParams, ViewResult,
+    choose_view, coarse_view, prepare, PrepareParams, Prepared, RegisterParams, ViewResult,
 };
 use posepipe_registration::transform::to_row_major;
 
@@ -77,21 +77,14 @@ pub fn register(
     r.scene_keypoints = scene.keypoints.len() as u32;
     between_views();
     let t = now_ns();
-    // Views in order on this process's threads; the best view is the found one with the
-    // most inliers, ties to the lowest index (as pipeline::register_views).
-    let mut best: Option<(usize, ViewResult)> = None;
+    // Views in order on this process's threads (the pool's threads serve each view), then
+    // the same choice as pipeline::register_views.
+    let mut results: Vec<(usize, ViewResult)> = Vec::new();
     for (i, v) in model_views.iter().enumerate() {
         let res = coarse_view(v, &scene, &settings.register);
         between_views();
         match res {
-            Ok(res) if res.coarse.found => {
-                if best
-                    .as_ref()
-                    .is_none_or(|(_, b)| res.coarse.inliers > b.coarse.inliers)
-                {
-                    best = Some((i, res));
-                }
-            }
+            Ok(res) if res.coarse.found => results.push((i, res)),
             Ok(_) => {}
             Err(e) => {
                 r.status = JobStatus::Failed as u32;
@@ -101,6 +94,9 @@ pub fn register(
             }
         }
     }
+    let found: Vec<(usize, &ViewResult)> = results.iter().map(|(i, v)| (*i, v)).collect();
+    let best = choose_view(model_views, &scene, &found, &settings.register)
+        .and_then(|b| results.into_iter().find(|(i, _)| *i == b));
     r.coarse_ns = now_ns() - t;
     match best {
         Some((i, res)) => {

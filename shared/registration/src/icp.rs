@@ -43,6 +43,16 @@ pub enum IcpMethod {
     Colored,
 }
 
+impl IcpMethod {
+    pub fn name(self) -> &'static str {
+        match self {
+            IcpMethod::PointToPoint => "point-to-point",
+            IcpMethod::PointToPlane => "point-to-plane",
+            IcpMethod::Colored => "colored",
+        }
+    }
+}
+
 impl std::str::FromStr for IcpMethod {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {

@@ -369,10 +369,44 @@ pub fn coarse_view(
     })
 }
 
+/// Largest difference of any of R, G, B (8-bit levels) at which a view point's colour agrees
+/// with the scene point it lands on. Per channel rather than intensity: a red print on brown
+/// wood has about the wood's intensity.
+pub const COLOR_AGREEMENT_MAX_DIFF: u8 = 30;
+
+/// The fraction of `view`'s points that, moved by `t`, land within `max_d` of a scene point of
+/// about the same colour (each channel within [`COLOR_AGREEMENT_MAX_DIFF`]); `None` when either
+/// cloud has no colours. A turn that geometry cannot see (a labelled can about its axis) leaves the
+/// overlap alone and changes this.
+pub fn color_agreement(view: &Prepared, scene: &Fine, t: &Transform, max_d: f64) -> Option<f64> {
+    let (vc, sc) = (view.fine.colors.as_ref()?, scene.colors.as_ref()?);
+    if view.fine.is_empty() {
+        return Some(0.0);
+    }
+    let max_d2 = (max_d * max_d) as f32;
+    let index = scene.index();
+    let agree = view
+        .fine
+        .points
+        .par_iter()
+        .zip(vc.par_iter())
+        .with_min_len(512)
+        .filter(|(p, c)| {
+            let q = crate::transform::apply(t, p);
+            index.nearest(&q).is_some_and(|n| {
+                let s = &sc[n.index as usize];
+                n.dist2 < max_d2 && (0..3).all(|k| c[k].abs_diff(s[k]) <= COLOR_AGREEMENT_MAX_DIFF)
+            })
+        })
+        .count();
+    Some(agree as f64 / view.fine.len() as f64)
+}
+
 /// Stage 3: ICP of `view` against the prepared `scene` from each of `starts` (a coarse pose,
-/// or the coarse method's candidates); the result with the best fitness (then lowest RMSE,
-/// then earliest start) wins: overlap with the scene settles what correspondence counts
-/// could not.
+/// or the coarse method's candidates). The winner has the most view points that land on the
+/// scene with its colour (fitness times [`color_agreement`]; plain fitness where the clouds
+/// have no colours), then the lowest RMSE, then the earliest start: overlap and colour settle
+/// what correspondence counts could not.
 pub fn refine_view(
     view: &Prepared,
     scene: &Fine,
@@ -406,25 +440,47 @@ pub fn refine_view(
     } else {
         None
     };
-    let mut best: Option<(RegistrationResult, usize)> = None;
+    let geometric = IcpParams {
+        method: IcpMethod::PointToPlane,
+        ..*params
+    };
+    let agreement = |t: &Transform| {
+        color_agreement(view, scene, t, params.max_correspondence_m).unwrap_or(1.0)
+    };
+    let mut best: Option<(RegistrationResult, usize, f64)> = None;
     for (i, start) in starts.iter().enumerate() {
-        let r = icp_with_colors(
-            &view.fine.points,
-            &scene.points,
-            scene.normals.as_deref(),
-            scene.index(),
-            colors,
-            start,
-            params,
-        )?;
-        let better = best.is_none_or(|(b, _)| {
-            r.fitness > b.fitness || (r.fitness == b.fitness && r.inlier_rmse < b.inlier_rmse)
+        let run = |p: &IcpParams, from: &Transform| {
+            icp_with_colors(
+                &view.fine.points,
+                &scene.points,
+                scene.normals.as_deref(),
+                scene.index(),
+                colors,
+                from,
+                p,
+            )
+        };
+        let mut r = run(if colors.is_some() { &geometric } else { params }, start)?;
+        let mut score = r.fitness * agreement(&r.target_from_source);
+        if colors.is_some() {
+            // Coloured ICP as a fine adjustment from the geometric optimum: its photometric
+            // term is steep (texture edges a voxel wide), so from farther away its first steps
+            // overshoot (as Open3D's do). Kept only where it lands more of the view on the
+            // scene with its colour.
+            let c = run(params, &r.target_from_source)?;
+            let c_score = c.fitness * agreement(&c.target_from_source);
+            if c_score > score {
+                (r, score) = (c, c_score);
+            }
+        }
+        let better = best.is_none_or(|(b, _, bs)| {
+            score > bs || (score == bs && r.inlier_rmse < b.inlier_rmse)
         });
         if better {
-            best = Some((r, i));
+            best = Some((r, i, score));
         }
     }
-    let (result, start) = best.ok_or(RegisterError::NoStart)?;
+    let (result, start, _) = best.ok_or(RegisterError::NoStart)?;
     Ok(Refined {
         result,
         start,
@@ -432,9 +488,43 @@ pub fn refine_view(
     })
 }
 
+/// The coarse inlier distance of the configured method (1 cm without one).
+fn coarse_distance_m(params: &RegisterParams) -> f64 {
+    match &params.coarse {
+        Coarse::Ransac(p) => p.max_correspondence_m,
+        Coarse::Fgr(p) => p.max_correspondence_m,
+        Coarse::None { .. } => 0.01,
+    }
+}
+
+/// Which of the `found` views (index into `views`, its coarse result) stage 3 refines: the most
+/// coarse inliers, weighted by the view's [`color_agreement`] at its coarse pose where both
+/// clouds have colours (so a box turned end for end, as consistent in shape, loses to the
+/// turn whose print matches); ties to the lowest index.
+pub fn choose_view(
+    views: &[Prepared],
+    scene: &Prepared,
+    found: &[(usize, &ViewResult)],
+    params: &RegisterParams,
+) -> Option<usize> {
+    let d = coarse_distance_m(params);
+    let scores: Vec<(usize, f64)> = found
+        .iter()
+        .map(|(i, r)| {
+            let a = color_agreement(&views[*i], &scene.fine, &r.coarse.target_from_source, d);
+            (*i, r.coarse.inliers as f64 * a.unwrap_or(1.0))
+        })
+        .collect();
+    scores
+        .iter()
+        .max_by(|(i, a), (j, b)| a.total_cmp(b).then(j.cmp(i)))
+        .map(|(i, _)| *i)
+}
+
 /// The paper's stages 2 and 3 over several views: coarse registration of every view in
-/// parallel, the found view with the most inliers kept (at least `min_inliers`, ties to the
-/// lowest index), and only that view refined by ICP.
+/// parallel, the found view with the most inliers kept (at least `min_inliers`; weighted by
+/// colour agreement where there are colours: [`choose_view`]), and only that view refined by
+/// ICP.
 pub fn register_views(
     views: &[Prepared],
     scene: &Prepared,
@@ -444,12 +534,12 @@ pub fn register_views(
         .par_iter()
         .map(|v| coarse_view(v, scene, params))
         .collect::<Result<_, _>>()?;
-    let best_view = results
+    let found: Vec<(usize, &ViewResult)> = results
         .iter()
         .enumerate()
         .filter(|(_, v)| v.coarse.found)
-        .max_by(|(i, a), (j, b)| a.coarse.inliers.cmp(&b.coarse.inliers).then(j.cmp(i)))
-        .map(|(i, _)| i);
+        .collect();
+    let best_view = choose_view(views, scene, &found, params);
     if let (Some(b), Some(icp)) = (best_view, &params.icp) {
         let r = &mut results[b];
         let refined = refine_view(&views[b], &scene.fine, &r.coarse.starts(), icp)?;

@@ -5,11 +5,8 @@
 
 use std::collections::BTreeMap;
 
-use posepipe_cloud::{pcd, shared_data, PointCloud};
 use posepipe_registration::colored::color_gradients;
-use posepipe_registration::downsample::voxel_down_sample;
 use posepipe_registration::icp::{icp_with_colors, Colors, IcpMethod, IcpParams};
-use posepipe_registration::pipeline::{prepare_fine, PrepareParams};
 use posepipe_registration::transform::{pose_error, Transform};
 use posepipe_registration::NeighborIndex;
 use serde::Deserialize;
@@ -28,30 +25,12 @@ struct Expected {
     colored: BTreeMap<String, BTreeMap<String, Result>>,
 }
 
+#[path = "common/colored_pair.rs"]
+mod colored_pair;
+use colored_pair::pair;
+
 fn mat(m: &[[f64; 4]; 4]) -> Transform {
     Transform::from_fn(|r, c| m[r][c])
-}
-
-/// The pair, as the reference script builds it.
-fn pair() -> Option<(PointCloud, PointCloud)> {
-    let dir = shared_data::file("pcl")?;
-    let scene = pcd::read_pcd(dir.join("milk_cartoon_all_small_clorox.pcd"))
-        .unwrap()
-        .0
-        .finite_only();
-    let milk = pcd::read_pcd(dir.join("milk.pcd")).unwrap().0;
-    let b = milk.bounding_box().unwrap();
-    let (lo, hi) = (b.min.map(f64::from), b.max.map(f64::from));
-    let centre: Vec<f64> = (0..3).map(|k| (lo[k] + hi[k]) / 2.0).collect();
-    let pick = |keep: &dyn Fn(&[f32; 3]) -> bool| {
-        let ids: Vec<usize> = (0..scene.len()).filter(|&i| keep(&scene.points[i])).collect();
-        scene.select(&ids)
-    };
-    let cube = pick(&|p| (0..3).all(|k| (p[k] as f64 - centre[k]).abs() <= 0.15));
-    let in_box = pick(&|p| (0..3).all(|k| p[k] as f64 >= lo[k] - 0.002 && p[k] as f64 <= hi[k] + 0.002));
-    // prepare_fine: voxel 5 mm and Open3D's normals (hybrid 2 cm / 30, towards the camera).
-    let (target, _) = prepare_fine(&cube, &PrepareParams::default()).unwrap();
-    Some((voxel_down_sample(&in_box, 0.005), target))
 }
 
 #[test]

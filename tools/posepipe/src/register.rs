@@ -30,7 +30,8 @@ pub struct Args {
     /// Initial target_from_source, 16 numbers row-major (for --method none).
     #[arg(long, num_args = 16, allow_negative_numbers = true)]
     pub init: Option<Vec<f64>>,
-    /// Refinement: point-to-plane, point-to-point or none.
+    /// Refinement: point-to-plane, point-to-point, colored (needs colours in both clouds) or
+    /// none.
     #[arg(long, default_value = "point-to-plane")]
     pub icp: IcpArg,
     /// Keypoint spacing in metres (the fine cloud uses half).

@@ -33,7 +33,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let settings = CoarseSettings::of(&cfg, &views)?;
     let predictions = predict(None, &h, rgb)?;
     let rules = Rules::of(&cfg, None);
-    let plan = plan_frame(&h, depth, &predictions, &rules, &mut Cadence::new(1, 0), 0);
+    let plan = plan_frame(&h, rgb, depth, &predictions, &rules, &mut Cadence::new(1, 0), 0);
     for det in plan.detections.objects() {
         let state = ObjectState::from_u32(det.state).expect("the plan writes known states");
         let Some(job) = plan.jobs.iter().find(|j| j.obj_index == det.obj_index) else {

@@ -66,7 +66,8 @@ pub struct Args {
     /// Coarse method: ransac or fgr.
     #[arg(long, default_value = "ransac")]
     pub method: CoarseMethod,
-    /// Refinement: point-to-plane, point-to-point or none.
+    /// Refinement: point-to-plane, point-to-point, colored (point-to-plane, then coloured ICP
+    /// kept where it lands more of the view on the scene with its colour) or none.
     #[arg(long, default_value = "point-to-plane")]
     pub icp: IcpArg,
     /// Cadence: an object is registered at most every N frames (skipped ones are misses).
@@ -204,6 +205,7 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         mode: mode.into(),
         method: args.method.name().into(),
         icp: cfg.refine.enabled,
+        icp_method: cfg.refine.icp.method.name().into(),
         classifier: cfg.classifier.enabled,
         frames,
         wall_s,
@@ -446,6 +448,7 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
             mode: "in-process".into(),
             method: "none".into(),
             icp: false,
+            icp_method: String::new(),
             classifier: true,
             frames: listing.images.len(),
             wall_s,

@@ -22,7 +22,7 @@ fn stage_label(name: &str) -> &str {
         "classify" => "stage 1: crop + CNN + logistic regression (per box)",
         "prepare" => "stage 2: scene crop downsampling, normals, FPFH",
         "coarse" => "stage 2: registration of the stored views",
-        "icp" => "stage 3: point-to-plane ICP",
+        "icp" => "stage 3: ICP refinement",
         "object" => "stages 2 + 3 per object",
         "latency" => "capture to sink (registered objects)",
         other => other,
@@ -192,9 +192,9 @@ pub fn console(m: &Metrics) -> String {
         m.run.mode,
         m.run.method,
         if m.run.icp {
-            "point-to-plane ICP"
+            format!("{} ICP", m.run.icp_method)
         } else {
-            "no ICP"
+            "no ICP".into()
         }
     );
     let _ = writeln!(
