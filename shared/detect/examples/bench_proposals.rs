@@ -10,6 +10,7 @@ use std::time::Instant;
 
 use posepipe_cloud::rgbd::{self, Intrinsics};
 use posepipe_cloud::shared_data;
+use posepipe_datasets::crops;
 use posepipe_detect::{propose, DepthFrame, DetectParams};
 
 fn main() {
@@ -22,15 +23,29 @@ fn main() {
             args.remove(i);
             dir
         });
-    // (name, depth PNG, intrinsics, metres per unit)
-    let mut frames: Vec<(String, PathBuf, Intrinsics, f32)> = Vec::new();
-    let uw = shared_data::file("uw/rgbd-scenes/table/table_1").expect("the shared data folder");
-    for n in [1, 5, 30, 51, 110] {
+    // (name, depth PNG, intrinsics, metres per unit, ground-truth boxes)
+    let mut frames: Vec<(String, PathBuf, Intrinsics, f32, Vec<[i32; 4]>)> = Vec::new();
+    let table = shared_data::file("uw/rgbd-scenes/table").expect("the shared data folder");
+    let listing = crops::list(
+        &table,
+        crops::Format::UwScenes,
+        &crops::Selection {
+            split: String::new(),
+            frames: None,
+        },
+    )
+    .unwrap();
+    for img in &listing.images {
+        let depth = img.rgb.with_file_name(format!(
+            "{}_depth.png",
+            img.rgb.file_stem().unwrap().to_string_lossy()
+        ));
         frames.push((
-            format!("uw_table_1_{n}"),
-            uw.join(format!("table_1_{n}_depth.png")),
+            format!("uw_{}_{}", img.group, img.frame),
+            depth,
             Intrinsics::UW_KINECT,
             0.001,
+            img.boxes.iter().filter_map(|b| b.xywh).collect(),
         ));
     }
     if let Some(bop) = args.first() {
@@ -43,6 +58,11 @@ fn main() {
                     scene.depth_path(*im),
                     f.intrinsics,
                     f.depth_scale_m,
+                    f.objects
+                        .iter()
+                        .filter(|o| o.visib_fract >= 0.5)
+                        .filter_map(|o| o.bbox_visib)
+                        .collect(),
                 ));
             }
         }
@@ -53,7 +73,9 @@ fn main() {
     let params = DetectParams::default();
     let mut all_ms = Vec::new();
     println!("{{\"frames\": [");
-    for (k, (name, path, intrinsics, scale)) in frames.iter().enumerate() {
+    // Per source (uw, bop): matched, proposals, ground-truth boxes.
+    let mut tally: std::collections::BTreeMap<String, [usize; 3]> = Default::default();
+    for (k, (name, path, intrinsics, scale, truth)) in frames.iter().enumerate() {
         let depth = rgbd::load_depth_png(path).unwrap();
         let frame = DepthFrame {
             width: depth.width,
@@ -83,6 +105,12 @@ fn main() {
             std::fs::write(dir.join(format!("{name}.u16")), bytes).unwrap();
         }
         let boxes: Vec<String> = det.proposals.iter().map(|p| format!("{:?}", p.bbox)).collect();
+        let found: Vec<[i32; 4]> = det.proposals.iter().map(|p| p.bbox).collect();
+        let matched = matches(&found, truth);
+        let t = tally.entry(name.split('_').next().unwrap().to_string()).or_default();
+        t[0] += matched;
+        t[1] += found.len();
+        t[2] += truth.len();
         println!(
             "  {{\"name\": \"{name}\", \"depth\": \"{}\", \"fx\": {}, \"fy\": {}, \"cx\": {}, \"cy\": {}, \"scale\": {scale}, \"ms\": {:.3}, \"proposals\": {}, \"tilt_deg\": {:.1}, \"empty\": \"{:?}\", \"boxes\": \"{}\"}}{}",
             path.display(),
@@ -99,5 +127,47 @@ fn main() {
         );
     }
     all_ms.sort_by(f64::total_cmp);
-    println!("], \"median_ms\": {:.3}}}", all_ms[all_ms.len() / 2]);
+    println!("], \"median_ms\": {:.3},", all_ms[all_ms.len() / 2]);
+    let rows: Vec<String> = tally
+        .iter()
+        .map(|(k, [m, f, t])| {
+            format!(
+                "\"{k}\": {{\"precision\": {:.3}, \"recall\": {:.3}, \"matched\": {m}, \"proposals\": {f}, \"truth\": {t}}}",
+                *m as f64 / (*f).max(1) as f64,
+                *m as f64 / (*t).max(1) as f64
+            )
+        })
+        .collect();
+    println!("\"detection\": {{{}}}}}", rows.join(", "));
+}
+
+fn iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
+    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
+    let (x1, y1) = ((a[0] + a[2]).min(b[0] + b[2]), (a[1] + a[3]).min(b[1] + b[3]));
+    let inter = ((x1 - x0).max(0) * (y1 - y0).max(0)) as f64;
+    let union = (a[2] * a[3] + b[2] * b[3]) as f64 - inter;
+    if union > 0.0 {
+        inter / union
+    } else {
+        0.0
+    }
+}
+
+/// One-to-one matches at IoU >= 0.5, greedy by IoU.
+fn matches(found: &[[i32; 4]], truth: &[[i32; 4]]) -> usize {
+    let mut pairs: Vec<(f64, usize, usize)> = found
+        .iter()
+        .enumerate()
+        .flat_map(|(i, f)| truth.iter().enumerate().map(move |(j, t)| (iou(f, t), i, j)))
+        .filter(|p| p.0 >= 0.5)
+        .collect();
+    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let (mut used_f, mut used_t) = (vec![false; found.len()], vec![false; truth.len()]);
+    let mut n = 0;
+    for (_, i, j) in pairs {
+        if !used_f[i] && !used_t[j] {
+            (used_f[i], used_t[j], n) = (true, true, n + 1);
+        }
+    }
+    n
 }

@@ -4,9 +4,9 @@
 //! 1. **The supporting surface.** A seeded RANSAC plane fit on every `sample_stride`-th pixel's
 //!    point, refit by least squares to its inliers. Rule for "the dominant plane under the
 //!    objects": the plane with the most inliers whose normal, turned to face the camera, is
-//!    within `max_tilt_deg` of the camera's up direction (-y) tilted by up to that angle: a
-//!    table seen from above or from the side, never a wall facing the camera. Its normal is
-//!    oriented towards the camera, so "above" is the camera's side.
+//!    within `max_tilt_deg` (default 60) of the camera's up axis (-y): a table seen from the
+//!    side or obliquely from above; not a wall facing the camera (nor a table seen straight
+//!    from above: raise the limit to 90 for a top-down camera). "Above" is the camera's side.
 //! 2. **Object points.** Every pixel whose point lies more than `margin_m` above the plane,
 //!    less than `max_height_m`, and over the plane's extent (inside the bounding rectangle of
 //!    the plane's inliers in plane coordinates, grown by `extent_margin_m`).
@@ -273,4 +273,110 @@ fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) 
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const K: Intrinsics = Intrinsics {
+        fx: 525.0,
+        fy: 525.0,
+        cx: 319.5,
+        cy: 239.5,
+    };
+
+    /// A ray-cast depth image (mm): a table `table_y` below the camera (OpenCV: +y is down),
+    /// optionally a wall at `wall_z`, and axis-aligned boxes (min, max corners) on it.
+    fn render(table_y: Option<f64>, wall_z: Option<f64>, boxes: &[([f64; 3], [f64; 3])]) -> Vec<u16> {
+        let mut depth = vec![0u16; 640 * 480];
+        for v in 0..480 {
+            for u in 0..640 {
+                let dir = [(u as f64 - 319.5) / 525.0, (v as f64 - 239.5) / 525.0, 1.0];
+                let mut t = f64::INFINITY;
+                if let Some(y) = table_y {
+                    if dir[1] > 1e-9 {
+                        let s = y / dir[1];
+                        if (0.3..3.0).contains(&(s * dir[2])) {
+                            t = t.min(s);
+                        }
+                    }
+                }
+                if let Some(z) = wall_z {
+                    t = t.min(z);
+                }
+                for (lo, hi) in boxes {
+                    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+                    for k in 0..3 {
+                        let (a, b) = (lo[k] / dir[k], hi[k] / dir[k]);
+                        t0 = t0.max(a.min(b));
+                        t1 = t1.min(a.max(b));
+                    }
+                    if t0 <= t1 && t0 > 0.0 {
+                        t = t.min(t0);
+                    }
+                }
+                if t.is_finite() {
+                    depth[v * 640 + u] = (t * dir[2] * 1000.0).round() as u16;
+                }
+            }
+        }
+        depth
+    }
+
+    fn frame(depth: &[u16]) -> DepthFrame<'_> {
+        DepthFrame {
+            width: 640,
+            height: 480,
+            depth,
+            depth_scale_m: 0.001,
+            intrinsics: K,
+        }
+    }
+
+    #[test]
+    fn two_boxes_on_a_table_are_two_proposals() {
+        let boxes = [
+            ([-0.2, 0.2, 1.0], [-0.1, 0.3, 1.1]),
+            ([0.05, 0.15, 1.2], [0.15, 0.3, 1.3]),
+        ];
+        let depth = render(Some(0.3), None, &boxes);
+        let det = propose(&frame(&depth), &DetectParams::default());
+        assert_eq!(det.empty, None);
+        let plane = det.plane.unwrap();
+        assert!(plane.tilt_deg() < 1.0 && (plane.offset - 0.3).abs() < 0.005, "{plane:?}");
+        assert_eq!(det.proposals.len(), 2, "{:?}", det.proposals.iter().map(|p| p.bbox).collect::<Vec<_>>());
+        for p in &det.proposals {
+            // Every point lies on a box, and the box's projection matches the 2-D box.
+            assert!(p.points.iter().all(|q| q[1] < 0.3 - 0.009));
+            assert!(p.size_m > 0.09 && p.size_m < 0.16, "{}", p.size_m);
+            assert_eq!(p.pixels.len(), p.points.len());
+        }
+        // The near box starts at its front left edge (x = -0.2 m at z = 1 m).
+        let near = det.proposals.iter().find(|p| p.points[0][0] < 0.0).unwrap();
+        let [x, _, w, _] = near.bbox;
+        let left = (-0.2f64 / 1.0 * 525.0 + 319.5).round() as i32;
+        assert!((x - left).abs() <= 3 && w > 40, "{:?}", near.bbox);
+        // Seeded: the same frame gives the same proposals.
+        assert_eq!(det, propose(&frame(&depth), &DetectParams::default()));
+    }
+
+    #[test]
+    fn frames_without_objects_say_why() {
+        let none = vec![0u16; 640 * 480];
+        assert_eq!(propose(&frame(&none), &Default::default()).empty, Some(Empty::NoValidDepth));
+        let bare = render(Some(0.3), None, &[]);
+        let det = propose(&frame(&bare), &Default::default());
+        assert_eq!(det.empty, Some(Empty::NothingOnSurface));
+        assert!(det.plane.is_some() && det.proposals.is_empty());
+        // A wall facing the camera is not a table.
+        let wall = render(None, Some(1.5), &[]);
+        assert_eq!(propose(&frame(&wall), &Default::default()).empty, Some(Empty::NoPlane));
+        // A size mismatch is no depth, not a panic.
+        let short = DepthFrame {
+            depth: &none[..10],
+            ..frame(&none)
+        };
+        assert_eq!(propose(&short, &Default::default()).empty, Some(Empty::NoValidDepth));
+    }
 }
