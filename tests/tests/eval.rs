@@ -31,6 +31,24 @@ fn json(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
+/// The same evaluation in this process (with `inprocess_extra` too), through the processes and
+/// re-scored from the sink's results; asserts their metrics agree and returns their folders and
+/// what the in-process run printed.
+fn three_ways(name: &str, extra: &[&str], inprocess_extra: &[&str]) -> ([PathBuf; 3], String) {
+    let (a, printed) = eval(&format!("{name}-inprocess"), &[extra, inprocess_extra].concat());
+    let processes = [extra, &["--processes", "--workers", "2"]].concat();
+    let b = eval(&format!("{name}-processes"), &processes).0;
+    let results = b.join("pipeline/results.jsonl");
+    let rescored = [extra, &["--results", results.to_str().unwrap()]].concat();
+    let c = eval(&format!("{name}-rescored"), &rescored).0;
+    let m = |d: &Path| json(&d.join("metrics.json"));
+    assert_eq!(quality(&m(&a)), quality(&m(&b)));
+    assert_eq!(quality(&m(&b)), quality(&m(&c)));
+    let rows = |d: &Path| std::fs::read_to_string(d.join("objects.jsonl")).unwrap();
+    assert_eq!(rows(&a), rows(&b), "per-object poses and errors differ");
+    ([a, b, c], printed)
+}
+
 /// metrics.json without what depends on timing and on how the run was made.
 fn quality(metrics: &Value) -> Value {
     let mut m = metrics.clone();
@@ -42,21 +60,10 @@ fn quality(metrics: &Value) -> Value {
 
 #[test]
 fn in_process_and_multi_process_runs_give_the_same_metrics() {
-    let (a, printed) = eval("eval-inprocess", &["--overlays", "1"]);
-    let (b, _) = eval("eval-processes", &["--processes", "--workers", "2"]);
-    let results = b.join("pipeline/results.jsonl");
-    let (c, _) = eval("eval-rescored", &["--results", results.to_str().unwrap()]);
-    let (ma, mb, mc) = (
-        json(&a.join("metrics.json")),
-        json(&b.join("metrics.json")),
-        json(&c.join("metrics.json")),
-    );
+    let ([a, b, _], printed) = three_ways("eval", &[], &["--overlays", "1"]);
+    let (ma, mb) = (json(&a.join("metrics.json")), json(&b.join("metrics.json")));
     assert_eq!(ma["run"]["mode"], "in-process");
     assert_eq!(mb["run"]["mode"], "processes");
-    assert_eq!(quality(&ma), quality(&mb));
-    assert_eq!(quality(&mb), quality(&mc));
-    let rows = |d: &Path| std::fs::read_to_string(d.join("objects.jsonl")).unwrap();
-    assert_eq!(rows(&a), rows(&b), "per-object poses and errors differ");
 
     // The keys, with values a working pipeline gives on this data.
     let n = ma["objects"].as_u64().unwrap();
@@ -239,30 +246,15 @@ fn decisions(path: &Path) -> std::collections::BTreeMap<(u64, u64), (Value, Valu
 
 #[test]
 fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
-    let (a, _) = eval("cadence-inprocess", &["--every-n-frames", "2"]);
-    let (b, _) = eval(
-        "cadence-processes",
-        &["--every-n-frames", "2", "--processes", "--workers", "2"],
-    );
-    let results = b.join("pipeline/results.jsonl");
-    let (c, _) = eval("cadence-rescored", &["--results", results.to_str().unwrap()]);
+    let ([a, b, _], _) = three_ways("cadence", &["--every-n-frames", "2"], &[]);
     let da = decisions(&a.join("results.jsonl"));
-    assert_eq!(da, decisions(&results), "records differ");
+    assert_eq!(da, decisions(&b.join("pipeline/results.jsonl")), "records differ");
     let skipped = da
         .values()
         .filter(|(state, _, _)| state == "skipped_cadence")
         .count();
     let dispatched = da.values().filter(|(s, _, _)| s == "dispatched").count();
     assert!(skipped > 0 && dispatched > 0, "{da:?}");
-    let (ma, mb, mc) = (
-        json(&a.join("metrics.json")),
-        json(&b.join("metrics.json")),
-        json(&c.join("metrics.json")),
-    );
-    assert_eq!(quality(&ma), quality(&mb));
-    assert_eq!(quality(&mb), quality(&mc));
-    let rows = |d: &Path| std::fs::read_to_string(d.join("objects.jsonl")).unwrap();
-    assert_eq!(rows(&a), rows(&b));
 }
 
 #[test]
@@ -315,4 +307,25 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
         several += (l["candidates"].as_u64().unwrap() > 1) as usize;
     }
     assert!(compared > 0 && several > 0, "{records:?}");
+}
+
+#[test]
+fn detected_boxes_give_the_same_records_in_process_and_through_the_processes() {
+    if fixture().classifier.is_none() {
+        panic!("models missing (run deploy/setup.sh): detected boxes need the classifier");
+    }
+    let ([a, b, _], _) = three_ways("detected", &["--boxes", "detected"], &[]);
+    let results = b.join("pipeline/results.jsonl");
+    assert_eq!(decisions(&a.join("results.jsonl")), decisions(&results));
+    let ma = json(&a.join("metrics.json"));
+    assert_eq!(ma["run"]["boxes"], "detected");
+    // The generated table-tops: most objects proposed, few proposals on nothing.
+    let (p, r) = (
+        ma["detection_precision"].as_f64().unwrap(),
+        ma["detection_recall"].as_f64().unwrap(),
+    );
+    assert!(p >= 0.7 && r >= 0.8, "{ma}");
+    // Every annotated object has a row, found or not.
+    let (g, _) = eval("detected-gt-reference", &[]);
+    assert_eq!(json(&g.join("metrics.json"))["objects"], ma["objects"]);
 }

@@ -95,6 +95,9 @@ pub struct RunInfo {
     /// point-to-plane, point-to-point or colored (when `icp`).
     #[serde(default)]
     pub icp_method: String,
+    /// Where the boxes came from: `gt` or `detected`.
+    #[serde(default)]
+    pub boxes: String,
     pub classifier: bool,
     pub frames: usize,
     pub wall_s: f64,
@@ -172,6 +175,13 @@ pub struct Metrics {
     /// coarse_icp (stages 2 + 3 per object), one_target (all stages, one object) and frames
     /// (frames over the run's wall time).
     pub fps: BTreeMap<String, f64>,
+    /// With detected boxes: proposals matched to the annotated boxes (IoU >= 0.5, one to one).
+    #[serde(default)]
+    pub detection_precision: Option<f64>,
+    #[serde(default)]
+    pub detection_recall: Option<f64>,
+    #[serde(default)]
+    pub detection_f1: Option<f64>,
     /// classify (per box), prepare, coarse, icp, object (prepare+coarse+icp), latency (capture
     /// to sink, registered objects).
     pub stage_ms: BTreeMap<String, Stats>,
@@ -502,6 +512,9 @@ pub fn evaluate(
         rotation_error_deg_median: (!re_deg.is_empty()).then(|| median(&re_deg)),
         translation_error_mm_median: (!te_mm.is_empty()).then(|| median(&te_mm)),
         fps,
+        detection_precision: None,
+        detection_recall: None,
+        detection_f1: None,
         stage_ms,
         notes,
     };

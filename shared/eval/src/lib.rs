@@ -10,11 +10,14 @@
 //! - [`stats`]: mean and p50/p95/p99 of timing samples.
 //! - [`evaluate`]: a run's records (in process, through the processes, or re-read) against
 //!   BOP ground truth: every metric above, per object and overall.
+//! - [`detection`]: a detected-box run's proposals matched to the annotated boxes (detection
+//!   precision and recall), rewritten as per-object records for [`evaluate`].
 //! - [`profile`]: per-stage and per-hop latency from the records' traces.
 
 pub mod add;
 pub mod boxes;
 pub mod classification;
+pub mod detection;
 pub mod evaluate;
 pub mod pose;
 pub mod pr;

@@ -142,6 +142,11 @@ pub enum ObjectState {
     ClassifiedOnly = 5,
     /// The predicted instance is not in the model database.
     NotInDatabase = 6,
+    /// Stage 1's top probability is under `classifier.min_score`: not registered.
+    Unknown = 7,
+    /// An annotated object no proposal matched (written by the evaluation of detected boxes,
+    /// never by a stage).
+    Undetected = 8,
 }
 
 impl ObjectState {
@@ -154,6 +159,8 @@ impl ObjectState {
             BadBox,
             ClassifiedOnly,
             NotInDatabase,
+            Unknown,
+            Undetected,
         ]
         .into_iter()
         .find(|s| *s as u32 == v)
@@ -167,6 +174,8 @@ impl ObjectState {
             ObjectState::BadBox => "bad_box",
             ObjectState::ClassifiedOnly => "classified_only",
             ObjectState::NotInDatabase => "not_in_database",
+            ObjectState::Unknown => "unknown",
+            ObjectState::Undetected => "undetected",
         }
     }
 }
@@ -181,6 +190,10 @@ pub struct Detection {
     pub score: f32,
     /// An [`ObjectState`].
     pub state: u32,
+    /// `[x, y, w, h]` pixels of the box the stages used: the ground-truth visible box, or a
+    /// depth proposal's box.
+    pub bbox: [i32; 4],
+    /// The annotated object (with ground-truth boxes; empty, obj_id 0, for proposals).
     pub gt: GtObject,
 }
 
@@ -425,7 +438,7 @@ mod tests {
 
     #[test]
     fn states_round_trip() {
-        for v in 1..=6 {
+        for v in 1..=8 {
             assert_eq!(ObjectState::from_u32(v).unwrap() as u32, v);
         }
         assert!(ObjectState::from_u32(0).is_none());

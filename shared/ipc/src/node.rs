@@ -127,6 +127,13 @@ fn cause(e: impl std::error::Error + Send + Sync + 'static) -> crate::bus::Cause
     Box::new(e)
 }
 
+fn port_err<E: std::error::Error + Send + Sync + 'static>(service: &str) -> impl Fn(E) -> BusError + '_ {
+    move |e| BusError::Port {
+        name: service.to_string(),
+        source: cause(e),
+    }
+}
+
 impl<T: Debug + ZeroCopySend + Copy + 'static> Input<T> {
     /// The next message, if one is queued.
     pub fn recv(&self) -> Result<Option<T>, BusError> {
@@ -220,10 +227,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel for Topic<T> {
             .subscriber_builder()
             .buffer_size(self.queue.depth.max(1))
             .create()
-            .map_err(|e| BusError::Port {
-                name: service.clone(),
-                source: cause(e),
-            })?;
+            .map_err(port_err(&service))?;
         Ok(Input { port, service })
     }
 
@@ -233,10 +237,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel for Topic<T> {
             .publisher_builder()
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
-            .map_err(|e| BusError::Port {
-                name: service.clone(),
-                source: cause(e),
-            })?;
+            .map_err(port_err(&service))?;
         Ok(Output { port, service })
     }
 }
@@ -255,10 +256,7 @@ where
             .subscriber_builder()
             .buffer_size(self.queue.depth.max(1))
             .create()
-            .map_err(|e| BusError::Port {
-                name: service.clone(),
-                source: cause(e),
-            })?;
+            .map_err(port_err(&service))?;
         Ok(SliceInput { port, service })
     }
 
@@ -270,10 +268,7 @@ where
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
-            .map_err(|e| BusError::Port {
-                name: service.clone(),
-                source: cause(e),
-            })?;
+            .map_err(port_err(&service))?;
         Ok(SliceOutput { port, service })
     }
 }

@@ -14,9 +14,9 @@ use posepipe_ipc::msg::*;
 use posepipe_ipc::node::SliceOutput;
 use posepipe_ipc::{topics, Flow, Node};
 
-use crate::classify::{load_classifier, predict};
+use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
-use crate::plan::{plan_frame, Cadence, Rules};
+use crate::plan::{classify_and_plan, Cadence, Rules};
 use crate::{Config, StageError};
 
 fn pid_alive(pid: u32) -> bool {
@@ -115,14 +115,16 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             );
             return Ok(Flow::Busy);
         }
-        let (rgb_bytes, depth) = bytes.split_at(n * 3);
-        let t0 = now_ns();
-        let predictions = predict(classifier.as_mut(), &h, rgb_bytes)?;
-        let classify_ns = now_ns() - t0;
-        let plan = plan_frame(&h, rgb_bytes, depth, &predictions, &rules, &mut cadence, now_ns());
+        let plan = classify_and_plan(
+            classifier.as_mut(),
+            &cfg.detector,
+            &h,
+            bytes,
+            &rules,
+            &mut cadence,
+        )?;
         let mut d = plan.detections;
         d.frames_dropped_before = dropped;
-        d.classify_ns = classify_ns;
         for job in plan.jobs {
             let header = JobHeader {
                 seq: h.seq,

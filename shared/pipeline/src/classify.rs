@@ -6,6 +6,7 @@ use posepipe_cloud::rgbd::RgbImage;
 use posepipe_ipc::msg::FrameHeader;
 use posepipe_vision::{Classifier, PixelBox};
 
+use crate::plan::FrameObjects;
 use crate::{Config, StageError};
 
 /// The config's classifier, or `None` when stage 1 is disabled.
@@ -19,22 +20,29 @@ pub fn load_classifier(cfg: &Config) -> Result<Option<Classifier>, StageError> {
     )?))
 }
 
-/// Per carried box of the header, the predicted instance and its probability (`None`: the box
-/// could not be cropped, or its label is not an instance id), or the ground-truth instance
-/// with probability 1 when there is no classifier.
+/// Per object, the predicted instance and its probability (`None`: the box could not be
+/// cropped, or its label is not an instance id), or, when there is no classifier, the
+/// annotated instance with probability 1 (instance 0 with probability 0 for a proposal).
 pub fn predict(
     classifier: Option<&mut Classifier>,
     h: &FrameHeader,
     rgb_bytes: &[u8],
+    objects: &FrameObjects,
 ) -> Result<Vec<Option<(u32, f32)>>, StageError> {
-    let gt = h.objects();
+    let objects = &objects.objects;
     let Some(c) = classifier else {
-        return Ok(gt.iter().map(|g| Some((g.obj_id, 1.0))).collect());
+        return Ok(objects
+            .iter()
+            .map(|o| Some((o.gt.obj_id, if o.gt.obj_id == 0 { 0.0 } else { 1.0 })))
+            .collect());
     };
-    let boxes: Vec<PixelBox> = gt
+    if objects.is_empty() {
+        return Ok(Vec::new());
+    }
+    let boxes: Vec<PixelBox> = objects
         .iter()
-        .map(|g| {
-            let [x, y, w, hh] = g.bbox.map(i64::from);
+        .map(|o| {
+            let [x, y, w, hh] = o.bbox.map(i64::from);
             PixelBox::new(x, y, w, hh)
         })
         .collect();

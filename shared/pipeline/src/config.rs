@@ -11,10 +11,16 @@
 //! loops = 1                    # replays of the split (0: forever)
 //! start_frame = 0              # skip this many frames of the first pass
 //! max_frames = 0               # stop after this many frames (0: no limit)
+//! [detector]
+//! kind = "gt"                  # the dataset's boxes (the paper's protocol), or "depth":
+//!                              # proposals from the depth image (posepipe-detect)
+//! mask = true                  # a proposal registers the points under its mask (false:
+//!                              # every pixel of its box, as with annotated boxes)
 //! [classifier]
 //! enabled = true               # false: the ground-truth instance (the paper's oracle)
 //! model = "target/demo/classifier.json"
 //! threads = 1
+//! min_score = 0.0              # top probability under this: `unknown`, not registered
 //! [coarse]
 //! enabled = true
 //! db = "target/demo/models.ppdb"
@@ -29,6 +35,20 @@
 //! out = "target/pipeline"      # results.jsonl, results_bop.csv, summary.json, config.toml
 //!
 //! # Advanced: every stage parameter, with its default.
+//! [detector.depth]             # see posepipe_detect::DetectParams
+//! sample_stride = 4
+//! plane_iterations = 200
+//! plane_distance_m = 0.01
+//! max_tilt_deg = 60.0
+//! margin_m = 0.01
+//! max_height_m = 0.5
+//! extent_margin_m = 0.02
+//! continuity_m = 0.01
+//! continuity_rel = 0.01
+//! min_points = 300
+//! min_size_m = 0.03
+//! max_size_m = 0.5
+//! seed = 0
 //! [prepare]                    # scene crops; left out: as the database's views were prepared
 //! # voxel_m = 0.01              # keypoint spacing (the fine cloud uses half)
 //! # normal_radius_m = 0.02
@@ -75,6 +95,7 @@
 
 use std::path::{Path, PathBuf};
 
+use posepipe_detect::DetectParams;
 use posepipe_ipc::{Policy, Queue};
 use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::IcpParams;
@@ -87,6 +108,7 @@ use thiserror::Error;
 pub struct Config {
     pub run: String,
     pub source: Source,
+    pub detector: DetectorStage,
     pub classifier: ClassifierStage,
     pub prepare: PrepareStage,
     pub coarse: CoarseStage,
@@ -107,12 +129,33 @@ pub struct Source {
     pub max_frames: usize,
 }
 
+/// Where the object boxes come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BoxSource {
+    /// The dataset's annotated visible boxes.
+    Gt,
+    /// Proposals found in the depth image.
+    Depth,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorStage {
+    pub kind: BoxSource,
+    /// A proposal registers its own points (its mask), not every pixel of its box.
+    pub mask: bool,
+    pub depth: DetectParams,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ClassifierStage {
     pub enabled: bool,
     pub model: PathBuf,
     pub threads: usize,
+    /// Objects whose top class probability is under this are `unknown` and not registered.
+    pub min_score: f32,
 }
 
 /// How scene crops are prepared. The sizes must be those the database's views were prepared
@@ -177,6 +220,7 @@ impl Default for Config {
         Config {
             run: "posepipe".into(),
             source: Source::default(),
+            detector: DetectorStage::default(),
             classifier: ClassifierStage::default(),
             prepare: PrepareStage::default(),
             coarse: CoarseStage::default(),
@@ -209,6 +253,17 @@ impl Default for ClassifierStage {
             enabled: true,
             model: "target/demo/classifier.json".into(),
             threads: 1,
+            min_score: 0.0,
+        }
+    }
+}
+
+impl Default for DetectorStage {
+    fn default() -> Self {
+        DetectorStage {
+            kind: BoxSource::Gt,
+            mask: true,
+            depth: DetectParams::default(),
         }
     }
 }

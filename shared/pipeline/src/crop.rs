@@ -70,6 +70,29 @@ pub fn box_cloud(h: &FrameHeader, rgb: &[u8], depth: &[u8], bbox: [i32; 4]) -> V
         .collect()
 }
 
+/// The scene points of a proposal's `pixels` with their colours ([`JOB_STRIDE`] floats a
+/// point); pixels without depth or outside the image are left out.
+pub fn pixels_cloud(h: &FrameHeader, rgb: &[u8], depth: &[u8], pixels: &[u32]) -> Vec<f32> {
+    let (w, n) = (h.width as usize, h.width as usize * h.height as usize);
+    if rgb.len() < n * 3 || depth.len() < n * 2 || w == 0 {
+        return Vec::new();
+    }
+    let [fx, fy, cx, cy] = h.intrinsics;
+    let k = Intrinsics { fx, fy, cx, cy };
+    let mut out = Vec::with_capacity(pixels.len() * JOB_STRIDE);
+    for &i in pixels.iter().filter(|&&i| (i as usize) < n) {
+        let i = i as usize;
+        let d = u16::from_le_bytes([depth[2 * i], depth[2 * i + 1]]);
+        if d == 0 {
+            continue;
+        }
+        let p = k.unproject((i % w) as f32, (i / w) as f32, d as f32 * h.depth_scale_m);
+        let c = pack_rgb([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]);
+        out.extend_from_slice(&[p[0], p[1], p[2], c]);
+    }
+    out
+}
+
 /// A coloured cloud from a job's points ([`JOB_STRIDE`] floats a point).
 pub fn cloud_of(job: &[f32]) -> PointCloud {
     let rows = job.chunks_exact(JOB_STRIDE);

@@ -8,14 +8,13 @@
 
 use std::time::Instant;
 
-use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
 
 use crate::classifier::known_instances;
-use crate::classify::{load_classifier, predict};
+use crate::classify::load_classifier;
 use crate::frame_source::{read_frame, Replay};
-use crate::plan::{plan_frame, Cadence, FrameSelection, Rules};
+use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
 use crate::record::ObjectRecord;
 use crate::refiner::refine;
 use crate::worker::{register, CoarseSettings};
@@ -60,13 +59,15 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         };
         h.trace.mark(Point::Capture);
         h.trace.mark(Point::ClassifierIn);
-        let (rgb_bytes, depth) = payload.split_at(h.width as usize * h.height as usize * 3);
-        let t0 = now_ns();
-        let predictions = predict(classifier.as_mut(), &h, rgb_bytes)?;
-        let classify_ns = now_ns() - t0;
-        let plan = plan_frame(&h, rgb_bytes, depth, &predictions, &rules, &mut cadence, now_ns());
+        let plan = classify_and_plan(
+            classifier.as_mut(),
+            &cfg.detector,
+            &h,
+            &payload,
+            &rules,
+            &mut cadence,
+        )?;
         let mut d = plan.detections;
-        d.classify_ns = classify_ns;
         d.trace.mark(Point::ClassifierOut);
         let first = records.len();
         let mut jobs = plan.jobs.into_iter().peekable();

@@ -1,23 +1,102 @@
 //! The decisions of the pipeline, made in one place for both ways it runs (the processes and
-//! [`crate::inprocess`]): which frames a source sends, and what happens to each object of a
-//! frame once stage 1 has spoken.
+//! [`crate::inprocess`]): which frames a source sends, which objects a frame has (the
+//! dataset's boxes, or proposals from depth: [`frame_objects`]), and what happens to each
+//! object once stage 1 has spoken.
 //!
 //! Per object, in this order (the first that applies):
 //! 1. `bad_box`: stage 1 could not use the box (outside the image, no area);
 //! 2. `classified_only`: coarse registration is off;
-//! 3. `not_in_database`: the predicted instance has no stored views;
-//! 4. `skipped_cadence`: the same object (predicted instance and index in the frame) was
+//! 3. `unknown`: stage 1's top probability is under `classifier.min_score`;
+//! 4. `not_in_database`: the predicted instance has no stored views;
+//! 5. `skipped_cadence`: the same object (predicted instance and index in the frame) was
 //!    registered fewer than `every_n_frames` frames or `every_ms` ms ago;
-//! 5. `no_points`: fewer than `prepare.min_points` scene points in its box;
-//! 6. `dispatched`: its scene points become a registration job (and the cadence restarts).
+//! 6. `no_points`: fewer than `prepare.min_points` scene points in its box (a proposal: under
+//!    its mask);
+//! 7. `dispatched`: its scene points become a registration job (and the cadence restarts).
 
 use std::collections::{HashMap, HashSet};
 
-use posepipe_ipc::msg::{Detection, Detections, FrameHeader, ObjectState, MAX_OBJECTS};
+use posepipe_cloud::rgbd::Intrinsics;
+use posepipe_detect::{propose, DepthFrame, Empty};
+use posepipe_ipc::clock::now_ns;
+use posepipe_ipc::msg::{Detection, Detections, FrameHeader, GtObject, ObjectState, MAX_OBJECTS};
 
-use crate::config::Source;
-use crate::crop::{box_cloud, JOB_STRIDE};
+use crate::config::{BoxSource, DetectorStage, Source};
+use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
 use crate::Config;
+
+/// An object of a frame: the box the stages use, a proposal's pixels, the annotation.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FrameObject {
+    /// `[x, y, w, h]` pixels.
+    pub bbox: [i32; 4],
+    /// A proposal's pixels (row-major indices); `None` for an annotated box (every pixel in it).
+    pub pixels: Option<Vec<u32>>,
+    /// The annotated object (empty for a proposal).
+    pub gt: GtObject,
+}
+
+/// A frame's objects, at most [`MAX_OBJECTS`].
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FrameObjects {
+    pub objects: Vec<FrameObject>,
+    /// Objects beyond the message limit, not carried.
+    pub overflow: u32,
+    /// Why a depth frame gave no proposals.
+    pub empty: Option<Empty>,
+}
+
+/// The objects of a frame: the header's annotated boxes, or the proposals of `depth` (the
+/// frame's depth bytes, u16 LE).
+pub fn frame_objects(h: &FrameHeader, depth: &[u8], detector: &DetectorStage) -> FrameObjects {
+    match detector.kind {
+        BoxSource::Gt => FrameObjects {
+            objects: h
+                .objects()
+                .iter()
+                .map(|g| FrameObject {
+                    bbox: g.bbox,
+                    pixels: None,
+                    gt: *g,
+                })
+                .collect(),
+            overflow: h.overflow,
+            empty: None,
+        },
+        BoxSource::Depth => {
+            let d: Vec<u16> = depth
+                .chunks_exact(2)
+                .map(|b| u16::from_le_bytes([b[0], b[1]]))
+                .collect();
+            let [fx, fy, cx, cy] = h.intrinsics;
+            let det = propose(
+                &DepthFrame {
+                    width: h.width,
+                    height: h.height,
+                    depth: &d,
+                    depth_scale_m: h.depth_scale_m,
+                    intrinsics: Intrinsics { fx, fy, cx, cy },
+                },
+                &detector.depth,
+            );
+            let overflow = det.proposals.len().saturating_sub(MAX_OBJECTS) as u32;
+            FrameObjects {
+                objects: det
+                    .proposals
+                    .into_iter()
+                    .take(MAX_OBJECTS)
+                    .map(|p| FrameObject {
+                        bbox: p.bbox,
+                        pixels: detector.mask.then_some(p.pixels),
+                        gt: GtObject::default(),
+                    })
+                    .collect(),
+                overflow,
+                empty: det.empty,
+            }
+        }
+    }
+}
 
 /// Which frames of a split a source sends: `loops` passes (0: forever) in replay order
 /// (scenes ascending, images ascending), the first pass from `start_frame`, at most
@@ -95,6 +174,8 @@ pub struct Rules {
     /// Instances with stored views (`None`: not checked).
     pub known: Option<HashSet<u32>>,
     pub min_points: usize,
+    /// Stage 1 probability under which an object is `unknown`.
+    pub min_score: f32,
     /// `Detections::stages` bits.
     pub stages: u32,
 }
@@ -105,6 +186,7 @@ impl Rules {
             coarse: cfg.coarse.enabled,
             known,
             min_points: cfg.prepare.min_points,
+            min_score: cfg.classifier.min_score,
             stages: crate::stage_bits(cfg),
         }
     }
@@ -127,34 +209,59 @@ pub struct FramePlan {
     pub jobs: Vec<PlannedJob>,
 }
 
+/// What the classifier does with a frame, in one call for the process and the in-process
+/// runner: the frame's objects ([`frame_objects`]), stage 1 on them, the plan; the
+/// detections' `classify_ns` covers the objects and stage 1. `payload` is the frame's RGB8
+/// then depth bytes.
+pub fn classify_and_plan(
+    classifier: Option<&mut posepipe_vision::Classifier>,
+    detector: &DetectorStage,
+    h: &FrameHeader,
+    payload: &[u8],
+    rules: &Rules,
+    cadence: &mut Cadence,
+) -> Result<FramePlan, crate::StageError> {
+    let (rgb, depth) = payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
+    let t0 = now_ns();
+    let objects = frame_objects(h, depth, detector);
+    let predictions = crate::classify::predict(classifier, h, rgb, &objects)?;
+    let classify_ns = now_ns() - t0;
+    let mut plan = plan_frame(h, rgb, depth, &objects, &predictions, rules, cadence, now_ns());
+    plan.detections.classify_ns = classify_ns;
+    Ok(plan)
+}
+
 /// Decides every object of a frame (see the module docs for the rules). `predictions` are
-/// stage 1's (instance, probability) per carried object, `None` for an unusable box; `rgb` and
+/// stage 1's (instance, probability) per object, `None` for an unusable box; `rgb` and
 /// `depth` are the frame's colour and depth bytes.
+#[allow(clippy::too_many_arguments)]
 pub fn plan_frame(
     h: &FrameHeader,
     rgb: &[u8],
     depth: &[u8],
+    objects: &FrameObjects,
     predictions: &[Option<(u32, f32)>],
     rules: &Rules,
     cadence: &mut Cadence,
     now_ns: u64,
 ) -> FramePlan {
-    let objects = h.objects();
+    let carried = &objects.objects[..objects.objects.len().min(MAX_OBJECTS)];
     let mut d = Detections {
         seq: h.seq,
         scene_id: h.scene_id,
         im_id: h.im_id,
-        count: objects.len() as u32,
-        overflow: h.overflow,
+        count: carried.len() as u32,
+        overflow: objects.overflow,
         stages: rules.stages,
         trace: h.trace,
         ..Default::default()
     };
     let mut jobs = Vec::new();
-    for (i, g) in objects.iter().enumerate().take(MAX_OBJECTS) {
+    for (i, o) in carried.iter().enumerate() {
         let mut det = Detection {
             obj_index: i as u32,
-            gt: *g,
+            bbox: o.bbox,
+            gt: o.gt,
             ..Default::default()
         };
         let state = match predictions.get(i).copied().flatten() {
@@ -164,12 +271,17 @@ pub fn plan_frame(
                 let key = (obj_id, i as u32);
                 if !rules.coarse {
                     ObjectState::ClassifiedOnly
+                } else if score < rules.min_score {
+                    ObjectState::Unknown
                 } else if rules.known.as_ref().is_some_and(|k| !k.contains(&obj_id)) {
                     ObjectState::NotInDatabase
                 } else if !cadence.due(key, h.seq, now_ns) {
                     ObjectState::SkippedCadence
                 } else {
-                    let points = box_cloud(h, rgb, depth, g.bbox);
+                    let points = match &o.pixels {
+                        Some(px) => pixels_cloud(h, rgb, depth, px),
+                        None => box_cloud(h, rgb, depth, o.bbox),
+                    };
                     if points.len() / JOB_STRIDE < rules.min_points {
                         ObjectState::NoPoints
                     } else {
@@ -222,8 +334,13 @@ mod tests {
             coarse: true,
             known: Some(known.iter().copied().collect()),
             min_points: 10,
+            min_score: 0.0,
             stages: 7,
         }
+    }
+
+    fn gt(h: &FrameHeader) -> FrameObjects {
+        frame_objects(h, &[], &DetectorStage::default())
     }
 
     fn states(p: &FramePlan) -> Vec<ObjectState> {
@@ -239,7 +356,7 @@ mod tests {
         let (h, depth) = frame(0, 4);
         let mut cadence = Cadence::new(1, 0);
         let preds = [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))];
-        let p = plan_frame(&h, &[0; 48], &depth, &preds, &rules(&[1]), &mut cadence, 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &rules(&[1]), &mut cadence, 0);
         use ObjectState::*;
         assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Dispatched]);
         assert_eq!(p.jobs.len(), 2);
@@ -248,15 +365,37 @@ mod tests {
             min_points: 17,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &[0; 48], &depth, &preds, &strict, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &strict, &mut Cadence::new(1, 0), 0);
         assert_eq!(states(&p)[2], NoPoints);
         let off = Rules {
             coarse: false,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &[0; 48], &depth, &preds, &off, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &off, &mut Cadence::new(1, 0), 0);
         assert_eq!(states(&p), [BadBox, ClassifiedOnly, ClassifiedOnly, ClassifiedOnly]);
         assert!(p.jobs.is_empty());
+        let picky = Rules {
+            min_score: 0.75,
+            ..rules(&[1])
+        };
+        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &picky, &mut Cadence::new(1, 0), 0);
+        assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Unknown]);
+        // A proposal registers the points under its mask only.
+        let masked = FrameObjects {
+            objects: vec![FrameObject {
+                bbox: [0, 0, 4, 4],
+                pixels: Some(vec![0, 1, 5]),
+                gt: GtObject::default(),
+            }],
+            ..Default::default()
+        };
+        let few = Rules {
+            min_points: 3,
+            ..rules(&[1])
+        };
+        let p = plan_frame(&h, &[0; 48], &depth, &masked, &[Some((1, 1.0))], &few, &mut Cadence::new(1, 0), 0);
+        assert_eq!(p.jobs[0].points.len(), 3 * JOB_STRIDE);
+        assert_eq!(p.detections.objects()[0].bbox, [0, 0, 4, 4]);
     }
 
     #[test]
@@ -266,16 +405,16 @@ mod tests {
         let mut dispatched = Vec::new();
         for seq in 0..5 {
             let (h, depth) = frame(seq, 1);
-            let p = plan_frame(&h, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 0);
+            let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &rules(&[1]), &mut c, 0);
             dispatched.push(!p.jobs.is_empty());
         }
         assert_eq!(dispatched, [true, false, true, false, true]);
         let mut c = Cadence::new(1, 10);
         let (h0, depth) = frame(0, 1);
         let (h1, _) = frame(1, 1);
-        assert_eq!(plan_frame(&h0, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 0).jobs.len(), 1);
-        assert!(plan_frame(&h1, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 5_000_000).jobs.is_empty());
-        assert_eq!(plan_frame(&h1, &[0; 48], &depth, &preds, &rules(&[1]), &mut c, 10_000_000).jobs.len(), 1);
+        assert_eq!(plan_frame(&h0, &[0; 48], &depth, &gt(&h0), &preds, &rules(&[1]), &mut c, 0).jobs.len(), 1);
+        assert!(plan_frame(&h1, &[0; 48], &depth, &gt(&h1), &preds, &rules(&[1]), &mut c, 5_000_000).jobs.is_empty());
+        assert_eq!(plan_frame(&h1, &[0; 48], &depth, &gt(&h1), &preds, &rules(&[1]), &mut c, 10_000_000).jobs.len(), 1);
     }
 
     #[test]
@@ -283,7 +422,7 @@ mod tests {
         let (mut h, depth) = frame(0, 2);
         h.gt_count = 1000;
         h.overflow = 3;
-        let p = plan_frame(&h, &[0; 48], &depth, &[], &rules(&[1]), &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &[], &rules(&[1]), &mut Cadence::new(1, 0), 0);
         assert_eq!(p.detections.count as usize, MAX_OBJECTS);
         assert_eq!(p.detections.overflow, 3);
     }

@@ -39,7 +39,7 @@ pub struct ObjectRecord {
     pub seq: u64,
     pub scene_id: u32,
     pub im_id: u32,
-    /// Index of the object in the frame's ground-truth list.
+    /// Index of the object in the frame: among its annotated visible objects, or its proposals.
     pub obj_index: u32,
     /// Predicted instance (the ground-truth one when the classifier is disabled; 0: none).
     pub obj_id: u32,
@@ -47,8 +47,11 @@ pub struct ObjectRecord {
     pub score: f32,
     pub gt_obj_id: u32,
     pub gt_visib_fract: f32,
-    /// `[x, y, w, h]` pixels of the visible part: the box the stages used.
+    /// `[x, y, w, h]` pixels of the annotated visible part.
     pub gt_bbox: [i32; 4],
+    /// `[x, y, w, h]` pixels of the box the stages used (the annotated one, or a proposal's).
+    #[serde(default)]
+    pub bbox: [i32; 4],
     /// Row-major 4x4, metres.
     pub gt_camera_from_model: Vec<f64>,
     /// What the plan decided for it.
@@ -145,6 +148,7 @@ impl ObjectRecord {
             gt_obj_id: det.gt.obj_id,
             gt_visib_fract: det.gt.visib_fract,
             gt_bbox: det.gt.bbox,
+            bbox: det.bbox,
             gt_camera_from_model: det.gt.camera_from_model.to_vec(),
             // The plan only writes known states; an unknown number reads as a bad box.
             state: ObjectState::from_u32(det.state).unwrap_or(ObjectState::BadBox),
@@ -356,6 +360,7 @@ mod tests {
             obj_id: 5,
             score: 0.75,
             state: ObjectState::Dispatched as u32,
+            bbox: [1, 2, 3, 4],
             gt: GtObject {
                 obj_id: 5,
                 visib_fract: 0.9,

@@ -95,7 +95,13 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     );
     let total = Instant::now();
     let mut runs = Vec::new();
-    for (method, name) in [(CoarseMethod::Ransac, "ransac"), (CoarseMethod::Fgr, "fgr")] {
+    // The paper's protocol (ground-truth boxes) with both coarse methods, then RANSAC on the
+    // boxes found in depth, as a user without annotations would run it.
+    for (method, boxes, name) in [
+        (CoarseMethod::Ransac, eval::Boxes::Gt, "ransac"),
+        (CoarseMethod::Fgr, eval::Boxes::Gt, "fgr"),
+        (CoarseMethod::Ransac, eval::Boxes::Detected, "ransac-detected"),
+    ] {
         let out = args.out.join("eval").join(name);
         let ev = eval::bop(&eval::Args {
             dataset: data.clone(),
@@ -107,7 +113,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             method,
             icp: IcpArg(Some(IcpMethod::PointToPlane)),
             every_n_frames: 1,
-            boxes: eval::Boxes::Gt,
+            boxes,
             out: out.clone(),
             overlays: args.overlays,
             processes: false,
@@ -115,34 +121,43 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             results: None,
             seed: args.seed,
             min_visib: 0.5,
+            min_score: 0.0,
+            box_pixels: false,
             threads: 1,
             max_frames: 0,
         })?;
         println!(
-            "\n== {} + point-to-plane ICP ({}) ==",
-            name.to_uppercase(),
+            "\n== {} + point-to-plane ICP, {} boxes ({}) ==",
+            method.name().to_uppercase(),
+            if boxes == eval::Boxes::Gt { "ground-truth" } else { "detected" },
             out.display()
         );
         print!("{}", eval::report::console(&ev.metrics));
         runs.push((name, ev.metrics));
     }
-    println!("\nRANSAC vs FGR (the paper's table; per object, stages 2 + 3):");
+    println!("\nRANSAC vs FGR (the paper's table; per object, stages 2 + 3), and RANSAC on detected boxes:");
     println!(
-        "  {:<7} {:>8} {:>9} {:>8} {:>10} {:>8} {:>8} {:>7}",
-        "method", "in.ratio", "RMSE mm", "AUC", "ADD-S", "coarse", "ICP ms", "FPS"
+        "  {:<16} {:>8} {:>9} {:>8} {:>9} {:>9} {:>8} {:>8} {:>7} {:>10}",
+        "run", "in.ratio", "RMSE mm", "AUC", "ADD(-S)", "ADD-S", "coarse", "ICP ms", "FPS", "det. P/R"
     );
     for (name, m) in &runs {
         let ms = |k: &str| m.stage_ms.get(k).map_or(f64::NAN, |s| s.mean);
+        let det = match (m.detection_precision, m.detection_recall) {
+            (Some(p), Some(r)) => format!("{p:.2}/{r:.2}"),
+            _ => "-".into(),
+        };
         println!(
-            "  {:<7} {:>8.3} {:>9.2} {:>8.3} {:>9.1}% {:>8.1} {:>8.1} {:>7.1}",
+            "  {:<16} {:>8.3} {:>9.2} {:>8.3} {:>8.1}% {:>8.1}% {:>8.1} {:>8.1} {:>7.1} {:>10}",
             name,
             m.inlier_ratio.unwrap_or(f64::NAN),
             m.rmse.map_or(f64::NAN, |v| v * 1e3),
             m.auc.unwrap_or(f64::NAN),
+            100.0 * m.add_recall.unwrap_or(f64::NAN),
             100.0 * m.adds_recall.unwrap_or(f64::NAN),
             ms("prepare") + ms("coarse"),
             ms("icp"),
-            m.fps.get("one_target").copied().unwrap_or(f64::NAN)
+            m.fps.get("one_target").copied().unwrap_or(f64::NAN),
+            det
         );
     }
     let curves: Vec<(String, Vec<_>)> = runs

@@ -8,7 +8,7 @@ use posepipe_ipc::msg::{JobHeader, JobStatus, ObjectState, PoseResult};
 use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::classify::predict;
 use posepipe_pipeline::frame_source::{frame_message, Replay};
-use posepipe_pipeline::plan::{plan_frame, Cadence, Rules};
+use posepipe_pipeline::plan::{frame_objects, plan_frame, Cadence, Rules};
 use posepipe_pipeline::refiner::refine;
 use posepipe_pipeline::worker::{register, CoarseSettings};
 use posepipe_pipeline::Config;
@@ -31,9 +31,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     let views = PreparedViews::load(&cfg.coarse.db)?;
     let settings = CoarseSettings::of(&cfg, &views)?;
-    let predictions = predict(None, &h, rgb)?;
+    let objects = frame_objects(&h, depth, &cfg.detector);
+    let predictions = predict(None, &h, rgb, &objects)?;
     let rules = Rules::of(&cfg, None);
-    let plan = plan_frame(&h, rgb, depth, &predictions, &rules, &mut Cadence::new(1, 0), 0);
+    let plan = plan_frame(&h, rgb, depth, &objects, &predictions, &rules, &mut Cadence::new(1, 0), 0);
     for det in plan.detections.objects() {
         let state = ObjectState::from_u32(det.state).expect("the plan writes known states");
         let Some(job) = plan.jobs.iter().find(|j| j.obj_index == det.obj_index) else {

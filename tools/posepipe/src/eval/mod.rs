@@ -19,21 +19,26 @@ use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::Dataset;
 use posepipe_datasets::crops::{self, Format, Selection};
 use posepipe_eval::classification::{Accuracy, Classified};
+use posepipe_eval::detection::match_proposals;
 use posepipe_eval::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
 use posepipe_eval::stats::Stats;
 use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::record::{read_results, ObjectRecord, Summary};
+use posepipe_pipeline::config::BoxSource;
 use posepipe_pipeline::{inprocess, Config};
 use posepipe_registration::pipeline::CoarseMethod;
 use posepipe_vision::{Classifier, PixelBox};
 
 use crate::args::IcpArg;
 
-/// Where the boxes come from (the paper evaluates on ground-truth boxes; there is no
-/// detector).
+/// Where the boxes come from.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Boxes {
+    /// The dataset's annotated visible boxes (the paper's protocol).
     Gt,
+    /// Proposals from the depth image (posepipe-detect), matched to the annotated boxes for
+    /// scoring; an object no proposal matches is a miss.
+    Detected,
 }
 
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -97,6 +102,13 @@ pub struct Args {
     /// Objects less visible than this are left out.
     #[arg(long, default_value_t = 0.5)]
     pub min_visib: f32,
+    /// With --boxes detected: register every pixel of a proposal's box instead of the points
+    /// under its mask (to compare the two).
+    #[arg(long)]
+    pub box_pixels: bool,
+    /// Stage-1 probability under which an object is `unknown` (not registered).
+    #[arg(long, default_value_t = 0.0)]
+    pub min_score: f32,
     /// Stage-1 threads (0: all cores).
     #[arg(long, default_value_t = 1)]
     pub threads: usize,
@@ -153,6 +165,14 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
         cfg.classifier.model = c.clone();
     }
     cfg.classifier.threads = args.threads;
+    cfg.classifier.min_score = args.min_score;
+    if args.boxes == Boxes::Detected {
+        if args.classifier.is_none() {
+            bail!("--boxes detected needs --classifier: a proposal has no annotated instance");
+        }
+        cfg.detector.kind = BoxSource::Depth;
+        cfg.detector.mask = !args.box_pixels;
+    }
     cfg.coarse.db = args
         .db
         .clone()
@@ -206,6 +226,11 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         method: args.method.name().into(),
         icp: cfg.refine.enabled,
         icp_method: cfg.refine.icp.method.name().into(),
+        boxes: match args.boxes {
+            Boxes::Gt => "gt",
+            Boxes::Detected => "detected",
+        }
+        .into(),
         classifier: cfg.classifier.enabled,
         frames,
         wall_s,
@@ -250,6 +275,14 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         min_visib_fract: args.min_visib,
         ..Default::default()
     };
+    let (records, detection) = match args.boxes {
+        Boxes::Gt => (records, None),
+        Boxes::Detected => {
+            let (r, d) =
+                match_proposals(&records, &args.dataset, &args.split, run.frames, args.min_visib)?;
+            (r, Some(d))
+        }
+    };
     let ev = evaluate(
         &records,
         &args.dataset,
@@ -262,6 +295,15 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         mut metrics,
         objects,
     } = ev;
+    if let Some(d) = detection {
+        metrics.detection_precision = Some(d.precision);
+        metrics.detection_recall = Some(d.recall);
+        metrics.detection_f1 = Some(d.f1);
+        metrics.notes.push(format!(
+            "detected boxes: {} of {} annotated objects matched by {} proposals (IoU >= 0.5, one to one, greedy by score); undetected objects are misses",
+            d.matched, d.truth, d.proposals
+        ));
+    }
     write_lines(&args.out.join("objects.jsonl"), &objects)?;
     let mut plots = Vec::new();
     let curve = vec![(metrics.run.method.clone(), metrics.pr_curve.clone())];
@@ -449,6 +491,7 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
             method: "none".into(),
             icp: false,
             icp_method: String::new(),
+            boxes: "gt".into(),
             classifier: true,
             frames: listing.images.len(),
             wall_s,
@@ -473,6 +516,9 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
         rotation_error_deg_median: None,
         translation_error_mm_median: None,
         fps,
+        detection_precision: None,
+        detection_recall: None,
+        detection_f1: None,
         stage_ms,
         notes: vec![
             "UW RGB-D Scenes has no ground-truth poses: only stage 1 (instance classification) is scored; no detection, inlier or pose metrics".into(),

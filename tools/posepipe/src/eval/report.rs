@@ -101,6 +101,9 @@ pub fn markdown(m: &Metrics, plots: &[String], overlays: &[String]) -> String {
             m.icp_rmse
                 .map_or("n/a".into(), |v| format!("{:.2} mm", v * 1e3)),
         ),
+        ("detection precision (proposals, IoU >= 0.5)", num(m.detection_precision, 3)),
+        ("detection recall", num(m.detection_recall, 3)),
+        ("detection F1", num(m.detection_f1, 3)),
         ("ADD(-S) recall at 10% of the diameter", pct(m.add_recall)),
         ("ADD-S recall at 10% of the diameter", pct(m.adds_recall)),
         ("MSSD average recall (BOP)", pct(m.mssd_recall)),
@@ -186,10 +189,11 @@ pub fn console(m: &Metrics) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
-        "objects evaluated: {} in {} frames ({}, {} + {})",
+        "objects evaluated: {} in {} frames ({}, {} boxes, {} + {})",
         m.objects,
         m.run.frames,
         m.run.mode,
+        if m.run.boxes.is_empty() { "gt" } else { &m.run.boxes },
         m.run.method,
         if m.run.icp {
             format!("{} ICP", m.run.icp_method)
@@ -204,6 +208,12 @@ pub fn console(m: &Metrics) -> String {
     );
     for (k, c) in by_number(&m.classification.per_scene) {
         let _ = writeln!(s, "    scene {k}: {}", count(c));
+    }
+    if let (Some(p), Some(r), Some(f)) = (m.detection_precision, m.detection_recall, m.detection_f1) {
+        let _ = writeln!(
+            s,
+            "  detection (proposals vs annotated boxes, IoU >= 0.5): precision {p:.3}, recall {r:.3}, F1 {f:.3}"
+        );
     }
     if m.auc.is_some() || m.found > 0 {
         let _ = writeln!(

@@ -1,0 +1,163 @@
+//! Detected boxes against the annotated ones. A run with `detector.kind = "depth"` has one
+//! record per proposal; here each frame's proposals are matched to its annotated visible boxes
+//! (IoU >= 0.5, one to one, greedy by stage-1 score, ties to the earlier proposal), and the
+//! records are rewritten as one per annotated object, so [`crate::evaluate`] scores them as a
+//! ground-truth-box run: a matched object carries its proposal's class and pose, an unmatched
+//! one is `undetected` (a miss everywhere). Objects less visible than `min_visib` neither
+//! count nor penalize: a proposal on one is neither right nor wrong.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use posepipe_datasets::bop::Dataset;
+use posepipe_ipc::msg::ObjectState;
+use posepipe_pipeline::record::ObjectRecord;
+use posepipe_registration::transform::to_row_major;
+use serde::{Deserialize, Serialize};
+
+use crate::evaluate::EvalError;
+
+/// Detection precision and recall over a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectionScores {
+    pub precision: f64,
+    pub recall: f64,
+    pub f1: f64,
+    /// Proposals that count (not on an ignored object).
+    pub proposals: usize,
+    pub matched: usize,
+    /// Annotated objects that count.
+    pub truth: usize,
+}
+
+/// IoU of two `[x, y, w, h]` boxes.
+pub fn box_iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
+    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
+    let (x1, y1) = (
+        (a[0] + a[2]).min(b[0] + b[2]),
+        (a[1] + a[3]).min(b[1] + b[3]),
+    );
+    let inter = ((x1 - x0).max(0) as f64) * ((y1 - y0).max(0) as f64);
+    let union = (a[2] as f64 * a[3] as f64) + (b[2] as f64 * b[3] as f64) - inter;
+    if union > 0.0 {
+        inter / union
+    } else {
+        0.0
+    }
+}
+
+/// The first `frames` frames of `split` in replay order are the run's; `records` are its
+/// proposals. Returns one record per annotated visible object and the detection scores.
+pub fn match_proposals(
+    records: &[ObjectRecord],
+    dataset: &Path,
+    split: &str,
+    frames: usize,
+    min_visib: f32,
+) -> Result<(Vec<ObjectRecord>, DetectionScores), EvalError> {
+    let ds = Dataset::open(dataset)?;
+    let mut by_frame: BTreeMap<(u32, u32), Vec<&ObjectRecord>> = BTreeMap::new();
+    for r in records {
+        by_frame.entry((r.scene_id, r.im_id)).or_default().push(r);
+    }
+    let (mut out, mut matched, mut counted_props, mut truth) = (Vec::new(), 0, 0, 0);
+    let mut seq = 0u64;
+    'scenes: for sid in ds.scene_ids(split)? {
+        let scene = ds.scene(split, sid)?;
+        for (&im, frame) in &scene.frames {
+            if seq as usize >= frames {
+                break 'scenes;
+            }
+            let annotated: Vec<_> = frame.objects.iter().filter(|o| o.bbox_visib.is_some()).collect();
+            let mut props = by_frame.remove(&(sid, im)).unwrap_or_default();
+            props.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.obj_index.cmp(&b.obj_index)));
+            let mut owner: Vec<Option<&ObjectRecord>> = vec![None; annotated.len()];
+            for p in props {
+                let best = annotated
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| owner[*j].is_none())
+                    .map(|(j, o)| (j, box_iou(&p.bbox, &o.bbox_visib.expect("filtered"))))
+                    .filter(|(_, iou)| *iou >= 0.5)
+                    .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)));
+                match best {
+                    Some((j, _)) => {
+                        owner[j] = Some(p);
+                        counted_props += (annotated[j].visib_fract as f32 >= min_visib) as usize;
+                    }
+                    None => counted_props += 1,
+                }
+            }
+            let classify_ms = records
+                .iter()
+                .find(|r| (r.scene_id, r.im_id) == (sid, im))
+                .map_or(0.0, |r| r.classify_ms);
+            for (j, o) in annotated.iter().enumerate() {
+                let counts = o.visib_fract as f32 >= min_visib;
+                truth += counts as usize;
+                let mut rec = match owner[j] {
+                    Some(p) => {
+                        matched += counts as usize;
+                        p.clone()
+                    }
+                    None => ObjectRecord {
+                        seq,
+                        scene_id: sid,
+                        im_id: im,
+                        obj_index: 0,
+                        obj_id: 0,
+                        score: 0.0,
+                        gt_obj_id: 0,
+                        gt_visib_fract: 0.0,
+                        gt_bbox: [0; 4],
+                        bbox: [0; 4],
+                        gt_camera_from_model: Vec::new(),
+                        state: ObjectState::Undetected,
+                        classify_ms,
+                        trace: BTreeMap::new(),
+                        result: None,
+                    },
+                };
+                rec.seq = seq;
+                rec.obj_index = j as u32;
+                rec.gt_obj_id = o.obj_id;
+                rec.gt_visib_fract = o.visib_fract as f32;
+                rec.gt_bbox = o.bbox_visib.expect("filtered");
+                rec.gt_camera_from_model = to_row_major(&o.camera_from_model).to_vec();
+                out.push(rec);
+            }
+            seq += 1;
+        }
+    }
+    let ratio = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+    let (precision, recall) = (ratio(matched, counted_props), ratio(matched, truth));
+    let f1 = if precision + recall > 0.0 {
+        2.0 * precision * recall / (precision + recall)
+    } else {
+        0.0
+    };
+    Ok((
+        out,
+        DetectionScores {
+            precision,
+            recall,
+            f1,
+            proposals: counted_props,
+            matched,
+            truth,
+        },
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn box_iou_by_hand() {
+        assert_eq!(box_iou(&[0, 0, 10, 10], &[0, 0, 10, 10]), 1.0);
+        assert!((box_iou(&[0, 0, 10, 10], &[5, 0, 10, 10]) - 50.0 / 150.0).abs() < 1e-12);
+        assert_eq!(box_iou(&[0, 0, 10, 10], &[20, 20, 5, 5]), 0.0);
+        assert_eq!(box_iou(&[0, 0, 0, 0], &[0, 0, 0, 0]), 0.0);
+    }
+}
