@@ -261,7 +261,7 @@ fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
 fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     use posepipe_modeldb::PreparedViews;
     use posepipe_pipeline::crop::{box_cloud, cloud_of};
-    use posepipe_pipeline::frame_source::{frame_message, Replay};
+    use posepipe_pipeline::frame_source::{read_frame, Replay};
     use posepipe_registration::global::RansacParams;
     use posepipe_registration::icp::IcpParams;
     use posepipe_registration::pipeline::{prepare, register_views, Coarse, RegisterParams};
@@ -279,9 +279,8 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     let mut cfg = posepipe_pipeline::Config::default();
     cfg.source.dataset = f.dir.join("synth");
     let replay = Replay::open(&cfg).unwrap();
-    let (scene, im, frame) = replay.frames()[0];
     let mut payload = Vec::new();
-    let h = frame_message(0, scene, im, frame, &mut payload).unwrap().unwrap();
+    let h = read_frame(0, replay.frames()[0], &mut payload).unwrap();
     let (rgb, depth) = payload.split_at(h.width as usize * h.height as usize * 3);
     let views = PreparedViews::load(f.dir.join("models.ppdb")).unwrap();
     let params = RegisterParams {

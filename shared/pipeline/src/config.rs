@@ -5,8 +5,13 @@
 //! ```toml
 //! run = "posepipe"            # service namespace: runs with different names do not meet
 //! [source]
-//! dataset = "target/demo/synth" # BOP layout
-//! split = "test"
+//! format = "bop"               # or a recording without annotations: "tum" (rgb.txt and
+//!                              # depth.txt lists) or "rgbd-folder" (rgb/ and depth/ PNGs
+//!                              # paired by name), with
+//!                              # camera = { fx = 525.0, fy = 525.0, cx = 319.5, cy = 239.5,
+//!                              #            depth_scale_m = 0.0002 }
+//! dataset = "target/demo/synth"
+//! split = "test"               # the BOP split
 //! fps = 0.0                    # 0: as fast as the consumers take frames
 //! loops = 1                    # replays of the split (0: forever)
 //! start_frame = 0              # skip this many frames of the first pass
@@ -121,12 +126,41 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Source {
+    /// What `dataset` holds.
+    pub format: SourceFormat,
     pub dataset: PathBuf,
+    /// The BOP split to replay.
     pub split: String,
+    /// The camera of a recording (`tum`, `rgbd-folder`); a BOP dataset carries its own.
+    pub camera: Option<Camera>,
     pub fps: f64,
     pub loops: u32,
     pub start_frame: usize,
     pub max_frames: usize,
+}
+
+/// What the source replays.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SourceFormat {
+    /// A BOP dataset's split (annotations included).
+    Bop,
+    /// A TUM RGB-D recording: `rgb.txt` and `depth.txt` (timestamp, file) beside the images;
+    /// each colour image is paired with the depth image nearest in time (within 20 ms).
+    Tum,
+    /// A folder with `rgb/` and `depth/` PNGs paired by file name, in name order.
+    RgbdFolder,
+}
+
+/// A recording's pinhole camera: pixels, and metres per depth unit (TUM: 0.0002; 1 mm: 0.001).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Camera {
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+    pub depth_scale_m: f32,
 }
 
 /// Where the object boxes come from.
@@ -237,8 +271,10 @@ impl Default for Config {
 impl Default for Source {
     fn default() -> Self {
         Source {
+            format: SourceFormat::Bop,
             dataset: "target/demo/synth".into(),
             split: "test".into(),
+            camera: None,
             fps: 0.0,
             loops: 1,
             start_frame: 0,
@@ -382,6 +418,16 @@ impl Config {
         if !(self.source.fps >= 0.0 && self.source.fps.is_finite()) {
             return Err(format!("source.fps {} must be >= 0", self.source.fps));
         }
+        if self.source.format != SourceFormat::Bop {
+            let Some(c) = &self.source.camera else {
+                return Err(
+                    "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording".into(),
+                );
+            };
+            if ![c.fx, c.fy, c.depth_scale_m].iter().all(|v| *v > 0.0 && v.is_finite()) {
+                return Err("source.camera: fx, fy and depth_scale_m must be positive".into());
+            }
+        }
         if self.coarse.every_n_frames == 0 {
             return Err("coarse.every_n_frames must be at least 1".into());
         }
@@ -465,12 +511,20 @@ impl Config {
     /// What the stages need on disk; the launcher refuses to start without it.
     pub fn missing_inputs(&self) -> Vec<String> {
         let mut missing = Vec::new();
-        if !self.source.dataset.join(&self.source.split).is_dir() {
-            missing.push(format!(
+        let d = &self.source.dataset;
+        match self.source.format {
+            SourceFormat::Bop if !d.join(&self.source.split).is_dir() => missing.push(format!(
                 "source: no split `{}` in dataset {}",
                 self.source.split,
-                self.source.dataset.display()
-            ));
+                d.display()
+            )),
+            SourceFormat::Tum if !d.join("rgb.txt").is_file() || !d.join("depth.txt").is_file() => {
+                missing.push(format!("source: no rgb.txt and depth.txt in {}", d.display()))
+            }
+            SourceFormat::RgbdFolder if !d.join("rgb").is_dir() || !d.join("depth").is_dir() => {
+                missing.push(format!("source: no rgb/ and depth/ folders in {}", d.display()))
+            }
+            _ => {}
         }
         if self.classifier.enabled && !self.classifier.model.is_file() {
             missing.push(format!(

@@ -1,8 +1,12 @@
-//! frame-source: replays a BOP split as frames (RGB8 + depth u16 in one zero-copy sample,
-//! intrinsics, ground-truth boxes and poses), at a set rate or as fast as the classifier
-//! takes them, frames chosen by [`FrameSelection`]; ends with a [`StreamEnd`]. A frame that
-//! cannot be read is skipped with a warning and counted, and the run goes on.
+//! frame-source: replays a BOP split (with its annotations: boxes and poses) or a recording
+//! without annotations (TUM RGB-D lists or a folder of colour/depth PNG pairs, with the
+//! config's camera) as frames (RGB8 + depth u16 in one zero-copy sample and the intrinsics), at
+//! a set rate or as fast as the classifier takes them, frames chosen by [`FrameSelection`];
+//! ends with a [`StreamEnd`]. A frame that cannot be read (a missing or unreadable image,
+//! colour and depth of different sizes) is skipped with a warning and counted, and the run goes
+//! on.
 
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use posepipe_cloud::rgbd;
@@ -12,37 +16,207 @@ use posepipe_ipc::msg::{FrameHeader, GtObject, Point, StreamEnd, MAX_OBJECTS};
 use posepipe_ipc::{topics, Flow, Node};
 use posepipe_registration::transform::to_row_major;
 
+use crate::config::{Camera, SourceFormat};
 use crate::plan::FrameSelection;
 use crate::{Config, StageError};
 
-/// A split's scenes, in replay order.
-pub struct Replay {
-    scenes: Vec<Scene>,
+/// What a source replays, in order.
+pub enum Replay {
+    /// A BOP split's scenes.
+    Bop(Vec<Scene>),
+    /// A recording's (colour, depth) image pairs and its camera.
+    Pairs(Vec<(PathBuf, PathBuf)>, Camera),
+}
+
+/// One frame of a replay.
+#[derive(Clone, Copy)]
+pub enum FrameRef<'a> {
+    Bop {
+        scene: &'a Scene,
+        im: u32,
+        frame: &'a Frame,
+    },
+    Pair {
+        index: u32,
+        rgb: &'a Path,
+        depth: &'a Path,
+        camera: &'a Camera,
+    },
 }
 
 impl Replay {
     pub fn open(cfg: &Config) -> Result<Replay, StageError> {
-        let ds = Dataset::open(&cfg.source.dataset)?;
-        let scenes = ds
-            .scene_ids(&cfg.source.split)?
-            .into_iter()
-            .map(|sid| ds.scene(&cfg.source.split, sid))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(Replay { scenes })
+        let src = &cfg.source;
+        let camera = || {
+            src.camera.ok_or_else(|| {
+                StageError::Recording("source.camera is needed for a recording".into())
+            })
+        };
+        match src.format {
+            SourceFormat::Bop => {
+                let ds = Dataset::open(&src.dataset)?;
+                let scenes = ds
+                    .scene_ids(&src.split)?
+                    .into_iter()
+                    .map(|sid| ds.scene(&src.split, sid))
+                    .collect::<Result<Vec<_>, _>>()?;
+                Ok(Replay::Bop(scenes))
+            }
+            SourceFormat::Tum => Ok(Replay::Pairs(tum_pairs(&src.dataset)?, camera()?)),
+            SourceFormat::RgbdFolder => Ok(Replay::Pairs(folder_pairs(&src.dataset)?, camera()?)),
+        }
     }
 
-    /// Every frame: scenes ascending, images ascending within each.
-    pub fn frames(&self) -> Vec<(&Scene, u32, &Frame)> {
-        self.scenes
-            .iter()
-            .flat_map(|scene| {
-                scene
-                    .frames
-                    .iter()
-                    .map(move |(&im, frame)| (scene, im, frame))
-            })
-            .collect()
+    /// Every frame: scenes ascending, images ascending within each; a recording's pairs in
+    /// order.
+    pub fn frames(&self) -> Vec<FrameRef<'_>> {
+        match self {
+            Replay::Bop(scenes) => scenes
+                .iter()
+                .flat_map(|scene| {
+                    scene
+                        .frames
+                        .iter()
+                        .map(move |(&im, frame)| FrameRef::Bop { scene, im, frame })
+                })
+                .collect(),
+            Replay::Pairs(pairs, camera) => pairs
+                .iter()
+                .enumerate()
+                .map(|(i, (rgb, depth))| FrameRef::Pair {
+                    index: i as u32,
+                    rgb,
+                    depth,
+                    camera,
+                })
+                .collect(),
+        }
     }
+}
+
+fn list_error(path: &Path, reason: String) -> StageError {
+    StageError::Recording(format!("{}: {reason}", path.display()))
+}
+
+/// A TUM list (`timestamp path` lines, `#` comments) as (seconds, path beside the list).
+fn tum_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf)>, StageError> {
+    let path = dir.join(name);
+    let text = std::fs::read_to_string(&path).map_err(|source| StageError::Io {
+        path: path.clone(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let mut parts = line.split_whitespace();
+        let (Some(t), Some(file)) = (parts.next(), parts.next()) else {
+            return Err(list_error(&path, format!("line {}: expected `timestamp file`", i + 1)));
+        };
+        let t: f64 = t
+            .parse()
+            .map_err(|_| list_error(&path, format!("line {}: `{t}` is not a timestamp", i + 1)))?;
+        out.push((t, dir.join(file)));
+    }
+    Ok(out)
+}
+
+/// TUM's association: each colour image with the unused depth image nearest in time, within
+/// 20 ms, closest pairs first; in colour order.
+fn tum_pairs(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>, StageError> {
+    let (rgb, depth) = (tum_list(dir, "rgb.txt")?, tum_list(dir, "depth.txt")?);
+    let mut cand: Vec<(f64, usize, usize)> = Vec::new();
+    for (i, (tr, _)) in rgb.iter().enumerate() {
+        for (j, (td, _)) in depth.iter().enumerate() {
+            let dt = (tr - td).abs();
+            if dt <= 0.02 {
+                cand.push((dt, i, j));
+            }
+        }
+    }
+    cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let (mut used_r, mut used_d) = (vec![false; rgb.len()], vec![false; depth.len()]);
+    let mut pairs = Vec::new();
+    for (_, i, j) in cand {
+        if !used_r[i] && !used_d[j] {
+            (used_r[i], used_d[j]) = (true, true);
+            pairs.push((i, j));
+        }
+    }
+    pairs.sort();
+    Ok(pairs
+        .into_iter()
+        .map(|(i, j)| (rgb[i].1.clone(), depth[j].1.clone()))
+        .collect())
+}
+
+/// `rgb/` and `depth/` PNGs with the same file name, in name order (an image without its
+/// partner is left out with a warning).
+fn folder_pairs(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>, StageError> {
+    let names = |sub: &str| -> Result<Vec<String>, StageError> {
+        let path = dir.join(sub);
+        let mut v: Vec<String> = std::fs::read_dir(&path)
+            .map_err(|source| StageError::Io {
+                path: path.clone(),
+                source,
+            })?
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.to_ascii_lowercase().ends_with(".png"))
+            .collect();
+        v.sort();
+        Ok(v)
+    };
+    let (rgb, depth) = (names("rgb")?, names("depth")?);
+    let depth_set: std::collections::HashSet<&String> = depth.iter().collect();
+    let mut pairs = Vec::new();
+    for n in &rgb {
+        if depth_set.contains(n) {
+            pairs.push((dir.join("rgb").join(n), dir.join("depth").join(n)));
+        } else {
+            tracing::warn!("{}: no depth/{n}; left out", dir.display());
+        }
+    }
+    Ok(pairs)
+}
+
+/// A recording's pair as a frame message (no annotations; `im_id` is the pair's index).
+pub fn pair_message(
+    seq: u64,
+    index: u32,
+    rgb_path: &Path,
+    depth_path: &Path,
+    camera: &Camera,
+    payload: &mut Vec<u8>,
+) -> Result<Option<FrameHeader>, StageError> {
+    let rgb = rgbd::load_color(rgb_path)?;
+    let depth = rgbd::load_depth_png(depth_path)?;
+    if (rgb.width, rgb.height) != (depth.width, depth.height) {
+        tracing::warn!(
+            "{}: colour {}x{} and depth {}x{} differ; skipped",
+            rgb_path.display(),
+            rgb.width,
+            rgb.height,
+            depth.width,
+            depth.height
+        );
+        return Ok(None);
+    }
+    payload.clear();
+    payload.extend_from_slice(rgb.data.as_flattened());
+    payload.extend(depth.data.iter().flat_map(|d| d.to_le_bytes()));
+    Ok(Some(FrameHeader {
+        seq,
+        scene_id: 0,
+        im_id: index,
+        width: rgb.width,
+        height: rgb.height,
+        intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
+        depth_scale_m: camera.depth_scale_m,
+        ..Default::default()
+    }))
 }
 
 /// One image of a scene as a frame message: the header (intrinsics, the visible objects'
@@ -112,18 +286,28 @@ pub fn frame_message(
     Ok(Some(h))
 }
 
-/// [`frame_message`], with an unreadable frame reported and turned into a skip.
-pub fn read_frame(
-    seq: u64,
-    scene: &Scene,
-    im: u32,
-    frame: &Frame,
-    payload: &mut Vec<u8>,
-) -> Option<FrameHeader> {
-    match frame_message(seq, scene, im, frame, payload) {
+/// The message of one frame of a replay, with an unreadable frame reported and turned into a
+/// skip.
+pub fn read_frame(seq: u64, frame: FrameRef, payload: &mut Vec<u8>) -> Option<FrameHeader> {
+    let (read, what) = match frame {
+        FrameRef::Bop { scene, im, frame } => (
+            frame_message(seq, scene, im, frame, payload),
+            format!("scene {} image {im}", scene.id),
+        ),
+        FrameRef::Pair {
+            index,
+            rgb,
+            depth,
+            camera,
+        } => (
+            pair_message(seq, index, rgb, depth, camera, payload),
+            format!("pair {index} ({})", rgb.display()),
+        ),
+    };
+    match read {
         Ok(h) => h,
         Err(e) => {
-            tracing::warn!("scene {} image {im}: {e}; skipped", scene.id);
+            tracing::warn!("{what}: {e}; skipped");
             None
         }
     }
@@ -148,8 +332,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         let Some(i) = order.next() else {
             return Ok(Flow::Done);
         };
-        let (scene, im, frame) = frames[i];
-        let Some(mut h) = read_frame(sent, scene, im, frame, &mut payload) else {
+        let Some(mut h) = read_frame(sent, frames[i], &mut payload) else {
             skipped += 1;
             return Ok(Flow::Busy);
         };

@@ -53,8 +53,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         if selection.enough(seq) {
             break;
         }
-        let (scene, im, frame) = frames[i];
-        let Some(mut h) = read_frame(seq, scene, im, frame, &mut payload) else {
+        let Some(mut h) = read_frame(seq, frames[i], &mut payload) else {
             continue;
         };
         h.trace.mark(Point::Capture);

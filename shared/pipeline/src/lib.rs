@@ -54,6 +54,9 @@ pub enum StageError {
     /// The config and the database do not fit together.
     #[error("{0}")]
     Settings(String),
+    /// A recording's lists or folders cannot be read as frames.
+    #[error("{0}")]
+    Recording(String),
     #[error("{path}: {source}")]
     Io {
         path: std::path::PathBuf,

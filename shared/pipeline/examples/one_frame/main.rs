@@ -7,7 +7,7 @@
 use posepipe_ipc::msg::{JobHeader, JobStatus, ObjectState, PoseResult};
 use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::classify::predict;
-use posepipe_pipeline::frame_source::{frame_message, Replay};
+use posepipe_pipeline::frame_source::{read_frame, Replay};
 use posepipe_pipeline::plan::{frame_objects, plan_frame, Cadence, Rules};
 use posepipe_pipeline::refiner::refine;
 use posepipe_pipeline::worker::{register, CoarseSettings};
@@ -24,9 +24,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     cfg.classifier.enabled = false;
 
     let replay = Replay::open(&cfg)?;
-    let (scene, im, frame) = *replay.frames().first().ok_or("the test split has no frames")?;
+    let first = *replay.frames().first().ok_or("the test split has no frames")?;
     let mut payload = Vec::new();
-    let h = frame_message(0, scene, im, frame, &mut payload)?.ok_or("colour and depth differ")?;
+    let h = read_frame(0, first, &mut payload).ok_or("the first frame cannot be read")?;
     let (rgb, depth) = payload.split_at(h.width as usize * h.height as usize * 3);
 
     let views = PreparedViews::load(&cfg.coarse.db)?;
