@@ -93,7 +93,9 @@ fn main() {
     // iceoryx2
     let run = format!("hop{}", std::process::id());
     let node = Node::new(&run, "writer").unwrap();
-    let output = node.output(&topics::frames(Queue::new(4, Policy::Block))).unwrap();
+    // The frame-source's port: a fixed segment sized for its frames.
+    let topic = topics::frames(Queue::new(4, Policy::Block)).fixed_len(LEN);
+    let output = node.output(&topic).unwrap();
     let mut child = Command::new(&exe)
         .args(["child-iox", &run, &n.to_string()])
         .stdout(Stdio::piped())
@@ -113,9 +115,8 @@ fn main() {
         };
         h.trace.t_ns[Point::Capture as usize] = t_fill;
         output
-            .send_copy_with(&frame, || {
+            .send_copy_with(h, &frame, |h| {
                 h.trace.t_ns[Point::SourceSent as usize] = now_ns();
-                h
             })
             .unwrap();
         std::thread::sleep(Duration::from_millis(2)); // one frame at a time: latency, not queueing

@@ -51,8 +51,11 @@ pub struct Topic<T> {
 pub struct SliceTopic<H, E> {
     pub name: String,
     pub queue: Queue,
-    /// Elements a writer's samples start with (they grow by powers of two).
+    /// Elements a writer's samples hold at first.
     pub initial_len: usize,
+    /// Samples grow by powers of two past `initial_len`; a fixed segment (false) saves the
+    /// reader about half a microsecond per sample, and a longer slice fails to loan.
+    pub growable: bool,
     _t: PhantomData<fn() -> (H, E)>,
 }
 
@@ -67,12 +70,23 @@ impl<T> Topic<T> {
 }
 
 impl<H, E> SliceTopic<H, E> {
+    /// A topic whose samples grow as needed.
     pub fn new(name: impl Into<String>, queue: Queue, initial_len: usize) -> SliceTopic<H, E> {
         SliceTopic {
             name: name.into(),
             queue,
             initial_len,
+            growable: true,
             _t: PhantomData,
+        }
+    }
+
+    /// The same topic with a fixed segment of `len` elements per sample.
+    pub fn fixed_len(self, len: usize) -> SliceTopic<H, E> {
+        SliceTopic {
+            initial_len: len,
+            growable: false,
+            ..self
         }
     }
 }
@@ -184,35 +198,43 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
 
     /// Sends `header` with a copy of `payload` (one copy, into shared memory).
     pub fn send(&self, header: H, payload: &[E]) -> Result<(), BusError> {
-        self.send_copy_with(payload, || header)
+        self.send_copy_with(header, payload, |_| {})
     }
 
-    /// Copies `payload` into shared memory, then sets the header from `header()` (called
-    /// after the copy, so it may stamp a time) and sends.
-    pub fn send_copy_with(&self, payload: &[E], header: impl FnOnce() -> H) -> Result<(), BusError> {
-        let sample = self
+    /// Writes `header`, copies `payload` into shared memory, then lets `finish` touch the
+    /// header in place (to stamp a time after the copy) and sends.
+    pub fn send_copy_with(
+        &self,
+        header: H,
+        payload: &[E],
+        finish: impl FnOnce(&mut H),
+    ) -> Result<(), BusError> {
+        let mut sample = self
             .port
             .loan_slice_uninit(payload.len())
             .map_err(|e| self.send_err(e))?;
+        *sample.user_header_mut() = header;
         let mut sample = sample.write_from_slice(payload);
-        *sample.user_header_mut() = header();
+        finish(sample.user_header_mut());
         sample.send().map(|_| ()).map_err(|e| self.send_err(e))
     }
 
-    /// Loans `len` elements of shared memory, fills them in place with `fill(i)`, then sets
-    /// the header from `header()` (called after the fill, so it may stamp a time) and sends.
+    /// Loans `len` elements of shared memory, writes `header`, fills the elements in place
+    /// with `fill(i)`, lets `finish` touch the header, and sends.
     pub fn send_with(
         &self,
+        header: H,
         len: usize,
         fill: impl FnMut(usize) -> E,
-        header: impl FnOnce() -> H,
+        finish: impl FnOnce(&mut H),
     ) -> Result<(), BusError> {
-        let sample = self
+        let mut sample = self
             .port
             .loan_slice_uninit(len)
             .map_err(|e| self.send_err(e))?;
+        *sample.user_header_mut() = header;
         let mut sample = sample.write_from_fn(fill);
-        *sample.user_header_mut() = header();
+        finish(sample.user_header_mut());
         sample.send().map(|_| ()).map_err(|e| self.send_err(e))
     }
 }
@@ -262,10 +284,15 @@ where
 
     fn open_output(&self, node: &Node) -> Result<SliceOutput<H, E>, BusError> {
         let (factory, service) = node.slice::<H, E>(&self.name, self.queue)?;
+        let strategy = if self.growable {
+            AllocationStrategy::PowerOfTwo
+        } else {
+            AllocationStrategy::Static
+        };
         let port = factory
             .publisher_builder()
             .initial_max_slice_len(self.initial_len.max(1))
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .allocation_strategy(strategy)
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
             .map_err(port_err(&service))?;
@@ -447,8 +474,9 @@ mod tests {
         assert_eq!(s.payload(), &bytes[..]);
         assert!(s.header().trace.at(Point::SourceSent).is_some());
         // Filled in place: the header is set after the payload.
-        h.seq = 8;
-        output.send_with(3, |i| i as u8 + 1, || h).unwrap();
+        output
+            .send_with(h, 3, |i| i as u8 + 1, |h| h.seq = 8)
+            .unwrap();
         let s = input.recv().unwrap().expect("a sample");
         assert_eq!((s.header().seq, s.payload()), (8, &[1u8, 2, 3][..]));
     }

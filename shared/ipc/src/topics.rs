@@ -16,7 +16,8 @@ use crate::msg::{
 };
 use crate::node::{SliceTopic, Topic};
 
-/// Bytes a frame sample starts with (a 640x480 RGB8 + depth u16 frame; larger ones grow it).
+/// Bytes a frame sample starts with (a 640x480 RGB8 + depth u16 frame); a writer that knows
+/// its frames' size fixes it with `SliceTopic::fixed_len`.
 pub const FRAME_SLICE_LEN: usize = 640 * 480 * 5;
 /// Floats a job or coarse-result sample starts with; they grow by powers of two.
 pub const POINTS_SLICE_LEN: usize = 30_000;

@@ -317,14 +317,21 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "frame-source")?;
     let replay = Replay::open(cfg)?;
     let frames = replay.frames();
-    let output = node.output(&topics::frames(cfg.queues.frames))?;
-    let end = node.output(&topics::stream_end())?;
     let selection = FrameSelection::of(&cfg.source);
+    // Samples of a fixed size, the first readable frame's (cheaper to receive than growable
+    // ones); a frame of another size is skipped and counted.
+    let mut payload = Vec::new();
+    let frame_len = selection
+        .order(frames.len())
+        .take(frames.len())
+        .find_map(|i| read_frame(0, frames[i], &mut payload).map(|h| h.payload_len()))
+        .unwrap_or(topics::FRAME_SLICE_LEN);
+    let output = node.output(&topics::frames(cfg.queues.frames).fixed_len(frame_len))?;
+    let end = node.output(&topics::stream_end())?;
     let mut order = selection.order(frames.len());
     let period = (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps));
     let (mut sent, mut skipped) = (0u64, 0u64);
     let mut next = Instant::now();
-    let mut payload = Vec::new();
     node.run(|stopping| {
         if stopping || selection.enough(sent) {
             return Ok::<_, StageError>(Flow::Done);
@@ -336,6 +343,15 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             skipped += 1;
             return Ok(Flow::Busy);
         };
+        if payload.len() != frame_len {
+            tracing::warn!(
+                "frame {i}: {}x{}, not the stream's size ({frame_len} bytes a frame); skipped",
+                h.width,
+                h.height
+            );
+            skipped += 1;
+            return Ok(Flow::Busy);
+        }
         if let Some(p) = period {
             let now = Instant::now();
             if next > now {

@@ -169,7 +169,7 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
         r.trace.mark(Point::WorkerOut);
         let fine = scene.as_ref().map(|s| &s.fine.cloud);
         let len = fine.map_or(0, |f| f.len() * FINE_STRIDE);
-        out.send_with(len, |i| fine.map_or(0.0, |f| fine_float(f, i)), || r)?;
+        out.send_with(r, len, |i| fine.map_or(0.0, |f| fine_float(f, i)), |_| {})?;
         done_out.send(JobDone {
             job_id: h.job_id,
             worker: id,
