@@ -5,6 +5,7 @@
 //! the gap in sequence numbers and counts it) or `block` (the writer waits until the reader
 //! has room). The policy is fixed when the run's first process creates the service.
 
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -113,4 +114,27 @@ pub fn clean_stale() -> usize {
         CallbackProgression::Continue
     });
     cleaned
+}
+
+/// Names of the live nodes of run `run` (the processes of a launch with that name), found in
+/// iceoryx2's node registry.
+pub fn live_nodes(run: &str) -> Vec<String> {
+    let prefix = format!("{run}-");
+    let mut out = Vec::new();
+    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+        if let NodeState::Alive(view) = &state {
+            if let Some(d) = view.details() {
+                let name = d.name().as_str();
+                let stage = name.strip_prefix(&prefix).unwrap_or("");
+                let ours = ["frame-source", "classifier", "refiner", "sink"].contains(&stage)
+                    || stage.strip_prefix("worker ").is_some_and(|id| id.parse::<u32>().is_ok());
+                if ours {
+                    out.push(name.to_string());
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    out.sort();
+    out
 }

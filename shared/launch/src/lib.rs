@@ -3,7 +3,9 @@
 //! are up), supervises them, and stops them all when the sink is done, when the first
 //! process fails, or on Ctrl-C: SIGTERM, `grace_ms`, then SIGKILL. A worker that dies is
 //! started again under the same id (when `restart_workers`), and the dispatcher sends it
-//! work once its heartbeat arrives. Stale shared memory of crashed runs is removed first.
+//! work once its heartbeat arrives. Stale shared memory of crashed runs is removed first, and a
+//! run whose name is live already is refused. The stages form one process group and get
+//! SIGTERM when the launcher dies, however it dies (Linux's parent-death signal): no orphans.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -41,6 +43,9 @@ pub enum LaunchError {
     /// The sink or another essential stage failed.
     #[error("{name} failed with {status}")]
     Failed { name: String, status: String },
+    /// Another launch with the same run name is live: its services would be shared.
+    #[error("run `{run}` is live already ({}): stop it, or give this config another `run` name", .nodes.join(", "))]
+    RunLive { run: String, nodes: Vec<String> },
 }
 
 /// One supervised process.
@@ -68,27 +73,54 @@ pub fn bin_dir() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("."))
 }
 
+/// The stages' process group (its leader is the first stage started; 0 until then).
+static GROUP: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
+
 fn spawn(
     config_path: &Path,
     name: &str,
     bin: &str,
     extra: &[String],
 ) -> Result<(Child, mpsc::Receiver<String>), LaunchError> {
+    use std::os::unix::process::CommandExt;
     let path = bin_dir().join(bin);
     if !path.exists() {
         return Err(LaunchError::Binary(path));
     }
-    let mut child = Command::new(&path)
-        .arg("--config")
+    let launcher = std::process::id() as libc::pid_t;
+    let group = GROUP.load(Ordering::SeqCst);
+    let mut cmd = Command::new(&path);
+    cmd.arg("--config")
         .arg(config_path)
         .args(extra)
         .stdout(Stdio::piped())
-        .stderr(Stdio::inherit())
+        .stderr(Stdio::inherit());
+    // SAFETY: between fork and exec the closure only makes async-signal-safe calls (prctl,
+    // getppid, setpgid) and touches no memory of the parent.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // The launcher died between fork and prctl: the signal would never come.
+            if libc::getppid() != launcher {
+                return Err(std::io::Error::other("the launcher is gone"));
+            }
+            if libc::setpgid(0, group) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            Ok(())
+        });
+    }
+    let mut child = cmd
         .spawn()
         .map_err(|source| LaunchError::Spawn {
             name: name.into(),
             source,
         })?;
+    if group == 0 {
+        GROUP.store(child.id() as i32, Ordering::SeqCst);
+    }
     // Stdout lines go through a channel: "ready ..." first, then whatever the stage prints.
     let (tx, rx) = mpsc::channel();
     let stdout = child.stdout.take().expect("piped");
@@ -216,9 +248,22 @@ pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
     if cleaned > 0 {
         println!("launch: removed the shared memory of {cleaned} dead processes");
     }
+    let live = posepipe_ipc::bus::live_nodes(&cfg.run);
+    if !live.is_empty() {
+        return Err(LaunchError::RunLive {
+            run: cfg.run.clone(),
+            nodes: live,
+        });
+    }
     let mut procs: Vec<Proc> = Vec::new();
     let result = run_all(config_path, &cfg, &mut procs);
     stop_all(&mut procs, Duration::from_millis(cfg.supervise.grace_ms));
+    // Anything the stages started and left behind goes with them.
+    let group = GROUP.swap(0, Ordering::SeqCst);
+    if group > 0 {
+        // SAFETY: signals our own children's process group.
+        unsafe { libc::killpg(group, libc::SIGKILL) };
+    }
     result
 }
 

@@ -12,6 +12,9 @@
 //!   whose second worker is gone too is failed, with the reason.
 //! - A completion retires its job wherever it is (a retried job whose first worker answered
 //!   after all is done, and its queued retry is dropped).
+//! - With no live worker (none joined, or all gone or leaving) for `timeout`, the waiting jobs
+//!   fail with that reason, and so does each new job while none is live: the run goes on and
+//!   ends, every object accounted.
 
 use std::collections::{BTreeMap, HashMap, VecDeque};
 
@@ -47,6 +50,8 @@ pub struct Dispatcher {
     next_job: u64,
     timeout_ns: u64,
     max_per_worker: usize,
+    /// Last time a worker able to take jobs was known (ns; the first tick, before any).
+    last_live_ns: Option<u64>,
 }
 
 impl Dispatcher {
@@ -58,6 +63,7 @@ impl Dispatcher {
             next_job: 1,
             timeout_ns,
             max_per_worker: max_per_worker.max(1),
+            last_live_ns: None,
         }
     }
 
@@ -101,6 +107,9 @@ impl Dispatcher {
         let w = self.workers.get_mut(&hb.worker).expect("inserted above");
         w.last_ns = now_ns;
         w.leaving = hb.leaving != 0;
+        if !w.leaving {
+            self.last_live_ns = Some(now_ns);
+        }
         failed
     }
 
@@ -131,6 +140,27 @@ impl Dispatcher {
                 w.outstanding.len()
             );
             self.requeue(w.outstanding, id, &mut failed);
+        }
+        if self.workers.values().any(|w| !w.leaving) {
+            self.last_live_ns = Some(now_ns);
+        }
+        let since = *self.last_live_ns.get_or_insert(now_ns);
+        if now_ns.saturating_sub(since) > self.timeout_ns {
+            let waiting: Vec<u64> = self.pending.drain(..).collect();
+            for job_id in waiting {
+                let Some(job) = self.jobs.remove(&job_id) else {
+                    continue;
+                };
+                let mut r = PoseResult {
+                    status: JobStatus::Failed as u32,
+                    ..PoseResult::for_job(&job.header, 0)
+                };
+                r.set_reason(&format!(
+                    "no live worker for {} ms",
+                    self.timeout_ns / 1_000_000
+                ));
+                failed.push(r);
+            }
         }
         failed
     }
@@ -287,6 +317,25 @@ mod tests {
         // The old process's answer arrives after all: the queued retry is dropped.
         d.done(a);
         assert!(d.next_assignment().is_none());
+        assert_eq!(d.unfinished(), 0);
+    }
+
+    #[test]
+    fn with_no_live_worker_jobs_fail_after_the_timeout() {
+        let mut d = Dispatcher::new(5 * S, 4);
+        let a = job(&mut d, 0);
+        assert!(d.tick(0, |_| true).is_empty());
+        assert!(d.tick(4 * S, |_| true).is_empty(), "waits for a worker to join");
+        let failed = d.tick(6 * S, |_| true);
+        assert_eq!(failed.iter().map(|r| r.job_id).collect::<Vec<_>>(), [a]);
+        assert!(failed[0].reason().contains("no live worker"), "{}", failed[0].reason());
+        // A worker that joins and dies: its job is retried, then fails for want of workers.
+        d.heartbeat(&hb(0, 10), 7 * S);
+        let b = job(&mut d, 1);
+        d.next_assignment().unwrap();
+        assert!(d.tick(8 * S, |pid| pid != 10).is_empty(), "retry queued");
+        let failed = d.tick(14 * S, |_| true);
+        assert_eq!(failed.iter().map(|r| r.job_id).collect::<Vec<_>>(), [b]);
         assert_eq!(d.unfinished(), 0);
     }
 

@@ -341,6 +341,32 @@ impl Problem<'_> {
         Some(nb.index)
     }
 
+    /// Coloured ICP's two residuals of one correspondence (source point `i` moved to `q`,
+    /// target point `j` at `tp`, `d = q - tp`). Out of line: the plain methods' loop stays
+    /// small.
+    #[inline(never)]
+    fn add_colored(&self, s: &mut Sums, i: usize, j: usize, q: &[f64; 3], tp: &[f64; 3], d: &[f64; 3]) {
+        let ph = self.photometric.as_ref().expect("checked by icp()");
+        let n = self.normals.expect("checked by icp()")[j];
+        let n = [n[0] as f64, n[1] as f64, n[2] as f64];
+        let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
+        let (wg, wp) = (ph.sqrt_geometric, ph.sqrt_photometric);
+        s.add_row(&row(q, &n).map(|v| wg * v), wg * dn);
+        // The source point projected on the target's tangent plane, and the target intensity
+        // extrapolated there along the gradient.
+        let g = ph.gradients[j];
+        let proj = [q[0] - dn * n[0], q[1] - dn * n[1], q[2] - dn * n[2]];
+        let predicted = crate::colored::intensity(&ph.target[j])
+            + g[0] * (proj[0] - tp[0])
+            + g[1] * (proj[1] - tp[1])
+            + g[2] * (proj[2] - tp[2]);
+        let gn = g[0] * n[0] + g[1] * n[1] + g[2] * n[2];
+        // -g^T (I - n n^T)
+        let gm = [0, 1, 2].map(|k| -(g[k] - gn * n[k]));
+        let r = ph.source_intensity[i] - predicted;
+        s.add_row(&row(q, &gm).map(|v| wp * v), wp * r);
+    }
+
     /// Correspondences of the source moved by `t`, and the sums the solver needs. `state`
     /// (one entry per source point, kept across calls) holds each point's search hint and,
     /// with `learn`, its warm start.
@@ -411,25 +437,7 @@ impl Problem<'_> {
                             s.add_row(&row(&q, &n), r);
                         }
                         Some(IcpMethod::Colored) => {
-                            let ph = self.photometric.as_ref().expect("checked by icp()");
-                            let n = self.normals.expect("checked by icp()")[j as usize];
-                            let n = [n[0] as f64, n[1] as f64, n[2] as f64];
-                            let dn = d[0] * n[0] + d[1] * n[1] + d[2] * n[2];
-                            let (wg, wp) = (ph.sqrt_geometric, ph.sqrt_photometric);
-                            s.add_row(&row(&q, &n).map(|v| wg * v), wg * dn);
-                            // The source point projected on the target's tangent plane, and
-                            // the target intensity extrapolated there along the gradient.
-                            let g = ph.gradients[j as usize];
-                            let proj = [q[0] - dn * n[0], q[1] - dn * n[1], q[2] - dn * n[2]];
-                            let predicted = crate::colored::intensity(&ph.target[j as usize])
-                                + g[0] * (proj[0] - tp[0])
-                                + g[1] * (proj[1] - tp[1])
-                                + g[2] * (proj[2] - tp[2]);
-                            let gn = g[0] * n[0] + g[1] * n[1] + g[2] * n[2];
-                            // -g^T (I - n n^T)
-                            let gm = [0, 1, 2].map(|k| -(g[k] - gn * n[k]));
-                            let r = ph.source_intensity[i] - predicted;
-                            s.add_row(&row(&q, &gm).map(|v| wp * v), wp * r);
+                            self.add_colored(&mut s, i, j as usize, &q, &tp, &d);
                         }
                         None => {}
                     }
