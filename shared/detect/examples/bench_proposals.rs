@@ -9,8 +9,9 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use posepipe_cloud::rgbd::{self, Intrinsics};
-use posepipe_cloud::shared_data;
-use posepipe_datasets::crops;
+#[path = "../tests/common/boxes.rs"]
+mod boxes;
+use boxes::{matched, uw_frames};
 use posepipe_detect::{propose, DepthFrame, DetectParams};
 
 fn main() {
@@ -25,28 +26,8 @@ fn main() {
         });
     // (name, depth PNG, intrinsics, metres per unit, ground-truth boxes)
     let mut frames: Vec<(String, PathBuf, Intrinsics, f32, Vec<[i32; 4]>)> = Vec::new();
-    let table = shared_data::file("uw/rgbd-scenes/table").expect("the shared data folder");
-    let listing = crops::list(
-        &table,
-        crops::Format::UwScenes,
-        &crops::Selection {
-            split: String::new(),
-            frames: None,
-        },
-    )
-    .unwrap();
-    for img in &listing.images {
-        let depth = img.rgb.with_file_name(format!(
-            "{}_depth.png",
-            img.rgb.file_stem().unwrap().to_string_lossy()
-        ));
-        frames.push((
-            format!("uw_{}_{}", img.group, img.frame),
-            depth,
-            Intrinsics::UW_KINECT,
-            0.001,
-            img.boxes.iter().filter_map(|b| b.xywh).collect(),
-        ));
+    for (name, depth, truth) in uw_frames() {
+        frames.push((name, depth, Intrinsics::UW_KINECT, 0.001, truth));
     }
     if let Some(bop) = args.first() {
         let ds = posepipe_datasets::bop::Dataset::open(bop).expect("a BOP dataset");
@@ -106,7 +87,7 @@ fn main() {
         }
         let boxes: Vec<String> = det.proposals.iter().map(|p| format!("{:?}", p.bbox)).collect();
         let found: Vec<[i32; 4]> = det.proposals.iter().map(|p| p.bbox).collect();
-        let matched = matches(&found, truth);
+        let matched = matched(&found, truth);
         let t = tally.entry(name.split('_').next().unwrap().to_string()).or_default();
         t[0] += matched;
         t[1] += found.len();
@@ -141,33 +122,3 @@ fn main() {
     println!("\"detection\": {{{}}}}}", rows.join(", "));
 }
 
-fn iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
-    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
-    let (x1, y1) = ((a[0] + a[2]).min(b[0] + b[2]), (a[1] + a[3]).min(b[1] + b[3]));
-    let inter = ((x1 - x0).max(0) * (y1 - y0).max(0)) as f64;
-    let union = (a[2] * a[3] + b[2] * b[3]) as f64 - inter;
-    if union > 0.0 {
-        inter / union
-    } else {
-        0.0
-    }
-}
-
-/// One-to-one matches at IoU >= 0.5, greedy by IoU.
-fn matches(found: &[[i32; 4]], truth: &[[i32; 4]]) -> usize {
-    let mut pairs: Vec<(f64, usize, usize)> = found
-        .iter()
-        .enumerate()
-        .flat_map(|(i, f)| truth.iter().enumerate().map(move |(j, t)| (iou(f, t), i, j)))
-        .filter(|p| p.0 >= 0.5)
-        .collect();
-    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let (mut used_f, mut used_t) = (vec![false; found.len()], vec![false; truth.len()]);
-    let mut n = 0;
-    for (_, i, j) in pairs {
-        if !used_f[i] && !used_t[j] {
-            (used_f[i], used_t[j], n) = (true, true, n + 1);
-        }
-    }
-    n
-}

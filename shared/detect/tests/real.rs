@@ -2,53 +2,16 @@
 //! ground-truth boxes (a proposal matches a box at IoU >= 0.5, one to one).
 
 use posepipe_cloud::rgbd::{self, Intrinsics};
-use posepipe_cloud::shared_data;
-use posepipe_datasets::crops;
 use posepipe_detect::{propose, DepthFrame, DetectParams};
 
-fn iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
-    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
-    let (x1, y1) = ((a[0] + a[2]).min(b[0] + b[2]), (a[1] + a[3]).min(b[1] + b[3]));
-    let inter = ((x1 - x0).max(0) * (y1 - y0).max(0)) as f64;
-    inter / ((a[2] * a[3] + b[2] * b[3]) as f64 - inter)
-}
-
-/// Ground-truth boxes matched one to one (greedy by IoU).
-fn matched(found: &[[i32; 4]], truth: &[[i32; 4]]) -> usize {
-    let mut pairs: Vec<(f64, usize, usize)> = found
-        .iter()
-        .enumerate()
-        .flat_map(|(i, f)| truth.iter().enumerate().map(move |(j, t)| (iou(f, t), i, j)))
-        .filter(|p| p.0 >= 0.5)
-        .collect();
-    pairs.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let (mut uf, mut ut, mut n) = (vec![false; found.len()], vec![false; truth.len()], 0);
-    for (_, i, j) in pairs {
-        if !uf[i] && !ut[j] {
-            (uf[i], ut[j], n) = (true, true, n + 1);
-        }
-    }
-    n
-}
+#[path = "common/boxes.rs"]
+mod boxes;
+use boxes::{matched, uw_frames};
 
 #[test]
 fn most_uw_table_objects_are_proposed() {
-    let table = shared_data::file("uw/rgbd-scenes/table").expect("the shared data folder");
-    let listing = crops::list(
-        &table,
-        crops::Format::UwScenes,
-        &crops::Selection {
-            split: String::new(),
-            frames: None,
-        },
-    )
-    .unwrap();
     let (mut hits, mut truths) = (0, 0);
-    for img in &listing.images {
-        let path = img.rgb.with_file_name(format!(
-            "{}_depth.png",
-            img.rgb.file_stem().unwrap().to_string_lossy()
-        ));
+    for (_, path, truth) in uw_frames() {
         let depth = rgbd::load_depth_png(&path).unwrap();
         let det = propose(
             &DepthFrame {
@@ -60,7 +23,6 @@ fn most_uw_table_objects_are_proposed() {
             },
             &DetectParams::default(),
         );
-        let truth: Vec<[i32; 4]> = img.boxes.iter().filter_map(|b| b.xywh).collect();
         let found: Vec<[i32; 4]> = det.proposals.iter().map(|p| p.bbox).collect();
         hits += matched(&found, &truth);
         truths += truth.len();
