@@ -35,7 +35,10 @@ fn json(path: &Path) -> Value {
 /// re-scored from the sink's results; asserts their metrics agree and returns their folders and
 /// what the in-process run printed.
 fn three_ways(name: &str, extra: &[&str], inprocess_extra: &[&str]) -> ([PathBuf; 3], String) {
-    let (a, printed) = eval(&format!("{name}-inprocess"), &[extra, inprocess_extra].concat());
+    let (a, printed) = eval(
+        &format!("{name}-inprocess"),
+        &[extra, inprocess_extra].concat(),
+    );
     let processes = [extra, &["--processes", "--workers", "2"]].concat();
     let b = eval(&format!("{name}-processes"), &processes).0;
     let results = b.join("pipeline/results.jsonl");
@@ -248,7 +251,11 @@ fn decisions(path: &Path) -> std::collections::BTreeMap<(u64, u64), (Value, Valu
 fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
     let ([a, b, _], _) = three_ways("cadence", &["--every-n-frames", "2"], &[]);
     let da = decisions(&a.join("results.jsonl"));
-    assert_eq!(da, decisions(&b.join("pipeline/results.jsonl")), "records differ");
+    assert_eq!(
+        da,
+        decisions(&b.join("pipeline/results.jsonl")),
+        "records differ"
+    );
     let skipped = da
         .values()
         .filter(|(state, _, _)| state == "skipped_cadence")

@@ -8,7 +8,11 @@ use posepipe_system_tests::*;
 fn one_frame_reports_every_object_and_finds_poses() {
     let f = fixture();
     let exe = bin_dir().join("examples/one_frame");
-    assert!(exe.exists(), "{} missing: `cargo test --workspace` builds it", exe.display());
+    assert!(
+        exe.exists(),
+        "{} missing: `cargo test --workspace` builds it",
+        exe.display()
+    );
     let out = Command::new(exe)
         .arg(f.dir.join("synth"))
         .arg(f.dir.join("models.ppdb"))

@@ -17,17 +17,30 @@ fn a_tum_recording_runs_with_detected_boxes_and_bad_pairs_are_skipped() {
     let scene = f.dir.join("synth/test/000000");
     let (mut rgb_txt, mut depth_txt) = (String::from("# colour\n"), String::from("# depth\n"));
     let mut good = 0;
-    for (i, entry) in std::fs::read_dir(scene.join("rgb")).unwrap().flatten().enumerate() {
+    for (i, entry) in std::fs::read_dir(scene.join("rgb"))
+        .unwrap()
+        .flatten()
+        .enumerate()
+    {
         let name = entry.file_name().to_string_lossy().into_owned();
         std::fs::copy(entry.path(), rec.join("rgb").join(&name)).unwrap();
-        std::fs::copy(scene.join("depth").join(&name), rec.join("depth").join(&name)).unwrap();
+        std::fs::copy(
+            scene.join("depth").join(&name),
+            rec.join("depth").join(&name),
+        )
+        .unwrap();
         let t = 100.0 + i as f64 / 30.0;
         rgb_txt += &format!("{t:.6} rgb/{name}\n");
         depth_txt += &format!("{:.6} depth/{name}\n", t + 0.004);
         good += 1;
     }
     // A corrupt depth image, and a pair whose depth file is missing.
-    let first = std::fs::read_dir(rec.join("rgb")).unwrap().flatten().next().unwrap().path();
+    let first = std::fs::read_dir(rec.join("rgb"))
+        .unwrap()
+        .flatten()
+        .next()
+        .unwrap()
+        .path();
     std::fs::copy(&first, rec.join("rgb/corrupt.png")).unwrap();
     std::fs::write(rec.join("depth/corrupt.png"), b"not a png").unwrap();
     std::fs::copy(&first, rec.join("rgb/orphan.png")).unwrap();
@@ -43,7 +56,11 @@ fn a_tum_recording_runs_with_detected_boxes_and_bad_pairs_are_skipped() {
         "[source]\n",
         "[source]\nformat = \"tum\"\ncamera = { fx = 570.3, fy = 570.3, cx = 319.5, cy = 239.5, depth_scale_m = 0.001 }\n",
     );
-    edit_config(&cfg, "[classifier]\n", "[detector]\nkind = \"depth\"\n[classifier]\n");
+    edit_config(
+        &cfg,
+        "[classifier]\n",
+        "[detector]\nkind = \"depth\"\n[classifier]\n",
+    );
     edit_config(
         &cfg,
         &format!("dataset = \"{}\"", f.dir.join("synth").display()),

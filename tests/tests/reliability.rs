@@ -31,8 +31,11 @@ fn stage_pids(cfg: &Path) -> Vec<u32> {
 
 /// Alive and not a zombie.
 fn running(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .is_ok_and(|s| s.rsplit(')').next().is_some_and(|rest| !rest.trim_start().starts_with('Z')))
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
+        s.rsplit(')')
+            .next()
+            .is_some_and(|rest| !rest.trim_start().starts_with('Z'))
+    })
 }
 
 #[test]
@@ -42,7 +45,10 @@ fn a_live_run_name_is_refused_and_the_stages_die_with_their_launcher() {
     let mut first = launch_spawn(&cfg);
     wait_for_results("orphans");
     let pids = stage_pids(&cfg);
-    assert!(pids.len() >= 5, "sink, refiner, 2 workers, classifier, source: {pids:?}");
+    assert!(
+        pids.len() >= 5,
+        "sink, refiner, 2 workers, classifier, source: {pids:?}"
+    );
 
     // Same run name while it is live: refused, naming the run; the first run is untouched.
     let second = launch(&cfg);
@@ -56,7 +62,11 @@ fn a_live_run_name_is_refused_and_the_stages_die_with_their_launcher() {
     first.wait().unwrap();
     let deadline = Instant::now() + Duration::from_secs(20);
     while pids.iter().any(|p| running(*p)) {
-        assert!(Instant::now() < deadline, "orphans: {:?}", pids.iter().filter(|p| running(**p)).collect::<Vec<_>>());
+        assert!(
+            Instant::now() < deadline,
+            "orphans: {:?}",
+            pids.iter().filter(|p| running(**p)).collect::<Vec<_>>()
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -73,7 +83,10 @@ fn with_every_worker_killed_and_no_restarts_the_run_still_ends_with_every_object
     for pid in stage_pids(&cfg) {
         let cmdline = std::fs::read_to_string(format!("/proc/{pid}/cmdline")).unwrap_or_default();
         if cmdline.contains("posepipe-worker") {
-            Command::new("kill").args(["-9", &pid.to_string()]).status().unwrap();
+            Command::new("kill")
+                .args(["-9", &pid.to_string()])
+                .status()
+                .unwrap();
         }
     }
     let out = child.wait_with_output().unwrap();
@@ -86,7 +99,10 @@ fn with_every_worker_killed_and_no_restarts_the_run_still_ends_with_every_object
     let failed: Vec<_> = lines.iter().filter(|l| l["status"] == "failed").collect();
     assert!(!failed.is_empty(), "{s}");
     assert!(
-        failed.iter().any(|l| l["reason"].as_str().unwrap_or("").contains("no live worker")),
+        failed.iter().any(|l| l["reason"]
+            .as_str()
+            .unwrap_or("")
+            .contains("no live worker")),
         "{failed:?}"
     );
     // Every object of every frame is there once.

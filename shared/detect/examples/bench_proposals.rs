@@ -16,14 +16,11 @@ use posepipe_detect::{propose, DepthFrame, DetectParams};
 
 fn main() {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
-    let labels = args
-        .iter()
-        .position(|a| a == "--labels")
-        .map(|i| {
-            let dir = PathBuf::from(args.remove(i + 1));
-            args.remove(i);
-            dir
-        });
+    let labels = args.iter().position(|a| a == "--labels").map(|i| {
+        let dir = PathBuf::from(args.remove(i + 1));
+        args.remove(i);
+        dir
+    });
     // (name, depth PNG, intrinsics, metres per unit, ground-truth boxes)
     let mut frames: Vec<(String, PathBuf, Intrinsics, f32, Vec<[i32; 4]>)> = Vec::new();
     for (name, depth, truth) in uw_frames() {
@@ -85,10 +82,16 @@ fn main() {
             let bytes: Vec<u8> = lab.iter().flat_map(|v| v.to_le_bytes()).collect();
             std::fs::write(dir.join(format!("{name}.u16")), bytes).unwrap();
         }
-        let boxes: Vec<String> = det.proposals.iter().map(|p| format!("{:?}", p.bbox)).collect();
+        let boxes: Vec<String> = det
+            .proposals
+            .iter()
+            .map(|p| format!("{:?}", p.bbox))
+            .collect();
         let found: Vec<[i32; 4]> = det.proposals.iter().map(|p| p.bbox).collect();
         let matched = matched(&found, truth);
-        let t = tally.entry(name.split('_').next().unwrap().to_string()).or_default();
+        let t = tally
+            .entry(name.split('_').next().unwrap().to_string())
+            .or_default();
         t[0] += matched;
         t[1] += found.len();
         t[2] += truth.len();
@@ -121,4 +124,3 @@ fn main() {
         .collect();
     println!("\"detection\": {{{}}}}}", rows.join(", "));
 }
-

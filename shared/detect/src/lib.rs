@@ -209,7 +209,12 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
                 (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
             }
             Some(Proposal {
-                bbox: [x0 as i32, y0 as i32, (x1 - x0 + 1) as i32, (y1 - y0 + 1) as i32],
+                bbox: [
+                    x0 as i32,
+                    y0 as i32,
+                    (x1 - x0 + 1) as i32,
+                    (y1 - y0 + 1) as i32,
+                ],
                 pixels,
                 points,
                 size_m,
@@ -217,7 +222,12 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
         })
         .collect();
     // Largest first; ties by position, so the order never depends on hashing.
-    proposals.sort_by(|a, b| b.pixels.len().cmp(&a.pixels.len()).then(a.pixels[0].cmp(&b.pixels[0])));
+    proposals.sort_by(|a, b| {
+        b.pixels
+            .len()
+            .cmp(&a.pixels.len())
+            .then(a.pixels[0].cmp(&b.pixels[0]))
+    });
     if proposals.is_empty() {
         return Detection::empty(Some(plane), Empty::NothingOnSurface);
     }
@@ -288,7 +298,11 @@ mod tests {
 
     /// A ray-cast depth image (mm): a table `table_y` below the camera (OpenCV: +y is down),
     /// optionally a wall at `wall_z`, and axis-aligned boxes (min, max corners) on it.
-    fn render(table_y: Option<f64>, wall_z: Option<f64>, boxes: &[([f64; 3], [f64; 3])]) -> Vec<u16> {
+    fn render(
+        table_y: Option<f64>,
+        wall_z: Option<f64>,
+        boxes: &[([f64; 3], [f64; 3])],
+    ) -> Vec<u16> {
         let mut depth = vec![0u16; 640 * 480];
         for v in 0..480 {
             for u in 0..640 {
@@ -344,8 +358,16 @@ mod tests {
         let det = propose(&frame(&depth), &DetectParams::default());
         assert_eq!(det.empty, None);
         let plane = det.plane.unwrap();
-        assert!(plane.tilt_deg() < 1.0 && (plane.offset - 0.3).abs() < 0.005, "{plane:?}");
-        assert_eq!(det.proposals.len(), 2, "{:?}", det.proposals.iter().map(|p| p.bbox).collect::<Vec<_>>());
+        assert!(
+            plane.tilt_deg() < 1.0 && (plane.offset - 0.3).abs() < 0.005,
+            "{plane:?}"
+        );
+        assert_eq!(
+            det.proposals.len(),
+            2,
+            "{:?}",
+            det.proposals.iter().map(|p| p.bbox).collect::<Vec<_>>()
+        );
         for p in &det.proposals {
             // Every point lies on a box, and the box's projection matches the 2-D box.
             assert!(p.points.iter().all(|q| q[1] < 0.3 - 0.009));
@@ -364,19 +386,28 @@ mod tests {
     #[test]
     fn frames_without_objects_say_why() {
         let none = vec![0u16; 640 * 480];
-        assert_eq!(propose(&frame(&none), &Default::default()).empty, Some(Empty::NoValidDepth));
+        assert_eq!(
+            propose(&frame(&none), &Default::default()).empty,
+            Some(Empty::NoValidDepth)
+        );
         let bare = render(Some(0.3), None, &[]);
         let det = propose(&frame(&bare), &Default::default());
         assert_eq!(det.empty, Some(Empty::NothingOnSurface));
         assert!(det.plane.is_some() && det.proposals.is_empty());
         // A wall facing the camera is not a table.
         let wall = render(None, Some(1.5), &[]);
-        assert_eq!(propose(&frame(&wall), &Default::default()).empty, Some(Empty::NoPlane));
+        assert_eq!(
+            propose(&frame(&wall), &Default::default()).empty,
+            Some(Empty::NoPlane)
+        );
         // A size mismatch is no depth, not a panic.
         let short = DepthFrame {
             depth: &none[..10],
             ..frame(&none)
         };
-        assert_eq!(propose(&short, &Default::default()).empty, Some(Empty::NoValidDepth));
+        assert_eq!(
+            propose(&short, &Default::default()).empty,
+            Some(Empty::NoValidDepth)
+        );
     }
 }

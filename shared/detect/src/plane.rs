@@ -99,7 +99,11 @@ pub fn fit(samples: &[[f32; 3]], p: &DetectParams) -> Option<Plane> {
         .filter_map(|h| {
             let mut rng = ChaCha8Rng::seed_from_u64(p.seed);
             rng.set_stream(h as u64);
-            let (i, j, k) = (rng.random_range(0..n), rng.random_range(0..n), rng.random_range(0..n));
+            let (i, j, k) = (
+                rng.random_range(0..n),
+                rng.random_range(0..n),
+                rng.random_range(0..n),
+            );
             if i == j || j == k || i == k {
                 return None;
             }
@@ -137,7 +141,12 @@ pub fn fit(samples: &[[f32; 3]], p: &DetectParams) -> Option<Plane> {
         if (normal.dot(&x) + d).abs() < thr {
             inliers += 1;
             let (a, b) = ((x - centre).dot(&u), (x - centre).dot(&v));
-            extent = [extent[0].min(a), extent[1].max(a), extent[2].min(b), extent[3].max(b)];
+            extent = [
+                extent[0].min(a),
+                extent[1].max(a),
+                extent[2].min(b),
+                extent[3].max(b),
+            ];
         }
     }
     Some(Plane {

@@ -75,5 +75,8 @@ fn generated_table_tops_are_found_whole() {
         }
     }
     let (recall, precision) = (hits as f64 / truths as f64, hits as f64 / proposals as f64);
-    assert!(recall >= 0.85 && precision >= 0.75, "recall {recall}, precision {precision}");
+    assert!(
+        recall >= 0.85 && precision >= 0.75,
+        "recall {recall}, precision {precision}"
+    );
 }

@@ -1,8 +1,8 @@
 //! Pose-error metrics on model points: ADD (mean distance of corresponding model points under
 //! the two poses) and ADD-S (mean distance to the closest point, for symmetric objects).
 
-use posepipe_registration::NeighborIndex;
 use posepipe_registration::transform::{apply, Transform};
+use posepipe_registration::NeighborIndex;
 
 /// Mean distance (metres) between model points moved by `estimate` and by `truth`.
 pub fn add(model: &[[f32; 3]], estimate: &Transform, truth: &Transform) -> f64 {

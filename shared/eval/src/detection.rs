@@ -68,9 +68,17 @@ pub fn match_proposals(
             if seq as usize >= frames {
                 break 'scenes;
             }
-            let annotated: Vec<_> = frame.objects.iter().filter(|o| o.bbox_visib.is_some()).collect();
+            let annotated: Vec<_> = frame
+                .objects
+                .iter()
+                .filter(|o| o.bbox_visib.is_some())
+                .collect();
             let mut props = by_frame.remove(&(sid, im)).unwrap_or_default();
-            props.sort_by(|a, b| b.score.total_cmp(&a.score).then(a.obj_index.cmp(&b.obj_index)));
+            props.sort_by(|a, b| {
+                b.score
+                    .total_cmp(&a.score)
+                    .then(a.obj_index.cmp(&b.obj_index))
+            });
             let mut owner: Vec<Option<&ObjectRecord>> = vec![None; annotated.len()];
             for p in props {
                 let best = annotated

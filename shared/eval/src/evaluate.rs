@@ -415,8 +415,7 @@ pub fn evaluate(
                 let p = pose::mspd(v, k, &est, &truth, &model.symmetries);
                 mssd_rel.push(m / d);
                 mspd_rel.push(p * 640.0 / *width as f64);
-                let re =
-                    pose::rotation_error_sym_rad(&est, &truth, &model.symmetries).to_degrees();
+                let re = pose::rotation_error_sym_rad(&est, &truth, &model.symmetries).to_degrees();
                 let te = pose::translation_error_m(&est, &truth) * 1000.0;
                 re_deg.push(re);
                 te_mm.push(te);

@@ -28,7 +28,9 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 
 fn child_iox(run: &str, n: usize) {
     let node = Node::new(run, "reader").unwrap();
-    let input = node.input(&topics::frames(Queue::new(4, Policy::Block))).unwrap();
+    let input = node
+        .input(&topics::frames(Queue::new(4, Policy::Block)))
+        .unwrap();
     println!("ready");
     let mut lat = Vec::with_capacity(n);
     let mut lat_fill = Vec::with_capacity(n);

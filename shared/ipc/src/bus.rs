@@ -127,7 +127,9 @@ pub fn live_nodes(run: &str) -> Vec<String> {
                 let name = d.name().as_str();
                 let stage = name.strip_prefix(&prefix).unwrap_or("");
                 let ours = ["frame-source", "classifier", "refiner", "sink"].contains(&stage)
-                    || stage.strip_prefix("worker ").is_some_and(|id| id.parse::<u32>().is_ok());
+                    || stage
+                        .strip_prefix("worker ")
+                        .is_some_and(|id| id.parse::<u32>().is_ok());
                 if ours {
                     out.push(name.to_string());
                 }

@@ -141,7 +141,9 @@ fn cause(e: impl std::error::Error + Send + Sync + 'static) -> crate::bus::Cause
     Box::new(e)
 }
 
-fn port_err<E: std::error::Error + Send + Sync + 'static>(service: &str) -> impl Fn(E) -> BusError + '_ {
+fn port_err<E: std::error::Error + Send + Sync + 'static>(
+    service: &str,
+) -> impl Fn(E) -> BusError + '_ {
     move |e| BusError::Port {
         name: service.to_string(),
         source: cause(e),
@@ -388,8 +390,13 @@ impl Node {
         &self,
         topic: &str,
         q: Queue,
-    ) -> Result<(iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, String), BusError>
-    {
+    ) -> Result<
+        (
+            iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>,
+            String,
+        ),
+        BusError,
+    > {
         let name = self.service_name(topic);
         let svc = |source| BusError::Service {
             name: name.clone(),

@@ -11,9 +11,7 @@
 //! ```
 
 use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, STREAM_END_QUEUE};
-use crate::msg::{
-    Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, StreamEnd,
-};
+use crate::msg::{Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, StreamEnd};
 use crate::node::{SliceTopic, Topic};
 
 /// Bytes a frame sample starts with (a 640x480 RGB8 + depth u16 frame); a writer that knows

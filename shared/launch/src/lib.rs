@@ -112,12 +112,10 @@ fn spawn(
             Ok(())
         });
     }
-    let mut child = cmd
-        .spawn()
-        .map_err(|source| LaunchError::Spawn {
-            name: name.into(),
-            source,
-        })?;
+    let mut child = cmd.spawn().map_err(|source| LaunchError::Spawn {
+        name: name.into(),
+        source,
+    })?;
     if group == 0 {
         GROUP.store(child.id() as i32, Ordering::SeqCst);
     }

@@ -59,7 +59,10 @@ pub fn predict(
         .map(|p| {
             p.ok().and_then(|p| {
                 let (cls, score) = p.best();
-                c.label(cls).parse::<u32>().ok().map(|id| (id, score as f32))
+                c.label(cls)
+                    .parse::<u32>()
+                    .ok()
+                    .map(|id| (id, score as f32))
             })
         })
         .collect())

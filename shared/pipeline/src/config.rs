@@ -421,10 +421,14 @@ impl Config {
         if self.source.format != SourceFormat::Bop {
             let Some(c) = &self.source.camera else {
                 return Err(
-                    "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording".into(),
+                    "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording"
+                        .into(),
                 );
             };
-            if ![c.fx, c.fy, c.depth_scale_m].iter().all(|v| *v > 0.0 && v.is_finite()) {
+            if ![c.fx, c.fy, c.depth_scale_m]
+                .iter()
+                .all(|v| *v > 0.0 && v.is_finite())
+            {
                 return Err("source.camera: fx, fy and depth_scale_m must be positive".into());
             }
         }
@@ -484,12 +488,14 @@ impl Config {
     /// do not match.
     pub fn prepare_params(&self, stored: &PrepareParams) -> Result<PrepareParams, String> {
         let p = &self.prepare;
-        let check = |name: &str, given: Option<f64>, db: f64| match given {
+        let check = |name: &str, given: Option<f64>, db: f64| {
+            match given {
             Some(v) if (v - db).abs() > 1e-9 => Err(format!(
                 "prepare.{name} = {v} but the database {} was built with {db}; rebuild it with `posepipe build-db` or leave the key out",
                 self.coarse.db.display()
             )),
             _ => Ok(()),
+        }
         };
         check("voxel_m", p.voxel_m, stored.voxel_m)?;
         check(
@@ -519,10 +525,16 @@ impl Config {
                 d.display()
             )),
             SourceFormat::Tum if !d.join("rgb.txt").is_file() || !d.join("depth.txt").is_file() => {
-                missing.push(format!("source: no rgb.txt and depth.txt in {}", d.display()))
+                missing.push(format!(
+                    "source: no rgb.txt and depth.txt in {}",
+                    d.display()
+                ))
             }
             SourceFormat::RgbdFolder if !d.join("rgb").is_dir() || !d.join("depth").is_dir() => {
-                missing.push(format!("source: no rgb/ and depth/ folders in {}", d.display()))
+                missing.push(format!(
+                    "source: no rgb/ and depth/ folders in {}",
+                    d.display()
+                ))
             }
             _ => {}
         }
@@ -580,7 +592,10 @@ mod tests {
         let db = PrepareParams::default();
         assert_eq!(c.prepare_params(&db).unwrap(), db);
         let c: Config = toml::from_str("[prepare]\nvoxel_m = 0.02\n").unwrap();
-        assert!(c.prepare_params(&db).unwrap_err().contains("prepare.voxel_m"));
+        assert!(c
+            .prepare_params(&db)
+            .unwrap_err()
+            .contains("prepare.voxel_m"));
         // The defaults written at the top of this file round-trip.
         let text = toml::to_string(&Config::default()).unwrap();
         assert_eq!(toml::from_str::<Config>(&text).unwrap(), Config::default());

@@ -66,7 +66,14 @@ pub fn box_cloud(h: &FrameHeader, rgb: &[u8], depth: &[u8], bbox: [i32; 4]) -> V
     });
     xyz.chunks_exact(3)
         .zip(pixels)
-        .flat_map(|(p, i)| [p[0], p[1], p[2], pack_rgb([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]])])
+        .flat_map(|(p, i)| {
+            [
+                p[0],
+                p[1],
+                p[2],
+                pack_rgb([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]),
+            ]
+        })
         .collect()
 }
 
@@ -132,7 +139,9 @@ mod tests {
         let mut c = PointCloud::from_points(vec![[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]]);
         c.normals = Some(vec![[0.0, 0.0, 1.0], [0.6, 0.8, 0.0]]);
         c.colors = Some(vec![[255, 0, 7], [1, 254, 255]]);
-        let payload: Vec<f32> = (0..c.len() * FINE_STRIDE).map(|i| fine_float(&c, i)).collect();
+        let payload: Vec<f32> = (0..c.len() * FINE_STRIDE)
+            .map(|i| fine_float(&c, i))
+            .collect();
         let back = fine_of(&payload);
         assert_eq!(back.points, c.points);
         assert_eq!(back.normals, c.normals);

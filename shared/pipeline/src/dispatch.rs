@@ -99,7 +99,12 @@ impl Dispatcher {
         });
         let mut failed = Vec::new();
         if w.pid != hb.pid {
-            tracing::info!("worker {} restarted (pid {} -> {})", hb.worker, w.pid, hb.pid);
+            tracing::info!(
+                "worker {} restarted (pid {} -> {})",
+                hb.worker,
+                w.pid,
+                hb.pid
+            );
             let lost = std::mem::take(&mut w.outstanding);
             w.pid = hb.pid;
             self.requeue(lost, hb.worker, &mut failed);
@@ -281,7 +286,10 @@ mod tests {
         assert_eq!(got, [(0, 1), (1, 2), (0, 3), (1, 4)]);
         assert_eq!(d.points(3), &[2.0; 3]);
         d.done(3);
-        assert_eq!(d.next_assignment().map(|a| (a.worker, a.header.job_id)), Some((0, 5)));
+        assert_eq!(
+            d.next_assignment().map(|a| (a.worker, a.header.job_id)),
+            Some((0, 5))
+        );
         assert_eq!(d.unfinished(), 4);
     }
 
@@ -297,13 +305,23 @@ mod tests {
         assert!(d.tick(6 * S, |_| true).is_empty());
         assert_eq!(d.workers(), 1);
         let retry = d.next_assignment().unwrap();
-        assert_eq!((retry.worker, retry.header.job_id, retry.header.attempt), (1, a, 2));
+        assert_eq!(
+            (retry.worker, retry.header.job_id, retry.header.attempt),
+            (1, a, 2)
+        );
         // Worker 1's process dies: the second attempt fails, with the reason.
         let failed = d.tick(6 * S, |pid| pid != 11);
         assert_eq!(failed.len(), 1);
         assert_eq!(failed[0].job_id, a);
-        assert_eq!(JobStatus::from_u32(failed[0].status), Some(JobStatus::Failed));
-        assert!(failed[0].reason().contains("attempt 2"), "{}", failed[0].reason());
+        assert_eq!(
+            JobStatus::from_u32(failed[0].status),
+            Some(JobStatus::Failed)
+        );
+        assert!(
+            failed[0].reason().contains("attempt 2"),
+            "{}",
+            failed[0].reason()
+        );
         assert_eq!(d.unfinished(), 0);
     }
 
@@ -325,10 +343,17 @@ mod tests {
         let mut d = Dispatcher::new(5 * S, 4);
         let a = job(&mut d, 0);
         assert!(d.tick(0, |_| true).is_empty());
-        assert!(d.tick(4 * S, |_| true).is_empty(), "waits for a worker to join");
+        assert!(
+            d.tick(4 * S, |_| true).is_empty(),
+            "waits for a worker to join"
+        );
         let failed = d.tick(6 * S, |_| true);
         assert_eq!(failed.iter().map(|r| r.job_id).collect::<Vec<_>>(), [a]);
-        assert!(failed[0].reason().contains("no live worker"), "{}", failed[0].reason());
+        assert!(
+            failed[0].reason().contains("no live worker"),
+            "{}",
+            failed[0].reason()
+        );
         // A worker that joins and dies: its job is retried, then fails for want of workers.
         d.heartbeat(&hb(0, 10), 7 * S);
         let b = job(&mut d, 1);

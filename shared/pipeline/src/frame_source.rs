@@ -113,7 +113,10 @@ fn tum_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf)>, StageError> {
         }
         let mut parts = line.split_whitespace();
         let (Some(t), Some(file)) = (parts.next(), parts.next()) else {
-            return Err(list_error(&path, format!("line {}: expected `timestamp file`", i + 1)));
+            return Err(list_error(
+                &path,
+                format!("line {}: expected `timestamp file`", i + 1),
+            ));
         };
         let t: f64 = t
             .parse()

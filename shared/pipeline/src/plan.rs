@@ -221,12 +221,22 @@ pub fn classify_and_plan(
     rules: &Rules,
     cadence: &mut Cadence,
 ) -> Result<FramePlan, crate::StageError> {
-    let (rgb, depth) = payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
+    let (rgb, depth) =
+        payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
     let t0 = now_ns();
     let objects = frame_objects(h, depth, detector);
     let predictions = crate::classify::predict(classifier, h, rgb, &objects)?;
     let classify_ns = now_ns() - t0;
-    let mut plan = plan_frame(h, rgb, depth, &objects, &predictions, rules, cadence, now_ns());
+    let mut plan = plan_frame(
+        h,
+        rgb,
+        depth,
+        &objects,
+        &predictions,
+        rules,
+        cadence,
+        now_ns(),
+    );
     plan.detections.classify_ns = classify_ns;
     Ok(plan)
 }
@@ -300,7 +310,10 @@ pub fn plan_frame(
         det.state = state as u32;
         d.objects[i] = det;
     }
-    FramePlan { detections: d, jobs }
+    FramePlan {
+        detections: d,
+        jobs,
+    }
 }
 
 #[cfg(test)]
@@ -356,7 +369,16 @@ mod tests {
         let (h, depth) = frame(0, 4);
         let mut cadence = Cadence::new(1, 0);
         let preds = [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))];
-        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &rules(&[1]), &mut cadence, 0);
+        let p = plan_frame(
+            &h,
+            &[0; 48],
+            &depth,
+            &gt(&h),
+            &preds,
+            &rules(&[1]),
+            &mut cadence,
+            0,
+        );
         use ObjectState::*;
         assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Dispatched]);
         assert_eq!(p.jobs.len(), 2);
@@ -365,20 +387,50 @@ mod tests {
             min_points: 17,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &strict, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(
+            &h,
+            &[0; 48],
+            &depth,
+            &gt(&h),
+            &preds,
+            &strict,
+            &mut Cadence::new(1, 0),
+            0,
+        );
         assert_eq!(states(&p)[2], NoPoints);
         let off = Rules {
             coarse: false,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &off, &mut Cadence::new(1, 0), 0);
-        assert_eq!(states(&p), [BadBox, ClassifiedOnly, ClassifiedOnly, ClassifiedOnly]);
+        let p = plan_frame(
+            &h,
+            &[0; 48],
+            &depth,
+            &gt(&h),
+            &preds,
+            &off,
+            &mut Cadence::new(1, 0),
+            0,
+        );
+        assert_eq!(
+            states(&p),
+            [BadBox, ClassifiedOnly, ClassifiedOnly, ClassifiedOnly]
+        );
         assert!(p.jobs.is_empty());
         let picky = Rules {
             min_score: 0.75,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &picky, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(
+            &h,
+            &[0; 48],
+            &depth,
+            &gt(&h),
+            &preds,
+            &picky,
+            &mut Cadence::new(1, 0),
+            0,
+        );
         assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Unknown]);
         // A proposal registers the points under its mask only.
         let masked = FrameObjects {
@@ -393,7 +445,16 @@ mod tests {
             min_points: 3,
             ..rules(&[1])
         };
-        let p = plan_frame(&h, &[0; 48], &depth, &masked, &[Some((1, 1.0))], &few, &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(
+            &h,
+            &[0; 48],
+            &depth,
+            &masked,
+            &[Some((1, 1.0))],
+            &few,
+            &mut Cadence::new(1, 0),
+            0,
+        );
         assert_eq!(p.jobs[0].points.len(), 3 * JOB_STRIDE);
         assert_eq!(p.detections.objects()[0].bbox, [0, 0, 4, 4]);
     }
@@ -405,16 +466,64 @@ mod tests {
         let mut dispatched = Vec::new();
         for seq in 0..5 {
             let (h, depth) = frame(seq, 1);
-            let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &preds, &rules(&[1]), &mut c, 0);
+            let p = plan_frame(
+                &h,
+                &[0; 48],
+                &depth,
+                &gt(&h),
+                &preds,
+                &rules(&[1]),
+                &mut c,
+                0,
+            );
             dispatched.push(!p.jobs.is_empty());
         }
         assert_eq!(dispatched, [true, false, true, false, true]);
         let mut c = Cadence::new(1, 10);
         let (h0, depth) = frame(0, 1);
         let (h1, _) = frame(1, 1);
-        assert_eq!(plan_frame(&h0, &[0; 48], &depth, &gt(&h0), &preds, &rules(&[1]), &mut c, 0).jobs.len(), 1);
-        assert!(plan_frame(&h1, &[0; 48], &depth, &gt(&h1), &preds, &rules(&[1]), &mut c, 5_000_000).jobs.is_empty());
-        assert_eq!(plan_frame(&h1, &[0; 48], &depth, &gt(&h1), &preds, &rules(&[1]), &mut c, 10_000_000).jobs.len(), 1);
+        assert_eq!(
+            plan_frame(
+                &h0,
+                &[0; 48],
+                &depth,
+                &gt(&h0),
+                &preds,
+                &rules(&[1]),
+                &mut c,
+                0
+            )
+            .jobs
+            .len(),
+            1
+        );
+        assert!(plan_frame(
+            &h1,
+            &[0; 48],
+            &depth,
+            &gt(&h1),
+            &preds,
+            &rules(&[1]),
+            &mut c,
+            5_000_000
+        )
+        .jobs
+        .is_empty());
+        assert_eq!(
+            plan_frame(
+                &h1,
+                &[0; 48],
+                &depth,
+                &gt(&h1),
+                &preds,
+                &rules(&[1]),
+                &mut c,
+                10_000_000
+            )
+            .jobs
+            .len(),
+            1
+        );
     }
 
     #[test]
@@ -422,7 +531,16 @@ mod tests {
         let (mut h, depth) = frame(0, 2);
         h.gt_count = 1000;
         h.overflow = 3;
-        let p = plan_frame(&h, &[0; 48], &depth, &gt(&h), &[], &rules(&[1]), &mut Cadence::new(1, 0), 0);
+        let p = plan_frame(
+            &h,
+            &[0; 48],
+            &depth,
+            &gt(&h),
+            &[],
+            &rules(&[1]),
+            &mut Cadence::new(1, 0),
+            0,
+        );
         assert_eq!(p.detections.count as usize, MAX_OBJECTS);
         assert_eq!(p.detections.overflow, 3);
     }
@@ -436,7 +554,10 @@ mod tests {
         };
         assert_eq!(s(1, 0).order(3).collect::<Vec<_>>(), [0, 1, 2]);
         assert_eq!(s(2, 2).order(3).collect::<Vec<_>>(), [2, 0, 1, 2]);
-        assert_eq!(s(0, 0).order(2).take(5).collect::<Vec<_>>(), [0, 1, 0, 1, 0]);
+        assert_eq!(
+            s(0, 0).order(2).take(5).collect::<Vec<_>>(),
+            [0, 1, 0, 1, 0]
+        );
         assert_eq!(s(0, 0).order(0).count(), 0);
         assert_eq!(s(1, 9).order(3).count(), 0);
         let m = FrameSelection {

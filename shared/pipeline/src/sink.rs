@@ -257,8 +257,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         frames_received: received,
         frames_dropped: FramesDropped {
             classifier_input_queue: dropped_at_classifier,
-            unaccounted: frames_sent
-                .map(|s| s.saturating_sub(received + dropped_at_classifier)),
+            unaccounted: frames_sent.map(|s| s.saturating_sub(received + dropped_at_classifier)),
         },
         objects: books.done.len() as u64 + lost,
         objects_over_message_limit: overflow,

@@ -35,14 +35,7 @@ pub fn color_gradients(
         .into_par_iter()
         .with_min_len(256)
         .map_init(Vec::<Neighbor>::new, |nb, k| {
-            index.search(
-                &points[k],
-                Search::Hybrid {
-                    radius_m,
-                    max_nn,
-                },
-                nb,
-            );
+            index.search(&points[k], Search::Hybrid { radius_m, max_nn }, nb);
             // Open3D needs 4 points (the point itself among them).
             if nb.len() < 4 {
                 return [0.0; 3];
@@ -98,9 +91,20 @@ mod tests {
         let g = color_gradients(&points, &normals, &colors, &index, 0.02, 30);
         let mid = 10 * 20 + 10;
         assert!((g[mid][0] - 10.0).abs() < 0.5, "{:?}", g[mid]);
-        assert!(g[mid][1].abs() < 0.5 && g[mid][2].abs() < 1e-6, "{:?}", g[mid]);
+        assert!(
+            g[mid][1].abs() < 0.5 && g[mid][2].abs() < 1e-6,
+            "{:?}",
+            g[mid]
+        );
         // Too few neighbours: no gradient.
-        let lone = color_gradients(&points[..2], &normals[..2], &colors[..2], &NeighborIndex::new(&points[..2]), 0.02, 30);
+        let lone = color_gradients(
+            &points[..2],
+            &normals[..2],
+            &colors[..2],
+            &NeighborIndex::new(&points[..2]),
+            0.02,
+            30,
+        );
         assert_eq!(lone[0], [0.0; 3]);
     }
 }

@@ -345,7 +345,15 @@ impl Problem<'_> {
     /// target point `j` at `tp`, `d = q - tp`). Out of line: the plain methods' loop stays
     /// small.
     #[inline(never)]
-    fn add_colored(&self, s: &mut Sums, i: usize, j: usize, q: &[f64; 3], tp: &[f64; 3], d: &[f64; 3]) {
+    fn add_colored(
+        &self,
+        s: &mut Sums,
+        i: usize,
+        j: usize,
+        q: &[f64; 3],
+        tp: &[f64; 3],
+        d: &[f64; 3],
+    ) {
         let ph = self.photometric.as_ref().expect("checked by icp()");
         let n = self.normals.expect("checked by icp()")[j];
         let n = [n[0] as f64, n[1] as f64, n[2] as f64];
@@ -515,7 +523,15 @@ pub fn icp(
     init: &Transform,
     params: &IcpParams,
 ) -> Result<RegistrationResult, IcpError> {
-    icp_with_colors(source, target, target_normals, target_index, None, init, params)
+    icp_with_colors(
+        source,
+        target,
+        target_normals,
+        target_index,
+        None,
+        init,
+        params,
+    )
 }
 
 /// [`icp`] with the colours coloured ICP needs (ignored by the other methods).
@@ -561,7 +577,9 @@ pub fn icp_with_colors(
             return Err(IcpError::MissingColors("one per source point"));
         }
         if c.target.len() != target.len() || c.target_gradients.len() != target.len() {
-            return Err(IcpError::MissingColors("one colour and gradient per target point"));
+            return Err(IcpError::MissingColors(
+                "one colour and gradient per target point",
+            ));
         }
         if !(0.0..=1.0).contains(&params.lambda_geometric) {
             return Err(IcpError::BadParameter("lambda_geometric must be in [0, 1]"));

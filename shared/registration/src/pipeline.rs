@@ -17,11 +17,11 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::colored::color_gradients;
 use crate::downsample::{uniform_sampling, voxel_down_sample};
 use crate::fpfh::{compute_fpfh, FpfhParams};
 use crate::global::{fgr, ransac, FgrParams, GlobalError, GlobalResult, RansacParams};
 use crate::grid::RadiusIndex;
-use crate::colored::color_gradients;
 use crate::icp::{icp_with_colors, Colors, IcpError, IcpMethod, IcpParams, RegistrationResult};
 use crate::matching::match_features;
 use crate::neighbors::{NeighborIndex, Search};
@@ -444,9 +444,8 @@ pub fn refine_view(
         method: IcpMethod::PointToPlane,
         ..*params
     };
-    let agreement = |t: &Transform| {
-        color_agreement(view, scene, t, params.max_correspondence_m).unwrap_or(1.0)
-    };
+    let agreement =
+        |t: &Transform| color_agreement(view, scene, t, params.max_correspondence_m).unwrap_or(1.0);
     let mut best: Option<(RegistrationResult, usize, f64)> = None;
     for (i, start) in starts.iter().enumerate() {
         let run = |p: &IcpParams, from: &Transform| {
@@ -473,9 +472,8 @@ pub fn refine_view(
                 (r, score) = (c, c_score);
             }
         }
-        let better = best.is_none_or(|(b, _, bs)| {
-            score > bs || (score == bs && r.inlier_rmse < b.inlier_rmse)
-        });
+        let better = best
+            .is_none_or(|(b, _, bs)| score > bs || (score == bs && r.inlier_rmse < b.inlier_rmse));
         if better {
             best = Some((r, i, score));
         }

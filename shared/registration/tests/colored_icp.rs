@@ -38,9 +38,11 @@ fn colored_icp_matches_open3d() {
     let Some((source, target)) = pair() else {
         panic!("the shared data folder (../shared/data) is needed");
     };
-    let exp: Expected =
-        serde_json::from_str(include_str!("data/colored_icp_open3d.json")).unwrap();
-    assert_eq!((source.len(), target.len()), (exp.source_points, exp.target_points));
+    let exp: Expected = serde_json::from_str(include_str!("data/colored_icp_open3d.json")).unwrap();
+    assert_eq!(
+        (source.len(), target.len()),
+        (exp.source_points, exp.target_points)
+    );
     assert!(source.colors.is_some() && target.colors.is_some());
     let index = NeighborIndex::new(&target.points);
     let start = mat(&exp.start);

@@ -30,7 +30,11 @@ fn register_two_clouds_finds_the_milk_carton_at_the_identity() {
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(text.starts_with("found: fitness"), "{text}");
     let rows: Vec<Vec<f64>> = text
         .lines()
@@ -45,7 +49,9 @@ fn register_two_clouds_finds_the_milk_carton_at_the_identity() {
             assert!((v - expected).abs() < 0.01, "{text}");
         }
     }
-    let usage = Command::new(example("register_two_clouds")).output().unwrap();
+    let usage = Command::new(example("register_two_clouds"))
+        .output()
+        .unwrap();
     assert!(!usage.status.success());
     assert!(String::from_utf8_lossy(&usage.stderr).contains("usage"));
 }

@@ -100,7 +100,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     for (method, boxes, name) in [
         (CoarseMethod::Ransac, eval::Boxes::Gt, "ransac"),
         (CoarseMethod::Fgr, eval::Boxes::Gt, "fgr"),
-        (CoarseMethod::Ransac, eval::Boxes::Detected, "ransac-detected"),
+        (
+            CoarseMethod::Ransac,
+            eval::Boxes::Detected,
+            "ransac-detected",
+        ),
     ] {
         let out = args.out.join("eval").join(name);
         let ev = eval::bop(&eval::Args {
@@ -129,7 +133,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         println!(
             "\n== {} + point-to-plane ICP, {} boxes ({}) ==",
             method.name().to_uppercase(),
-            if boxes == eval::Boxes::Gt { "ground-truth" } else { "detected" },
+            if boxes == eval::Boxes::Gt {
+                "ground-truth"
+            } else {
+                "detected"
+            },
             out.display()
         );
         print!("{}", eval::report::console(&ev.metrics));
@@ -138,7 +146,16 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     println!("\nRANSAC vs FGR (the paper's table; per object, stages 2 + 3), and RANSAC on detected boxes:");
     println!(
         "  {:<16} {:>8} {:>9} {:>8} {:>9} {:>9} {:>8} {:>8} {:>7} {:>10}",
-        "run", "in.ratio", "RMSE mm", "AUC", "ADD(-S)", "ADD-S", "coarse", "ICP ms", "FPS", "det. P/R"
+        "run",
+        "in.ratio",
+        "RMSE mm",
+        "AUC",
+        "ADD(-S)",
+        "ADD-S",
+        "coarse",
+        "ICP ms",
+        "FPS",
+        "det. P/R"
     );
     for (name, m) in &runs {
         let ms = |k: &str| m.stage_ms.get(k).map_or(f64::NAN, |s| s.mean);

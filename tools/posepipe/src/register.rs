@@ -135,7 +135,9 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
         .zip(&views)
         .zip(&args.sources)
         .map(|((v, p), path)| {
-            let (fitness, rmse) = v.refined.map_or((None, v.coarse.inlier_rmse), |r| (Some(r.fitness), r.inlier_rmse));
+            let (fitness, rmse) = v.refined.map_or((None, v.coarse.inlier_rmse), |r| {
+                (Some(r.fitness), r.inlier_rmse)
+            });
             json!({
                 "source": path.display().to_string(),
                 "found": v.coarse.found,

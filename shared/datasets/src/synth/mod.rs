@@ -426,7 +426,11 @@ fn models_info(o: &Object) -> Value {
                 (0..16)
                     .map(|i| {
                         let v = t[(i / 4, i % 4)];
-                        if i % 4 == 3 && i < 12 { v * 1000.0 } else { v }
+                        if i % 4 == 3 && i < 12 {
+                            v * 1000.0
+                        } else {
+                            v
+                        }
                     })
                     .collect()
             })

@@ -24,7 +24,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     cfg.classifier.enabled = false;
 
     let replay = Replay::open(&cfg)?;
-    let first = *replay.frames().first().ok_or("the test split has no frames")?;
+    let first = *replay
+        .frames()
+        .first()
+        .ok_or("the test split has no frames")?;
     let mut payload = Vec::new();
     let h = read_frame(0, first, &mut payload).ok_or("the first frame cannot be read")?;
     let (rgb, depth) = payload.split_at(h.width as usize * h.height as usize * 3);
@@ -34,11 +37,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let objects = frame_objects(&h, depth, &cfg.detector);
     let predictions = predict(None, &h, rgb, &objects)?;
     let rules = Rules::of(&cfg, None);
-    let plan = plan_frame(&h, rgb, depth, &objects, &predictions, &rules, &mut Cadence::new(1, 0), 0);
+    let plan = plan_frame(
+        &h,
+        rgb,
+        depth,
+        &objects,
+        &predictions,
+        &rules,
+        &mut Cadence::new(1, 0),
+        0,
+    );
     for det in plan.detections.objects() {
         let state = ObjectState::from_u32(det.state).expect("the plan writes known states");
         let Some(job) = plan.jobs.iter().find(|j| j.obj_index == det.obj_index) else {
-            println!("object {} (instance {}): {}", det.obj_index, det.obj_id, state.name());
+            println!(
+                "object {} (instance {}): {}",
+                det.obj_index,
+                det.obj_id,
+                state.name()
+            );
             continue;
         };
         let jh = JobHeader {

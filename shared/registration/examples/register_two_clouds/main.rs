@@ -25,7 +25,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         std::process::exit(2);
     };
     let v = &result.views[best];
-    let icp = v.refined.expect("the default parameters refine the found view");
+    let icp = v
+        .refined
+        .expect("the default parameters refine the found view");
     println!(
         "found: fitness {:.3}, inlier RMSE {:.2} mm",
         icp.fitness,

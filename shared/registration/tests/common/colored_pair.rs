@@ -19,13 +19,15 @@ pub fn pair() -> Option<(PointCloud, PointCloud)> {
     let (lo, hi) = (b.min.map(f64::from), b.max.map(f64::from));
     let centre: Vec<f64> = (0..3).map(|k| (lo[k] + hi[k]) / 2.0).collect();
     let pick = |keep: &dyn Fn(&[f32; 3]) -> bool| {
-        let ids: Vec<usize> = (0..scene.len()).filter(|&i| keep(&scene.points[i])).collect();
+        let ids: Vec<usize> = (0..scene.len())
+            .filter(|&i| keep(&scene.points[i]))
+            .collect();
         scene.select(&ids)
     };
     let cube = pick(&|p| (0..3).all(|k| (p[k] as f64 - centre[k]).abs() <= 0.15));
-    let in_box = pick(&|p| (0..3).all(|k| p[k] as f64 >= lo[k] - 0.002 && p[k] as f64 <= hi[k] + 0.002));
+    let in_box =
+        pick(&|p| (0..3).all(|k| p[k] as f64 >= lo[k] - 0.002 && p[k] as f64 <= hi[k] + 0.002));
     // prepare_fine: voxel 5 mm and Open3D's normals (hybrid 2 cm / 30, towards the camera).
     let (target, _) = prepare_fine(&cube, &PrepareParams::default()).unwrap();
     Some((voxel_down_sample(&in_box, 0.005), target))
 }
-

@@ -23,8 +23,8 @@ use posepipe_eval::detection::match_proposals;
 use posepipe_eval::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
 use posepipe_eval::stats::Stats;
 use posepipe_modeldb::PreparedViews;
-use posepipe_pipeline::record::{read_results, ObjectRecord, Summary};
 use posepipe_pipeline::config::BoxSource;
+use posepipe_pipeline::record::{read_results, ObjectRecord, Summary};
 use posepipe_pipeline::{inprocess, Config};
 use posepipe_registration::pipeline::CoarseMethod;
 use posepipe_vision::{Classifier, PixelBox};
@@ -278,8 +278,13 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
     let (records, detection) = match args.boxes {
         Boxes::Gt => (records, None),
         Boxes::Detected => {
-            let (r, d) =
-                match_proposals(&records, &args.dataset, &args.split, run.frames, args.min_visib)?;
+            let (r, d) = match_proposals(
+                &records,
+                &args.dataset,
+                &args.split,
+                run.frames,
+                args.min_visib,
+            )?;
             (r, Some(d))
         }
     };

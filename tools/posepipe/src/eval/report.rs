@@ -101,7 +101,10 @@ pub fn markdown(m: &Metrics, plots: &[String], overlays: &[String]) -> String {
             m.icp_rmse
                 .map_or("n/a".into(), |v| format!("{:.2} mm", v * 1e3)),
         ),
-        ("detection precision (proposals, IoU >= 0.5)", num(m.detection_precision, 3)),
+        (
+            "detection precision (proposals, IoU >= 0.5)",
+            num(m.detection_precision, 3),
+        ),
         ("detection recall", num(m.detection_recall, 3)),
         ("detection F1", num(m.detection_f1, 3)),
         ("ADD(-S) recall at 10% of the diameter", pct(m.add_recall)),
@@ -193,7 +196,11 @@ pub fn console(m: &Metrics) -> String {
         m.objects,
         m.run.frames,
         m.run.mode,
-        if m.run.boxes.is_empty() { "gt" } else { &m.run.boxes },
+        if m.run.boxes.is_empty() {
+            "gt"
+        } else {
+            &m.run.boxes
+        },
         m.run.method,
         if m.run.icp {
             format!("{} ICP", m.run.icp_method)
@@ -209,7 +216,8 @@ pub fn console(m: &Metrics) -> String {
     for (k, c) in by_number(&m.classification.per_scene) {
         let _ = writeln!(s, "    scene {k}: {}", count(c));
     }
-    if let (Some(p), Some(r), Some(f)) = (m.detection_precision, m.detection_recall, m.detection_f1) {
+    if let (Some(p), Some(r), Some(f)) = (m.detection_precision, m.detection_recall, m.detection_f1)
+    {
         let _ = writeln!(
             s,
             "  detection (proposals vs annotated boxes, IoU >= 0.5): precision {p:.3}, recall {r:.3}, F1 {f:.3}"
