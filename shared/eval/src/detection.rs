@@ -79,6 +79,8 @@ pub fn match_proposals(
                     .total_cmp(&a.score)
                     .then(a.obj_index.cmp(&b.obj_index))
             });
+            // Stage 1's time is the frame's: an undetected object's row takes it too.
+            let classify_ms = props.first().map_or(0.0, |r| r.classify_ms);
             let mut owner: Vec<Option<&ObjectRecord>> = vec![None; annotated.len()];
             for p in props {
                 let best = annotated
@@ -96,10 +98,6 @@ pub fn match_proposals(
                     None => counted_props += 1,
                 }
             }
-            let classify_ms = records
-                .iter()
-                .find(|r| (r.scene_id, r.im_id) == (sid, im))
-                .map_or(0.0, |r| r.classify_ms);
             for (j, o) in annotated.iter().enumerate() {
                 let counts = o.visib_fract as f32 >= min_visib;
                 truth += counts as usize;

@@ -16,7 +16,7 @@ pub fn pixel_points(
     h: &FrameHeader,
     depth: &[u8],
     bbox: [i32; 4],
-    mut keep: impl FnMut(usize) -> bool,
+    keep: impl Fn(usize) -> bool,
 ) -> Vec<f32> {
     let (w, hh) = (h.width as i32, h.height as i32);
     let [fx, fy, cx, cy] = h.intrinsics;
@@ -55,26 +55,12 @@ pub fn unpack_rgb(v: f32) -> [u8; 3] {
 /// A box's scene points with their colours ([`JOB_STRIDE`] floats a point): what a job
 /// carries. `rgb` is the frame's RGB8 bytes.
 pub fn box_cloud(h: &FrameHeader, rgb: &[u8], depth: &[u8], bbox: [i32; 4]) -> Vec<f32> {
-    let n = h.width as usize * h.height as usize;
-    if rgb.len() < n * 3 {
-        return Vec::new();
-    }
-    let mut pixels = Vec::new();
-    let xyz = pixel_points(h, depth, bbox, |i| {
-        pixels.push(i);
-        true
-    });
-    xyz.chunks_exact(3)
-        .zip(pixels)
-        .flat_map(|(p, i)| {
-            [
-                p[0],
-                p[1],
-                p[2],
-                pack_rgb([rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]]),
-            ]
-        })
-        .collect()
+    let (w, hh) = (h.width as i32, h.height as i32);
+    let [x, y, bw, bh] = bbox;
+    let pixels: Vec<u32> = (y.max(0)..y.saturating_add(bh).min(hh))
+        .flat_map(|r| (x.max(0)..x.saturating_add(bw).min(w)).map(move |c| (r * w + c) as u32))
+        .collect();
+    pixels_cloud(h, rgb, depth, &pixels)
 }
 
 /// The scene points of a proposal's `pixels` with their colours ([`JOB_STRIDE`] floats a
