@@ -1,7 +1,7 @@
 //! The live pipeline on a recording without annotations: a TUM-style folder (rgb.txt and
 //! depth.txt with timestamps) made from the fixture's frames, boxes found in depth, poses
 //! registered; a corrupt depth image and a missing one are skipped, counted, and the run goes
-//! on.
+//! on; a frame without depth gives no objects and its reason is counted.
 
 use posepipe_system_tests::*;
 
@@ -46,6 +46,14 @@ fn a_tum_recording_runs_with_detected_boxes_and_bad_pairs_are_skipped() {
     std::fs::copy(&first, rec.join("rgb/orphan.png")).unwrap();
     rgb_txt += "200.000000 rgb/corrupt.png\n201.000000 rgb/orphan.png\n";
     depth_txt += "200.001000 depth/corrupt.png\n201.001000 depth/orphan.png\n";
+    // A readable pair with no depth at all (a covered sensor).
+    let (w, h) = image::image_dimensions(&first).unwrap();
+    image::ImageBuffer::<image::Luma<u16>, _>::new(w, h)
+        .save(rec.join("depth/blank.png"))
+        .unwrap();
+    std::fs::copy(&first, rec.join("rgb/blank.png")).unwrap();
+    rgb_txt += "202.000000 rgb/blank.png\n";
+    depth_txt += "202.001000 depth/blank.png\n";
     std::fs::write(rec.join("rgb.txt"), rgb_txt).unwrap();
     std::fs::write(rec.join("depth.txt"), depth_txt).unwrap();
 
@@ -70,9 +78,10 @@ fn a_tum_recording_runs_with_detected_boxes_and_bad_pairs_are_skipped() {
     assert!(text.contains(&classifier.display().to_string()), "{text}");
     assert_success(&launch(&cfg));
     let s = summary(run);
-    assert_eq!(s["frames_sent"], good, "{s}");
+    assert_eq!(s["frames_sent"], good + 1, "{s}");
     assert_eq!(s["frames_skipped_at_source"], 2, "{s}");
-    assert_eq!(s["frames_received"], good, "{s}");
+    assert_eq!(s["frames_received"], good + 1, "{s}");
+    assert_eq!(s["frames_without_objects"]["no_valid_depth"], 1, "{s}");
     assert_eq!(s["duplicates"], 0, "{s}");
     let lines = results(run);
     assert!(!lines.is_empty(), "{s}");

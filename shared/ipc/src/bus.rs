@@ -64,6 +64,9 @@ pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;
 /// operation; iceoryx2's error is the source.
 #[derive(Debug, Error)]
 pub enum BusError {
+    /// The iceoryx2 config file could not be read.
+    #[error("iceoryx2 config: {message}")]
+    Config { message: String },
     /// The iceoryx2 node could not be created.
     #[error("iceoryx2 node `{name}`: {source}")]
     Node {
@@ -101,11 +104,38 @@ pub enum BusError {
     },
 }
 
+/// Environment variable naming an iceoryx2 config file (TOML) for every process of a run;
+/// unset, iceoryx2's defaults. posepipe never searches the working directory or the user's
+/// folders for one, so what a run uses does not depend on where it was started.
+pub const ICEORYX2_CONFIG_ENV: &str = "POSEPIPE_ICEORYX2_CONFIG";
+
+/// The iceoryx2 config of this process (see [`ICEORYX2_CONFIG_ENV`]); the first call also
+/// sets iceoryx2's log level: `IOX2_LOG_LEVEL` if set, else warnings and errors only.
+pub fn iceoryx2_config() -> Result<&'static Config, BusError> {
+    static CONFIG: std::sync::OnceLock<Result<Config, String>> = std::sync::OnceLock::new();
+    let loaded = CONFIG.get_or_init(|| {
+        set_log_level_from_env_or(LogLevel::Warn);
+        let Some(path) = std::env::var_os(ICEORYX2_CONFIG_ENV) else {
+            return Ok(Config::default());
+        };
+        let text = path.to_string_lossy().into_owned();
+        let file = iceoryx2::prelude::FilePath::new(text.as_bytes())
+            .map_err(|e| format!("{ICEORYX2_CONFIG_ENV}={text}: not a file path ({e:?})"))?;
+        Config::from_file(&file).map_err(|e| format!("{ICEORYX2_CONFIG_ENV}={text}: {e:?}"))
+    });
+    loaded
+        .as_ref()
+        .map_err(|e| BusError::Config { message: e.clone() })
+}
+
 /// Removes the shared memory of processes that died without cleaning up (kill -9, crash).
 /// Returns how many dead nodes were cleaned.
 pub fn clean_stale() -> usize {
     let mut cleaned = 0;
-    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+    let Ok(config) = iceoryx2_config() else {
+        return 0;
+    };
+    let _ = Node::<Ipc>::list(config, |state| {
         if let NodeState::Dead(view) = state {
             if view.try_remove_stale_resources().is_ok() {
                 cleaned += 1;
@@ -121,7 +151,10 @@ pub fn clean_stale() -> usize {
 pub fn live_nodes(run: &str) -> Vec<String> {
     let prefix = format!("{run}-");
     let mut out = Vec::new();
-    let _ = Node::<Ipc>::list(Config::global_config(), |state| {
+    let Ok(config) = iceoryx2_config() else {
+        return out;
+    };
+    let _ = Node::<Ipc>::list(config, |state| {
         if let NodeState::Alive(view) = &state {
             if let Some(d) = view.details() {
                 let name = d.name().as_str();

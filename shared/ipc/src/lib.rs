@@ -4,6 +4,8 @@
 //!   a [`msg::Trace`], the monotonic time at each point it passed.
 //! - [`node`]: the node API of a stage process: typed input/output ports opened from
 //!   topics, and one run loop.
+//! - [`published`]: the per-frame results a run publishes for other programs, the one
+//!   description of their layout.
 //! - [`topics`]: the services of a run and their message types.
 //! - [`bus`]: queue depths and policies, the transport's errors, stale shared-memory clean-up.
 //! - [`clock`]: the system-wide monotonic clock the traces use.
@@ -12,6 +14,7 @@ pub mod bus;
 pub mod clock;
 pub mod msg;
 pub mod node;
+pub mod published;
 pub mod topics;
 
 pub use bus::{BusError, Policy, Queue};

@@ -204,6 +204,36 @@ pub mod stage {
     pub const REFINE: u32 = 4;
 }
 
+/// Why a frame has no objects (`Detections::empty`, `FrameResult::empty`); 0: it has some,
+/// or had none to give (annotated boxes).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EmptyFrame {
+    /// Too few pixels with depth.
+    NoValidDepth = 1,
+    /// No supporting plane facing up.
+    NoPlane = 2,
+    /// Nothing above the plane passed the filters.
+    NothingOnSurface = 3,
+}
+
+impl EmptyFrame {
+    pub fn from_u32(v: u32) -> Option<EmptyFrame> {
+        use EmptyFrame::*;
+        [NoValidDepth, NoPlane, NothingOnSurface]
+            .into_iter()
+            .find(|e| *e as u32 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            EmptyFrame::NoValidDepth => "no_valid_depth",
+            EmptyFrame::NoPlane => "no_plane",
+            EmptyFrame::NothingOnSurface => "nothing_on_surface",
+        }
+    }
+}
+
 /// Every object of one frame, as the classifier saw it.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
@@ -216,6 +246,8 @@ pub struct Detections {
     pub overflow: u32,
     /// [`stage`] bits.
     pub stages: u32,
+    /// An [`EmptyFrame`] when the detector found nothing (0 otherwise).
+    pub empty: u32,
     /// Frames lost before this one on the classifier's input (sequence gap).
     pub frames_dropped_before: u64,
     /// Classification time of the frame, ns (crop, CNN, regression).

@@ -329,6 +329,7 @@ impl Node {
         };
         let node_name = NodeName::new(&name).map_err(|e| err(cause(e)))?;
         let node = NodeBuilder::new()
+            .config(crate::bus::iceoryx2_config()?)
             .name(&node_name)
             .create::<Ipc>()
             .map_err(|e| err(cause(e)))?;

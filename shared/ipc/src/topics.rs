@@ -8,11 +8,13 @@
 //!                  besides heartbeats, so results flow forward only)
 //! classifier --failed--> sink (jobs the dispatcher gave up on)
 //! worker --heartbeats--> classifier;  frame-source --stream_end--> sink
+//! sink --results--> other programs (one FrameResult per frame: crate::published)
 //! ```
 
 use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, STREAM_END_QUEUE};
 use crate::msg::{Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, StreamEnd};
 use crate::node::{SliceTopic, Topic};
+use crate::published::FrameResult;
 
 /// Bytes a frame sample starts with (a 640x480 RGB8 + depth u16 frame); a writer that knows
 /// its frames' size fixes it with `SliceTopic::fixed_len`.
@@ -63,4 +65,10 @@ pub fn heartbeats() -> Topic<Heartbeat> {
 
 pub fn stream_end() -> Topic<StreamEnd> {
     Topic::new("stream_end", STREAM_END_QUEUE)
+}
+
+/// Every frame's result, sink -> other programs: the run's public output
+/// ([`crate::published`] describes the layout).
+pub fn results(q: Queue) -> Topic<FrameResult> {
+    Topic::new("results", q)
 }

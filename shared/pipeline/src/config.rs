@@ -91,6 +91,8 @@
 //! coarse = { depth = 32, policy = "block" }
 //! poses = { depth = 64, policy = "block" }
 //! detections = { depth = 64, policy = "block" }
+//! results = { depth = 64, policy = "drop-oldest" }  # published frames, for other programs:
+//!                              # a slow subscriber loses the oldest, never stalls the run
 //! [supervise]
 //! restart_workers = true       # a worker that dies is started again and rejoins
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL
@@ -239,6 +241,7 @@ pub struct Queues {
     pub coarse: Queue,
     pub poses: Queue,
     pub detections: Queue,
+    pub results: Queue,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -356,6 +359,7 @@ impl Default for Queues {
             coarse: Queue::new(32, Policy::Block),
             poses: Queue::new(64, Policy::Block),
             detections: Queue::new(64, Policy::Block),
+            results: Queue::new(64, Policy::DropOldest),
         }
     }
 }
@@ -458,6 +462,7 @@ impl Config {
             ("coarse", self.queues.coarse),
             ("poses", self.queues.poses),
             ("detections", self.queues.detections),
+            ("results", self.queues.results),
         ] {
             if q.depth == 0 || q.depth > 1024 {
                 return Err(format!(

@@ -19,7 +19,9 @@ use std::collections::{HashMap, HashSet};
 use posepipe_cloud::rgbd::Intrinsics;
 use posepipe_detect::{propose, DepthFrame, Empty};
 use posepipe_ipc::clock::now_ns;
-use posepipe_ipc::msg::{Detection, Detections, FrameHeader, GtObject, ObjectState, MAX_OBJECTS};
+use posepipe_ipc::msg::{
+    Detection, Detections, EmptyFrame, FrameHeader, GtObject, ObjectState, MAX_OBJECTS,
+};
 
 use crate::config::{BoxSource, DetectorStage, Source};
 use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
@@ -263,6 +265,13 @@ pub fn plan_frame(
         count: carried.len() as u32,
         overflow: objects.overflow,
         stages: rules.stages,
+        empty: objects.empty.map_or(0, |e| {
+            (match e {
+                Empty::NoValidDepth => EmptyFrame::NoValidDepth,
+                Empty::NoPlane => EmptyFrame::NoPlane,
+                Empty::NothingOnSurface => EmptyFrame::NothingOnSurface,
+            }) as u32
+        }),
         trace: h.trace,
         ..Default::default()
     };

@@ -8,6 +8,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use posepipe_ipc::msg::{Detection, Detections, JobStatus, ObjectState, Point, PoseResult, Trace};
+use posepipe_ipc::published::{ObjectResult, ResultStatus};
 use posepipe_registration::transform::from_row_major;
 use serde::{Deserialize, Serialize};
 
@@ -221,6 +222,39 @@ impl ObjectRecord {
         }
     }
 
+    /// The object as the run publishes it ([`posepipe_ipc::published`]).
+    pub fn published(&self) -> ObjectResult {
+        let mut o = ObjectResult {
+            obj_index: self.obj_index,
+            obj_id: self.obj_id,
+            score: self.score,
+            state: self.state as u32,
+            bbox: self.bbox,
+            ..Default::default()
+        };
+        if let Some(r) = &self.result {
+            let ns = |ms: f64| (ms * 1e6).round() as u64;
+            o.status = match r.status {
+                Status::Found => ResultStatus::Found,
+                Status::NotFound => ResultStatus::NotFound,
+                Status::Failed => ResultStatus::Failed,
+                Status::Lost => ResultStatus::Lost,
+            } as u32;
+            if let Ok(m) = <[f64; 16]>::try_from(r.camera_from_model.as_slice()) {
+                o.camera_from_model = m;
+            }
+            o.prepare_ns = ns(r.prepare_ms);
+            o.coarse_ns = ns(r.coarse_ms);
+            o.icp_ns = ns(r.icp_ms);
+            o.view = r.view;
+            o.inliers = r.inliers;
+            o.fitness = r.icp_fitness;
+            o.rmse_m = r.icp_rmse_m;
+            o.refined = r.refined as u32;
+        }
+        o
+    }
+
     /// The estimated pose, when one was found.
     pub fn found_pose(&self) -> Option<nalgebra::Matrix4<f64>> {
         let r = self.result.as_ref()?;
@@ -282,6 +316,10 @@ pub struct Summary {
     pub frames_skipped_at_source: u64,
     pub frames_received: u64,
     pub frames_dropped: FramesDropped,
+    /// Frames the depth detector found nothing in, by reason (no_valid_depth, no_plane,
+    /// nothing_on_surface).
+    #[serde(default)]
+    pub frames_without_objects: BTreeMap<String, u64>,
     /// Objects accounted for (one record each).
     pub objects: u64,
     /// Visible objects beyond the per-frame message limit, not carried.

@@ -6,7 +6,10 @@
 //!   row-major, t in mm, time in s: capture to sink) for every found pose;
 //! - `summary.json` ([`Summary`]): stages that ran, frames sent / skipped / received /
 //!   dropped, objects by outcome, jobs lost, duplicates (must be 0), throughput;
-//! - `config.toml`: the effective config of the run, every default written out.
+//! - `config.toml`: the effective config of the run, every default written out;
+//!
+//! and publishes every frame's result, once all its objects have their outcome, on the run's
+//! `results` service ([`posepipe_ipc::published`]), then one end-of-run message.
 //!
 //! Results come from the refiner (or the workers, when refinement is off) and, for jobs the
 //! dispatcher gave up on, from the `failed` service. The run ends when the frame-source's
@@ -21,7 +24,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use posepipe_ipc::msg::*;
-use posepipe_ipc::{topics, Flow, Node};
+use posepipe_ipc::node::Output;
+use posepipe_ipc::published::FrameResult;
+use posepipe_ipc::{clock, topics, Flow, Node};
 
 use crate::record::{FramesDropped, ObjectRecord, Summary};
 use crate::{Config, StageError};
@@ -73,6 +78,16 @@ struct Books {
     done: HashSet<(u64, u32)>,
     outcomes: BTreeMap<String, u64>,
     duplicates: u64,
+    /// Frames waiting for some of their objects' outcomes, before they are published.
+    frames: BTreeMap<u64, OpenFrame>,
+    publisher: Output<FrameResult>,
+    published: u32,
+}
+
+/// A frame's result being filled in: the objects' slots, and which are still open.
+struct OpenFrame {
+    result: FrameResult,
+    open: u32,
 }
 
 impl Books {
@@ -87,7 +102,77 @@ impl Books {
         }
         *self.outcomes.entry(rec.outcome().to_string()).or_default() += 1;
         let line = serde_json::to_string(&rec).expect("records serialize");
-        self.results.line(&line)
+        self.results.line(&line)?;
+        self.fill(&rec)
+    }
+
+    /// Opens the published result of a frame; its objects fill it as they finish.
+    fn open_frame(&mut self, d: &Detections, trace: &Trace) -> Result<(), StageError> {
+        let objects = d.objects();
+        let mut result = FrameResult {
+            seq: d.seq,
+            capture_ns: trace.at(Point::Capture).unwrap_or(0),
+            classify_ns: d.classify_ns,
+            scene_id: d.scene_id,
+            im_id: d.im_id,
+            count: objects.len() as u32,
+            overflow: d.overflow,
+            empty: d.empty,
+            ..Default::default()
+        };
+        for (slot, det) in result.objects.iter_mut().zip(objects) {
+            slot.obj_index = det.obj_index;
+        }
+        let open = (1u32 << objects.len()) - 1;
+        self.frames.insert(d.seq, OpenFrame { result, open });
+        self.publish_if_complete(d.seq)
+    }
+
+    /// Puts a finished object into its frame's result.
+    fn fill(&mut self, rec: &ObjectRecord) -> Result<(), StageError> {
+        let Some(f) = self.frames.get_mut(&rec.seq) else {
+            return Ok(());
+        };
+        let n = f.result.objects().len();
+        let slot = (0..n)
+            .find(|&i| f.open & (1 << i) != 0 && f.result.objects[i].obj_index == rec.obj_index);
+        if let Some(i) = slot {
+            f.result.objects[i] = rec.published();
+            f.open &= !(1 << i);
+        }
+        self.publish_if_complete(rec.seq)
+    }
+
+    fn publish_if_complete(&mut self, seq: u64) -> Result<(), StageError> {
+        if self.frames.get(&seq).is_some_and(|f| f.open == 0) {
+            let f = self.frames.remove(&seq).expect("present");
+            self.publish(f.result)?;
+        }
+        Ok(())
+    }
+
+    fn publish(&mut self, mut result: FrameResult) -> Result<(), StageError> {
+        result.frames = self.published;
+        result.published_ns = clock::now_ns();
+        self.publisher.send(result)?;
+        self.published += 1;
+        Ok(())
+    }
+
+    /// Publishes the frames still open (their missing objects never came) and the end of
+    /// the run.
+    fn close(&mut self) -> Result<(), StageError> {
+        for (_, f) in std::mem::take(&mut self.frames) {
+            self.publish(f.result)?;
+        }
+        let end = FrameResult {
+            end_of_run: 1,
+            frames: self.published,
+            published_ns: clock::now_ns(),
+            ..Default::default()
+        };
+        self.publisher.send(end)?;
+        Ok(())
     }
 
     fn detection(&mut self, rec: ObjectRecord, dispatched: bool) -> Result<(), StageError> {
@@ -154,6 +239,9 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         done: HashSet::new(),
         outcomes: BTreeMap::new(),
         duplicates: 0,
+        frames: BTreeMap::new(),
+        publisher: node.output(&topics::results(q.results))?,
+        published: 0,
     };
     books.bop.line("scene_id,im_id,obj_id,score,R,t,time")?;
 
@@ -164,6 +252,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let mut frames_seen: HashSet<u64> = HashSet::new();
     let (mut dropped_at_classifier, mut overflow, mut stages) = (0u64, 0u64, 0u32);
     let mut interrupted = false;
+    let mut empty_frames: BTreeMap<String, u64> = BTreeMap::new();
 
     node.run(|stopping| {
         if stopping {
@@ -183,6 +272,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 books.duplicates += 1;
                 continue;
             }
+            if let Some(e) = EmptyFrame::from_u32(d.empty) {
+                *empty_frames.entry(e.name().to_string()).or_default() += 1;
+            }
+            books.open_frame(&d, &tr)?;
             for det in d.objects() {
                 let dispatched = det.state == ObjectState::Dispatched as u32;
                 books.detection(ObjectRecord::detection(&d, det, &tr), dispatched)?;
@@ -234,6 +327,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         line.set_lost();
         books.finish(line, None)?;
     }
+    books.close()?;
     let frames_sent = stream_end.map(|e| e.frames_sent);
     let received = frames_seen.len() as u64;
     let elapsed = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
@@ -260,6 +354,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             unaccounted: frames_sent.map(|s| s.saturating_sub(received + dropped_at_classifier)),
         },
         objects: books.done.len() as u64 + lost,
+        frames_without_objects: empty_frames,
         objects_over_message_limit: overflow,
         outcomes: books.outcomes.clone(),
         lost,
