@@ -47,6 +47,7 @@ pub fn fixture() -> &'static Fixture {
                 test_scenes: 2,
                 frames_per_scene: 2,
                 noise: true,
+                sequence: false,
             },
         )
         .unwrap();

@@ -49,6 +49,7 @@ fn ground_truth_matches_rendered_depth_and_boxes() {
         test_scenes: 3,
         frames_per_scene: 2,
         noise: false,
+        sequence: false,
     };
     let (_guard, dir) = generated("gt", &params);
     let ds = Dataset::open(&dir).unwrap();
@@ -136,6 +137,7 @@ fn generation_is_deterministic() {
         test_scenes: 2,
         frames_per_scene: 1,
         noise: true,
+        sequence: false,
     };
     let ((_ga, a), (_gb, b)) = (generated("det-a", &p), generated("det-b", &p));
     for rel in [
@@ -173,6 +175,7 @@ fn broken_bop_files_name_the_file_and_entry() {
         test_scenes: 1,
         frames_per_scene: 2,
         noise: false,
+        sequence: false,
     };
     let (guard, good) = generated("broken", &p);
     let edit = |name: &str, file: &str, f: &dyn Fn(String) -> String| {

@@ -43,6 +43,7 @@ fn generated_table_tops_are_found_whole() {
             test_scenes: 2,
             frames_per_scene: 2,
             noise: true,
+            sequence: false,
         },
     )
     .unwrap();

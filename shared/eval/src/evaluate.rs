@@ -101,6 +101,12 @@ pub struct RunInfo {
     pub classifier: bool,
     pub frames: usize,
     pub wall_s: f64,
+    /// Objects followed by ICP between coarse registrations (`--track`).
+    #[serde(default)]
+    pub tracked: bool,
+    /// Target mode: the one instance registered.
+    #[serde(default)]
+    pub target: Option<u32>,
 }
 
 /// One evaluated object.
@@ -131,6 +137,12 @@ pub struct ObjectEval {
     pub translation_error_mm: Option<f64>,
     /// Right instance and ADD(-S) under 10% of the diameter.
     pub add_ok: bool,
+    /// Right instance and ADD-S under 10% of the diameter.
+    #[serde(default)]
+    pub adds_ok: bool,
+    /// With tracking: tracked, new, check, recovered or lost.
+    #[serde(default)]
+    pub tracking: Option<String>,
     /// The estimate, row-major, metres (for overlays).
     pub camera_from_model: Option<Vec<f64>>,
     pub gt_camera_from_model: Vec<f64>,
@@ -175,6 +187,16 @@ pub struct Metrics {
     /// coarse_icp (stages 2 + 3 per object), one_target (all stages, one object) and frames
     /// (frames over the run's wall time).
     pub fps: BTreeMap<String, f64>,
+    /// Frames over the run's wall time, measured (every stage, every object, one process or
+    /// all of them), not a sum of stage means.
+    #[serde(default)]
+    pub fps_end_to_end: Option<f64>,
+    /// With tracking: how often coarse registration ran and tracks were lost.
+    #[serde(default)]
+    pub tracking: Option<TrackingMetrics>,
+    /// Target mode: the target's own recall.
+    #[serde(default)]
+    pub target: Option<TargetMetrics>,
     /// With detected boxes: proposals matched to the annotated boxes (IoU >= 0.5, one to one).
     #[serde(default)]
     pub detection_precision: Option<f64>,
@@ -186,6 +208,29 @@ pub struct Metrics {
     /// to sink, registered objects).
     pub stage_ms: BTreeMap<String, Stats>,
     pub notes: Vec<String>,
+}
+
+/// How a tracked run scheduled coarse registration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackingMetrics {
+    /// Registered object-frames (tracked or coarse).
+    pub object_frames: usize,
+    pub tracked: usize,
+    pub coarse_calls: usize,
+    pub coarse_calls_per_object_frame: f64,
+    /// Tracked ICP results that lost their object (recovered or not).
+    pub track_losses: usize,
+    /// Losses coarse registration found again in the same frame.
+    pub recoveries: usize,
+}
+
+/// The target's objects in target mode.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TargetMetrics {
+    pub obj_id: u32,
+    pub objects: usize,
+    pub add_recall: Option<f64>,
+    pub adds_recall: Option<f64>,
 }
 
 /// Metrics and the per-object rows behind them.
@@ -293,6 +338,13 @@ pub fn evaluate(
             rotation_error_deg: None,
             translation_error_mm: None,
             add_ok: false,
+            adds_ok: false,
+            tracking: rec
+                .result
+                .as_ref()
+                .and_then(|r| r.tracking)
+                .and_then(|t| serde_json::to_value(t).ok())
+                .and_then(|v| v.as_str().map(String::from)),
             camera_from_model: None,
             gt_camera_from_model: rec.gt_camera_from_model.clone(),
         };
@@ -409,8 +461,9 @@ pub fn evaluate(
                 let (a, s) = (add(v, &est, &truth), add_s(v, &est, &truth));
                 let symmetric = !model.symmetries.is_empty();
                 row.add_ok = (if symmetric { s } else { a }) < 0.1 * d;
+                row.adds_ok = s < 0.1 * d;
                 add_ok += row.add_ok as usize;
-                adds_ok += (s < 0.1 * d) as usize;
+                adds_ok += row.adds_ok as usize;
                 let m = pose::mssd(v, &est, &truth, &model.symmetries);
                 let p = pose::mspd(v, k, &est, &truth, &model.symmetries);
                 mssd_rel.push(m / d);
@@ -482,8 +535,37 @@ pub fn evaluate(
     if views.is_none() {
         notes.push("no model database given: no 3-D box test (IoU/MIR, AUC)".into());
     }
+    let tracking = run.tracked.then(|| {
+        let events: Vec<&str> = out.iter().filter_map(|o| o.tracking.as_deref()).collect();
+        let count = |names: &[&str]| events.iter().filter(|e| names.contains(e)).count();
+        let object_frames = events.len();
+        let coarse_calls = object_frames - count(&["tracked"]);
+        TrackingMetrics {
+            object_frames,
+            tracked: count(&["tracked"]),
+            coarse_calls,
+            coarse_calls_per_object_frame: coarse_calls as f64 / object_frames.max(1) as f64,
+            track_losses: count(&["recovered", "lost"]),
+            recoveries: count(&["recovered"]),
+        }
+    });
+    let target = run.target.map(|id| {
+        let rows: Vec<&ObjectEval> = out.iter().filter(|o| o.gt_obj_id == id).collect();
+        let k = rows.len();
+        let frac = |ok: usize| (k > 0 && has_poses).then(|| ok as f64 / k as f64);
+        TargetMetrics {
+            obj_id: id,
+            objects: k,
+            add_recall: frac(rows.iter().filter(|o| o.add_ok).count()),
+            adds_recall: frac(rows.iter().filter(|o| o.adds_ok).count()),
+        }
+    });
+    let fps_end_to_end = (run.wall_s > 0.0).then(|| run.frames as f64 / run.wall_s);
     let metrics = Metrics {
         dataset: dataset.display().to_string(),
+        fps_end_to_end,
+        tracking,
+        target,
         run,
         objects: n,
         accuracy: accuracy.overall.accuracy,

@@ -230,7 +230,15 @@ pub struct LaunchReport {
 /// Runs the pipeline of `config_path` to the end of its stream.
 pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
     let cfg = Config::load(config_path)?;
-    let missing = cfg.missing_inputs();
+    let mut missing = cfg.missing_inputs();
+    if cfg.track.enabled {
+        missing.push(
+            "track.enabled: tracking runs in one process for now (posepipe eval --track)".into(),
+        );
+    }
+    if let Err(e) = posepipe_pipeline::plan::resolve_target(&cfg) {
+        missing.push(e.to_string());
+    }
     if !missing.is_empty() {
         return Err(LaunchError::Missing {
             config: config_path.to_owned(),

@@ -28,6 +28,7 @@ fn synth_db(name: &str) -> (ModelDb, tempfile::TempDir) {
             test_scenes: 0,
             frames_per_scene: 1,
             noise: false,
+            sequence: false,
         },
     )
     .unwrap();

@@ -36,7 +36,7 @@ pub fn known_instances(cfg: &Config) -> Result<Option<HashSet<u32>>, StageError>
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "classifier")?;
     let mut classifier = load_classifier(cfg)?;
-    let rules = Rules::of(cfg, known_instances(cfg)?);
+    let rules = Rules::of(cfg, known_instances(cfg)?)?;
     let mut cadence = Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms);
     let q = &cfg.queues;
     let frames = node.input(&topics::frames(q.frames))?;

@@ -4,6 +4,8 @@
 //!
 //! ```toml
 //! run = "posepipe"            # service namespace: runs with different names do not meet
+//! # target = "mug_1"           # target mode: only this instance (name or model id) is
+//!                              # registered; the others are classified only
 //! [source]
 //! format = "bop"               # or a recording without annotations: "tum" (rgb.txt and
 //!                              # depth.txt lists) or "rgbd-folder" (rgb/ and depth/ PNGs
@@ -85,6 +87,7 @@
 //! update_rotation_rad = 0.0    # small_gicp's stop rule (0: off, as Open3D)
 //! update_translation_m = 0.0
 //! lambda_geometric = 0.968     # coloured ICP: geometric weight (photometric: 1 - this)
+//! damping = 0.0                # Levenberg-Marquardt damping of the step (0: Open3D's solve)
 //! [queues]                     # per input: depth and drop-oldest | block
 //! frames = { depth = 4, policy = "block" }
 //! jobs = { depth = 4, policy = "block" }
@@ -93,6 +96,21 @@
 //! detections = { depth = 64, policy = "block" }
 //! results = { depth = 64, policy = "drop-oldest" }  # published frames, for other programs:
 //!                              # a slow subscriber loses the oldest, never stalls the run
+//! [track]                      # in process (`posepipe eval --track`); see pipeline::track
+//! enabled = false              # follow each object by ICP from its last pose; coarse only for
+//!                              # a new object, on loss, and every check_every_n_frames
+//! check_every_n_frames = 15
+//! min_fitness = 0.3            # a tracked ICP under this fitness, ...
+//! max_rmse_m = 0.006           # ... over this RMSE, ...
+//! max_jump_m = 0.02            # ... or this far from its prediction has lost the object
+//!                              # (at 30 Hz a hand-held camera moves ~1 cm, ~1 deg a frame)
+//! max_jump_deg = 10.0
+//! match_iou = 0.3              # proposals: a track of the same instance overlapping this much
+//! match_distance_m = 0.05      # ... or with its centroid this close
+//! max_missed_frames = 5        # a track unseen longer ends
+//! icp_damping = 0.001          # tracked ICP's damping (free directions of symmetric shapes)
+//! merged_views = false         # follow every stored view merged (the whole model) instead of
+//!                              # the view coarse chose (measured: no better, less precise)
 //! [supervise]
 //! restart_workers = true       # a worker that dies is started again and rejoins
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL
@@ -123,6 +141,10 @@ pub struct Config {
     pub sink: Sink,
     pub queues: Queues,
     pub supervise: Supervise,
+    pub track: crate::track::TrackParams,
+    /// Target mode: only this instance (a name, or a model id as a number) goes through
+    /// stages 2 and 3; every other object is classified only.
+    pub target: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -267,6 +289,8 @@ impl Default for Config {
             },
             queues: Queues::default(),
             supervise: Supervise::default(),
+            track: Default::default(),
+            target: None,
         }
     }
 }

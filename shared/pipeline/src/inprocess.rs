@@ -8,15 +8,21 @@
 
 use std::time::Instant;
 
+use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
+use posepipe_registration::icp::IcpParams;
+use posepipe_registration::pipeline::{prepare_fine, refine_view, Fine};
+use posepipe_registration::transform::{from_row_major, to_row_major};
 
 use crate::classifier::known_instances;
 use crate::classify::load_classifier;
+use crate::crop::{cloud_of, JOB_STRIDE};
 use crate::frame_source::{read_frame, Replay};
 use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
-use crate::record::ObjectRecord;
+use crate::record::{ObjectRecord, Tracked};
 use crate::refiner::refine;
+use crate::track::{Sighting, Step, Tracker, Why};
 use crate::worker::{register, CoarseSettings};
 use crate::{Config, StageError};
 
@@ -43,8 +49,14 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
     } else {
         None
     };
-    let rules = Rules::of(cfg, known_instances(cfg)?);
-    let mut cadence = Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms);
+    let rules = Rules::of(cfg, known_instances(cfg)?)?;
+    // Tracking schedules coarse registration itself: no cadence skips.
+    let mut cadence = if cfg.track.enabled {
+        Cadence::new(1, 0)
+    } else {
+        Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms)
+    };
+    let mut tracker = Tracker::new(cfg.track.clone());
     let selection = FrameSelection::of(&cfg.source);
     let mut records = Vec::new();
     let mut payload = Vec::new();
@@ -69,6 +81,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         let mut d = plan.detections;
         d.trace.mark(Point::ClassifierOut);
         let first = records.len();
+        tracker.begin_frame(h.scene_id, seq);
         let mut jobs = plan.jobs.into_iter().peekable();
         for det in d.objects() {
             let mut rec = ObjectRecord::detection(&d, det, &d.trace);
@@ -86,19 +99,40 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                     trace: d.trace,
                 };
                 job_id += 1;
-                let mut r = PoseResult::for_job(&jh, 0);
-                r.trace.mark(Point::WorkerIn);
-                let scene = register(views, settings, &jh, &job.points, &mut r, || {});
-                r.trace.mark(Point::WorkerOut);
-                if cfg.refine.enabled {
-                    r.trace.mark(Point::RefinerIn);
-                    if let (true, Some(scene)) = (r.status == JobStatus::Found as u32, &scene) {
-                        refine(views, &cfg.refine.icp, &mut r, &scene.fine);
+                let coarse = || {
+                    let mut r = PoseResult::for_job(&jh, 0);
+                    r.trace.mark(Point::WorkerIn);
+                    let scene = register(views, settings, &jh, &job.points, &mut r, || {});
+                    r.trace.mark(Point::WorkerOut);
+                    if cfg.refine.enabled {
+                        r.trace.mark(Point::RefinerIn);
+                        if let (true, Some(scene)) = (r.status == JobStatus::Found as u32, &scene) {
+                            refine(views, &cfg.refine.icp, &mut r, &scene.fine);
+                        }
+                        r.trace.mark(Point::RefinerOut);
                     }
-                    r.trace.mark(Point::RefinerOut);
+                    r.trace.mark(Point::SinkIn);
+                    r
+                };
+                if !cfg.track.enabled {
+                    let r = coarse();
+                    rec.set_result(&r, &r.trace);
+                } else {
+                    let (r, tracked) = track_object(
+                        &mut tracker,
+                        views,
+                        settings,
+                        cfg,
+                        &jh,
+                        det,
+                        &job.points,
+                        coarse,
+                    );
+                    rec.set_result(&r, &r.trace);
+                    if let Some(res) = rec.result.as_mut() {
+                        res.tracking = Some(tracked);
+                    }
                 }
-                r.trace.mark(Point::SinkIn);
-                rec.set_result(&r, &r.trace);
             }
             records.push(rec);
         }
@@ -110,4 +144,155 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         frames: seq as usize,
         wall_s: started.elapsed().as_secs_f64(),
     })
+}
+
+/// One object with tracking on: ICP from its track's prediction when it has one (and no
+/// check is due), else (or when that lost it) `coarse`; the track follows the result.
+#[allow(clippy::too_many_arguments)]
+fn track_object(
+    tracker: &mut Tracker,
+    views: &PreparedViews,
+    settings: &CoarseSettings,
+    cfg: &Config,
+    jh: &JobHeader,
+    det: &Detection,
+    points: &[f32],
+    coarse: impl Fn() -> PoseResult,
+) -> (PoseResult, Tracked) {
+    let n = (points.len() / JOB_STRIDE).max(1) as f64;
+    let mut centroid = [0.0f64; 3];
+    for p in points.chunks_exact(JOB_STRIDE) {
+        for k in 0..3 {
+            centroid[k] += p[k] as f64 / n;
+        }
+    }
+    let s = Sighting {
+        obj_id: jh.obj_id,
+        gt_obj_id: det.gt.obj_id,
+        bbox: det.bbox,
+        centroid,
+    };
+    let seq = jh.seq;
+    let (track, why, lost_reason) = match tracker.step(&s, seq) {
+        Step::Follow { track, start } => {
+            let mut r = PoseResult::for_job(jh, 0);
+            let view_index = tracker.tracks[track].view;
+            match follow(views, settings, cfg, &mut r, view_index, points, &start) {
+                Ok(result) => match tracker.lost(&start, &result) {
+                    None => {
+                        let pose = result.target_from_source;
+                        tracker.update(Some(track), &s, pose, view_index, seq, false);
+                        return (r, Tracked::Tracked);
+                    }
+                    Some(why) => (Some(track), Why::Lost, why),
+                },
+                Err(e) => (Some(track), Why::Lost, format!("track lost: {e}")),
+            }
+        }
+        Step::Coarse { track, why } => (track, why, String::new()),
+    };
+    let mut r = coarse();
+    let found = r.status == JobStatus::Found as u32;
+    if found {
+        tracker.update(
+            track,
+            &s,
+            from_row_major(&r.camera_from_model),
+            r.view,
+            seq,
+            true,
+        );
+    } else if let Some(t) = track {
+        tracker.end(t);
+    }
+    let tracked = match (why, found) {
+        (Why::New, _) => Tracked::New,
+        (Why::Check, _) => Tracked::Check,
+        (Why::Lost, true) => Tracked::Recovered,
+        (Why::Lost, false) => {
+            r.set_reason(&format!("{lost_reason}; coarse did not recover it"));
+            Tracked::Lost
+        }
+    };
+    (r, tracked)
+}
+
+/// ICP of the track's stored view against the scene crop from `start`, filling `r` as the
+/// refiner would.
+fn follow(
+    views: &PreparedViews,
+    settings: &CoarseSettings,
+    cfg: &Config,
+    r: &mut PoseResult,
+    view_index: u32,
+    points: &[f32],
+    start: &nalgebra::Matrix4<f64>,
+) -> Result<posepipe_registration::icp::RegistrationResult, String> {
+    r.trace.mark(Point::WorkerIn);
+    let t = now_ns();
+    let merged_model;
+    let view = if cfg.track.merged_views {
+        let all = views
+            .views(r.obj_id)
+            .ok_or_else(|| format!("instance {} is not stored", r.obj_id))?;
+        merged_model = merged(all, settings.prepare.voxel_m / 2.0);
+        &merged_model
+    } else {
+        views
+            .view(r.obj_id, view_index as usize)
+            .ok_or_else(|| format!("view {view_index} of instance {} is not stored", r.obj_id))?
+    };
+    let (fine, _) =
+        prepare_fine(&cloud_of(points), &settings.prepare).map_err(|e| e.to_string())?;
+    let scene = Fine::new(fine);
+    r.prepare_ns = now_ns() - t;
+    r.trace.mark(Point::WorkerOut);
+    r.trace.mark(Point::RefinerIn);
+    let t = now_ns();
+    let icp = IcpParams {
+        damping: cfg.track.icp_damping,
+        ..cfg.refine.icp
+    };
+    let refined =
+        refine_view(view, &scene, std::slice::from_ref(start), &icp).map_err(|e| e.to_string())?;
+    r.icp_ns = now_ns() - t;
+    r.trace.mark(Point::RefinerOut);
+    r.trace.mark(Point::SinkIn);
+    let res = refined.result;
+    r.status = JobStatus::Found as u32;
+    r.view = view_index;
+    r.refined = 1;
+    r.icp_fitness = res.fitness as f32;
+    r.icp_rmse = res.inlier_rmse as f32;
+    r.camera_from_model = to_row_major(&res.target_from_source);
+    Ok(res)
+}
+
+/// Every stored view of an instance in its model frame, merged on a voxel grid: the whole
+/// model as the views saw it (no keypoints or features: ICP needs points only).
+fn merged(
+    views: &[posepipe_registration::pipeline::Prepared],
+    voxel_m: f64,
+) -> posepipe_registration::pipeline::Prepared {
+    let mut points = Vec::new();
+    let mut colors = Vec::new();
+    for v in views {
+        points.extend_from_slice(&v.fine.points);
+        match &v.fine.colors {
+            Some(c) => colors.extend_from_slice(c),
+            None => colors.extend(std::iter::repeat_n([128u8; 3], v.fine.points.len())),
+        }
+    }
+    let mut cloud = posepipe_cloud::PointCloud::from_points(points);
+    cloud.colors = Some(colors);
+    let cloud = posepipe_registration::downsample::voxel_down_sample(&cloud, voxel_m);
+    posepipe_registration::pipeline::Prepared::from_parts(
+        cloud,
+        Vec::new(),
+        posepipe_cloud::Descriptors {
+            name: String::new(),
+            dim: 0,
+            values: Vec::new(),
+        },
+    )
 }

@@ -13,6 +13,7 @@
 //! - [`worker`] (stage 2), [`refiner`] (stage 3), [`frame_source`], [`classifier`],
 //!   [`sink`]: each stage's function and its process.
 //! - [`record`]: the sink's `results.jsonl` line and `summary.json`, typed.
+//! - [`track`]: follow objects frame to frame by ICP, coarse only when new, lost or due.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
 
 pub mod classifier;
@@ -28,6 +29,7 @@ pub mod record;
 pub mod refiner;
 pub mod service;
 pub mod sink;
+pub mod track;
 pub mod worker;
 
 use thiserror::Error;

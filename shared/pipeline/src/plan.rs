@@ -5,7 +5,8 @@
 //!
 //! Per object, in this order (the first that applies):
 //! 1. `bad_box`: stage 1 could not use the box (outside the image, no area);
-//! 2. `classified_only`: coarse registration is off;
+//! 2. `classified_only`: coarse registration is off, or target mode is on and the predicted
+//!    instance is not the target;
 //! 3. `unknown`: stage 1's top probability is under `classifier.min_score`;
 //! 4. `not_in_database`: the predicted instance has no stored views;
 //! 5. `skipped_cadence`: the same object (predicted instance and index in the frame) was
@@ -180,18 +181,54 @@ pub struct Rules {
     pub min_score: f32,
     /// `Detections::stages` bits.
     pub stages: u32,
+    /// Target mode: the one instance registered.
+    pub target: Option<u32>,
 }
 
 impl Rules {
-    pub fn of(cfg: &Config, known: Option<HashSet<u32>>) -> Rules {
-        Rules {
+    pub fn of(cfg: &Config, known: Option<HashSet<u32>>) -> Result<Rules, crate::StageError> {
+        Ok(Rules {
             coarse: cfg.coarse.enabled,
             known,
             min_points: cfg.prepare.min_points,
             min_score: cfg.classifier.min_score,
             stages: crate::stage_bits(cfg),
-        }
+            target: resolve_target(cfg)?,
+        })
     }
+}
+
+/// The model id of the config's `target`: a number as it is, a name looked up in the BOP
+/// dataset's `object_names.json`.
+pub fn resolve_target(cfg: &Config) -> Result<Option<u32>, crate::StageError> {
+    let Some(name) = cfg.target.as_deref() else {
+        return Ok(None);
+    };
+    if let Ok(id) = name.parse::<u32>() {
+        return Ok(Some(id));
+    }
+    let names = match cfg.source.format {
+        crate::config::SourceFormat::Bop => {
+            posepipe_datasets::bop::Dataset::open(&cfg.source.dataset)?.object_names()
+        }
+        _ => Default::default(),
+    };
+    names
+        .iter()
+        .find(|(_, n)| n.as_str() == name)
+        .map(|(id, _)| Some(*id))
+        .ok_or_else(|| {
+            let known: Vec<&str> = names.values().map(String::as_str).collect();
+            crate::StageError::Settings(format!(
+                "target `{name}` is not a model id nor an instance name of {} (names: {})",
+                cfg.source.dataset.display(),
+                if known.is_empty() {
+                    "none".to_string()
+                } else {
+                    known.join(", ")
+                }
+            ))
+        })
 }
 
 /// A registration job the plan asks for.
@@ -288,7 +325,7 @@ pub fn plan_frame(
             Some((obj_id, score)) => {
                 (det.obj_id, det.score) = (obj_id, score);
                 let key = (obj_id, i as u32);
-                if !rules.coarse {
+                if !rules.coarse || rules.target.is_some_and(|t| t != obj_id) {
                     ObjectState::ClassifiedOnly
                 } else if score < rules.min_score {
                     ObjectState::Unknown
@@ -358,6 +395,7 @@ mod tests {
             min_points: 10,
             min_score: 0.0,
             stages: 7,
+            target: None,
         }
     }
 

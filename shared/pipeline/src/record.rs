@@ -110,6 +110,32 @@ pub struct ResultFields {
     /// Row-major 4x4, metres (empty when lost).
     #[serde(default)]
     pub camera_from_model: Vec<f64>,
+    /// With tracking: where the pose came from.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracking: Option<Tracked>,
+}
+
+/// How a tracked run got an object's pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tracked {
+    /// ICP from the track's prediction (no coarse registration).
+    Tracked,
+    /// Coarse: a new track.
+    New,
+    /// Coarse: the periodic check of a track.
+    Check,
+    /// The tracked ICP lost it; coarse found it again.
+    Recovered,
+    /// The tracked ICP lost it and coarse did not find it: the track ended.
+    Lost,
+}
+
+impl Tracked {
+    /// Whether coarse registration ran.
+    pub fn coarse(self) -> bool {
+        self != Tracked::Tracked
+    }
 }
 
 /// Why `results.jsonl` could not be read.
@@ -187,6 +213,7 @@ impl ObjectRecord {
             coarse_ms: r.coarse_ns as f64 / 1e6,
             icp_ms: r.icp_ns as f64 / 1e6,
             camera_from_model: r.camera_from_model.to_vec(),
+            tracking: None,
         });
     }
 
@@ -211,6 +238,7 @@ impl ObjectRecord {
             coarse_ms: 0.0,
             icp_ms: 0.0,
             camera_from_model: Vec::new(),
+            tracking: None,
         });
     }
 

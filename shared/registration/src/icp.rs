@@ -86,6 +86,13 @@ pub struct IcpParams {
     /// Coloured ICP: weight of the geometric term (the photometric one gets 1 - this).
     /// Open3D's default 0.968.
     pub lambda_geometric: f64,
+    /// Levenberg-Marquardt damping of the point-to-plane / coloured step: the system's
+    /// diagonal is scaled by 1 + this. 0 (Open3D) solves it as it is; a rotationally symmetric
+    /// object (a can, a flashlight) leaves a direction of that system nearly free, and an
+    /// undamped step along it can throw the pose metres off; 1e-3 bounds it and slows a
+    /// well-posed solve negligibly.
+    #[serde(default)]
+    pub damping: f64,
 }
 
 impl Default for IcpParams {
@@ -99,6 +106,7 @@ impl Default for IcpParams {
             update_rotation_rad: 0.0,
             update_translation_m: 0.0,
             lambda_geometric: 0.968,
+            damping: 0.0,
         }
     }
 }
@@ -476,7 +484,7 @@ fn result_of(s: &Sums, n_source: usize, t: Transform, iterations: usize) -> Regi
 }
 
 /// The update that best aligns the current correspondences (applied on the left).
-fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
+fn solve(s: &Sums, method: IcpMethod, damping: f64) -> Option<Transform> {
     match method {
         IcpMethod::PointToPoint => {
             crate::transform::rigid_from_moments(s.count, s.src, s.tgt, &s.cross)
@@ -493,6 +501,9 @@ fn solve(s: &Sums, method: IcpMethod) -> Option<Transform> {
                     a[(c, r)] = s.jtj[k];
                     k += 1;
                 }
+            }
+            for i in 0..6 {
+                a[(i, i)] *= 1.0 + damping;
             }
             let b = -Vector6::from(s.jtr);
             let x = a.cholesky()?.solve(&b);
@@ -614,7 +625,7 @@ pub fn icp_with_colors(
     let mut sums = problem.sums(&t, Some(params.method), Some(&mut warm), false);
     let mut result = result_of(&sums, src.len(), t, 0);
     for it in 1..=params.max_iterations {
-        let Some(update) = solve(&sums, params.method) else {
+        let Some(update) = solve(&sums, params.method, params.damping) else {
             break;
         };
         t = update * t;

@@ -5,7 +5,8 @@
 //! (each + point-to-plane ICP), on the ground-truth boxes (the paper's protocol): the predicted
 //! instance's stored views are registered, so a wrong class fails its pose as it would in use.
 //! It prints each report and the paper's RANSAC-versus-FGR comparison, and writes both
-//! evaluations and one PR plot with both curves under `<out>/eval`.
+//! evaluations and one PR plot with both curves under `<out>/eval`. Last, a 30 Hz hand-held
+//! sequence is evaluated per frame and tracked (`eval --track`), side by side.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -51,6 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         test_scenes: args.scenes,
         frames_per_scene: 2,
         noise: true,
+        sequence: false,
     };
     let s = generate(&data, &params)?;
     println!(
@@ -108,27 +110,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     ] {
         let out = args.out.join("eval").join(name);
         let ev = eval::bop(&eval::Args {
-            dataset: data.clone(),
-            format: Some(eval::EvalFormat::Bop),
-            split: "test".into(),
-            frames: None,
-            db: Some(db_path.clone()),
-            classifier: Some(clf_path.clone()),
             method,
-            icp: IcpArg(Some(IcpMethod::PointToPlane)),
-            every_n_frames: 1,
             boxes,
             out: out.clone(),
             overlays: args.overlays,
-            processes: false,
-            workers: 2,
-            results: None,
-            seed: args.seed,
-            min_visib: 0.5,
-            min_score: 0.0,
-            box_pixels: false,
-            threads: 1,
-            max_frames: 0,
+            ..eval_args(&data, &db_path, &clf_path, args.seed)
         })?;
         println!(
             "\n== {} + point-to-plane ICP, {} boxes ({}) ==",
@@ -186,10 +172,102 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Ok(()) => println!("wrote {}", plot.display()),
         Err(e) => println!("no plot: {e:#}"),
     }
+    tracked_sequence(&args, &db_path, &clf_path)?;
     println!("evaluations took {:.1} s", total.elapsed().as_secs_f64());
     Ok(if runs.iter().all(|(_, m)| m.objects > 0) {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE
     })
+}
+
+/// The evaluation the demo runs, on `data` with the demo's database and classifier.
+fn eval_args(
+    data: &std::path::Path,
+    db: &std::path::Path,
+    clf: &std::path::Path,
+    seed: u64,
+) -> eval::Args {
+    eval::Args {
+        dataset: data.to_owned(),
+        format: Some(eval::EvalFormat::Bop),
+        split: "test".into(),
+        frames: None,
+        db: Some(db.to_owned()),
+        classifier: Some(clf.to_owned()),
+        method: CoarseMethod::Ransac,
+        icp: IcpArg(Some(IcpMethod::PointToPlane)),
+        every_n_frames: 1,
+        boxes: eval::Boxes::Gt,
+        out: PathBuf::new(),
+        overlays: 0,
+        processes: false,
+        workers: 2,
+        results: None,
+        seed,
+        min_visib: 0.5,
+        min_score: 0.0,
+        box_pixels: false,
+        threads: 1,
+        max_frames: 0,
+        track: false,
+        check_every_n_frames: 15,
+        target: None,
+    }
+}
+
+/// A 30 Hz hand-held sequence (two scenes, the second with a camera jump), evaluated per frame
+/// and tracked: ICP from each object's last pose, coarse only when new, lost or due.
+fn tracked_sequence(
+    args: &Args,
+    db: &std::path::Path,
+    clf: &std::path::Path,
+) -> anyhow::Result<()> {
+    let data = args.out.join("synth-sequence");
+    generate(
+        &data,
+        &SynthParams {
+            seed: args.seed,
+            train_views: 0,
+            test_scenes: 2,
+            frames_per_scene: 20,
+            noise: true,
+            sequence: true,
+        },
+    )?;
+    let mut rows = Vec::new();
+    for (name, track) in [("per-frame", false), ("tracked", true)] {
+        let out = args.out.join("eval/sequence").join(name);
+        let ev = eval::bop(&eval::Args {
+            out: out.clone(),
+            track,
+            ..eval_args(&data, db, clf, args.seed)
+        })?;
+        println!("\n== sequence, {name} ({}) ==", out.display());
+        print!("{}", eval::report::console(&ev.metrics));
+        rows.push((name, ev.metrics));
+    }
+    println!("\nA 30 Hz sequence (2 scenes x 20 frames, RANSAC + ICP, ground-truth boxes): tracked vs per frame");
+    println!(
+        "  {:<10} {:>8} {:>8} {:>14} {:>8} {:>12}",
+        "run", "ADD(-S)", "ADD-S", "coarse/object", "losses", "FPS (e2e)"
+    );
+    for (name, m) in &rows {
+        let (calls, losses) = m.tracking.as_ref().map_or((1.0, "-".to_string()), |t| {
+            (
+                t.coarse_calls_per_object_frame,
+                format!("{} ({} rec.)", t.track_losses, t.recoveries),
+            )
+        });
+        println!(
+            "  {:<10} {:>7.1}% {:>7.1}% {:>14.3} {:>8} {:>12.1}",
+            name,
+            100.0 * m.add_recall.unwrap_or(f64::NAN),
+            100.0 * m.adds_recall.unwrap_or(f64::NAN),
+            calls,
+            losses,
+            m.fps_end_to_end.unwrap_or(f64::NAN)
+        );
+    }
+    Ok(())
 }

@@ -1,6 +1,8 @@
 //! `posepipe launch` and `posepipe profile`: the process pipeline from the command line.
 
 use std::path::PathBuf;
+
+use anyhow::Context;
 use std::process::ExitCode;
 
 use posepipe_eval::profile;
@@ -10,10 +12,29 @@ use posepipe_pipeline::record::Summary;
 pub struct LaunchArgs {
     /// The launch config (TOML; examples in deploy/).
     pub config: PathBuf,
+    /// Target mode: only this instance (name or model id) is registered; the others are
+    /// classified only (overrides the config's `target`).
+    #[arg(long)]
+    pub target: Option<String>,
 }
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
-    let report = posepipe_launch::launch(&args.config)?;
+    // A target from the command line goes into a copy of the config the stages read.
+    let mut config = args.config.clone();
+    let _copy = match &args.target {
+        Some(t) => {
+            let mut cfg = posepipe_pipeline::Config::load(&args.config)?;
+            cfg.target = Some(t.clone());
+            let path =
+                std::env::temp_dir().join(format!("posepipe-launch-{}.toml", std::process::id()));
+            std::fs::write(&path, toml::to_string(&cfg)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            config = path.clone();
+            Some(RemoveOnDrop(path))
+        }
+        None => None,
+    };
+    let report = posepipe_launch::launch(&config)?;
     if report.worker_restarts > 0 {
         println!("workers restarted: {}", report.worker_restarts);
     }
@@ -30,6 +51,15 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+/// Deletes a temporary file when dropped.
+struct RemoveOnDrop(PathBuf);
+
+impl Drop for RemoveOnDrop {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
 }
 
 #[derive(clap::Args)]

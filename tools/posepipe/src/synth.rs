@@ -24,6 +24,10 @@ pub struct Args {
     /// Noise-free depth on the test split too.
     #[arg(long)]
     pub no_noise: bool,
+    /// Test scenes as 30 Hz hand-held camera sequences (the last scene jumps halfway), for
+    /// `posepipe eval --track`.
+    #[arg(long)]
+    pub sequence: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -36,6 +40,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             test_scenes: args.test_scenes,
             frames_per_scene: args.frames_per_scene,
             noise: !args.no_noise,
+            sequence: args.sequence,
         },
     )?;
     println!(

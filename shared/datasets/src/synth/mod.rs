@@ -39,7 +39,14 @@ pub struct SynthParams {
     pub frames_per_scene: usize,
     /// Kinect-like depth noise on `test` (default on).
     pub noise: bool,
+    /// `test` scenes as hand-held camera sequences at [`SEQUENCE_HZ`] (an arc around the
+    /// table with a smooth bob and jitter; the last scene, of two or more, jumps halfway)
+    /// instead of frames far apart.
+    pub sequence: bool,
 }
+
+/// Frame rate of a `sequence` scene.
+pub const SEQUENCE_HZ: f64 = 30.0;
 
 impl Default for SynthParams {
     fn default() -> Self {
@@ -49,6 +56,7 @@ impl Default for SynthParams {
             test_scenes: 10,
             frames_per_scene: 5,
             noise: true,
+            sequence: false,
         }
     }
 }
@@ -257,6 +265,47 @@ fn bbox_obj(mesh: &TexturedMesh, camera_from_model: &Matrix4<f64>) -> [i32; 4] {
         x1.round() as i32 - x0 + 1,
         y1.round() as i32 - y0 + 1,
     ]
+}
+
+/// Cameras of a hand-held sequence at [`SEQUENCE_HZ`]: an arc around the table at about 20
+/// degrees a second, the height bobbing 2 cm at 0.5 Hz, the distance swaying 1 cm, 1.5 mm of
+/// jitter on the eye and 3 mm on the point looked at; with `jump`, halfway the camera leaps
+/// 0.5 rad around the table and 10 cm up (a cut, or the camera dropped).
+fn sequence_cameras(
+    rng: &mut ChaCha8Rng,
+    azim0: f64,
+    frames: usize,
+    jump: bool,
+) -> Vec<Matrix4<f64>> {
+    use std::f64::consts::TAU;
+    let eye_h0 = rng.random_range(0.8..1.5) - TABLE_HEIGHT_M;
+    let dist0 = rng.random_range(0.7..1.1);
+    let target0 = [
+        rng.random_range(-0.1..0.1),
+        rng.random_range(-0.08..0.08),
+        0.05,
+    ];
+    let mut j = |a: f64| rng.random_range(-a..a);
+    (0..frames)
+        .map(|f| {
+            let t = f as f64 / SEQUENCE_HZ;
+            let jumped = jump && f >= frames / 2;
+            let azim = azim0 + 0.35 * t + if jumped { 0.5 } else { 0.0 };
+            let h = eye_h0 + 0.02 * (TAU * 0.5 * t).sin() + if jumped { 0.1 } else { 0.0 };
+            let d = dist0 + 0.01 * (TAU * 0.3 * t).sin();
+            let eye = [
+                d * azim.cos() + j(0.0015),
+                d * azim.sin() + j(0.0015),
+                h.max(0.1) + j(0.0015),
+            ];
+            let target = [
+                target0[0] + j(0.003),
+                target0[1] + j(0.003),
+                target0[2] + j(0.003),
+            ];
+            look_at(eye, target)
+        })
+        .collect()
 }
 
 /// One image of a scene: the objects (catalogue index, world_from_model) seen from a camera.
@@ -564,23 +613,34 @@ pub fn generate(out: &Path, params: &SynthParams) -> Result<Summary, SynthError>
                 .map(|&(o, x, y, _)| (o, place(x, y, rng.random_range(0.0..std::f64::consts::TAU))))
                 .collect();
             let azim0 = rng.random_range(0.0..std::f64::consts::TAU);
-            let shots: Vec<Shot> = (0..params.frames_per_scene)
-                .map(|f| {
-                    let eye_h = rng.random_range(0.8..1.5) - TABLE_HEIGHT_M;
-                    let dist = rng.random_range(0.7..1.1);
-                    let azim = azim0 + 0.12 * f as f64;
-                    let eye = [dist * azim.cos(), dist * azim.sin(), eye_h.max(0.1)];
-                    let target = [
-                        rng.random_range(-0.12..0.12),
-                        rng.random_range(-0.1..0.1),
-                        0.05,
-                    ];
-                    Shot {
+            let jumps = params.test_scenes > 1 && s == params.test_scenes - 1;
+            let shots: Vec<Shot> = if params.sequence {
+                sequence_cameras(&mut rng, azim0, params.frames_per_scene, jumps)
+                    .into_iter()
+                    .map(|world_from_camera| Shot {
                         objects: objects.clone(),
-                        world_from_camera: look_at(eye, target),
-                    }
-                })
-                .collect();
+                        world_from_camera,
+                    })
+                    .collect()
+            } else {
+                (0..params.frames_per_scene)
+                    .map(|f| {
+                        let eye_h = rng.random_range(0.8..1.5) - TABLE_HEIGHT_M;
+                        let dist = rng.random_range(0.7..1.1);
+                        let azim = azim0 + 0.12 * f as f64;
+                        let eye = [dist * azim.cos(), dist * azim.sin(), eye_h.max(0.1)];
+                        let target = [
+                            rng.random_range(-0.12..0.12),
+                            rng.random_range(-0.1..0.1),
+                            0.05,
+                        ];
+                        Shot {
+                            objects: objects.clone(),
+                            world_from_camera: look_at(eye, target),
+                        }
+                    })
+                    .collect()
+            };
             let mut noise_rng = ChaCha8Rng::seed_from_u64(params.seed ^ 0x5eed);
             noise_rng.set_stream(s as u64 + 1);
             write_scene(
@@ -598,4 +658,38 @@ pub fn generate(out: &Path, params: &SynthParams) -> Result<Summary, SynthError>
         train_images,
         test_images,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Camera travel between frames: (metres, radians).
+    fn steps(cams: &[Matrix4<f64>]) -> Vec<(f64, f64)> {
+        cams.windows(2)
+            .map(|w| {
+                let d = w[0].try_inverse().unwrap() * w[1];
+                let r = Rotation3::from_matrix_unchecked(d.fixed_view::<3, 3>(0, 0).into_owned());
+                (d.fixed_view::<3, 1>(0, 3).norm(), r.angle())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_sequence_moves_smoothly_and_the_jump_scene_jumps_once() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let smooth = steps(&sequence_cameras(&mut rng, 0.3, 40, false));
+        assert!(
+            smooth
+                .iter()
+                .all(|&(t, r)| t < 0.02 && r < 2f64.to_radians()),
+            "{smooth:?}"
+        );
+        // It moves (an arc at ~20 deg/s is ~1 cm a frame at 1 m).
+        let travel: f64 = smooth.iter().map(|s| s.0).sum();
+        assert!(travel > 0.2, "{travel}");
+        let jumped = steps(&sequence_cameras(&mut rng, 0.3, 40, true));
+        let big: Vec<usize> = (0..jumped.len()).filter(|&i| jumped[i].0 > 0.1).collect();
+        assert_eq!(big, [19], "{jumped:?}");
+    }
 }

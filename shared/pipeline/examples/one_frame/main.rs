@@ -36,7 +36,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let settings = CoarseSettings::of(&cfg, &views)?;
     let objects = frame_objects(&h, depth, &cfg.detector);
     let predictions = predict(None, &h, rgb, &objects)?;
-    let rules = Rules::of(&cfg, None);
+    let rules = Rules::of(&cfg, None)?;
     let plan = plan_frame(
         &h,
         rgb,

@@ -115,6 +115,17 @@ pub struct Args {
     /// Stop after this many frames (0: all).
     #[arg(long, default_value_t = 0)]
     pub max_frames: usize,
+    /// Follow each object by ICP from its last pose; coarse registration only for a new
+    /// object, on loss, and every --check-every-n-frames (in this process; for sequences).
+    #[arg(long)]
+    pub track: bool,
+    /// With --track: frames between coarse checks of a tracked object.
+    #[arg(long, default_value_t = 15)]
+    pub check_every_n_frames: u64,
+    /// Target mode: only this instance (name or model id) goes through stages 2 and 3; the
+    /// others are classified only. metrics.json adds the target's own recall.
+    #[arg(long)]
+    pub target: Option<String>,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -189,6 +200,13 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     if let Some(m) = args.icp.0 {
         cfg.refine.icp.method = m;
     }
+    cfg.track.enabled = args.track;
+    cfg.track.check_every_n_frames = args.check_every_n_frames.max(1);
+    if args.track && args.processes {
+        bail!("--track runs in this process for now: leave out --processes");
+    }
+    cfg.target = args.target.clone();
+    posepipe_pipeline::plan::resolve_target(&cfg)?;
     cfg.sink.out = args.out.join("pipeline");
     let missing = cfg.missing_inputs();
     if !missing.is_empty() {
@@ -234,6 +252,8 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         classifier: cfg.classifier.enabled,
         frames,
         wall_s,
+        tracked: cfg.track.enabled,
+        target: posepipe_pipeline::plan::resolve_target(&cfg).ok().flatten(),
     };
     let (records, run) = if let Some(path) = &args.results {
         let records = read_results(path)?;
@@ -500,6 +520,8 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
             classifier: true,
             frames: listing.images.len(),
             wall_s,
+            tracked: false,
+            target: None,
         },
         objects: items.len(),
         accuracy: classification.overall.accuracy,
@@ -520,6 +542,9 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
         mspd_recall: None,
         rotation_error_deg_median: None,
         translation_error_mm_median: None,
+        fps_end_to_end: (wall_s > 0.0).then(|| listing.images.len() as f64 / wall_s),
+        tracking: None,
+        target: None,
         fps,
         detection_precision: None,
         detection_recall: None,

@@ -253,6 +253,23 @@ pub fn console(m: &Metrics) -> String {
             num(m.translation_error_mm_median, 2)
         );
     }
+    if let Some(t) = &m.tracking {
+        let _ = writeln!(
+            s,
+            "  tracking: {} of {} object-frames followed by ICP, coarse calls {:.3} per object-frame, {} track losses ({} recovered)",
+            t.tracked, t.object_frames, t.coarse_calls_per_object_frame, t.track_losses, t.recoveries
+        );
+    }
+    if let Some(t) = &m.target {
+        let _ = writeln!(
+            s,
+            "  target {}: {} objects, ADD(-S) {}, ADD-S {}",
+            t.obj_id,
+            t.objects,
+            pct(t.add_recall),
+            pct(t.adds_recall)
+        );
+    }
     let _ = writeln!(s, "  time per stage, ms (mean / p50 / p95 / p99):");
     for (k, t) in ordered(m) {
         let _ = writeln!(
@@ -279,7 +296,12 @@ pub fn console(m: &Metrics) -> String {
         .iter()
         .filter_map(|k| m.fps.get(*k).map(|v| format!("{k} {v:.1}")))
         .collect();
-    let _ = writeln!(s, "  FPS: {}", fps.join(", "));
+    let _ = writeln!(
+        s,
+        "  FPS: {}; end to end (measured) {}",
+        fps.join(", "),
+        num(m.fps_end_to_end, 1)
+    );
     for n in &m.notes {
         let _ = writeln!(s, "  note: {n}");
     }

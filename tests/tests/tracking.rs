@@ -1,0 +1,117 @@
+//! Tracking and target mode on a 30 Hz hand-held sequence (`posepipe synth --sequence`, the
+//! second scene with a camera jump): `eval --track` follows objects by ICP and runs coarse
+//! registration far less often than per frame, at no cost in ADD-S; `--target` registers only
+//! the target and reports its own recall.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use posepipe_system_tests::*;
+use serde_json::Value;
+
+fn sequence() -> PathBuf {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = fixture().dir.join("sequence");
+        posepipe_datasets::synth::generate(
+            &dir,
+            &posepipe_datasets::synth::SynthParams {
+                seed: 5,
+                train_views: 0,
+                test_scenes: 2,
+                frames_per_scene: 12,
+                noise: true,
+                sequence: true,
+            },
+        )
+        .unwrap();
+        dir
+    })
+    .clone()
+}
+
+fn eval(out: &str, extra: &[&str]) -> (Value, Vec<Value>, String) {
+    let f = fixture();
+    let dir = f.dir.join(out);
+    let mut cmd = Command::new(bin("posepipe"));
+    cmd.arg("eval")
+        .arg("--dataset")
+        .arg(sequence())
+        .arg("--db")
+        .arg(f.dir.join("models.ppdb"))
+        .arg("--out")
+        .arg(&dir)
+        .args(extra);
+    if let Some(c) = &f.classifier {
+        cmd.arg("--classifier").arg(c);
+    }
+    let stdout = assert_success(&cmd.output().unwrap());
+    let read = |p: &Path| std::fs::read_to_string(p).unwrap();
+    let metrics = serde_json::from_str(&read(&dir.join("metrics.json"))).unwrap();
+    let rows = read(&dir.join("objects.jsonl"))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    (metrics, rows, stdout)
+}
+
+#[test]
+fn tracking_calls_coarse_rarely_and_keeps_add_s() {
+    let (per_frame, _, _) = eval("seq-per-frame", &[]);
+    let (tracked, rows, printed) = eval("seq-tracked", &["--track"]);
+    assert!(per_frame["tracking"].is_null());
+    let t = &tracked["tracking"];
+    let calls = t["coarse_calls_per_object_frame"].as_f64().unwrap();
+    assert!(calls < 0.6, "coarse on most object-frames: {t}");
+    assert!(t["tracked"].as_u64().unwrap() > 0, "{t}");
+    assert!(printed.contains("tracking: "), "{printed}");
+    // Every registered object says where its pose came from.
+    let events: Vec<&str> = rows.iter().filter_map(|r| r["tracking"].as_str()).collect();
+    assert_eq!(events.len(), t["object_frames"].as_u64().unwrap() as usize);
+    assert!(
+        events.contains(&"new") && events.contains(&"tracked"),
+        "{events:?}"
+    );
+    let adds = |m: &Value| m["adds_recall"].as_f64().unwrap();
+    assert!(
+        adds(&tracked) >= adds(&per_frame) - 0.05,
+        "tracked {} vs per frame {}",
+        adds(&tracked),
+        adds(&per_frame)
+    );
+    assert!(tracked["fps_end_to_end"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn target_mode_registers_only_the_target() {
+    // The target: the instance seen most often in the sequence.
+    let (_, rows, _) = eval("seq-all", &["--max-frames", "4"]);
+    let mut counts = std::collections::BTreeMap::new();
+    for r in &rows {
+        *counts.entry(r["gt_obj_id"].as_u64().unwrap()).or_insert(0) += 1;
+    }
+    let (&target, _) = counts.iter().max_by_key(|(_, n)| **n).unwrap();
+    let (m, rows, printed) = eval(
+        "seq-target",
+        &["--max-frames", "4", "--target", &target.to_string()],
+    );
+    assert_eq!(m["target"]["obj_id"], target, "{}", m["target"]);
+    assert!(m["target"]["objects"].as_u64().unwrap() > 0);
+    assert!(printed.contains(&format!("target {target}:")), "{printed}");
+    for r in &rows {
+        let registered = r["outcome"] != "classified_only";
+        assert_eq!(registered, r["predicted"] == target, "{r}");
+    }
+    // A name that is not an instance is refused, naming the known ones.
+    let out = Command::new(bin("posepipe"))
+        .args(["eval", "--dataset"])
+        .arg(sequence())
+        .arg("--db")
+        .arg(fixture().dir.join("models.ppdb"))
+        .args(["--out", "/tmp/unused", "--target", "teapot"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("teapot") && err.contains("soda_can"), "{err}");
+}
