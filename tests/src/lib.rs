@@ -98,6 +98,24 @@ fn sweep_stale_fixtures() {
     }
 }
 
+/// `posepipe eval` of `dataset` with the fixture's database (and its classifier, when the
+/// models are installed), writing to `out`.
+pub fn eval_command(dataset: &Path, out: &Path) -> Command {
+    let f = fixture();
+    let mut cmd = Command::new(bin("posepipe"));
+    cmd.arg("eval")
+        .arg("--dataset")
+        .arg(dataset)
+        .arg("--db")
+        .arg(f.dir.join("models.ppdb"))
+        .arg("--out")
+        .arg(out);
+    if let Some(c) = &f.classifier {
+        cmd.arg("--classifier").arg(c);
+    }
+    cmd
+}
+
 /// A config for `run` writing to `<fixture>/<run>`; `extra` is appended (TOML).
 pub fn config(run: &str, extra: &str) -> PathBuf {
     let f = fixture();

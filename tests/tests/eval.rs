@@ -11,19 +11,8 @@ use serde_json::Value;
 fn eval(out: &str, extra: &[&str]) -> (PathBuf, String) {
     let f = fixture();
     let dir = f.dir.join(out);
-    let mut cmd = Command::new(bin("posepipe"));
-    cmd.arg("eval")
-        .arg("--dataset")
-        .arg(f.dir.join("synth"))
-        .arg("--db")
-        .arg(f.dir.join("models.ppdb"))
-        .arg("--out")
-        .arg(&dir)
-        .args(extra);
-    if let Some(c) = &f.classifier {
-        cmd.arg("--classifier").arg(c);
-    }
-    let stdout = assert_success(&cmd.output().unwrap());
+    let mut cmd = eval_command(&f.dir.join("synth"), &dir);
+    let stdout = assert_success(&cmd.args(extra).output().unwrap());
     (dir, stdout)
 }
 

@@ -31,21 +31,9 @@ fn sequence() -> PathBuf {
 }
 
 fn eval(out: &str, extra: &[&str]) -> (Value, Vec<Value>, String) {
-    let f = fixture();
-    let dir = f.dir.join(out);
-    let mut cmd = Command::new(bin("posepipe"));
-    cmd.arg("eval")
-        .arg("--dataset")
-        .arg(sequence())
-        .arg("--db")
-        .arg(f.dir.join("models.ppdb"))
-        .arg("--out")
-        .arg(&dir)
-        .args(extra);
-    if let Some(c) = &f.classifier {
-        cmd.arg("--classifier").arg(c);
-    }
-    let stdout = assert_success(&cmd.output().unwrap());
+    let dir = fixture().dir.join(out);
+    let mut cmd = eval_command(&sequence(), &dir);
+    let stdout = assert_success(&cmd.args(extra).output().unwrap());
     let read = |p: &Path| std::fs::read_to_string(p).unwrap();
     let metrics = serde_json::from_str(&read(&dir.join("metrics.json"))).unwrap();
     let rows = read(&dir.join("objects.jsonl"))

@@ -345,9 +345,11 @@ mod tests {
         let Step::Follow { start, .. } = tr.step(&s, 2) else {
             panic!("followed")
         };
-        let (dt, dr) = pose_change(&start, &pose(0.02, 0.04));
+        // The same camera motion again: T1 T0^-1 applied to T1.
+        let motion = pose(0.01, 0.02) * pose(0.0, 0.0).try_inverse().unwrap();
+        let (dt, dr) = pose_change(&start, &(motion * pose(0.01, 0.02)));
         assert!(dt < 1e-9 && dr < 1e-6, "constant velocity: {dt} {dr}");
-        tr.update(Some(0), &s, pose(0.02, 0.04), 2, 2, false);
+        tr.update(Some(0), &s, start, 2, 2, false);
         tr.begin_frame(0, 3);
         assert_eq!(
             tr.step(&s, 3),
