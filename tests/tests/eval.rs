@@ -44,7 +44,7 @@ fn three_ways(name: &str, extra: &[&str], inprocess_extra: &[&str]) -> ([PathBuf
 /// metrics.json without what depends on timing and on how the run was made.
 fn quality(metrics: &Value) -> Value {
     let mut m = metrics.clone();
-    for k in ["run", "fps", "stage_ms"] {
+    for k in ["run", "fps", "fps_end_to_end", "stage_ms"] {
         m.as_object_mut().unwrap().remove(k);
     }
     m
