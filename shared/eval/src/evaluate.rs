@@ -40,7 +40,7 @@ use posepipe_ipc::msg::Point;
 use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::crop::{box_points, pixel_points};
 use posepipe_pipeline::frame_source::frame_message;
-use posepipe_pipeline::record::{ObjectRecord, Status};
+use posepipe_pipeline::record::{ObjectRecord, Status, Tracked};
 use posepipe_registration::transform;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
@@ -142,7 +142,7 @@ pub struct ObjectEval {
     pub adds_ok: bool,
     /// With tracking: tracked, new, check, recovered or lost.
     #[serde(default)]
-    pub tracking: Option<String>,
+    pub tracking: Option<Tracked>,
     /// The estimate, row-major, metres (for overlays).
     pub camera_from_model: Option<Vec<f64>>,
     pub gt_camera_from_model: Vec<f64>,
@@ -339,12 +339,7 @@ pub fn evaluate(
             translation_error_mm: None,
             add_ok: false,
             adds_ok: false,
-            tracking: rec
-                .result
-                .as_ref()
-                .and_then(|r| r.tracking)
-                .and_then(|t| serde_json::to_value(t).ok())
-                .and_then(|v| v.as_str().map(String::from)),
+            tracking: rec.result.as_ref().and_then(|r| r.tracking),
             camera_from_model: None,
             gt_camera_from_model: rec.gt_camera_from_model.clone(),
         };
@@ -536,17 +531,18 @@ pub fn evaluate(
         notes.push("no model database given: no 3-D box test (IoU/MIR, AUC)".into());
     }
     let tracking = run.tracked.then(|| {
-        let events: Vec<&str> = out.iter().filter_map(|o| o.tracking.as_deref()).collect();
-        let count = |names: &[&str]| events.iter().filter(|e| names.contains(e)).count();
+        let events: Vec<Tracked> = out.iter().filter_map(|o| o.tracking).collect();
+        let count = |of: &[Tracked]| events.iter().filter(|e| of.contains(e)).count();
         let object_frames = events.len();
-        let coarse_calls = object_frames - count(&["tracked"]);
+        let tracked = count(&[Tracked::Tracked]);
+        let coarse_calls = object_frames - tracked;
         TrackingMetrics {
             object_frames,
-            tracked: count(&["tracked"]),
+            tracked,
             coarse_calls,
             coarse_calls_per_object_frame: coarse_calls as f64 / object_frames.max(1) as f64,
-            track_losses: count(&["recovered", "lost"]),
-            recoveries: count(&["recovered"]),
+            track_losses: count(&[Tracked::Recovered, Tracked::Lost]),
+            recoveries: count(&[Tracked::Recovered]),
         }
     });
     let target = run.target.map(|id| {

@@ -6,13 +6,14 @@
 //! seeded, independent of threads and workers). The `every_ms` cadence runs on this
 //! process's clock, so only `every_n_frames` is reproducible between the two.
 
+use std::collections::HashMap;
 use std::time::Instant;
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
-use posepipe_registration::icp::IcpParams;
-use posepipe_registration::pipeline::{prepare_fine, refine_view, Fine};
+use posepipe_registration::icp::{IcpParams, RegistrationResult};
+use posepipe_registration::pipeline::{prepare_fine, refine_view, Fine, PrepareParams, Prepared};
 use posepipe_registration::transform::{from_row_major, to_row_major};
 
 use crate::classifier::known_instances;
@@ -57,6 +58,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms)
     };
     let mut tracker = Tracker::new(cfg.track.clone());
+    let mut follower: Option<Follower> = None;
     let selection = FrameSelection::of(&cfg.source);
     let mut records = Vec::new();
     let mut payload = Vec::new();
@@ -118,16 +120,10 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                     let r = coarse();
                     rec.set_result(&r, &r.trace);
                 } else {
-                    let (r, tracked) = track_object(
-                        &mut tracker,
-                        views,
-                        settings,
-                        cfg,
-                        &jh,
-                        det,
-                        &job.points,
-                        coarse,
-                    );
+                    let follower =
+                        follower.get_or_insert_with(|| Follower::new(views, settings, cfg));
+                    let (r, tracked) =
+                        track_object(&mut tracker, follower, &jh, det, &job.points, coarse);
                     rec.set_result(&r, &r.trace);
                     if let Some(res) = rec.result.as_mut() {
                         res.tracking = Some(tracked);
@@ -146,14 +142,90 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
     })
 }
 
+/// What following a track by ICP needs, set up once per run: the stored views, the scene
+/// preparation, the damped ICP and (with `track.merged_views`) each instance's merged model,
+/// built the first time it is followed.
+struct Follower<'a> {
+    views: &'a PreparedViews,
+    prepare: &'a PrepareParams,
+    icp: IcpParams,
+    merged_views: bool,
+    merged: HashMap<u32, Prepared>,
+}
+
+impl<'a> Follower<'a> {
+    fn new(views: &'a PreparedViews, settings: &'a CoarseSettings, cfg: &Config) -> Follower<'a> {
+        Follower {
+            views,
+            prepare: &settings.prepare,
+            icp: IcpParams {
+                damping: cfg.track.icp_damping,
+                ..cfg.refine.icp
+            },
+            merged_views: cfg.track.merged_views,
+            merged: HashMap::new(),
+        }
+    }
+
+    /// The model a track of `obj_id` follows: its chosen view, or every view merged.
+    fn model(&mut self, obj_id: u32, view_index: u32) -> Result<&Prepared, String> {
+        if !self.merged_views {
+            return self
+                .views
+                .view(obj_id, view_index as usize)
+                .ok_or_else(|| format!("view {view_index} of instance {obj_id} is not stored"));
+        }
+        let views = self
+            .views
+            .views(obj_id)
+            .ok_or_else(|| format!("instance {obj_id} is not stored"))?;
+        let voxel_m = self.prepare.voxel_m / 2.0;
+        Ok(self
+            .merged
+            .entry(obj_id)
+            .or_insert_with(|| merged(views, voxel_m)))
+    }
+
+    /// ICP of the track's model against the scene crop from `start`, filling `r` as the
+    /// refiner would.
+    fn follow(
+        &mut self,
+        r: &mut PoseResult,
+        view_index: u32,
+        points: &[f32],
+        start: &nalgebra::Matrix4<f64>,
+    ) -> Result<RegistrationResult, String> {
+        r.trace.mark(Point::WorkerIn);
+        let t = now_ns();
+        let (fine, _) = prepare_fine(&cloud_of(points), self.prepare).map_err(|e| e.to_string())?;
+        let scene = Fine::new(fine);
+        r.prepare_ns = now_ns() - t;
+        r.trace.mark(Point::WorkerOut);
+        r.trace.mark(Point::RefinerIn);
+        let t = now_ns();
+        let icp = self.icp;
+        let model = self.model(r.obj_id, view_index)?;
+        let refined = refine_view(model, &scene, std::slice::from_ref(start), &icp)
+            .map_err(|e| e.to_string())?;
+        r.icp_ns = now_ns() - t;
+        r.trace.mark(Point::RefinerOut);
+        r.trace.mark(Point::SinkIn);
+        let res = refined.result;
+        r.status = JobStatus::Found as u32;
+        r.view = view_index;
+        r.refined = 1;
+        r.icp_fitness = res.fitness as f32;
+        r.icp_rmse = res.inlier_rmse as f32;
+        r.camera_from_model = to_row_major(&res.target_from_source);
+        Ok(res)
+    }
+}
+
 /// One object with tracking on: ICP from its track's prediction when it has one (and no
 /// check is due), else (or when that lost it) `coarse`; the track follows the result.
-#[allow(clippy::too_many_arguments)]
 fn track_object(
     tracker: &mut Tracker,
-    views: &PreparedViews,
-    settings: &CoarseSettings,
-    cfg: &Config,
+    follower: &mut Follower,
     jh: &JobHeader,
     det: &Detection,
     points: &[f32],
@@ -177,7 +249,7 @@ fn track_object(
         Step::Follow { track, start } => {
             let mut r = PoseResult::for_job(jh, 0);
             let view_index = tracker.tracks[track].view;
-            match follow(views, settings, cfg, &mut r, view_index, points, &start) {
+            match follower.follow(&mut r, view_index, points, &start) {
                 Ok(result) => match tracker.lost(&start, &result) {
                     None => {
                         let pose = result.target_from_source;
@@ -194,14 +266,8 @@ fn track_object(
     let mut r = coarse();
     let found = r.status == JobStatus::Found as u32;
     if found {
-        tracker.update(
-            track,
-            &s,
-            from_row_major(&r.camera_from_model),
-            r.view,
-            seq,
-            true,
-        );
+        let pose = from_row_major(&r.camera_from_model);
+        tracker.update(track, &s, pose, r.view, seq, true);
     } else if let Some(t) = track {
         tracker.end(t);
     }
@@ -217,63 +283,9 @@ fn track_object(
     (r, tracked)
 }
 
-/// ICP of the track's stored view against the scene crop from `start`, filling `r` as the
-/// refiner would.
-fn follow(
-    views: &PreparedViews,
-    settings: &CoarseSettings,
-    cfg: &Config,
-    r: &mut PoseResult,
-    view_index: u32,
-    points: &[f32],
-    start: &nalgebra::Matrix4<f64>,
-) -> Result<posepipe_registration::icp::RegistrationResult, String> {
-    r.trace.mark(Point::WorkerIn);
-    let t = now_ns();
-    let merged_model;
-    let view = if cfg.track.merged_views {
-        let all = views
-            .views(r.obj_id)
-            .ok_or_else(|| format!("instance {} is not stored", r.obj_id))?;
-        merged_model = merged(all, settings.prepare.voxel_m / 2.0);
-        &merged_model
-    } else {
-        views
-            .view(r.obj_id, view_index as usize)
-            .ok_or_else(|| format!("view {view_index} of instance {} is not stored", r.obj_id))?
-    };
-    let (fine, _) =
-        prepare_fine(&cloud_of(points), &settings.prepare).map_err(|e| e.to_string())?;
-    let scene = Fine::new(fine);
-    r.prepare_ns = now_ns() - t;
-    r.trace.mark(Point::WorkerOut);
-    r.trace.mark(Point::RefinerIn);
-    let t = now_ns();
-    let icp = IcpParams {
-        damping: cfg.track.icp_damping,
-        ..cfg.refine.icp
-    };
-    let refined =
-        refine_view(view, &scene, std::slice::from_ref(start), &icp).map_err(|e| e.to_string())?;
-    r.icp_ns = now_ns() - t;
-    r.trace.mark(Point::RefinerOut);
-    r.trace.mark(Point::SinkIn);
-    let res = refined.result;
-    r.status = JobStatus::Found as u32;
-    r.view = view_index;
-    r.refined = 1;
-    r.icp_fitness = res.fitness as f32;
-    r.icp_rmse = res.inlier_rmse as f32;
-    r.camera_from_model = to_row_major(&res.target_from_source);
-    Ok(res)
-}
-
 /// Every stored view of an instance in its model frame, merged on a voxel grid: the whole
 /// model as the views saw it (no keypoints or features: ICP needs points only).
-fn merged(
-    views: &[posepipe_registration::pipeline::Prepared],
-    voxel_m: f64,
-) -> posepipe_registration::pipeline::Prepared {
+fn merged(views: &[Prepared], voxel_m: f64) -> Prepared {
     let mut points = Vec::new();
     let mut colors = Vec::new();
     for v in views {
@@ -286,7 +298,7 @@ fn merged(
     let mut cloud = posepipe_cloud::PointCloud::from_points(points);
     cloud.colors = Some(colors);
     let cloud = posepipe_registration::downsample::voxel_down_sample(&cloud, voxel_m);
-    posepipe_registration::pipeline::Prepared::from_parts(
+    Prepared::from_parts(
         cloud,
         Vec::new(),
         posepipe_cloud::Descriptors {

@@ -414,18 +414,21 @@ mod tests {
     #[test]
     fn each_rule_in_its_order() {
         let (h, depth) = frame(0, 4);
-        let mut cadence = Cadence::new(1, 0);
         let preds = [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))];
-        let p = plan_frame(
-            &h,
-            &[0; 48],
-            &depth,
-            &gt(&h),
-            &preds,
-            &rules(&[1]),
-            &mut cadence,
-            0,
-        );
+        // The frame's four annotated boxes under `rules`, with a fresh cadence.
+        let plan = |rules: &Rules| {
+            plan_frame(
+                &h,
+                &[0; 48],
+                &depth,
+                &gt(&h),
+                &preds,
+                rules,
+                &mut Cadence::new(1, 0),
+                0,
+            )
+        };
+        let p = plan(&rules(&[1]));
         use ObjectState::*;
         assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Dispatched]);
         assert_eq!(p.jobs.len(), 2);
@@ -434,31 +437,12 @@ mod tests {
             min_points: 17,
             ..rules(&[1])
         };
-        let p = plan_frame(
-            &h,
-            &[0; 48],
-            &depth,
-            &gt(&h),
-            &preds,
-            &strict,
-            &mut Cadence::new(1, 0),
-            0,
-        );
-        assert_eq!(states(&p)[2], NoPoints);
+        assert_eq!(states(&plan(&strict))[2], NoPoints);
         let off = Rules {
             coarse: false,
             ..rules(&[1])
         };
-        let p = plan_frame(
-            &h,
-            &[0; 48],
-            &depth,
-            &gt(&h),
-            &preds,
-            &off,
-            &mut Cadence::new(1, 0),
-            0,
-        );
+        let p = plan(&off);
         assert_eq!(
             states(&p),
             [BadBox, ClassifiedOnly, ClassifiedOnly, ClassifiedOnly]
@@ -468,17 +452,10 @@ mod tests {
             min_score: 0.75,
             ..rules(&[1])
         };
-        let p = plan_frame(
-            &h,
-            &[0; 48],
-            &depth,
-            &gt(&h),
-            &preds,
-            &picky,
-            &mut Cadence::new(1, 0),
-            0,
+        assert_eq!(
+            states(&plan(&picky)),
+            [BadBox, NotInDatabase, Dispatched, Unknown]
         );
-        assert_eq!(states(&p), [BadBox, NotInDatabase, Dispatched, Unknown]);
         // A proposal registers the points under its mask only.
         let masked = FrameObjects {
             objects: vec![FrameObject {

@@ -131,13 +131,6 @@ pub enum Tracked {
     Lost,
 }
 
-impl Tracked {
-    /// Whether coarse registration ran.
-    pub fn coarse(self) -> bool {
-        self != Tracked::Tracked
-    }
-}
-
 /// Why `results.jsonl` could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum ReadError {

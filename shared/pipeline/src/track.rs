@@ -88,6 +88,8 @@ pub struct Track {
     pub view: u32,
     pub last_seq: u64,
     pub last_coarse_seq: u64,
+    /// A sighting of this frame continues it already.
+    taken: bool,
 }
 
 /// What to do with a sighting.
@@ -114,7 +116,6 @@ pub struct Tracker {
     pub params: TrackParams,
     pub tracks: Vec<Track>,
     scene: Option<u32>,
-    taken: Vec<bool>,
 }
 
 fn iou(a: [i32; 4], b: [i32; 4]) -> f64 {
@@ -160,12 +161,14 @@ impl Tracker {
         let max = self.params.max_missed_frames;
         self.tracks
             .retain(|t| seq.saturating_sub(t.last_seq) <= max + 1);
-        self.taken = vec![false; self.tracks.len()];
+        for t in &mut self.tracks {
+            t.taken = false;
+        }
     }
 
     /// The track a sighting continues, if any (see the module's association rule).
     pub fn associate(&self, s: &Sighting) -> Option<usize> {
-        let free = |i: usize| !self.taken.get(i).copied().unwrap_or(false);
+        let free = |i: usize| !self.tracks[i].taken;
         if s.gt_obj_id != 0 {
             return (0..self.tracks.len())
                 .find(|&i| free(i) && self.tracks[i].gt_obj_id == s.gt_obj_id);
@@ -193,7 +196,7 @@ impl Tracker {
                 why: Why::New,
             };
         };
-        self.taken[i] = true;
+        self.tracks[i].taken = true;
         let t = &self.tracks[i];
         if seq.saturating_sub(t.last_coarse_seq) >= self.params.check_every_n_frames {
             return Step::Coarse {
@@ -273,8 +276,8 @@ impl Tracker {
                     view,
                     last_seq: seq,
                     last_coarse_seq: seq,
+                    taken: true,
                 });
-                self.taken.push(true);
             }
         }
     }
@@ -283,7 +286,6 @@ impl Tracker {
     pub fn end(&mut self, track: usize) {
         if track < self.tracks.len() {
             self.tracks.remove(track);
-            self.taken.remove(track);
         }
     }
 }
