@@ -270,6 +270,23 @@ pub fn parse_pcd_header(bytes: &[u8]) -> Result<(PcdHeader, usize), PcdFormatErr
             count,
         });
     }
+    // One point's bytes (and values) must be countable: SIZE x COUNT summed without
+    // overflow, so every later size computation is safe.
+    let point_bytes = fields.iter().try_fold(0usize, |acc, f| {
+        f.size.checked_mul(f.count)?.checked_add(acc)
+    });
+    if point_bytes.is_none()
+        || fields
+            .iter()
+            .map(|f| f.count)
+            .try_fold(0usize, usize::checked_add)
+            .is_none()
+    {
+        return Err(PcdFormatError::BadHeader {
+            line: line_no,
+            reason: "SIZE x COUNT of one point overflows".into(),
+        });
+    }
     let width = width.ok_or(PcdFormatError::MissingKey("WIDTH"))?;
     let height = height.unwrap_or(1);
     let wh = width
@@ -728,6 +745,16 @@ mod tests {
     use super::*;
 
     const HEADER: &str = "VERSION .5\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA ascii\n";
+
+    #[test]
+    fn a_point_size_that_overflows_is_refused_not_a_panic() {
+        // 140 bytes found by hand: SIZE 4 4 8 with a COUNT whose bytes overflow usize.
+        let text = "VERSION .7\nFIELDS x y z\nSIZE 4 4 8\nTYPE F F F\nCOUNT 1 1 2305843009213693952\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA binary\n0000000000000000";
+        for bytes in [text.as_bytes(), text.replace("binary", "ascii").as_bytes()] {
+            let err = parse_pcd(bytes).unwrap_err();
+            assert!(err.to_string().contains("overflows"), "{err}");
+        }
+    }
 
     #[test]
     fn reads_v5_ascii_without_viewpoint() {

@@ -104,8 +104,10 @@ const MX_STRUCT: u8 = 2;
 const MX_CHAR: u8 = 4;
 
 const MAX_DEPTH: usize = 16;
-/// Inflated elements are capped so a tiny corrupt stream cannot claim gigabytes.
+/// Inflated elements are capped so a tiny corrupt stream cannot claim gigabytes: at 1 GiB,
+/// and at what deflate can expand the stream to (at most 1032 bytes per input byte).
 const MAX_INFLATED: u64 = 1 << 30;
+const MAX_DEFLATE_RATIO: u64 = 1032;
 
 /// Reads every top-level variable: (name, value).
 pub fn parse(bytes: &[u8]) -> Result<Vec<(String, Value)>, MatError> {
@@ -128,14 +130,19 @@ pub fn parse(bytes: &[u8]) -> Result<Vec<(String, Value)>, MatError> {
         let (ty, data, next) = element(bytes, pos)?;
         match ty {
             MI_COMPRESSED => {
-                let mut inflated = Vec::new();
-                flate2::read::ZlibDecoder::new(data)
-                    .take(MAX_INFLATED)
+                let inflate_err = |e: std::io::Error| MatError::Inflate {
+                    at: pos,
+                    reason: e.to_string(),
+                };
+                // The inner element's tag first, then no more than it declares.
+                let mut z = flate2::read::ZlibDecoder::new(data);
+                let mut inflated = vec![0u8; 8];
+                z.read_exact(&mut inflated).map_err(inflate_err)?;
+                let declared = u32::from_le_bytes(inflated[4..8].try_into().unwrap()) as u64;
+                let cap = MAX_INFLATED.min(data.len() as u64 * MAX_DEFLATE_RATIO + 64);
+                z.take(declared.min(cap))
                     .read_to_end(&mut inflated)
-                    .map_err(|e| MatError::Inflate {
-                        at: pos,
-                        reason: e.to_string(),
-                    })?;
+                    .map_err(inflate_err)?;
                 let (ty, inner, _) = element(&inflated, 0)?;
                 if ty == MI_MATRIX {
                     out.push(matrix(inner, 0, 0)?);
