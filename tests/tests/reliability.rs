@@ -1,5 +1,7 @@
 //! The process pipeline when things go wrong around it: the launcher killed, a second launch
-//! with the same run name, every worker killed with no restarts.
+//! with the same run name, every worker killed with no restarts, malformed messages on the
+//! run's services, and a dataset with an over-full frame, a corrupt depth image and a
+//! size-mismatched pair.
 
 use std::path::Path;
 use std::process::Command;
@@ -111,4 +113,186 @@ fn with_every_worker_killed_and_no_restarts_the_run_still_ends_with_every_object
         expected_objects().values().sum::<usize>() * 3,
         "{s}"
     );
+}
+
+#[test]
+fn malformed_messages_are_refused_counted_and_the_run_loses_nothing() {
+    use posepipe_ipc::msg::*;
+    use posepipe_ipc::{topics, Node};
+    let cfg = config("malformed", "");
+    edit_config(&cfg, "[source]\n", "[source]\nloops = 4\nfps = 4.0\n");
+    let child = launch_spawn(&cfg);
+    wait_for_results("malformed");
+    // Another process on the same services, writing what no stage of ours would.
+    let q = posepipe_pipeline::Config::load(&cfg).unwrap().queues;
+    let node = Node::new("malformed", "test-injector").unwrap();
+    let frames = node.output(&topics::frames(q.frames)).unwrap();
+    let good = FrameHeader {
+        seq: 1_000_000,
+        width: 2,
+        height: 1,
+        intrinsics: [500.0, 500.0, 1.0, 0.5],
+        depth_scale_m: 0.001,
+        ..Default::default()
+    };
+    frames
+        .send(
+            FrameHeader {
+                gt_count: 99,
+                ..good
+            },
+            &[0u8; 10],
+        )
+        .unwrap();
+    frames.send(good, &[0u8; 7]).unwrap();
+    let detections = node.output(&topics::detections(q.detections)).unwrap();
+    detections
+        .send(Detections {
+            seq: 1_000_000,
+            count: 40,
+            ..Default::default()
+        })
+        .unwrap();
+    let mut d = Detections {
+        seq: 1_000_001,
+        count: 1,
+        ..Default::default()
+    };
+    d.objects[0].state = 99;
+    detections.send(d).unwrap();
+    let poses = node.output(&topics::poses(q.poses)).unwrap();
+    poses
+        .send(PoseResult {
+            status: 77,
+            ..Default::default()
+        })
+        .unwrap();
+    let coarse = node.output(&topics::coarse(q.coarse)).unwrap();
+    coarse
+        .send(
+            PoseResult {
+                status: JobStatus::Found as u32,
+                ..Default::default()
+            },
+            &[0.0f32; 5],
+        )
+        .unwrap();
+    let jobs = node.output(&topics::jobs(0, q.jobs)).unwrap();
+    jobs.send(JobHeader::default(), &[0.0f32; 4]).unwrap();
+    // Ports stay open until the run ends: a closed port's samples are not delivered.
+    let heartbeats = node.output(&topics::heartbeats()).unwrap();
+    heartbeats.send(Heartbeat::default()).unwrap();
+    let stream_end = node.output(&topics::stream_end()).unwrap();
+    stream_end
+        .send(StreamEnd {
+            frames_sent: 5,
+            last_seq: 0,
+            ..Default::default()
+        })
+        .unwrap();
+
+    let out = child.wait_with_output().unwrap();
+    assert_success(&out);
+    let s = summary("malformed");
+    let refused = &s["refused_messages"];
+    for key in [
+        "classifier: frames: over_limit:gt_count",
+        "classifier: frames: payload_length",
+        "classifier: heartbeats: inconsistent:pid 0",
+        "sink: detections: over_limit:count",
+        "sink: detections: unknown:state",
+        "sink: poses: unknown:status",
+        "sink: stream_end: inconsistent:last_seq + 1 is not frames_sent",
+        "refiner: coarse: payload_stride",
+        "worker 0: jobs/0: inconsistent:attempt 0",
+    ] {
+        assert_eq!(refused[key], 1, "{key}: {s}");
+    }
+    // Nothing of the real run was lost or doubled, and no frame looks dropped.
+    let frames_sent = expected_objects().len() as u64 * 4;
+    assert_eq!(s["frames_sent"], frames_sent, "{s}");
+    assert_eq!(s["frames_received"], frames_sent, "{s}");
+    assert_eq!(s["frames_dropped"]["classifier_input_queue"], 0, "{s}");
+    assert_eq!(s["lost"], 0, "{s}");
+    assert_eq!(s["duplicates"], 0, "{s}");
+    assert_eq!(
+        results("malformed").len(),
+        expected_objects().values().sum::<usize>() * 4,
+        "{s}"
+    );
+}
+
+/// The fixture's dataset copied, with its first frame holding 20 objects (16 fit a
+/// message), the next one's depth image corrupt, and the third's colour image smaller than
+/// its depth.
+fn damaged_dataset() -> (std::path::PathBuf, u64) {
+    use serde_json::Value;
+    let f = fixture();
+    let dir = f.dir.join("damaged");
+    let _ = std::fs::remove_dir_all(&dir);
+    let ok = Command::new("cp")
+        .arg("-r")
+        .arg(f.dir.join("synth"))
+        .arg(&dir)
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let scene = dir.join("test/000000");
+    let edit = |name: &str, grow: &dyn Fn(&mut Vec<Value>)| {
+        let path = scene.join(name);
+        let mut v: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+        grow(v["0"].as_array_mut().unwrap());
+        std::fs::write(&path, v.to_string()).unwrap();
+    };
+    edit("scene_gt_info.json", &|list| {
+        let one = list[0].clone();
+        while list.len() < 20 {
+            list.push(one.clone());
+        }
+    });
+    edit("scene_gt.json", &|list| {
+        let one = list[0].clone();
+        while list.len() < 20 {
+            list.push(one.clone());
+        }
+    });
+    let depth = |im: u32| scene.join(format!("depth/{im:06}.png"));
+    std::fs::write(depth(1), b"\x89PNG not really").unwrap();
+    let rgb = dir.join("test/000001/rgb/000000.png");
+    image::RgbImage::new(64, 48).save(&rgb).unwrap();
+    // Objects that reach the stages: the 16 carried of the first frame, and the last frame's.
+    let ds = posepipe_datasets::bop::Dataset::open(&dir).unwrap();
+    let last = ds.scene("test", 1).unwrap();
+    let last_visible = last.frames[&1]
+        .objects
+        .iter()
+        .filter(|o| o.bbox_visib.is_some())
+        .count();
+    (dir, 16 + last_visible as u64)
+}
+
+#[test]
+fn an_over_full_frame_a_corrupt_depth_image_and_a_mismatched_pair_are_counted() {
+    let (dataset, objects) = damaged_dataset();
+    let cfg = config("damaged", "");
+    edit_config(
+        &cfg,
+        &format!("dataset = \"{}\"", fixture().dir.join("synth").display()),
+        &format!("dataset = \"{}\"", dataset.display()),
+    );
+    let out = launch(&cfg);
+    assert_success(&out);
+    let s = summary("damaged");
+    assert_eq!(s["frames_sent"], 2, "{s}");
+    assert_eq!(s["frames_skipped_at_source"], 2, "{s}");
+    assert_eq!(s["frames_skipped_by_reason"]["unreadable"], 1, "{s}");
+    assert_eq!(
+        s["frames_skipped_by_reason"]["colour_and_depth_sizes_differ"], 1,
+        "{s}"
+    );
+    assert_eq!(s["objects_over_message_limit"], 4, "{s}");
+    assert_eq!(s["objects"], objects, "{s}");
+    assert_eq!(s["lost"], 0, "{s}");
+    assert_eq!(s["duplicates"], 0, "{s}");
+    assert_eq!(results("damaged").len() as u64, objects, "{s}");
 }

@@ -9,6 +9,8 @@
 //! - [`topics`]: the services of a run and their message types.
 //! - [`bus`]: queue depths and policies, the transport's errors, stale shared-memory clean-up.
 //! - [`clock`]: the system-wide monotonic clock the traces use.
+//! - [`validate`]: what a received message must satisfy; the node API refuses, counts and
+//!   skips the rest.
 
 pub mod bus;
 pub mod clock;
@@ -16,6 +18,7 @@ pub mod msg;
 pub mod node;
 pub mod published;
 pub mod topics;
+pub mod validate;
 
 pub use bus::{BusError, Policy, Queue};
 pub use node::{Flow, Node};

@@ -452,7 +452,39 @@ pub struct StreamEnd {
     /// Frames the source could not read (a missing or unreadable image, colour and depth of
     /// different sizes): skipped, not sent.
     pub frames_skipped: u64,
+    /// The skipped frames by [`SkipReason`] (index = reason - 1).
+    pub skipped_by_reason: [u64; SKIP_REASONS],
     pub t_ns: u64,
+}
+
+/// Why the frame-source skipped a frame.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SkipReason {
+    /// An image is missing or does not decode.
+    Unreadable = 1,
+    /// Colour and depth have different sizes.
+    SizesDiffer = 2,
+    /// The frame's size is not the stream's (samples are fixed at the first frame's size).
+    NotStreamSize = 3,
+}
+
+pub const SKIP_REASONS: usize = 3;
+
+impl SkipReason {
+    pub const ALL: [SkipReason; SKIP_REASONS] = [
+        SkipReason::Unreadable,
+        SkipReason::SizesDiffer,
+        SkipReason::NotStreamSize,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SkipReason::Unreadable => "unreadable",
+            SkipReason::SizesDiffer => "colour_and_depth_sizes_differ",
+            SkipReason::NotStreamSize => "not_the_stream_size",
+        }
+    }
 }
 
 #[cfg(test)]

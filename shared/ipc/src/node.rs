@@ -23,8 +23,11 @@
 //! # }
 //! ```
 
+use std::cell::RefCell;
+use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::marker::PhantomData;
+use std::rc::Rc;
 use std::time::Duration;
 
 use iceoryx2::port::publisher::Publisher;
@@ -33,6 +36,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
 use crate::bus::{BusError, Ipc, Queue, MAX_PUBLISHERS, MAX_SUBSCRIBERS};
+use crate::validate::{Invalid, Message};
 
 /// How long an idle stage sleeps before it polls again.
 pub const IDLE: Duration = Duration::from_micros(500);
@@ -99,10 +103,27 @@ pub trait Channel {
     fn open_output(&self, node: &Node) -> Result<Self::Output, BusError>;
 }
 
-/// A reader of fixed-size messages.
+/// Messages a node's inputs refused on receipt ([`crate::validate`]), by service and reason.
+#[derive(Debug, Default)]
+struct Refused(RefCell<BTreeMap<(String, String), u64>>);
+
+impl Refused {
+    fn count(&self, service: &str, why: &Invalid) {
+        let mut map = self.0.borrow_mut();
+        let n = map.entry((service.to_string(), why.key())).or_default();
+        if *n == 0 {
+            // The first of each kind is logged; the rest are counted.
+            tracing::warn!("{service}: message refused ({why}); counted and skipped");
+        }
+        *n += 1;
+    }
+}
+
+/// A reader of fixed-size messages; a message that fails its check is counted and skipped.
 pub struct Input<T: Debug + ZeroCopySend + Copy + 'static> {
     port: Subscriber<Ipc, T, ()>,
     service: String,
+    refused: Rc<Refused>,
 }
 
 /// A writer of fixed-size messages, following its topic's queue policy.
@@ -111,10 +132,12 @@ pub struct Output<T: Debug + ZeroCopySend + Copy + 'static> {
     service: String,
 }
 
-/// A reader of header + slice messages.
+/// A reader of header + slice messages; a message whose header does not fit its slice (or
+/// fails another check) is counted and skipped.
 pub struct SliceInput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> {
     port: Subscriber<Ipc, [E], H>,
     service: String,
+    refused: Rc<Refused>,
 }
 
 /// A writer of header + slice messages, following its topic's queue policy.
@@ -150,15 +173,22 @@ fn port_err<E: std::error::Error + Send + Sync + 'static>(
     }
 }
 
-impl<T: Debug + ZeroCopySend + Copy + 'static> Input<T> {
-    /// The next message, if one is queued.
+impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Input<T> {
+    /// The next valid message, if one is queued (invalid ones are counted and skipped).
     pub fn recv(&self) -> Result<Option<T>, BusError> {
-        match self.port.receive() {
-            Ok(s) => Ok(s.map(|s| *s.payload())),
-            Err(e) => Err(BusError::Receive {
+        loop {
+            let sample = self.port.receive().map_err(|e| BusError::Receive {
                 name: self.service.clone(),
                 source: cause(e),
-            }),
+            })?;
+            let Some(s) = sample else {
+                return Ok(None);
+            };
+            let value = *s.payload();
+            match value.validate(0) {
+                Ok(()) => return Ok(Some(value)),
+                Err(why) => self.refused.count(&self.service, &why),
+            }
         }
     }
 }
@@ -175,15 +205,24 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Output<T> {
     }
 }
 
-impl<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> SliceInput<H, E> {
-    /// The next message, if one is queued (zero copy: it stays in shared memory).
+impl<H: Debug + ZeroCopySend + Message + 'static, E: Debug + ZeroCopySend + 'static>
+    SliceInput<H, E>
+{
+    /// The next valid message, if one is queued (zero copy: it stays in shared memory;
+    /// invalid ones are counted and skipped).
     pub fn recv(&self) -> Result<Option<Received<H, E>>, BusError> {
-        match self.port.receive() {
-            Ok(s) => Ok(s.map(Received)),
-            Err(e) => Err(BusError::Receive {
+        loop {
+            let sample = self.port.receive().map_err(|e| BusError::Receive {
                 name: self.service.clone(),
                 source: cause(e),
-            }),
+            })?;
+            let Some(s) = sample else {
+                return Ok(None);
+            };
+            match s.user_header().validate(s.payload().len()) {
+                Ok(()) => return Ok(Some(Received(s))),
+                Err(why) => self.refused.count(&self.service, &why),
+            }
         }
     }
 }
@@ -241,7 +280,7 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
     }
 }
 
-impl<T: Debug + ZeroCopySend + Copy + 'static> Channel for Topic<T> {
+impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
     type Input = Input<T>;
     type Output = Output<T>;
 
@@ -252,7 +291,11 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel for Topic<T> {
             .buffer_size(self.queue.depth.max(1))
             .create()
             .map_err(port_err(&service))?;
-        Ok(Input { port, service })
+        Ok(Input {
+            port,
+            service,
+            refused: node.refused.clone(),
+        })
     }
 
     fn open_output(&self, node: &Node) -> Result<Output<T>, BusError> {
@@ -268,7 +311,7 @@ impl<T: Debug + ZeroCopySend + Copy + 'static> Channel for Topic<T> {
 
 impl<H, E> Channel for SliceTopic<H, E>
 where
-    H: Debug + ZeroCopySend + Default + 'static,
+    H: Debug + ZeroCopySend + Default + Message + 'static,
     E: Debug + ZeroCopySend + Copy + 'static,
 {
     type Input = SliceInput<H, E>;
@@ -281,7 +324,11 @@ where
             .buffer_size(self.queue.depth.max(1))
             .create()
             .map_err(port_err(&service))?;
-        Ok(SliceInput { port, service })
+        Ok(SliceInput {
+            port,
+            service,
+            refused: node.refused.clone(),
+        })
     }
 
     fn open_output(&self, node: &Node) -> Result<SliceOutput<H, E>, BusError> {
@@ -318,6 +365,7 @@ pub struct Node {
     node: iceoryx2::node::Node<Ipc>,
     run: String,
     process: String,
+    refused: Rc<Refused>,
 }
 
 impl Node {
@@ -337,7 +385,35 @@ impl Node {
             node,
             run: run.into(),
             process: process.into(),
+            refused: Rc::default(),
         })
+    }
+
+    /// Messages this node's inputs refused so far, `"<topic>: <reason>"` -> count (the
+    /// topic relative to the run, the reason an [`Invalid::key`]).
+    pub fn refused(&self) -> BTreeMap<String, u64> {
+        let prefix = self.service_name("");
+        self.refused
+            .0
+            .borrow()
+            .iter()
+            .map(|((service, why), n)| {
+                let topic = service.strip_prefix(&prefix).unwrap_or(service);
+                (format!("{topic}: {why}"), *n)
+            })
+            .collect()
+    }
+
+    /// Messages refused so far on one topic of this run, whatever the reason.
+    pub fn refused_on(&self, topic: &str) -> u64 {
+        let service = self.service_name(topic);
+        self.refused
+            .0
+            .borrow()
+            .iter()
+            .filter(|((s, _), _)| *s == service)
+            .map(|(_, n)| n)
+            .sum()
     }
 
     /// The full service name of a topic of this run.
@@ -472,6 +548,8 @@ mod tests {
             seq: 7,
             width: 4,
             height: 2,
+            intrinsics: [500.0, 500.0, 2.0, 1.0],
+            depth_scale_m: 0.001,
             ..Default::default()
         };
         h.trace.mark(Point::SourceSent);
@@ -483,10 +561,53 @@ mod tests {
         assert!(s.header().trace.at(Point::SourceSent).is_some());
         // Filled in place: the header is set after the payload.
         output
-            .send_with(h, 3, |i| i as u8 + 1, |h| h.seq = 8)
+            .send_with(h, 40, |i| i as u8 + 1, |h| h.seq = 8)
             .unwrap();
         let s = input.recv().unwrap().expect("a sample");
-        assert_eq!((s.header().seq, s.payload()), (8, &[1u8, 2, 3][..]));
+        assert_eq!((s.header().seq, &s.payload()[..3]), (8, &[1u8, 2, 3][..]));
+    }
+
+    #[test]
+    fn an_invalid_message_is_counted_by_reason_and_skipped() {
+        let run = run_name("invalid");
+        let a = Node::new(&run, "a").unwrap();
+        let t = topics::frames(Queue::new(4, Policy::DropOldest));
+        let input = a.input(&t).unwrap();
+        let output = a.output(&t).unwrap();
+        let good = FrameHeader {
+            seq: 1,
+            width: 2,
+            height: 1,
+            intrinsics: [500.0, 500.0, 1.0, 0.5],
+            depth_scale_m: 0.001,
+            ..Default::default()
+        };
+        // A count past the array, then a header that does not fit its payload.
+        output
+            .send(
+                FrameHeader {
+                    gt_count: 99,
+                    ..good
+                },
+                &[0; 10],
+            )
+            .unwrap();
+        output.send(good, &[0; 9]).unwrap();
+        output.send(good, &[0; 10]).unwrap();
+        let s = input.recv().unwrap().expect("the valid frame");
+        assert_eq!(s.header().seq, 1);
+        assert!(input.recv().unwrap().is_none());
+        let refused = a.refused();
+        assert_eq!(
+            refused.get("frames: over_limit:gt_count"),
+            Some(&1),
+            "{refused:?}"
+        );
+        assert_eq!(
+            refused.get("frames: payload_length"),
+            Some(&1),
+            "{refused:?}"
+        );
     }
 
     #[test]

@@ -270,6 +270,12 @@ pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
         // SAFETY: signals our own children's process group.
         unsafe { libc::killpg(group, libc::SIGKILL) };
     }
+    // Every stage has stopped: their own counts join the sink's summary.
+    if let Ok(report) = &result {
+        if let Err(e) = posepipe_pipeline::report::fold_into_summary(&report.sink_out) {
+            tracing::warn!("stage reports not folded into the summary: {e}");
+        }
+    }
     result
 }
 

@@ -56,7 +56,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         cfg.supervise.worker_timeout_ms.saturating_mul(1_000_000),
         q.jobs.depth,
     );
-    let mut expected_seq = 0u64;
+    let (mut expected_seq, mut refused_before) = (0u64, 0u64);
 
     node.run(|stopping| {
         if stopping {
@@ -100,21 +100,15 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         };
         let mut h = *sample.header();
         h.trace.mark(Point::ClassifierIn);
-        let dropped = h.seq.saturating_sub(expected_seq);
-        expected_seq = h.seq + 1;
+        // A sequence gap is frames the queue dropped, less those refused as invalid (the
+        // node counted those; the frame's size was checked against its payload there).
+        let refused = node.refused_on("frames");
+        let dropped = h
+            .seq
+            .saturating_sub(expected_seq)
+            .saturating_sub(refused - refused_before);
+        (expected_seq, refused_before) = (h.seq.saturating_add(1), refused);
         let bytes = sample.payload();
-        let n = h.width as usize * h.height as usize;
-        if bytes.len() != n * 5 {
-            tracing::error!(
-                "frame {}: {} bytes, expected {} for {}x{}; skipped",
-                h.seq,
-                bytes.len(),
-                n * 5,
-                h.width,
-                h.height
-            );
-            return Ok(Flow::Busy);
-        }
         let plan = classify_and_plan(
             classifier.as_mut(),
             &cfg.detector,
@@ -141,5 +135,6 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         d.trace.mark(Point::ClassifierOut);
         detections.send(d)?;
         Ok(Flow::Busy)
-    })
+    })?;
+    crate::report::write(cfg, &node, "classifier")
 }

@@ -40,6 +40,8 @@
 //! enabled = true               # ICP of every coarse result
 //! [sink]
 //! out = "target/pipeline"      # results.jsonl, results_bop.csv, summary.json, config.toml
+//! max_open_frames = 1024       # watermark: a frame this far behind the newest is closed
+//!                              # (its missing objects `lost`); results for it count as late
 //!
 //! # Advanced: every stage parameter, with its default.
 //! [detector.depth]             # see posepipe_detect::DetectParams
@@ -253,6 +255,9 @@ pub struct RefineStage {
 #[serde(deny_unknown_fields, default)]
 pub struct Sink {
     pub out: PathBuf,
+    /// Frames the sink keeps open behind the newest one it has seen; older ones are closed,
+    /// so its state stays bounded on an endless run.
+    pub max_open_frames: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -284,9 +289,7 @@ impl Default for Config {
             prepare: PrepareStage::default(),
             coarse: CoarseStage::default(),
             refine: RefineStage::default(),
-            sink: Sink {
-                out: "target/pipeline".into(),
-            },
+            sink: Sink::default(),
             queues: Queues::default(),
             supervise: Supervise::default(),
             track: Default::default(),
@@ -371,6 +374,7 @@ impl Default for Sink {
     fn default() -> Self {
         Sink {
             out: "target/pipeline".into(),
+            max_open_frames: 1024,
         }
     }
 }

@@ -40,7 +40,7 @@ pub fn pixel_points(
 }
 
 /// Floats per point of a job's scene points: x, y, z and the colour.
-pub const JOB_STRIDE: usize = 4;
+pub const JOB_STRIDE: usize = posepipe_ipc::topics::JOB_STRIDE;
 
 /// An RGB8 colour as one float: `0xRRGGBB`, exact (below 2^24).
 pub fn pack_rgb(c: [u8; 3]) -> f32 {
@@ -95,7 +95,7 @@ pub fn cloud_of(job: &[f32]) -> PointCloud {
 }
 
 /// Floats per point of a prepared crop in a message: x, y, z, nx, ny, nz, colour.
-pub const FINE_STRIDE: usize = 7;
+pub const FINE_STRIDE: usize = posepipe_ipc::topics::COARSE_STRIDE;
 
 /// The `i`-th float of a prepared crop's payload (for filling a loaned sample in place).
 pub fn fine_float(fine: &PointCloud, i: usize) -> f32 {

@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::{Dataset, Frame, Scene};
 use posepipe_ipc::clock::now_ns;
-use posepipe_ipc::msg::{FrameHeader, GtObject, Point, StreamEnd, MAX_OBJECTS};
+use posepipe_ipc::msg::{FrameHeader, GtObject, Point, SkipReason, StreamEnd, MAX_OBJECTS};
 use posepipe_ipc::{topics, Flow, Node};
 use posepipe_registration::transform::to_row_major;
 
@@ -289,9 +289,13 @@ pub fn frame_message(
     Ok(Some(h))
 }
 
-/// The message of one frame of a replay, with an unreadable frame reported and turned into a
-/// skip.
-pub fn read_frame(seq: u64, frame: FrameRef, payload: &mut Vec<u8>) -> Option<FrameHeader> {
+/// The message of one frame of a replay; a frame that cannot be read is reported (a
+/// warning naming it) and turned into a skip with its reason.
+pub fn read_frame(
+    seq: u64,
+    frame: FrameRef,
+    payload: &mut Vec<u8>,
+) -> Result<FrameHeader, SkipReason> {
     let (read, what) = match frame {
         FrameRef::Bop { scene, im, frame } => (
             frame_message(seq, scene, im, frame, payload),
@@ -308,10 +312,11 @@ pub fn read_frame(seq: u64, frame: FrameRef, payload: &mut Vec<u8>) -> Option<Fr
         ),
     };
     match read {
-        Ok(h) => h,
+        Ok(Some(h)) => Ok(h),
+        Ok(None) => Err(SkipReason::SizesDiffer),
         Err(e) => {
             tracing::warn!("{what}: {e}; skipped");
-            None
+            Err(SkipReason::Unreadable)
         }
     }
 }
@@ -327,13 +332,18 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let frame_len = selection
         .order(frames.len())
         .take(frames.len())
-        .find_map(|i| read_frame(0, frames[i], &mut payload).map(|h| h.payload_len()))
+        .find_map(|i| {
+            read_frame(0, frames[i], &mut payload)
+                .ok()
+                .map(|h| h.payload_len())
+        })
         .unwrap_or(topics::FRAME_SLICE_LEN);
     let output = node.output(&topics::frames(cfg.queues.frames).fixed_len(frame_len))?;
     let end = node.output(&topics::stream_end())?;
     let mut order = selection.order(frames.len());
     let period = (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps));
-    let (mut sent, mut skipped) = (0u64, 0u64);
+    let (mut sent, mut skipped) = (0u64, [0u64; posepipe_ipc::msg::SKIP_REASONS]);
+    let mut skip = |why: SkipReason| skipped[why as usize - 1] += 1;
     let mut next = Instant::now();
     node.run(|stopping| {
         if stopping || selection.enough(sent) {
@@ -342,9 +352,12 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         let Some(i) = order.next() else {
             return Ok(Flow::Done);
         };
-        let Some(mut h) = read_frame(sent, frames[i], &mut payload) else {
-            skipped += 1;
-            return Ok(Flow::Busy);
+        let mut h = match read_frame(sent, frames[i], &mut payload) {
+            Ok(h) => h,
+            Err(why) => {
+                skip(why);
+                return Ok(Flow::Busy);
+            }
         };
         if payload.len() != frame_len {
             tracing::warn!(
@@ -352,7 +365,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 h.width,
                 h.height
             );
-            skipped += 1;
+            skip(SkipReason::NotStreamSize);
             return Ok(Flow::Busy);
         }
         if let Some(p) = period {
@@ -368,13 +381,16 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         sent += 1;
         Ok(Flow::Busy)
     })?;
+    let skipped_total: u64 = skipped.iter().sum();
     end.send(StreamEnd {
         frames_sent: sent,
         last_seq: sent.saturating_sub(1),
-        frames_skipped: skipped,
+        frames_skipped: skipped_total,
+        skipped_by_reason: skipped,
         t_ns: now_ns(),
     })?;
-    tracing::info!("frame-source: {sent} frames sent, {skipped} skipped");
+    crate::report::write(cfg, &node, "frame-source")?;
+    tracing::info!("frame-source: {sent} frames sent, {skipped_total} skipped");
     // Keep the node up briefly so subscribers can take the last samples.
     node.tick(Duration::from_millis(200));
     Ok(())

@@ -67,7 +67,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         if selection.enough(seq) {
             break;
         }
-        let Some(mut h) = read_frame(seq, frames[i], &mut payload) else {
+        let Ok(mut h) = read_frame(seq, frames[i], &mut payload) else {
             continue;
         };
         h.trace.mark(Point::Capture);

@@ -13,6 +13,7 @@
 //! - [`worker`] (stage 2), [`refiner`] (stage 3), [`frame_source`], [`classifier`],
 //!   [`sink`]: each stage's function and its process.
 //! - [`record`]: the sink's `results.jsonl` line and `summary.json`, typed.
+//! - [`report`]: each stage's own counts at exit (refused messages), folded into the summary.
 //! - [`track`]: follow objects frame to frame by ICP, coarse only when new, lost or due.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
 
@@ -27,6 +28,7 @@ pub mod logging;
 pub mod plan;
 pub mod record;
 pub mod refiner;
+pub mod report;
 pub mod service;
 pub mod sink;
 pub mod track;

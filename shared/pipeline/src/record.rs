@@ -210,11 +210,11 @@ impl ObjectRecord {
         });
     }
 
-    /// Marks a dispatched object whose result never arrived.
-    pub fn set_lost(&mut self) {
+    /// Marks a dispatched object whose result never arrived, saying why it stopped waiting.
+    pub fn set_lost(&mut self, reason: &str) {
         self.result = Some(ResultFields {
             status: Status::Lost,
-            reason: "no result reached the sink before it stopped".into(),
+            reason: reason.into(),
             worker: 0,
             attempt: 0,
             view: 0,
@@ -335,6 +335,9 @@ pub struct Summary {
     pub frames_sent: Option<u64>,
     /// Frames the source could not read, skipped before sending.
     pub frames_skipped_at_source: u64,
+    /// The same by reason (unreadable, colour_and_depth_sizes_differ, not_the_stream_size).
+    #[serde(default)]
+    pub frames_skipped_by_reason: BTreeMap<String, u64>,
     pub frames_received: u64,
     pub frames_dropped: FramesDropped,
     /// Frames the depth detector found nothing in, by reason (no_valid_depth, no_plane,
@@ -350,6 +353,17 @@ pub struct Summary {
     pub lost: u64,
     /// Messages heard twice (must be 0).
     pub duplicates: u64,
+    /// Results for a frame the sink had already closed (past `sink.max_open_frames`):
+    /// counted, not written.
+    #[serde(default)]
+    pub late_results: u64,
+    /// Frames closed by the watermark with objects still missing (those objects are `lost`).
+    #[serde(default)]
+    pub frames_closed_by_watermark: u64,
+    /// Messages a stage's input refused on receipt, `"<process>: <topic>: <reason>"`; the
+    /// message was skipped and the stage went on.
+    #[serde(default)]
+    pub refused_messages: BTreeMap<String, u64>,
     pub results_without_detection: u64,
     pub interrupted: bool,
     /// First frame to the end, seconds.
@@ -362,6 +376,10 @@ pub struct Summary {
 pub struct FramesDropped {
     /// Sequence gaps seen by the classifier (its input queue dropped the oldest).
     pub classifier_input_queue: u64,
+    /// Sequence gaps the sink saw on its detections input beyond those the classifier
+    /// reported (a drop-oldest detections queue).
+    #[serde(default)]
+    pub detections_queue: u64,
     /// Sent and neither received nor seen dropped.
     pub unaccounted: Option<u64>,
 }

@@ -63,5 +63,6 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         r.trace.mark(Point::RefinerOut);
         out.send(r)?;
         Ok(Flow::Busy)
-    })
+    })?;
+    crate::report::write(cfg, &node, "refiner")
 }

@@ -16,8 +16,12 @@
 //! [`StreamEnd`] has arrived and every dispatched object has its result, or no message came
 //! for `DRAIN_TIMEOUT` (then the missing ones are written as `lost`). Lines are flushed as
 //! they are written: an interrupted run keeps its results.
+//!
+//! The state is bounded on an endless run: a frame more than `sink.max_open_frames` behind
+//! the newest one is closed (its missing objects written as `lost`, its result published), and
+//! a result for a closed frame is counted as late and not written.
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
@@ -68,16 +72,27 @@ fn write_file(path: &Path, text: &str) -> Result<(), StageError> {
     })
 }
 
-/// The sink's books: records waiting for results, results waiting for their records.
+/// The sink's books: records waiting for results, results waiting for their records, all
+/// keyed (seq, obj_index) and ordered so frames behind the watermark are cut off at once.
 struct Books {
     results: Out,
     bop: Out,
-    /// (seq, obj_index) -> the object's line, waiting for its result.
-    waiting: HashMap<(u64, u32), ObjectRecord>,
-    early: HashMap<(u64, u32), PoseResult>,
-    done: HashSet<(u64, u32)>,
+    /// The object's line, waiting for its result.
+    waiting: BTreeMap<(u64, u32), ObjectRecord>,
+    early: BTreeMap<(u64, u32), PoseResult>,
+    done: BTreeSet<(u64, u32)>,
+    /// Frames whose detections arrived (at or above the watermark).
+    seen: BTreeSet<u64>,
+    /// Frames below this seq are closed.
+    watermark: u64,
     outcomes: BTreeMap<String, u64>,
+    /// Records written (one per object).
+    written: u64,
+    lost: u64,
     duplicates: u64,
+    late: u64,
+    results_without_detection: u64,
+    closed_by_watermark: u64,
     /// Frames waiting for some of their objects' outcomes, before they are published.
     frames: BTreeMap<u64, OpenFrame>,
     publisher: Output<FrameResult>,
@@ -101,6 +116,7 @@ impl Books {
             }
         }
         *self.outcomes.entry(rec.outcome().to_string()).or_default() += 1;
+        self.written += 1;
         let line = serde_json::to_string(&rec).expect("records serialize");
         self.results.line(&line)?;
         self.fill(&rec)
@@ -195,13 +211,55 @@ impl Books {
 
     fn result(&mut self, r: PoseResult) -> Result<(), StageError> {
         let key = (r.seq, r.obj_index);
-        if self.done.contains(&key) {
+        if r.seq < self.watermark {
+            self.late += 1;
+        } else if self.done.contains(&key) {
             self.duplicates += 1;
         } else if let Some(rec) = self.waiting.remove(&key) {
             self.done.insert(key);
             self.finish(rec, Some(&r))?;
         } else {
             self.early.insert(key, r);
+        }
+        Ok(())
+    }
+
+    /// Writes the still-waiting objects of `waiting` as lost, in order.
+    fn write_lost(
+        &mut self,
+        waiting: BTreeMap<(u64, u32), ObjectRecord>,
+        reason: &str,
+    ) -> Result<(), StageError> {
+        for (_, mut rec) in waiting {
+            rec.set_lost(reason);
+            self.lost += 1;
+            self.finish(rec, None)?;
+        }
+        Ok(())
+    }
+
+    /// Moves the watermark to `seq` and closes every frame below it.
+    fn close_below(&mut self, seq: u64) -> Result<(), StageError> {
+        if seq <= self.watermark {
+            return Ok(());
+        }
+        self.watermark = seq;
+        let cut = (seq, 0);
+        let keep = self.waiting.split_off(&cut);
+        let old = std::mem::replace(&mut self.waiting, keep);
+        let frames: BTreeSet<u64> = old.keys().map(|k| k.0).collect();
+        self.closed_by_watermark += frames.len() as u64;
+        self.write_lost(
+            old,
+            "its frame fell behind the sink's watermark (sink.max_open_frames)",
+        )?;
+        let keep = self.early.split_off(&cut);
+        self.results_without_detection += std::mem::replace(&mut self.early, keep).len() as u64;
+        self.done = self.done.split_off(&cut);
+        self.seen = self.seen.split_off(&seq);
+        let keep = self.frames.split_off(&seq);
+        for (_, f) in std::mem::replace(&mut self.frames, keep) {
+            self.publish(f.result)?;
         }
         Ok(())
     }
@@ -234,11 +292,18 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let mut books = Books {
         results: Out::create(out.join("results.jsonl"))?,
         bop: Out::create(out.join("results_bop.csv"))?,
-        waiting: HashMap::new(),
-        early: HashMap::new(),
-        done: HashSet::new(),
+        waiting: BTreeMap::new(),
+        early: BTreeMap::new(),
+        done: BTreeSet::new(),
+        seen: BTreeSet::new(),
+        watermark: 0,
         outcomes: BTreeMap::new(),
+        written: 0,
+        lost: 0,
         duplicates: 0,
+        late: 0,
+        results_without_detection: 0,
+        closed_by_watermark: 0,
         frames: BTreeMap::new(),
         publisher: node.output(&topics::results(q.results))?,
         published: 0,
@@ -249,8 +314,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let mut first_frame: Option<Instant> = None;
     let (mut last_msg, mut last_live) = (Instant::now(), Instant::now());
     let mut stream_end: Option<StreamEnd> = None;
-    let mut frames_seen: HashSet<u64> = HashSet::new();
-    let (mut dropped_at_classifier, mut overflow, mut stages) = (0u64, 0u64, 0u32);
+    let (mut received, mut next_seq) = (0u64, 0u64);
+    let (mut dropped_at_classifier, mut dropped_detections) = (0u64, 0u64);
+    let (mut overflow, mut stages) = (0u64, 0u32);
+    let window = cfg.sink.max_open_frames.max(1);
     let mut interrupted = false;
     let mut empty_frames: BTreeMap<String, u64> = BTreeMap::new();
 
@@ -265,13 +332,24 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             first_frame.get_or_insert_with(Instant::now);
             let mut tr = d.trace;
             tr.mark(Point::SinkIn);
-            stages = d.stages;
-            dropped_at_classifier += d.frames_dropped_before;
-            overflow += d.overflow as u64;
-            if !frames_seen.insert(d.seq) {
+            if d.seq < books.watermark {
+                books.late += 1;
+                continue;
+            }
+            if !books.seen.insert(d.seq) {
                 books.duplicates += 1;
                 continue;
             }
+            received += 1;
+            stages = d.stages;
+            dropped_at_classifier += d.frames_dropped_before;
+            // A gap the classifier did not report was lost on the detections queue.
+            if d.seq >= next_seq {
+                let gap = d.seq - next_seq;
+                dropped_detections += gap.saturating_sub(d.frames_dropped_before);
+                next_seq = d.seq + 1;
+            }
+            overflow += d.overflow as u64;
             if let Some(e) = EmptyFrame::from_u32(d.empty) {
                 *empty_frames.entry(e.name().to_string()).or_default() += 1;
             }
@@ -280,6 +358,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 let dispatched = det.state == ObjectState::Dispatched as u32;
                 books.detection(ObjectRecord::detection(&d, det, &tr), dispatched)?;
             }
+            books.close_below(d.seq.saturating_sub(window))?;
         }
         for input in [&poses, &failed].into_iter().flatten() {
             while let Some(r) = input.recv()? {
@@ -303,16 +382,15 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         if last_live.elapsed() > Duration::from_secs(2) {
             let secs = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
             eprintln!(
-                "sink: {} frames ({:.1}/s), {} objects done, {} waiting",
-                frames_seen.len(),
-                frames_seen.len() as f64 / secs.max(1e-9),
-                books.done.len(),
+                "sink: {received} frames ({:.1}/s), {} objects done, {} waiting",
+                received as f64 / secs.max(1e-9),
+                books.written,
                 books.waiting.len()
             );
             last_live = Instant::now();
         }
         if let Some(e) = &stream_end {
-            let all_frames = frames_seen.len() as u64 + dropped_at_classifier >= e.frames_sent;
+            let all_frames = received + dropped_at_classifier + dropped_detections >= e.frames_sent;
             let all_objects = books.waiting.is_empty() && books.early.is_empty();
             if (all_frames && all_objects) || last_msg.elapsed() > DRAIN_TIMEOUT {
                 return Ok(Flow::Done);
@@ -320,16 +398,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         }
         Ok(if busy { Flow::Busy } else { Flow::Idle })
     })?;
-    let lost = books.waiting.len() as u64;
-    let mut waiting: Vec<_> = books.waiting.drain().collect();
-    waiting.sort_by_key(|(k, _)| *k);
-    for (_, mut line) in waiting {
-        line.set_lost();
-        books.finish(line, None)?;
-    }
+    let waiting = std::mem::take(&mut books.waiting);
+    books.write_lost(waiting, "no result reached the sink before it stopped")?;
     books.close()?;
     let frames_sent = stream_end.map(|e| e.frames_sent);
-    let received = frames_seen.len() as u64;
     let elapsed = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let mut ran: Vec<String> = [
         (stage::CLASSIFY, "classify"),
@@ -343,30 +415,128 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     if stages & stage::CLASSIFY == 0 && received > 0 {
         ran.insert(0, "ground-truth instances (classifier disabled)".into());
     }
-    let summary = Summary {
+    let skipped_by_reason = stream_end.map_or_else(BTreeMap::new, |e| {
+        SkipReason::ALL
+            .iter()
+            .zip(e.skipped_by_reason)
+            .filter(|(_, n)| *n > 0)
+            .map(|(why, n)| (why.name().to_string(), n))
+            .collect()
+    });
+    let mut summary = Summary {
         run: cfg.run.clone(),
         stages_ran: ran,
         frames_sent,
         frames_skipped_at_source: stream_end.map_or(0, |e| e.frames_skipped),
+        frames_skipped_by_reason: skipped_by_reason,
         frames_received: received,
         frames_dropped: FramesDropped {
             classifier_input_queue: dropped_at_classifier,
-            unaccounted: frames_sent.map(|s| s.saturating_sub(received + dropped_at_classifier)),
+            detections_queue: dropped_detections,
+            unaccounted: frames_sent
+                .map(|s| s.saturating_sub(received + dropped_at_classifier + dropped_detections)),
         },
-        objects: books.done.len() as u64 + lost,
+        objects: books.written,
         frames_without_objects: empty_frames,
         objects_over_message_limit: overflow,
         outcomes: books.outcomes.clone(),
-        lost,
+        lost: books.lost,
         duplicates: books.duplicates,
-        results_without_detection: books.early.len() as u64,
+        late_results: books.late,
+        frames_closed_by_watermark: books.closed_by_watermark,
+        refused_messages: BTreeMap::new(),
+        results_without_detection: books.early.len() as u64 + books.results_without_detection,
         interrupted,
         elapsed_s: elapsed,
         fps: received as f64 / elapsed.max(1e-9),
         wall_s: started.elapsed().as_secs_f64(),
     };
+    crate::report::add_refused(&mut summary, "sink", &node.refused());
     write_file(
         &out.join("summary.json"),
         &serde_json::to_string_pretty(&summary).expect("json"),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn books(dir: &Path, node: &Node) -> Books {
+        Books {
+            results: Out::create(dir.join("results.jsonl")).unwrap(),
+            bop: Out::create(dir.join("results_bop.csv")).unwrap(),
+            waiting: BTreeMap::new(),
+            early: BTreeMap::new(),
+            done: BTreeSet::new(),
+            seen: BTreeSet::new(),
+            watermark: 0,
+            outcomes: BTreeMap::new(),
+            written: 0,
+            lost: 0,
+            duplicates: 0,
+            late: 0,
+            results_without_detection: 0,
+            closed_by_watermark: 0,
+            frames: BTreeMap::new(),
+            publisher: node
+                .output(&topics::results(posepipe_ipc::Queue::new(
+                    4,
+                    posepipe_ipc::Policy::DropOldest,
+                )))
+                .unwrap(),
+            published: 0,
+        }
+    }
+
+    fn frame(seq: u64) -> Detections {
+        let mut d = Detections {
+            seq,
+            count: 1,
+            ..Default::default()
+        };
+        d.objects[0].state = ObjectState::Dispatched as u32;
+        d
+    }
+
+    #[test]
+    fn the_watermark_closes_old_frames_and_counts_their_results_late() {
+        let dir = std::env::temp_dir().join(format!("pp-sink-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let node = Node::new(&format!("sinkt{}", std::process::id()), "sink").unwrap();
+        let mut b = books(&dir, &node);
+        // Frames 0..10 each wait for one result; frame 3's result arrives in time.
+        for seq in 0..10 {
+            let d = frame(seq);
+            b.seen.insert(seq);
+            b.open_frame(&d, &d.trace).unwrap();
+            let rec = ObjectRecord::detection(&d, &d.objects[0], &d.trace);
+            b.detection(rec, true).unwrap();
+        }
+        let result = |seq| PoseResult {
+            seq,
+            status: JobStatus::Found as u32,
+            ..Default::default()
+        };
+        b.result(result(3)).unwrap();
+        b.result(result(12)).unwrap(); // ahead of its detections
+        b.close_below(6).unwrap();
+        assert_eq!((b.lost, b.closed_by_watermark), (5, 5), "frames 0-2, 4, 5");
+        assert_eq!(b.written, 6);
+        assert_eq!(b.published, 6, "closed frames are published");
+        assert!(b.waiting.keys().all(|k| k.0 >= 6) && b.done.iter().all(|k| k.0 >= 6));
+        assert!(b.seen.iter().all(|s| *s >= 6));
+        // Late and early results: counted, not written; the state holds only open frames.
+        b.result(result(2)).unwrap();
+        b.result(result(3)).unwrap();
+        assert_eq!((b.late, b.duplicates), (2, 0));
+        assert_eq!(b.waiting.len(), 4);
+        b.close_below(20).unwrap();
+        assert_eq!((b.lost, b.results_without_detection), (9, 1));
+        assert!(b.waiting.is_empty() && b.early.is_empty() && b.frames.is_empty());
+        let lines = std::fs::read_to_string(dir.join("results.jsonl")).unwrap();
+        assert_eq!(lines.lines().count(), 10, "every object once");
+        assert!(lines.contains("watermark"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -179,6 +179,7 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
         Ok(Flow::Busy)
     })?;
     beat(0, true, done)?;
+    crate::report::write(cfg, &node, &format!("worker {id}"))?;
     tracing::info!("worker {id}: {done} jobs done, leaving");
     Ok(())
 }

@@ -29,7 +29,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .first()
         .ok_or("the test split has no frames")?;
     let mut payload = Vec::new();
-    let h = read_frame(0, first, &mut payload).ok_or("the first frame cannot be read")?;
+    let h = read_frame(0, first, &mut payload)
+        .map_err(|why| format!("the first frame cannot be read ({})", why.name()))?;
     let (rgb, depth) = payload.split_at(h.width as usize * h.height as usize * 3);
 
     let views = PreparedViews::load(&cfg.coarse.db)?;
