@@ -296,3 +296,64 @@ fn an_over_full_frame_a_corrupt_depth_image_and_a_mismatched_pair_are_counted() 
     assert_eq!(s["duplicates"], 0, "{s}");
     assert_eq!(results("damaged").len() as u64, objects, "{s}");
 }
+
+#[test]
+fn a_job_longer_than_the_worker_timeout_is_not_mistaken_for_a_dead_worker() {
+    // RANSAC without early exit: each job takes well over the 300 ms timeout, while the
+    // worker's heartbeat thread keeps beating every 100 ms.
+    let cfg = config(
+        "long-jobs",
+        "[coarse.ransac]\nconfidence = 1.0\nmax_iterations = 20000\n[supervise]\nworker_timeout_ms = 300\n",
+    );
+    edit_config(&cfg, "[source]\n", "[source]\nmax_frames = 2\n");
+    let out = launch(&cfg);
+    assert_success(&out);
+    let s = summary("long-jobs");
+    assert_eq!(s["lost"], 0, "{s}");
+    let lines = results("long-jobs");
+    let longest = lines
+        .iter()
+        .filter_map(|l| l["coarse_ms"].as_f64())
+        .fold(0.0, f64::max);
+    assert!(
+        longest > 300.0,
+        "no job outlasted the timeout ({longest} ms): the test proves nothing"
+    );
+    for l in &lines {
+        assert_eq!(l["attempt"], 1, "retried as if its worker were dead: {l}");
+        assert_ne!(l["status"], "failed", "{l}");
+    }
+}
+
+#[test]
+fn the_watchdog_reports_a_stage_that_stopped_moving() {
+    let cfg = config("stalled", "[supervise]\nstall_ms = 1000\n");
+    edit_config(&cfg, "[source]\n", "[source]\nloops = 4\nfps = 4.0\n");
+    let child = launch_spawn(&cfg);
+    wait_for_results("stalled");
+    let refiner = stage_pids(&cfg)
+        .into_iter()
+        .find(|pid| {
+            std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
+                .is_ok_and(|c| c.contains("posepipe-refiner"))
+        })
+        .expect("a refiner");
+    let signal = |sig: &str| {
+        Command::new("kill")
+            .args([sig, &refiner.to_string()])
+            .status()
+            .unwrap()
+    };
+    signal("-STOP");
+    std::thread::sleep(Duration::from_secs(3));
+    signal("-CONT");
+    let out = child.wait_with_output().unwrap();
+    let stdout = assert_success(&out);
+    assert!(
+        stdout.contains("launch: watchdog: refiner has not moved for"),
+        "{stdout}"
+    );
+    // Stopped, not lost: once it moves again every object arrives.
+    let s = summary("stalled");
+    assert_eq!(s["lost"], 0, "{s}");
+}

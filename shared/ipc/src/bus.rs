@@ -47,6 +47,9 @@ impl Policy {
 
 /// Queue of the heartbeat service: liveness only needs the newest.
 pub const HEARTBEAT_QUEUE: Queue = Queue::new(64, Policy::DropOldest);
+/// Queue of the progress service (stages -> launcher): only the newest matters, and a
+/// launcher that falls behind must never stall a stage.
+pub const PROGRESS_QUEUE: Queue = Queue::new(64, Policy::DropOldest);
 /// Queue of the stream-end service.
 pub const STREAM_END_QUEUE: Queue = Queue::new(4, Policy::DropOldest);
 /// Queue of job completions (worker -> dispatcher) and of failed jobs (dispatcher -> sink):

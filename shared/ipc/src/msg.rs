@@ -443,6 +443,43 @@ pub struct JobDone {
     pub pid: u32,
 }
 
+/// A stage process's progress, published every [`crate::node::PROGRESS_PERIOD`] by its run
+/// loop for the launcher's watchdog.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+pub struct Progress {
+    /// The process name (`classifier`, `worker 1`, ...), NUL-padded UTF-8.
+    pub process: [u8; 32],
+    pub pid: u32,
+    pub reserved: u32,
+    /// Steps of its loop that did work, since it started.
+    pub busy_steps: u64,
+    pub t_ns: u64,
+}
+
+impl Progress {
+    pub fn new(process: &str, busy_steps: u64) -> Progress {
+        let mut name = [0u8; 32];
+        let mut n = process.len().min(31);
+        while !process.is_char_boundary(n) {
+            n -= 1;
+        }
+        name[..n].copy_from_slice(&process.as_bytes()[..n]);
+        Progress {
+            process: name,
+            pid: std::process::id(),
+            reserved: 0,
+            busy_steps,
+            t_ns: crate::clock::now_ns(),
+        }
+    }
+
+    pub fn process(&self) -> String {
+        let end = self.process.iter().position(|b| *b == 0).unwrap_or(32);
+        String::from_utf8_lossy(&self.process[..end]).into_owned()
+    }
+}
+
 /// The frame-source's last word: how many frames it sent.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]

@@ -40,6 +40,8 @@ use crate::validate::{Invalid, Message};
 
 /// How long an idle stage sleeps before it polls again.
 pub const IDLE: Duration = Duration::from_micros(500);
+/// How often a stage's run loop publishes its [`crate::msg::Progress`].
+pub const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
 
 /// A service of a run carrying fixed-size messages `T`.
 #[derive(Debug, Clone)]
@@ -445,14 +447,29 @@ impl Node {
     /// The stage loop: announces `ready`, then calls `step(stopping)` until it returns
     /// [`Flow::Done`]. `stopping` turns true once a stop was asked for; the step then finishes
     /// what it must (drain, write its summary) and returns `Done`.
+    ///
+    /// Every [`PROGRESS_PERIOD`] it publishes how many steps did work (on `progress`, for
+    /// the launcher's watchdog; drop-oldest, so it never waits).
     pub fn run<E: From<BusError>>(
         &self,
         mut step: impl FnMut(bool) -> Result<Flow, E>,
     ) -> Result<(), E> {
+        let progress = self.output(&crate::topics::progress())?;
+        let mut last_report = std::time::Instant::now();
+        let mut busy_steps = 0u64;
         self.ready();
         let mut stopping = false;
         loop {
-            let dt = match step(stopping)? {
+            let flow = step(stopping)?;
+            if flow == Flow::Busy {
+                busy_steps += 1;
+            }
+            if last_report.elapsed() >= PROGRESS_PERIOD {
+                // A lost report only delays the watchdog; the stage goes on.
+                let _ = progress.send(crate::msg::Progress::new(&self.process, busy_steps));
+                last_report = std::time::Instant::now();
+            }
+            let dt = match flow {
                 Flow::Done => return Ok(()),
                 Flow::Busy => Duration::ZERO,
                 Flow::Idle => IDLE,

@@ -8,11 +8,14 @@
 //!                  besides heartbeats, so results flow forward only)
 //! classifier --failed--> sink (jobs the dispatcher gave up on)
 //! worker --heartbeats--> classifier;  frame-source --stream_end--> sink
+//! every stage --progress--> launcher (its watchdog)
 //! sink --results--> other programs (one FrameResult per frame: crate::published)
 //! ```
 
-use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, STREAM_END_QUEUE};
-use crate::msg::{Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, StreamEnd};
+use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, PROGRESS_QUEUE, STREAM_END_QUEUE};
+use crate::msg::{
+    Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, Progress, StreamEnd,
+};
 use crate::node::{SliceTopic, Topic};
 use crate::published::FrameResult;
 
@@ -66,6 +69,11 @@ pub fn failed() -> Topic<PoseResult> {
 
 pub fn heartbeats() -> Topic<Heartbeat> {
     Topic::new("heartbeats", HEARTBEAT_QUEUE)
+}
+
+/// Each stage's loop progress, stages -> the launcher's watchdog.
+pub fn progress() -> Topic<Progress> {
+    Topic::new("progress", PROGRESS_QUEUE)
 }
 
 pub fn stream_end() -> Topic<StreamEnd> {

@@ -253,6 +253,15 @@ impl Message for StreamEnd {
     }
 }
 
+impl Message for Progress {
+    fn validate(&self, _: usize) -> Result<(), Invalid> {
+        if self.pid == 0 || self.process[0] == 0 {
+            return Err(Invalid::Inconsistent("no process"));
+        }
+        Ok(())
+    }
+}
+
 impl Message for FrameResult {
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         at_most("count", self.count as u64, MAX_OBJECTS)?;

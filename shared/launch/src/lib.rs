@@ -18,6 +18,9 @@ use thiserror::Error;
 
 use posepipe_pipeline::Config;
 
+pub mod watchdog;
+use watchdog::Watchdog;
+
 /// Why a launch failed.
 #[derive(Debug, Error)]
 pub enum LaunchError {
@@ -43,6 +46,9 @@ pub enum LaunchError {
     /// The sink or another essential stage failed.
     #[error("{name} failed with {status}")]
     Failed { name: String, status: String },
+    /// The launcher's own port on the run's services could not be opened.
+    #[error(transparent)]
+    Bus(#[from] posepipe_ipc::BusError),
     /// Another launch with the same run name is live: its services would be shared.
     #[error("run `{run}` is live already ({}): stop it, or give this config another `run` name", .nodes.join(", "))]
     RunLive { run: String, nodes: Vec<String> },
@@ -319,10 +325,25 @@ fn run_all(
         worker_restarts,
         interrupted,
     };
+    let node = posepipe_ipc::Node::new(&cfg.run, "launcher")?;
+    let progress = node.input(&posepipe_ipc::topics::progress())?;
+    let mut watchdog = Watchdog::new(Duration::from_millis(cfg.supervise.stall_ms));
+    let mut source_running = true;
+    for p in procs.iter() {
+        watchdog.started(&p.name, Instant::now());
+    }
     loop {
         if STOP.load(Ordering::SeqCst) {
             println!("launch: interrupted, stopping");
             return Ok(report(restarts, true));
+        }
+        if cfg.supervise.stall_ms > 0 {
+            while let Some(p) = progress.recv()? {
+                watchdog.progress(&p.process(), p.busy_steps, Instant::now());
+            }
+            for warning in watchdog.check(Instant::now(), source_running) {
+                println!("launch: watchdog: {warning}");
+            }
         }
         for i in 0..procs.len() {
             let Ok(Some(status)) = procs[i].child.try_wait() else {
@@ -342,17 +363,21 @@ fn run_all(
             }
             if name == "frame-source" && status.success() {
                 procs.remove(i);
+                source_running = false;
+                watchdog.exited(&name);
                 break; // done sending; the sink decides when the run is over
             }
             if let (Some(id), true) = (procs[i].worker, cfg.supervise.restart_workers) {
                 println!("launch: {name} exited ({status}); starting it again");
                 procs[i] = start_worker(config_path, id)?;
+                watchdog.started(&name, Instant::now());
                 restarts += 1;
                 break;
             }
             if procs[i].worker.is_some() {
                 println!("launch: {name} exited ({status}); not restarted");
                 procs.remove(i);
+                watchdog.exited(&name);
                 break;
             }
             return Err(LaunchError::Failed {

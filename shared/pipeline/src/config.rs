@@ -116,8 +116,10 @@
 //! [supervise]
 //! restart_workers = true       # a worker that dies is started again and rejoins
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL
-//! worker_timeout_ms = 5000     # a worker silent this long (it beats every 100 ms when idle
-//!                              # and after each view of a job) is dead; its jobs are retried
+//! worker_timeout_ms = 5000     # a worker silent this long (it beats every 100 ms from a
+//!                              # thread of its own, busy or not) is dead; its jobs are retried
+//! stall_ms = 10000             # watchdog: report a stage that has not moved this long while
+//!                              # a stage feeding it has (0: off)
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -277,6 +279,9 @@ pub struct Supervise {
     pub restart_workers: bool,
     pub grace_ms: u64,
     pub worker_timeout_ms: u64,
+    /// The launcher's watchdog reports a stage that has not moved this long while a stage
+    /// feeding it has (0: off).
+    pub stall_ms: u64,
 }
 
 impl Default for Config {
@@ -398,6 +403,7 @@ impl Default for Supervise {
             restart_workers: true,
             grace_ms: 2000,
             worker_timeout_ms: 5000,
+            stall_ms: 10_000,
         }
     }
 }

@@ -104,7 +104,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                 let coarse = || {
                     let mut r = PoseResult::for_job(&jh, 0);
                     r.trace.mark(Point::WorkerIn);
-                    let scene = register(views, settings, &jh, &job.points, &mut r, || {});
+                    let scene = register(views, settings, &jh, &job.points, &mut r);
                     r.trace.mark(Point::WorkerOut);
                     if cfg.refine.enabled {
                         r.trace.mark(Point::RefinerIn);

@@ -3,8 +3,13 @@
 //! stored view to it (RANSAC or FGR, 1 cm) and keeps the view with the most consistent
 //! correspondences (at least the method's `min_inliers`). The result goes forward with the
 //! prepared crop, so stage 3 does not prepare it again; a completion goes to the dispatcher.
-//! A heartbeat every 100 ms says it is alive and how busy; on SIGTERM it announces it is
-//! leaving, finishes its queued jobs and exits.
+//! A heartbeat every 100 ms, from a thread of its own (so a long job never makes a live worker
+//! look dead), says it is alive and how busy; on SIGTERM it announces it is leaving, finishes
+//! its queued jobs and exits.
+
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
@@ -18,8 +23,8 @@ use posepipe_registration::transform::to_row_major;
 use crate::crop::{cloud_of, fine_float, FINE_STRIDE};
 use crate::{Config, StageError};
 
-/// Heartbeat period, ns.
-const BEAT_NS: u64 = 100_000_000;
+/// Heartbeat period.
+const BEAT: Duration = Duration::from_millis(100);
 
 /// Stage 2's settings: the config's coarse method, and the scene preparation the database's
 /// views were made with.
@@ -45,15 +50,13 @@ impl CoarseSettings {
 }
 
 /// Stage 2 of one job: fills the result's status and pose fields, and returns the prepared
-/// scene crop (`None` when it could not be prepared). `between_views` runs after each view
-/// (the worker beats there, so a long job does not look like a dead worker).
+/// scene crop (`None` when it could not be prepared).
 pub fn register(
     views: &PreparedViews,
     settings: &CoarseSettings,
     h: &JobHeader,
     points: &[f32],
     r: &mut PoseResult,
-    mut between_views: impl FnMut(),
 ) -> Option<Prepared> {
     let t = now_ns();
     let Some(model_views) = views.views(h.obj_id) else {
@@ -75,14 +78,12 @@ pub fn register(
     };
     r.prepare_ns = now_ns() - t;
     r.scene_keypoints = scene.keypoints.len() as u32;
-    between_views();
     let t = now_ns();
     // Views in order on this process's threads (the pool's threads serve each view), then
     // the same choice as pipeline::register_views.
     let mut results: Vec<(usize, ViewResult)> = Vec::new();
     for (i, v) in model_views.iter().enumerate() {
         let res = coarse_view(v, &scene, &settings.register);
-        between_views();
         match res {
             Ok(res) if res.coarse.found => results.push((i, res)),
             Ok(_) => {}
@@ -120,6 +121,47 @@ pub fn register(
     Some(scene)
 }
 
+/// What the heartbeat thread reports, written by the job loop.
+#[derive(Default)]
+struct Liveness {
+    busy: AtomicU32,
+    leaving: AtomicBool,
+    done: AtomicU64,
+    stop: AtomicBool,
+}
+
+/// Beats every [`BEAT`] from its own node until told to stop, then once more (leaving).
+fn heartbeat_thread(
+    run: String,
+    id: u32,
+    live: Arc<Liveness>,
+) -> std::thread::JoinHandle<Result<(), StageError>> {
+    std::thread::spawn(move || {
+        let node = Node::new(&run, &format!("worker {id} heartbeat"))?;
+        let hb = node.output(&topics::heartbeats())?;
+        let pid = std::process::id();
+        let beat = || {
+            hb.send(Heartbeat {
+                worker: id,
+                pid,
+                busy: live.busy.load(Ordering::Relaxed),
+                leaving: live.leaving.load(Ordering::Relaxed) as u32,
+                done: live.done.load(Ordering::Relaxed),
+                t_ns: now_ns(),
+            })
+        };
+        while !live.stop.load(Ordering::Relaxed) {
+            // A failed send shows up as a missing heartbeat; the worker goes on.
+            if let Err(e) = beat() {
+                tracing::warn!("worker {id}: heartbeat not sent: {e}");
+            }
+            std::thread::sleep(BEAT);
+        }
+        beat()?;
+        Ok(())
+    })
+}
+
 pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, &format!("worker {id}"))?;
     let views = PreparedViews::load(&cfg.coarse.db)?;
@@ -128,43 +170,23 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     let jobs = node.input(&topics::jobs(id, q.jobs))?;
     let out = node.output(&topics::coarse(q.coarse))?;
     let done_out = node.output(&topics::done())?;
-    let hb = node.output(&topics::heartbeats())?;
     let pid = std::process::id();
-    let beat = |busy: u32, leaving: bool, done: u64| {
-        hb.send(Heartbeat {
-            worker: id,
-            pid,
-            busy,
-            leaving: leaving as u32,
-            done,
-            t_ns: now_ns(),
-        })
-    };
-    beat(0, false, 0)?;
-    let (mut done, mut last_beat, mut leaving) = (0u64, now_ns(), false);
-    node.run(|stopping| {
-        if stopping && !leaving {
-            // Asked to stop: say so, then drain what is already queued.
-            leaving = true;
-            beat(0, true, done)?;
-        }
-        if now_ns() - last_beat > BEAT_NS {
-            beat(0, leaving, done)?;
-            last_beat = now_ns();
+    let live = Arc::new(Liveness::default());
+    let beats = heartbeat_thread(cfg.run.clone(), id, live.clone());
+    let mut done = 0u64;
+    let result = node.run(|stopping| {
+        if stopping && !live.leaving.load(Ordering::Relaxed) {
+            // Asked to stop: say so (the next beat carries it), then drain what is queued.
+            live.leaving.store(true, Ordering::Relaxed);
         }
         let Some(sample) = jobs.recv()? else {
-            return Ok::<_, StageError>(if leaving { Flow::Done } else { Flow::Idle });
+            return Ok::<_, StageError>(if stopping { Flow::Done } else { Flow::Idle });
         };
+        live.busy.store(1, Ordering::Relaxed);
         let mut h = *sample.header();
         h.trace.mark(Point::WorkerIn);
         let mut r = PoseResult::for_job(&h, id);
-        let scene = register(&views, &settings, &h, sample.payload(), &mut r, || {
-            if now_ns() - last_beat > BEAT_NS {
-                // A failed send shows up as a missing heartbeat; the job goes on.
-                let _ = beat(1, leaving, done);
-                last_beat = now_ns();
-            }
-        });
+        let scene = register(&views, &settings, &h, sample.payload(), &mut r);
         r.trace = h.trace;
         r.trace.mark(Point::WorkerOut);
         let fine = scene.as_ref().map(|s| &s.fine.cloud);
@@ -176,9 +198,17 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
             pid,
         })?;
         done += 1;
+        live.done.store(done, Ordering::Relaxed);
+        live.busy.store(0, Ordering::Relaxed);
         Ok(Flow::Busy)
-    })?;
-    beat(0, true, done)?;
+    });
+    live.leaving.store(true, Ordering::Relaxed);
+    live.stop.store(true, Ordering::Relaxed);
+    let beats = beats
+        .join()
+        .unwrap_or_else(|_| Err(StageError::Settings("the heartbeat thread panicked".into())));
+    result?;
+    beats?;
     crate::report::write(cfg, &node, &format!("worker {id}"))?;
     tracing::info!("worker {id}: {done} jobs done, leaving");
     Ok(())

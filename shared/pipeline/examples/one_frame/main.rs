@@ -65,7 +65,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ..Default::default()
         };
         let mut r = PoseResult::for_job(&jh, 0);
-        if let Some(prepared) = register(&views, &settings, &jh, &job.points, &mut r, || {}) {
+        if let Some(prepared) = register(&views, &settings, &jh, &job.points, &mut r) {
             if r.status == JobStatus::Found as u32 {
                 refine(&views, &cfg.refine.icp, &mut r, &prepared.fine);
             }
