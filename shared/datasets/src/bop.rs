@@ -359,7 +359,8 @@ impl Dataset {
                     g.bbox_visib = ic.bbox(o, &k, "bbox_visib")?;
                     // The visible part lies in the image (bbox_obj may extend past it).
                     if let (Some([x, y, w, h]), Some(cam)) = (g.bbox_visib, &self.camera) {
-                        if x < 0 || y < 0 || x + w > cam.width as i32 || y + h > cam.height as i32 {
+                        let past = |a: i32, b: i32, edge: u32| a as i64 + b as i64 > edge as i64;
+                        if x < 0 || y < 0 || past(x, w, cam.width) || past(y, h, cam.height) {
                             return Err(ic.err(
                                 &format!("{k}/bbox_visib"),
                                 format!(

@@ -218,12 +218,38 @@ impl Classifier {
     pub fn load(path: impl AsRef<Path>, threads: usize) -> Result<Classifier, ClassifierError> {
         let path = path.as_ref();
         let model = ClassifierModel::load(path)?;
-        let backbone = Backbone::from_name(&model.backbone.config, threads).map_err(|source| {
-            ClassifierError::Backbone {
-                path: path.to_owned(),
-                source,
-            }
-        })?;
+        // The backbone config, and the ONNX file it names, must lie beside the classifier file
+        // or in the install folder: a classifier file cannot make us load any file.
+        let invalid = |reason: String| ClassifierError::Invalid {
+            path: path.to_owned(),
+            reason,
+        };
+        let folder = path.parent().unwrap_or(Path::new("."));
+        let folder = if folder.as_os_str().is_empty() {
+            Path::new(".")
+        } else {
+            folder
+        };
+        let installed = crate::home::home();
+        let roots = [folder, installed.as_path()];
+        // (A missing file is left to the loaders, whose errors say how to install it.)
+        let confine = |p: PathBuf, roots: &[&Path]| match p.exists() {
+            true => crate::home::confine(&p, roots).map_err(invalid),
+            false => Ok(p),
+        };
+        let config_path = confine(
+            crate::home::backbone_config_path(&model.backbone.config),
+            &roots,
+        )?;
+        let backbone_err = |source| ClassifierError::Backbone {
+            path: path.to_owned(),
+            source,
+        };
+        let mut config = crate::config::BackboneConfig::load(&config_path)
+            .map_err(|e| backbone_err(LoadError::from(e)))?;
+        let config_dir = config_path.parent().unwrap_or(Path::new("."));
+        config.model = confine(config.model.clone(), &[config_dir, installed.as_path()])?;
+        let backbone = Backbone::load(config, threads).map_err(backbone_err)?;
         if backbone.config().name != model.backbone.name
             || backbone.config().output != model.backbone.output
             || backbone.config().input_size != model.backbone.input_size
@@ -284,4 +310,60 @@ pub fn backbone_ref(config_name_or_path: &str, backbone: &Backbone) -> Option<Ba
         input_size: backbone.config().input_size,
         feature_dim: backbone.feature_dim()?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_classifier_file_cannot_name_a_backbone_outside_its_folder_or_the_install() {
+        let dir = std::env::temp_dir().join(format!("pp-clf-{}", std::process::id()));
+        let (mine, elsewhere) = (dir.join("mine"), dir.join("elsewhere"));
+        std::fs::create_dir_all(&mine).unwrap();
+        std::fs::create_dir_all(&elsewhere).unwrap();
+        let planted = elsewhere.join("evil.toml");
+        std::fs::write(
+            &planted,
+            "name = \"b\"\nmodel = \"/bin/sh\"\nmean_rgb = [0.0, 0.0, 0.0]\nstd_rgb = [1.0, 1.0, 1.0]\n",
+        )
+        .unwrap();
+        let labels: Vec<String> = ["a", "b"].iter().map(|s| s.to_string()).collect();
+        let backbone = |config: &Path| BackboneRef {
+            config: config.display().to_string(),
+            name: "b".into(),
+            output: "logits".into(),
+            input_size: 224,
+            feature_dim: 2,
+        };
+        let features = [1.0, 0.0, 0.0, 1.0];
+        let train = |config: &Path| {
+            ClassifierModel::train(
+                &features,
+                &labels,
+                backbone(config),
+                "t",
+                &Default::default(),
+            )
+            .unwrap()
+            .0
+        };
+        let file = mine.join("classifier.json");
+        train(&planted).save(&file).unwrap();
+        let err = Classifier::load(&file, 1)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(err.contains("evil.toml is outside"), "{err}");
+        // Beside the file, but naming a model elsewhere: refused too.
+        let beside = mine.join("b.toml");
+        std::fs::copy(&planted, &beside).unwrap();
+        train(&beside).save(&file).unwrap();
+        let err = Classifier::load(&file, 1)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(err.contains("/bin/sh is outside"), "{err}");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -411,6 +411,35 @@ fn train_classifier_then_classify_real_uw_crops() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["boxes"][0]["classes"][0]["label"], "apple_1");
 
+    // Run from inside a folder with a planted `.posepipe` (a broken runtime library and
+    // backbone): the install's own are used, never the working directory's.
+    let planted = dir.join("dataset/.posepipe");
+    std::fs::create_dir_all(planted.join("lib")).unwrap();
+    std::fs::create_dir_all(planted.join("models")).unwrap();
+    std::fs::write(
+        planted.join("lib/libonnxruntime.so.1.31.1"),
+        b"not a library",
+    )
+    .unwrap();
+    std::fs::write(
+        planted.join("models/efficientnet-lite0.toml"),
+        b"not = [toml",
+    )
+    .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_posepipe"))
+        .args(["classify", "--classifier"])
+        .arg(&clf)
+        .arg(&apple)
+        .arg("--json")
+        .current_dir(dir.join("dataset"))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
     // Bad files: a corrupt classifier, a grey image.
     std::fs::write(dir.join("bad.json"), b"[1, 2").unwrap();
     let out = posepipe(&[
