@@ -16,3 +16,15 @@ cp "$data/uw/rgbd-scenes/table/table_1.mat" fuzz/corpus/mat5/
 cargo run -q --release -p posepipe-cli -- build-db --dataset "$data/uw/rgbd-cropped-dataset" \
   --format uw-object --views 1 --out fuzz/corpus/modeldb/uw.ppdb >/dev/null
 tail -c +33 fuzz/corpus/modeldb/uw.ppdb | head -c 4000 > fuzz/corpus/modeldb/uw_payload_head
+mkdir -p fuzz/corpus/{bop_json,launch_config,classifier_file,color_image,messages}
+# BOP JSON: the demo's files of one scene, joined by 0xFF as the target splits them.
+s=target/fuzz-seed/synth
+if [ -d "$s/test/000000" ]; then
+  { cat "$s/camera.json"; printf '\xff'; cat "$s/test/000000/scene_camera.json"; printf '\xff'
+    cat "$s/test/000000/scene_gt.json"; printf '\xff'; cat "$s/test/000000/scene_gt_info.json"
+    printf '\xff'; cat "$s/models/models_info.json"; } > fuzz/corpus/bop_json/demo_scene
+fi
+cp deploy/*.toml fuzz/corpus/launch_config/
+[ -f target/fuzz-seed/classifier.json ] && head -c 20000 target/fuzz-seed/classifier.json > fuzz/corpus/classifier_file/demo_head.json
+cp "$data"/uw/rgbd-cropped-dataset/apple/apple_1/apple_1_1_1_crop.png fuzz/corpus/color_image/
+for i in 0 1 2 3 4 5 6 7 8; do printf "\\x0$i\\x10\\x00" > "fuzz/corpus/messages/kind$i"; head -c 4000 /dev/zero >> "fuzz/corpus/messages/kind$i"; done

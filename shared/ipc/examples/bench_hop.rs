@@ -113,6 +113,8 @@ fn main() {
             seq,
             width: W,
             height: H,
+            intrinsics: [525.0, 525.0, 319.5, 239.5],
+            depth_scale_m: 0.001,
             ..Default::default()
         };
         h.trace.t_ns[Point::Capture as usize] = t_fill;

@@ -58,7 +58,54 @@ pub const CONTROL_QUEUE: Queue = Queue::new(256, Policy::Block);
 
 /// Most processes writing one service (workers all write results).
 pub const MAX_PUBLISHERS: usize = 64;
-pub const MAX_SUBSCRIBERS: usize = 16;
+/// How many samples one writer of a service keeps in shared memory (iceoryx2's rule): per
+/// reader slot its queue and the samples it may hold at once, plus the writer's loans.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Slots {
+    /// Readers at once: every slot costs each writer a queue's worth of samples.
+    pub readers: usize,
+    /// Samples a reader holds at once.
+    pub held: usize,
+}
+
+/// Samples a writer loans at once (every stage fills and sends one sample at a time).
+pub const LOANS: usize = 1;
+
+impl Slots {
+    /// A pipeline service: its one reading stage and a spare (a restarted reader whose
+    /// predecessor is not cleaned up yet, or a tool); each holds one sample at a time (a
+    /// second receive while holding one fails with iceoryx2's `ExceedsMaxBorrows`).
+    pub const PIPELINE: Slots = Slots {
+        readers: 2,
+        held: 1,
+    };
+    /// The published results: other programs, holding up to iceoryx2's default of two.
+    pub const RESULTS: Slots = Slots {
+        readers: 16,
+        held: 2,
+    };
+
+    /// Samples per writer at queue depth `depth`.
+    pub fn samples(self, depth: usize) -> usize {
+        self.readers * (depth.max(1) + self.held) + LOANS
+    }
+}
+
+/// Bytes of shared memory per sample beyond its payload (iceoryx2's header, alignment),
+/// and per writer beyond its samples (management): measured on iceoryx2 0.10, rounded up.
+pub const SAMPLE_OVERHEAD: usize = 128;
+pub const WRITER_OVERHEAD: usize = 64 * 1024;
+
+/// Free bytes of the file system holding iceoryx2's shared memory (`/dev/shm`).
+pub fn shm_free_bytes() -> Option<u64> {
+    let path = std::ffi::CString::new("/dev/shm").expect("no NUL");
+    // SAFETY: statvfs writes into the struct we pass; the path is NUL-terminated.
+    unsafe {
+        let mut st: libc::statvfs = std::mem::zeroed();
+        (libc::statvfs(path.as_ptr(), &mut st) == 0)
+            .then(|| st.f_bavail as u64 * st.f_frsize as u64)
+    }
+}
 
 /// The transport's own error, kept as the source of a [`BusError`].
 pub type Cause = Box<dyn std::error::Error + Send + Sync + 'static>;

@@ -35,7 +35,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 
-use crate::bus::{BusError, Ipc, Queue, MAX_PUBLISHERS, MAX_SUBSCRIBERS};
+use crate::bus::{
+    BusError, Ipc, Queue, Slots, LOANS, MAX_PUBLISHERS, SAMPLE_OVERHEAD, WRITER_OVERHEAD,
+};
 use crate::validate::{Invalid, Message};
 
 /// How long an idle stage sleeps before it polls again.
@@ -49,6 +51,8 @@ pub struct Topic<T> {
     /// Relative name (`detections`, `jobs/2`); the service is `posepipe/<run>/<name>`.
     pub name: String,
     pub queue: Queue,
+    /// Reader slots ([`Slots::PIPELINE`] unless set).
+    pub slots: Slots,
     _t: PhantomData<fn() -> T>,
 }
 
@@ -57,6 +61,8 @@ pub struct Topic<T> {
 pub struct SliceTopic<H, E> {
     pub name: String,
     pub queue: Queue,
+    /// Reader slots ([`Slots::PIPELINE`]).
+    pub slots: Slots,
     /// Elements a writer's samples hold at first.
     pub initial_len: usize,
     /// Samples grow by powers of two past `initial_len`; a fixed segment (false) saves the
@@ -70,8 +76,20 @@ impl<T> Topic<T> {
         Topic {
             name: name.into(),
             queue,
+            slots: Slots::PIPELINE,
             _t: PhantomData,
         }
+    }
+
+    /// The same topic with other reader slots.
+    pub fn slots(self, slots: Slots) -> Topic<T> {
+        Topic { slots, ..self }
+    }
+
+    /// Shared memory one writer of this topic takes, bytes.
+    pub fn bytes_per_writer(&self) -> u64 {
+        let sample = std::mem::size_of::<T>() + SAMPLE_OVERHEAD;
+        (self.slots.samples(self.queue.depth) * sample + WRITER_OVERHEAD) as u64
     }
 }
 
@@ -81,6 +99,7 @@ impl<H, E> SliceTopic<H, E> {
         SliceTopic {
             name: name.into(),
             queue,
+            slots: Slots::PIPELINE,
             initial_len,
             growable: true,
             _t: PhantomData,
@@ -94,6 +113,21 @@ impl<H, E> SliceTopic<H, E> {
             growable: false,
             ..self
         }
+    }
+
+    /// Shared memory one writer of this topic takes, bytes: its samples at the initial
+    /// length; when they may grow, also the segment after one growth (iceoryx2 doubles past
+    /// the next power of two) beside it until the old one is released. A crop larger still
+    /// grows the segment again.
+    pub fn bytes_per_writer(&self) -> u64 {
+        let elements = if self.growable {
+            self.initial_len + self.initial_len.next_power_of_two() * 2
+        } else {
+            self.initial_len
+        };
+        let payload = elements * std::mem::size_of::<E>();
+        let sample = std::mem::size_of::<H>() + payload + SAMPLE_OVERHEAD;
+        (self.slots.samples(self.queue.depth) * sample + WRITER_OVERHEAD) as u64
     }
 }
 
@@ -287,7 +321,7 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
     type Output = Output<T>;
 
     fn open_input(&self, node: &Node) -> Result<Input<T>, BusError> {
-        let (factory, service) = node.fixed::<T>(&self.name, self.queue)?;
+        let (factory, service) = node.fixed::<T>(&self.name, self.queue, self.slots)?;
         let port = factory
             .subscriber_builder()
             .buffer_size(self.queue.depth.max(1))
@@ -301,9 +335,10 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
     }
 
     fn open_output(&self, node: &Node) -> Result<Output<T>, BusError> {
-        let (factory, service) = node.fixed::<T>(&self.name, self.queue)?;
+        let (factory, service) = node.fixed::<T>(&self.name, self.queue, self.slots)?;
         let port = factory
             .publisher_builder()
+            .max_loaned_samples(LOANS)
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
             .map_err(port_err(&service))?;
@@ -320,7 +355,7 @@ where
     type Output = SliceOutput<H, E>;
 
     fn open_input(&self, node: &Node) -> Result<SliceInput<H, E>, BusError> {
-        let (factory, service) = node.slice::<H, E>(&self.name, self.queue)?;
+        let (factory, service) = node.slice::<H, E>(&self.name, self.queue, self.slots)?;
         let port = factory
             .subscriber_builder()
             .buffer_size(self.queue.depth.max(1))
@@ -334,7 +369,7 @@ where
     }
 
     fn open_output(&self, node: &Node) -> Result<SliceOutput<H, E>, BusError> {
-        let (factory, service) = node.slice::<H, E>(&self.name, self.queue)?;
+        let (factory, service) = node.slice::<H, E>(&self.name, self.queue, self.slots)?;
         let strategy = if self.growable {
             AllocationStrategy::PowerOfTwo
         } else {
@@ -342,6 +377,7 @@ where
         };
         let port = factory
             .publisher_builder()
+            .max_loaned_samples(LOANS)
             .initial_max_slice_len(self.initial_len.max(1))
             .allocation_strategy(strategy)
             .backpressure_strategy(self.queue.policy.backpressure())
@@ -484,6 +520,7 @@ impl Node {
         &self,
         topic: &str,
         q: Queue,
+        slots: Slots,
     ) -> Result<
         (
             iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>,
@@ -502,7 +539,8 @@ impl Node {
             .service_builder(&sn)
             .publish_subscribe::<T>()
             .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_subscribers(slots.readers)
+            .subscriber_max_borrowed_samples(slots.held)
             .subscriber_max_buffer_size(q.depth.max(1))
             .enable_safe_overflow(q.policy == crate::Policy::DropOldest)
             .open_or_create()
@@ -515,6 +553,7 @@ impl Node {
         &self,
         topic: &str,
         q: Queue,
+        slots: Slots,
     ) -> Result<
         (
             iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [E], H>,
@@ -534,7 +573,8 @@ impl Node {
             .publish_subscribe::<[E]>()
             .user_header::<H>()
             .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_subscribers(slots.readers)
+            .subscriber_max_borrowed_samples(slots.held)
             .subscriber_max_buffer_size(q.depth.max(1))
             .enable_safe_overflow(q.policy == crate::Policy::DropOldest)
             .open_or_create()
@@ -576,7 +616,8 @@ mod tests {
         assert_eq!(s.header().seq, 7);
         assert_eq!(s.payload(), &bytes[..]);
         assert!(s.header().trace.at(Point::SourceSent).is_some());
-        // Filled in place: the header is set after the payload.
+        drop(s); // a reader holds one sample at a time (Slots::PIPELINE)
+                 // Filled in place: the header is set after the payload.
         output
             .send_with(h, 40, |i| i as u8 + 1, |h| h.seq = 8)
             .unwrap();

@@ -83,5 +83,5 @@ pub fn stream_end() -> Topic<StreamEnd> {
 /// Every frame's result, sink -> other programs: the run's public output
 /// ([`crate::published`] describes the layout).
 pub fn results(q: Queue) -> Topic<FrameResult> {
-    Topic::new("results", q)
+    Topic::new("results", q).slots(crate::bus::Slots::RESULTS)
 }

@@ -18,6 +18,7 @@ use thiserror::Error;
 
 use posepipe_pipeline::Config;
 
+pub mod footprint;
 pub mod watchdog;
 use watchdog::Watchdog;
 
@@ -46,6 +47,12 @@ pub enum LaunchError {
     /// The sink or another essential stage failed.
     #[error("{name} failed with {status}")]
     Failed { name: String, status: String },
+    /// `/dev/shm` cannot hold the run's services.
+    #[error("/dev/shm has {free_mb:.1} MB free but this run needs {need_mb:.1} MB of shared memory (`posepipe launch --dry-run` lists it by service): give it more (a container: --shm-size=128m), or lower queue depths or workers")]
+    SharedMemory { free_mb: f64, need_mb: f64 },
+    /// The source's frames could not be opened to size the run.
+    #[error(transparent)]
+    Stage(#[from] posepipe_pipeline::StageError),
     /// The launcher's own port on the run's services could not be opened.
     #[error(transparent)]
     Bus(#[from] posepipe_ipc::BusError),
@@ -233,24 +240,23 @@ pub struct LaunchReport {
     pub interrupted: bool,
 }
 
-/// Runs the pipeline of `config_path` to the end of its stream.
-pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
-    let cfg = Config::load(config_path)?;
-    let mut missing = cfg.missing_inputs();
-    if cfg.track.enabled {
-        missing.push(
-            "track.enabled: tracking runs in one process for now (posepipe eval --track)".into(),
-        );
-    }
-    if let Err(e) = posepipe_pipeline::plan::resolve_target(&cfg) {
-        missing.push(e.to_string());
-    }
-    if !missing.is_empty() {
-        return Err(LaunchError::Missing {
-            config: config_path.to_owned(),
-            missing,
+/// Refuses a run whose footprint does not fit the free space of `/dev/shm`.
+pub fn check_shared_memory(f: &footprint::Footprint) -> Result<(), LaunchError> {
+    let Some(free) = posepipe_ipc::bus::shm_free_bytes() else {
+        return Ok(()); // no /dev/shm to ask: iceoryx2 will say what is wrong
+    };
+    if free < f.total() {
+        return Err(LaunchError::SharedMemory {
+            free_mb: free as f64 / 1e6,
+            need_mb: f.total() as f64 / 1e6,
         });
     }
+    Ok(())
+}
+
+/// Runs the pipeline of `config_path` to the end of its stream.
+pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
+    let cfg = preflight(config_path)?;
     // SAFETY: the handler only stores to an atomic.
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
@@ -267,6 +273,7 @@ pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
             nodes: live,
         });
     }
+    check_shared_memory(&footprint::of(&cfg)?)?;
     let mut procs: Vec<Proc> = Vec::new();
     let result = run_all(config_path, &cfg, &mut procs);
     stop_all(&mut procs, Duration::from_millis(cfg.supervise.grace_ms));
@@ -283,6 +290,56 @@ pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
         }
     }
     result
+}
+
+/// What `posepipe launch --dry-run` prints: the processes a launch would start and the
+/// shared memory it would take, against what `/dev/shm` has free; starts nothing. Fails as
+/// the launch would (missing inputs, too little shared memory).
+pub fn dry_run(config_path: &Path) -> Result<String, LaunchError> {
+    let cfg = preflight(config_path)?;
+    let mut procs = vec!["sink".to_string()];
+    if cfg.coarse.enabled && cfg.refine.enabled {
+        procs.push("refiner".into());
+    }
+    if cfg.coarse.enabled {
+        procs.extend((0..cfg.coarse.workers).map(|i| format!("worker {i}")));
+    }
+    procs.extend(["classifier".to_string(), "frame-source".to_string()]);
+    let f = footprint::of(&cfg)?;
+    let free = posepipe_ipc::bus::shm_free_bytes();
+    let mut out = format!(
+        "run `{}`: {} (in this order)\nshared memory ({} bytes a frame):\n{}",
+        cfg.run,
+        procs.join(", "),
+        f.frame_bytes,
+        f.table()
+    );
+    if let Some(free) = free {
+        out += &format!("/dev/shm free: {:.2} MB\n", free as f64 / 1e6);
+    }
+    check_shared_memory(&f)?;
+    Ok(out)
+}
+
+/// The checks before anything starts: the config, its inputs, its target.
+fn preflight(config_path: &Path) -> Result<Config, LaunchError> {
+    let cfg = Config::load(config_path)?;
+    let mut missing = cfg.missing_inputs();
+    if cfg.track.enabled {
+        missing.push(
+            "track.enabled: tracking runs in one process for now (posepipe eval --track)".into(),
+        );
+    }
+    if let Err(e) = posepipe_pipeline::plan::resolve_target(&cfg) {
+        missing.push(e.to_string());
+    }
+    if !missing.is_empty() {
+        return Err(LaunchError::Missing {
+            config: config_path.to_owned(),
+            missing,
+        });
+    }
+    Ok(cfg)
 }
 
 fn run_all(

@@ -93,7 +93,7 @@
 //! [queues]                     # per input: depth and drop-oldest | block
 //! frames = { depth = 4, policy = "block" }
 //! jobs = { depth = 4, policy = "block" }
-//! coarse = { depth = 32, policy = "block" }
+//! coarse = { depth = 8, policy = "block" }
 //! poses = { depth = 64, policy = "block" }
 //! detections = { depth = 64, policy = "block" }
 //! results = { depth = 64, policy = "drop-oldest" }  # published frames, for other programs:
@@ -389,7 +389,7 @@ impl Default for Queues {
         Queues {
             frames: Queue::new(4, Policy::Block),
             jobs: Queue::new(4, Policy::Block),
-            coarse: Queue::new(32, Policy::Block),
+            coarse: Queue::new(8, Policy::Block),
             poses: Queue::new(64, Policy::Block),
             detections: Queue::new(64, Policy::Block),
             results: Queue::new(64, Policy::DropOldest),

@@ -321,15 +321,12 @@ pub fn read_frame(
     }
 }
 
-pub fn run(cfg: &Config) -> Result<(), StageError> {
-    let node = Node::new(&cfg.run, "frame-source")?;
-    let replay = Replay::open(cfg)?;
+/// Bytes of the stream's frame samples: the first readable frame's (a frame of another size
+/// is skipped and counted), or [`topics::FRAME_SLICE_LEN`] when none is readable.
+pub fn frame_len(replay: &Replay, cfg: &Config) -> usize {
     let frames = replay.frames();
-    let selection = FrameSelection::of(&cfg.source);
-    // Samples of a fixed size, the first readable frame's (cheaper to receive than growable
-    // ones); a frame of another size is skipped and counted.
     let mut payload = Vec::new();
-    let frame_len = selection
+    FrameSelection::of(&cfg.source)
         .order(frames.len())
         .take(frames.len())
         .find_map(|i| {
@@ -337,8 +334,25 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 .ok()
                 .map(|h| h.payload_len())
         })
-        .unwrap_or(topics::FRAME_SLICE_LEN);
-    let output = node.output(&topics::frames(cfg.queues.frames).fixed_len(frame_len))?;
+        .unwrap_or(topics::FRAME_SLICE_LEN)
+}
+
+/// The frames topic of a run: fixed-size samples (cheaper to receive than growable ones).
+pub fn frames_topic(
+    cfg: &Config,
+    frame_len: usize,
+) -> posepipe_ipc::node::SliceTopic<FrameHeader, u8> {
+    topics::frames(cfg.queues.frames).fixed_len(frame_len)
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let node = Node::new(&cfg.run, "frame-source")?;
+    let replay = Replay::open(cfg)?;
+    let frames = replay.frames();
+    let selection = FrameSelection::of(&cfg.source);
+    let mut payload = Vec::new();
+    let frame_len = frame_len(&replay, cfg);
+    let output = node.output(&frames_topic(cfg, frame_len))?;
     let end = node.output(&topics::stream_end())?;
     let mut order = selection.order(frames.len());
     let period = (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps));

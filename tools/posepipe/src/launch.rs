@@ -16,6 +16,10 @@ pub struct LaunchArgs {
     /// classified only (overrides the config's `target`).
     #[arg(long)]
     pub target: Option<String>,
+    /// Print the processes and the shared memory the run would take (and whether /dev/shm
+    /// has room), and start nothing.
+    #[arg(long)]
+    pub dry_run: bool,
 }
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
@@ -34,6 +38,10 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
         }
         None => None,
     };
+    if args.dry_run {
+        print!("{}", posepipe_launch::dry_run(&config)?);
+        return Ok(ExitCode::SUCCESS);
+    }
     let report = posepipe_launch::launch(&config)?;
     if report.worker_restarts > 0 {
         println!("workers restarted: {}", report.worker_restarts);
