@@ -7,8 +7,8 @@ mkdir -p fuzz/corpus/{pcd,ply,lzf,depth_png}
 cp "$data/pcl/bunny.pcd" "$data/pcl/milk.pcd" fuzz/corpus/pcd/
 head -c 20000 "$data/open3d-fixtures/icp_target.pcd" > fuzz/corpus/pcd/icp_target_head.pcd
 cargo run -q --release -p posepipe-cli -- demo --out target/fuzz-seed >/dev/null
-cp target/fuzz-seed/*.ply fuzz/corpus/ply/ 2>/dev/null || true
-for f in fuzz/corpus/ply/*.ply; do head -c 4000 "$f" > "$f.head"; rm "$f"; done
+shopt -s nullglob
+for f in target/fuzz-seed/synth/models/*.ply; do head -c 4000 "$f" > "fuzz/corpus/ply/$(basename "$f").head"; done
 tail -c +220 "$data/pcl/milk.pcd" | head -c 4000 > fuzz/corpus/lzf/milk_block
 cp "$data"/uw/rgbd-cropped-dataset/apple/apple_1/apple_1_1_1_depthcrop.png fuzz/corpus/depth_png/
 mkdir -p fuzz/corpus/{mat5,modeldb}
