@@ -55,6 +55,10 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    // Output piped into `head` and closed early ends the program quietly, as other Unix
+    // tools do, instead of a panic in `println!`.
+    // SAFETY: restores the default disposition of one signal before any thread starts.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     posepipe_pipeline::logging::init("warn");
     let cli = Cli::parse();
     let result = match cli.command {
