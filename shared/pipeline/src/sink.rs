@@ -106,6 +106,31 @@ struct OpenFrame {
 }
 
 impl Books {
+    /// Empty books writing `results.jsonl` and `results_bop.csv` (its header) under `out`.
+    fn new(out: &Path, publisher: Output<FrameResult>) -> Result<Books, StageError> {
+        let mut books = Books {
+            results: Out::create(out.join("results.jsonl"))?,
+            bop: Out::create(out.join("results_bop.csv"))?,
+            waiting: BTreeMap::new(),
+            early: BTreeMap::new(),
+            done: BTreeSet::new(),
+            seen: BTreeSet::new(),
+            watermark: 0,
+            outcomes: BTreeMap::new(),
+            written: 0,
+            lost: 0,
+            duplicates: 0,
+            late: 0,
+            results_without_detection: 0,
+            closed_by_watermark: 0,
+            frames: BTreeMap::new(),
+            publisher,
+            published: 0,
+        };
+        books.bop.line("scene_id,im_id,obj_id,score,R,t,time")?;
+        Ok(books)
+    }
+
     fn finish(&mut self, mut rec: ObjectRecord, r: Option<&PoseResult>) -> Result<(), StageError> {
         if let Some(r) = r {
             let mut tr = r.trace;
@@ -289,26 +314,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         (None, Some(coarse), Some(node.input(&topics::failed())?))
     };
     let end = node.input(&topics::stream_end())?;
-    let mut books = Books {
-        results: Out::create(out.join("results.jsonl"))?,
-        bop: Out::create(out.join("results_bop.csv"))?,
-        waiting: BTreeMap::new(),
-        early: BTreeMap::new(),
-        done: BTreeSet::new(),
-        seen: BTreeSet::new(),
-        watermark: 0,
-        outcomes: BTreeMap::new(),
-        written: 0,
-        lost: 0,
-        duplicates: 0,
-        late: 0,
-        results_without_detection: 0,
-        closed_by_watermark: 0,
-        frames: BTreeMap::new(),
-        publisher: node.output(&topics::results(q.results))?,
-        published: 0,
-    };
-    books.bop.line("scene_id,im_id,obj_id,score,R,t,time")?;
+    let mut books = Books::new(out, node.output(&topics::results(q.results))?)?;
 
     let started = Instant::now();
     let mut first_frame: Option<Instant> = None;
@@ -463,30 +469,8 @@ mod tests {
     use super::*;
 
     fn books(dir: &Path, node: &Node) -> Books {
-        Books {
-            results: Out::create(dir.join("results.jsonl")).unwrap(),
-            bop: Out::create(dir.join("results_bop.csv")).unwrap(),
-            waiting: BTreeMap::new(),
-            early: BTreeMap::new(),
-            done: BTreeSet::new(),
-            seen: BTreeSet::new(),
-            watermark: 0,
-            outcomes: BTreeMap::new(),
-            written: 0,
-            lost: 0,
-            duplicates: 0,
-            late: 0,
-            results_without_detection: 0,
-            closed_by_watermark: 0,
-            frames: BTreeMap::new(),
-            publisher: node
-                .output(&topics::results(posepipe_ipc::Queue::new(
-                    4,
-                    posepipe_ipc::Policy::DropOldest,
-                )))
-                .unwrap(),
-            published: 0,
-        }
+        let q = posepipe_ipc::Queue::new(4, posepipe_ipc::Policy::DropOldest);
+        Books::new(dir, node.output(&topics::results(q)).unwrap()).unwrap()
     }
 
     fn frame(seq: u64) -> Detections {
