@@ -384,7 +384,10 @@ fn run_all(
     };
     let node = posepipe_ipc::Node::new(&cfg.run, "launcher")?;
     let progress = node.input(&posepipe_ipc::topics::progress())?;
-    let mut watchdog = Watchdog::new(Duration::from_millis(cfg.supervise.stall_ms));
+    // A slow source paces everything: a stall is at least three of its frame periods.
+    let period_ms = (cfg.source.fps > 0.0).then(|| 1000.0 / cfg.source.fps);
+    let stall_ms = (cfg.supervise.stall_ms as f64).max(3.0 * period_ms.unwrap_or(0.0));
+    let mut watchdog = Watchdog::new(Duration::from_secs_f64(stall_ms / 1000.0));
     let mut source_running = true;
     for p in procs.iter() {
         watchdog.started(&p.name, Instant::now());
