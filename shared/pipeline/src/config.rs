@@ -118,8 +118,9 @@
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL
 //! worker_timeout_ms = 5000     # a worker silent this long (it beats every 100 ms from a
 //!                              # thread of its own, busy or not) is dead; its jobs are retried
-//! stall_ms = 10000             # watchdog: report a stage that has not moved this long while
-//!                              # a stage feeding it has (0: off)
+//! stall_ms = 10000             # watchdog: report a stage that has not moved this long (at
+//!                              # least 3 frame periods of a paced source) while a stage
+//!                              # feeding it has (0: off)
 //! ```
 
 use std::path::{Path, PathBuf};
