@@ -46,8 +46,8 @@ TOML
       for pid in $(pgrep -f "posepipe-.* --config $out/$name.toml" || true); do
         stat=$(cat /proc/$pid/stat 2>/dev/null) || continue
         cmd=$(tr '\0' ' ' < /proc/$pid/cmdline 2>/dev/null | awk '{sub(".*posepipe-", "", $1); print $1 ($4 == "--id" ? $5 : "")}')
-        t=$(echo "$stat" | awk '{print $14 + $15}')
-        cpu[$cmd]=$t
+        [ -n "$cmd" ] || continue
+        cpu[$cmd]=$(echo "$stat" | awk '{print $14 + $15}')
       done
       sleep 0.25
     done
