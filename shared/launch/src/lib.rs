@@ -70,6 +70,9 @@ struct Proc {
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
+/// How long a dead worker stays down before it is started again.
+const RESTART_DELAY: Duration = Duration::from_secs(1);
+
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
 }
@@ -429,6 +432,11 @@ fn run_all(
             }
             if let (Some(id), true) = (procs[i].worker, cfg.supervise.restart_workers) {
                 println!("launch: {name} exited ({status}); starting it again");
+                // iceoryx2 removes a dead process's shared memory, results it sent and no
+                // one has read yet included, when the next node is created: give the
+                // refiner time to take them first (their completions already reached the
+                // dispatcher, so they would not be retried).
+                std::thread::sleep(RESTART_DELAY);
                 procs[i] = start_worker(config_path, id)?;
                 watchdog.started(&name, Instant::now());
                 restarts += 1;
