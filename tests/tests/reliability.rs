@@ -31,6 +31,17 @@ fn stage_pids(cfg: &Path) -> Vec<u32> {
         .collect()
 }
 
+/// Pids of the stage processes started with `cfg` that run `binary` (`posepipe-worker`).
+fn pids_running(cfg: &Path, binary: &str) -> Vec<u32> {
+    stage_pids(cfg)
+        .into_iter()
+        .filter(|pid| {
+            std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
+                .is_ok_and(|c| c.contains(binary))
+        })
+        .collect()
+}
+
 /// Alive and not a zombie.
 fn running(pid: u32) -> bool {
     std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
@@ -82,14 +93,11 @@ fn with_every_worker_killed_and_no_restarts_the_run_still_ends_with_every_object
     edit_config(&cfg, "[source]\n", "[source]\nloops = 3\nfps = 4.0\n");
     let child = launch_spawn(&cfg);
     wait_for_results("no-workers");
-    for pid in stage_pids(&cfg) {
-        let cmdline = std::fs::read_to_string(format!("/proc/{pid}/cmdline")).unwrap_or_default();
-        if cmdline.contains("posepipe-worker") {
-            Command::new("kill")
-                .args(["-9", &pid.to_string()])
-                .status()
-                .unwrap();
-        }
+    for pid in pids_running(&cfg, "posepipe-worker") {
+        Command::new("kill")
+            .args(["-9", &pid.to_string()])
+            .status()
+            .unwrap();
     }
     let out = child.wait_with_output().unwrap();
     assert_success(&out);
@@ -331,12 +339,8 @@ fn the_watchdog_reports_a_stage_that_stopped_moving() {
     edit_config(&cfg, "[source]\n", "[source]\nloops = 4\nfps = 4.0\n");
     let child = launch_spawn(&cfg);
     wait_for_results("stalled");
-    let refiner = stage_pids(&cfg)
-        .into_iter()
-        .find(|pid| {
-            std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
-                .is_ok_and(|c| c.contains("posepipe-refiner"))
-        })
+    let refiner = *pids_running(&cfg, "posepipe-refiner")
+        .first()
         .expect("a refiner");
     let signal = |sig: &str| {
         Command::new("kill")

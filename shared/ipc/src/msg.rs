@@ -401,17 +401,11 @@ impl PoseResult {
     }
 
     pub fn set_reason(&mut self, text: &str) {
-        self.reason = [0; 96];
-        let mut n = text.len().min(95);
-        while !text.is_char_boundary(n) {
-            n -= 1;
-        }
-        self.reason[..n].copy_from_slice(&text.as_bytes()[..n]);
+        self.reason = nul_padded(text);
     }
 
     pub fn reason(&self) -> String {
-        let end = self.reason.iter().position(|b| *b == 0).unwrap_or(96);
-        String::from_utf8_lossy(&self.reason[..end]).into_owned()
+        from_nul_padded(&self.reason)
     }
 
     /// The carried candidates (a count past [`MAX_CANDIDATES`] is clamped, never trusted).
@@ -459,14 +453,8 @@ pub struct Progress {
 
 impl Progress {
     pub fn new(process: &str, busy_steps: u64) -> Progress {
-        let mut name = [0u8; 32];
-        let mut n = process.len().min(31);
-        while !process.is_char_boundary(n) {
-            n -= 1;
-        }
-        name[..n].copy_from_slice(&process.as_bytes()[..n]);
         Progress {
-            process: name,
+            process: nul_padded(process),
             pid: std::process::id(),
             reserved: 0,
             busy_steps,
@@ -475,9 +463,26 @@ impl Progress {
     }
 
     pub fn process(&self) -> String {
-        let end = self.process.iter().position(|b| *b == 0).unwrap_or(32);
-        String::from_utf8_lossy(&self.process[..end]).into_owned()
+        from_nul_padded(&self.process)
     }
+}
+
+/// `text` as NUL-padded UTF-8 in `N` bytes, cut on a character boundary so at least one NUL
+/// ends it.
+fn nul_padded<const N: usize>(text: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut n = text.len().min(N - 1);
+    while !text.is_char_boundary(n) {
+        n -= 1;
+    }
+    out[..n].copy_from_slice(&text.as_bytes()[..n]);
+    out
+}
+
+/// The text of NUL-padded UTF-8 (invalid bytes replaced).
+fn from_nul_padded(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
 }
 
 /// The frame-source's last word: how many frames it sent.
