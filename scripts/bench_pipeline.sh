@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Paced benchmark of the processes (not a test): the demo data replayed at source rates of
-# 5, 10, 15 and 30 Hz, all objects and target mode, each run ~RUN_S seconds (default 12).
+# Paced benchmark of the processes (not a test) at source rates of 5, 10, 15 and 30 Hz, each
+# run ~RUN_S seconds (default 12): per frame on the demo data (all objects, and target mode),
+# and tracked on a 30 Hz hand-held sequence (4 scenes x 90 frames, `posepipe synth
+# --sequence`; all objects, and target mode), so per-frame and tracked compare side by side.
 # Per run: requested and sustained frames/s, frames the source could not send at its rate
 # (late), capture-to-sink p50/p99 (ms), and each process's CPU share (100% = one core).
-# Tracked mode runs in one process for now (`posepipe eval --track`); through the processes
-# it is refused, so it is not in this table.
 #   scripts/bench_pipeline.sh [RUN_S]     (after `posepipe demo`; uses target/release)
+#   MODES="track track-target" scripts/bench_pipeline.sh 12    # some of the modes only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run_s="${1:-12}"
@@ -16,25 +17,46 @@ out=target/bench-pipeline
 rm -rf "$out" && mkdir -p "$out"
 frames=$(find target/demo/synth/test -path '*/rgb/*.png' | wc -l)
 target=$(python3 -c "import json; print(sorted(json.load(open('target/demo/synth/object_names.json')).values())[0])")
-echo "demo data: $frames frames a loop; target mode: $target; $(nproc) cores; $(date -u +%F)"
-printf "%-6s %-7s %6s %9s %6s %8s %8s  %s\n" mode rate_hz frames sustained late p50_ms p99_ms "cpu % per process"
-for mode in all target; do
+seq=target/bench-sequence
+[ -f "$seq/object_names.json" ] || "$bin/posepipe" synth --out "$seq" --train-views 0 --test-scenes 4 \
+  --frames-per-scene 90 --sequence >/dev/null
+seq_frames=$(find "$seq/test" -path '*/rgb/*.png' | wc -l)
+# The sequence's target: the instance annotated in the most frames.
+seq_target=$(python3 - "$seq" <<'PY'
+import json, sys, collections, glob
+c = collections.Counter(o["obj_id"] for f in glob.glob(sys.argv[1] + "/test/*/scene_gt.json")
+                        for v in json.load(open(f)).values() for o in v)
+print(c.most_common(1)[0][0])
+PY
+)
+echo "demo data: $frames frames a loop; target mode: $target; sequence: $seq_frames frames, target $seq_target; $(nproc) cores; $(date -u +%F)"
+printf "%-12s %-7s %6s %9s %6s %8s %8s  %s\n" mode rate_hz frames sustained late p50_ms p99_ms "cpu % per process"
+for mode in ${MODES:-all target track track-target}; do
   for hz in 5 10 15 30; do
     name="$mode-$hz"
-    loops=$(( (hz * run_s + frames - 1) / frames ))
+    case $mode in
+      track*) data=$seq; n=$seq_frames; tgt=$seq_target; track=true ;;
+      *) data=target/demo/synth; n=$frames; tgt=$target; track=false ;;
+    esac
+    loops=$(( (hz * run_s + n - 1) / n ))
+    # A long sequence is cut to ~RUN_S seconds.
+    max=$(( hz * run_s > n * loops ? n * loops : hz * run_s ))
     cat > "$out/$name.toml" <<TOML
 run = "bench-$name"
-$( [ "$mode" = target ] && echo "target = \"$target\"" )
+$( [[ "$mode" = *target ]] && echo "target = \"$tgt\"" )
 [source]
-dataset = "target/demo/synth"
+dataset = "$data"
 fps = $hz.0
 loops = $loops
+max_frames = $max
 [classifier]
 model = "target/demo/classifier.json"
 [coarse]
 db = "target/demo/models.ppdb"
 [sink]
 out = "$out/$name"
+[track]
+enabled = $track
 TOML
     "$bin/posepipe" launch "$out/$name.toml" > "$out/$name.log" 2>&1 &
     launcher=$!
@@ -64,7 +86,7 @@ late = max(0, round(sent - s["fps"] * sent / float(hz))) if s["fps"] < float(hz)
 rows = subprocess.run(["target/release/posepipe", "profile", d], capture_output=True, text=True).stdout
 e2e = next(l for l in rows.splitlines() if l.startswith("end to end")).split()
 p50, p99 = e2e[-4], e2e[-2]
-print(f"{mode:<6} {hz:<7} {sent:>6} {s['fps']:>9.1f} {late:>6} {p50:>8} {p99:>8}  {shares}")
+print(f"{mode:<12} {hz:<7} {sent:>6} {s['fps']:>9.1f} {late:>6} {p50:>8} {p99:>8}  {shares}")
 PY
   done
 done

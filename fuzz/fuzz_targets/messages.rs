@@ -23,7 +23,7 @@ fuzz_target!(|data: &[u8]| {
     }
     let payload_len = u16::from_le_bytes([data[1], data[2]]) as usize * 4;
     let body = &data[3..];
-    match data[0] % 9 {
+    match data[0] % 10 {
         0 => {
             let h: FrameHeader = from_bytes(body);
             if h.validate(payload_len).is_ok() {
@@ -61,6 +61,12 @@ fuzz_target!(|data: &[u8]| {
         }
         6 => {
             let _ = from_bytes::<StreamEnd>(body).validate(0);
+        }
+        8 => {
+            let u: TrackUpdate = from_bytes(body);
+            if u.validate(0).is_ok() {
+                assert!(TrackOutcome::from_u32(u.outcome).is_some());
+            }
         }
         7 => {
             let p: Progress = from_bytes(body);

@@ -103,3 +103,58 @@ fn target_mode_registers_only_the_target() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("teapot") && err.contains("soda_can"), "{err}");
 }
+
+#[test]
+fn tracking_through_the_processes_makes_the_same_decisions_and_runs_live() {
+    let (inproc, in_rows, _) = eval("seq-tracked-inproc", &["--track"]);
+    // Unpaced, the classifier plans each frame once the tracks' answers are in: the refiner
+    // follows, the workers register, and every decision is the one process's.
+    let (procs, rows, printed) = eval("seq-tracked-procs", &["--track", "--processes"]);
+    assert_eq!(
+        rows, in_rows,
+        "per-object poses, errors and tracking events differ"
+    );
+    assert_eq!(procs["tracking"], inproc["tracking"]);
+    let count = |rows: &[Value], what: &str| {
+        rows.iter()
+            .filter(|r| r["tracking"].as_str() == Some(what))
+            .count()
+    };
+    assert!(
+        count(&rows, "new") > 0 && count(&rows, "tracked") > 0,
+        "{printed}"
+    );
+    // Paced as a live camera it never waits: poses heard late start later frames, a new
+    // track's next sightings may wait for its first pose, and every object is accounted.
+    let (_, live, printed) = eval(
+        "seq-tracked-live",
+        &["--track", "--processes", "--fps", "30"],
+    );
+    assert_eq!(live.len(), in_rows.len(), "every object of every frame");
+    assert!(
+        live.iter().all(|r| r["outcome"] != "lost"),
+        "a result never arrived: {printed}"
+    );
+    assert!(count(&live, "new") > 0, "{printed}");
+    // Boxes continuing labelled ones skip stage 1: most frames classify nothing.
+    if fixture().classifier.is_some() {
+        let text = std::fs::read_to_string(fixture().dir.join("seq-tracked-inproc/results.jsonl"))
+            .unwrap();
+        let frames: std::collections::BTreeMap<(u64, u64), f64> = text
+            .lines()
+            .map(|l| {
+                let r: Value = serde_json::from_str(l).unwrap();
+                let key = (
+                    r["scene_id"].as_u64().unwrap(),
+                    r["im_id"].as_u64().unwrap(),
+                );
+                (key, r["classify_ms"].as_f64().unwrap_or(0.0))
+            })
+            .collect();
+        let light = frames.values().filter(|&&ms| ms < 1.0).count();
+        assert!(
+            light * 2 > frames.len(),
+            "stage 1 ran on most frames: {frames:?}"
+        );
+    }
+}

@@ -147,6 +147,9 @@ pub enum ObjectState {
     /// An annotated object no proposal matched (written by the evaluation of detected boxes,
     /// never by a stage).
     Undetected = 8,
+    /// Tracking: its new track's first coarse registration is still under way (through the
+    /// processes only; the frame after it returns is followed).
+    AwaitingTrack = 9,
 }
 
 impl ObjectState {
@@ -161,6 +164,7 @@ impl ObjectState {
             NotInDatabase,
             Unknown,
             Undetected,
+            AwaitingTrack,
         ]
         .into_iter()
         .find(|s| *s as u32 == v)
@@ -176,6 +180,7 @@ impl ObjectState {
             ObjectState::NotInDatabase => "not_in_database",
             ObjectState::Unknown => "unknown",
             ObjectState::Undetected => "undetected",
+            ObjectState::AwaitingTrack => "awaiting_track",
         }
     }
 }
@@ -277,7 +282,85 @@ pub struct JobHeader {
     pub score: f32,
     /// 1 on first dispatch, 2 when retried after its worker died.
     pub attempt: u32,
+    /// With tracking: the object's track (0: none) and why this job runs (a [`Tracked`]:
+    /// `tracked` for an ICP follow, else the coarse registration's reason; 0: untracked).
+    pub track_id: u64,
+    pub tracking: u32,
+    /// A follow's stored view and start pose (row-major, metres).
+    pub view: u32,
+    pub start: [f64; 16],
     pub trace: Trace,
+}
+
+/// How a tracked run got an object's pose (`PoseResult::tracking`, `JobHeader::tracking`).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tracked {
+    /// ICP from the track's prediction (no coarse registration).
+    Tracked = 1,
+    /// Coarse: a new track.
+    New = 2,
+    /// Coarse: the periodic check of a track.
+    Check = 3,
+    /// The tracked ICP lost it; coarse found it again.
+    Recovered = 4,
+    /// The tracked ICP lost it and coarse did not find it: the track ended.
+    Lost = 5,
+}
+
+impl Tracked {
+    pub fn from_u32(v: u32) -> Option<Tracked> {
+        [
+            Self::Tracked,
+            Self::New,
+            Self::Check,
+            Self::Recovered,
+            Self::Lost,
+        ]
+        .into_iter()
+        .find(|t| *t as u32 == v)
+    }
+}
+
+/// What the refiner learnt of a track, refiner -> classifier (the tracks' owner): the one
+/// message that flows backwards, so the next frame starts from the newest pose.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+pub struct TrackUpdate {
+    pub track_id: u64,
+    /// The job it answers.
+    pub job_id: u64,
+    /// The frame the pose belongs to.
+    pub seq: u64,
+    /// A [`TrackOutcome`].
+    pub outcome: u32,
+    /// The stored view the pose was found with.
+    pub view: u32,
+    /// Row-major 4x4, metres (outcomes `followed` and `coarse_found`).
+    pub camera_from_model: [f64; 16],
+}
+
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackOutcome {
+    /// The tracked ICP held.
+    Followed = 1,
+    /// The tracked ICP lost it: the classifier registers the same points coarsely.
+    Lost = 2,
+    /// A coarse registration of the track found it (the refined pose).
+    CoarseFound = 3,
+    /// A coarse registration of the track found nothing: the track ends.
+    CoarseNotFound = 4,
+}
+
+impl TrackOutcome {
+    pub fn from_u32(v: u32) -> Option<TrackOutcome> {
+        use TrackOutcome::*;
+        [Followed, Lost, CoarseFound, CoarseNotFound]
+            .into_iter()
+            .find(|t| *t as u32 == v)
+    }
 }
 
 /// How a job ended.
@@ -344,6 +427,11 @@ pub struct PoseResult {
     pub camera_from_model: [f64; 16],
     /// NUL-padded UTF-8: why a job failed or found nothing.
     pub reason: [u8; 96],
+    /// With tracking: the job's track (0: none) and how the pose came (a [`Tracked`]; 0:
+    /// untracked).
+    pub track_id: u64,
+    pub tracking: u32,
+    pub reserved: u32,
     pub trace: Trace,
 }
 
@@ -376,6 +464,9 @@ impl Default for PoseResult {
             icp_ns: 0,
             camera_from_model: [0.0; 16],
             reason: [0; 96],
+            track_id: 0,
+            tracking: 0,
+            reserved: 0,
             trace: Trace::default(),
         }
     }
@@ -395,6 +486,8 @@ impl PoseResult {
             score: h.score,
             worker,
             attempt: h.attempt,
+            track_id: h.track_id,
+            tracking: h.tracking,
             trace: h.trace,
             ..Default::default()
         }

@@ -7,6 +7,8 @@
 //! worker --done--> classifier (job completions: the dispatcher's only input from workers
 //!                  besides heartbeats, so results flow forward only)
 //! classifier --failed--> sink (jobs the dispatcher gave up on)
+//! with tracking: classifier --follow--> refiner --tracks--> classifier (the tracks' owner
+//!                hears each track's newest pose: the one edge that flows backwards)
 //! worker --heartbeats--> classifier;  frame-source --stream_end--> sink
 //! every stage --progress--> launcher (its watchdog)
 //! sink --results--> other programs (one FrameResult per frame: crate::published)
@@ -15,6 +17,7 @@
 use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, PROGRESS_QUEUE, STREAM_END_QUEUE};
 use crate::msg::{
     Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, Progress, StreamEnd,
+    TrackUpdate,
 };
 use crate::node::{SliceTopic, Topic};
 use crate::published::FrameResult;
@@ -50,6 +53,17 @@ pub fn jobs(worker: u32, q: Queue) -> SliceTopic<JobHeader, f32> {
 /// the prepared scene crop, seven floats a point (x, y, z, nx, ny, nz, colour `0xRRGGBB`).
 pub fn coarse(q: Queue) -> SliceTopic<PoseResult, f32> {
     SliceTopic::new("coarse", q, POINTS_SLICE_LEN)
+}
+
+/// Tracked objects to follow by ICP, classifier -> refiner: a [`JobHeader`] with the track's
+/// view and start pose + the scene points, as a job's.
+pub fn follow(q: Queue) -> SliceTopic<JobHeader, f32> {
+    SliceTopic::new("follow", q, POINTS_SLICE_LEN)
+}
+
+/// What the refiner learnt of each track, refiner -> classifier (the feedback edge).
+pub fn tracks() -> Topic<TrackUpdate> {
+    Topic::new("tracks", CONTROL_QUEUE)
 }
 
 /// Final results, refiner -> sink.

@@ -191,6 +191,35 @@ impl Message for JobHeader {
         if self.attempt == 0 {
             return Err(Invalid::Inconsistent("attempt 0"));
         }
+        tracking(self.tracking)?;
+        if self.tracking == Tracked::Tracked as u32 {
+            finite("start", &self.start)?;
+        }
+        Ok(())
+    }
+}
+
+fn tracking(value: u32) -> Result<(), Invalid> {
+    known(
+        "tracking",
+        value,
+        value == 0 || Tracked::from_u32(value).is_some(),
+    )
+}
+
+impl Message for TrackUpdate {
+    fn validate(&self, _: usize) -> Result<(), Invalid> {
+        let outcome = TrackOutcome::from_u32(self.outcome);
+        known("outcome", self.outcome, outcome.is_some())?;
+        if self.track_id == 0 {
+            return Err(Invalid::Inconsistent("track 0"));
+        }
+        if matches!(
+            outcome,
+            Some(TrackOutcome::Followed | TrackOutcome::CoarseFound)
+        ) {
+            finite("camera_from_model", &self.camera_from_model)?;
+        }
         Ok(())
     }
 }
@@ -208,6 +237,7 @@ impl Message for PoseResult {
             self.candidate_count as u64,
             MAX_CANDIDATES,
         )?;
+        tracking(self.tracking)?;
         if self.status == JobStatus::Found as u32 {
             finite("camera_from_model", &self.camera_from_model)?;
             for c in self.candidates() {

@@ -96,6 +96,17 @@ pub fn of(cfg: &Config) -> Result<Footprint, StageError> {
         refine as u64,
         topics::poses(q.poses).bytes_per_writer(),
     );
+    let tracking = refine && cfg.track.enabled;
+    add(
+        "follow",
+        tracking as u64,
+        topics::follow(q.follow).bytes_per_writer(),
+    );
+    add(
+        "tracks",
+        tracking as u64,
+        topics::tracks().bytes_per_writer(),
+    );
     add("stream_end", 1, topics::stream_end().bytes_per_writer());
     // Every stage's run loop reports its progress.
     let stages = 3 + workers + refine as u64;

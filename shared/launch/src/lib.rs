@@ -328,9 +328,9 @@ pub fn dry_run(config_path: &Path) -> Result<String, LaunchError> {
 fn preflight(config_path: &Path) -> Result<Config, LaunchError> {
     let cfg = Config::load(config_path)?;
     let mut missing = cfg.missing_inputs();
-    if cfg.track.enabled {
+    if cfg.track.enabled && cfg.coarse.enabled && !cfg.refine.enabled {
         missing.push(
-            "track.enabled: tracking runs in one process for now (posepipe eval --track)".into(),
+            "track.enabled needs refine.enabled: the refiner follows the tracked objects".into(),
         );
     }
     if let Err(e) = posepipe_pipeline::plan::resolve_target(&cfg) {

@@ -6,6 +6,12 @@
 //! worker and retries or fails the jobs of workers that are gone; failures go to the sink on
 //! the `failed` service. New frames wait while jobs pile up (the frame queue then applies its
 //! policy).
+//!
+//! With tracking it owns the tracks ([`Tracker`]): a dispatched object whose track has a pose
+//! goes to the refiner on `follow` (ICP from the prediction) instead of a worker; the
+//! refiner's `tracks` feedback brings each track's newest pose, a loss (its points then go to
+//! a worker for a coarse recovery, as in one process) or a coarse outcome. Boxes continuing
+//! labelled ones skip stage 1 ([`Labels`]).
 
 use std::collections::{HashMap, HashSet};
 
@@ -13,11 +19,16 @@ use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_ipc::node::SliceOutput;
 use posepipe_ipc::{topics, Flow, Node};
+use posepipe_registration::transform::from_row_major;
 
 use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
 use crate::plan::{classify_and_plan, Cadence, Rules};
+use crate::track::{finish_tracked_coarse, sighting, tracked_job, Labels, Step, Tracker, Why};
 use crate::{Config, StageError};
+
+/// Follow jobs are numbered from here, apart from the dispatcher's.
+const FOLLOW_IDS: u64 = 1 << 62;
 
 fn pid_alive(pid: u32) -> bool {
     // SAFETY: kill with signal 0 only checks that the process exists.
@@ -37,7 +48,15 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "classifier")?;
     let mut classifier = load_classifier(cfg)?;
     let rules = Rules::of(cfg, known_instances(cfg)?)?;
-    let mut cadence = Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms);
+    let tracking = cfg.track.enabled && cfg.coarse.enabled;
+    // Tracking schedules coarse registration itself: no cadence skips.
+    let mut cadence = if cfg.track.enabled {
+        Cadence::new(1, 0)
+    } else {
+        Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms)
+    };
+    let mut tracker = Tracker::new(cfg.track.clone());
+    let mut labels = cfg.track.enabled.then(|| Labels::new(cfg.track.clone()));
     let q = &cfg.queues;
     let frames = node.input(&topics::frames(q.frames))?;
     let detections = node.output(&topics::detections(q.detections))?;
@@ -51,6 +70,19 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     } else {
         (None, None, None)
     };
+    let (follow, updates) = if tracking {
+        (
+            Some(node.output(&topics::follow(q.follow))?),
+            Some(node.input(&topics::tracks())?),
+        )
+    } else {
+        (None, None)
+    };
+    // Follows sent and not yet answered, by job id (a loss sends their points to a worker).
+    let mut follows: HashMap<u64, (JobHeader, Vec<f32>)> = HashMap::new();
+    let mut next_follow = FOLLOW_IDS;
+    // Coarse jobs of tracks whose answer has not come back (for `track.wait_for_poses`).
+    let mut coarse_out: HashSet<u64> = HashSet::new();
     let mut job_outputs: HashMap<u32, SliceOutput<JobHeader, f32>> = HashMap::new();
     let mut dispatcher = Dispatcher::new(
         cfg.supervise.worker_timeout_ms.saturating_mul(1_000_000),
@@ -63,6 +95,43 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             return Ok::<_, StageError>(Flow::Done);
         }
         let mut busy = false;
+        if let Some(updates) = &updates {
+            while let Some(u) = updates.recv()? {
+                busy = true;
+                tracing::debug!(
+                    "track {} frame {}: outcome {} (job {})",
+                    u.track_id,
+                    u.seq,
+                    u.outcome,
+                    u.job_id
+                );
+                let pose = from_row_major(&u.camera_from_model);
+                match TrackOutcome::from_u32(u.outcome) {
+                    Some(TrackOutcome::Followed) => {
+                        follows.remove(&u.job_id);
+                        tracker.record(u.track_id, u.seq, pose, u.view, false);
+                    }
+                    Some(TrackOutcome::CoarseFound) => {
+                        coarse_out.remove(&u.job_id);
+                        tracker.record(u.track_id, u.seq, pose, u.view, true)
+                    }
+                    Some(TrackOutcome::CoarseNotFound) => {
+                        coarse_out.remove(&u.job_id);
+                        tracker.end(u.track_id)
+                    }
+                    Some(TrackOutcome::Lost) => {
+                        if let Some((h, points)) = follows.remove(&u.job_id) {
+                            let why = Step::Coarse {
+                                track: u.track_id,
+                                why: Why::Lost,
+                            };
+                            coarse_out.insert(dispatcher.submit(tracked_job(&h, &why), points));
+                        }
+                    }
+                    None => {} // refused by the input's validation already
+                }
+            }
+        }
         if let (Some(hb), Some(done), Some(failed)) = (&heartbeats, &done, &failed) {
             // Completions first: a job whose result is already on its way is done, even if
             // its worker died right after sending it.
@@ -75,7 +144,12 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 gave_up.extend(dispatcher.heartbeat(&b, now_ns()));
             }
             gave_up.extend(dispatcher.tick(now_ns(), pid_alive));
-            for r in gave_up {
+            for mut r in gave_up {
+                if r.track_id != 0 {
+                    finish_tracked_coarse(&mut r);
+                    tracker.end(r.track_id);
+                    coarse_out.remove(&r.job_id);
+                }
                 failed.send(r)?;
                 busy = true;
             }
@@ -92,8 +166,13 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 busy = true;
             }
         }
-        if dispatcher.backlogged() {
-            return Ok(Flow::Busy);
+        // Jobs pile up, or follows wait on the refiner (the next frame's starts would be
+        // older), or (`wait_for_poses`) any track's answer is out: leave the frames queued.
+        let waiting = cfg.track.wait_for_poses && !(follows.is_empty() && coarse_out.is_empty());
+        if dispatcher.backlogged() || follows.len() >= q.follow.depth || waiting {
+            // Idle unless this step did work: waiting must not take a core from the stages
+            // it waits for.
+            return Ok(if busy { Flow::Busy } else { Flow::Idle });
         }
         let Some(sample) = frames.recv()? else {
             return Ok(if busy { Flow::Busy } else { Flow::Idle });
@@ -111,6 +190,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         let bytes = sample.payload();
         let plan = classify_and_plan(
             classifier.as_mut(),
+            labels.as_mut(),
             &cfg.detector,
             &h,
             bytes,
@@ -119,6 +199,9 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         )?;
         let mut d = plan.detections;
         d.frames_dropped_before = dropped;
+        if tracking {
+            tracker.begin_frame(h.scene_id, h.seq);
+        }
         for job in plan.jobs {
             let header = JobHeader {
                 seq: h.seq,
@@ -130,7 +213,27 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 trace: h.trace,
                 ..Default::default()
             };
-            dispatcher.submit(header, job.points);
+            let (Some(follow), Some(det)) = (&follow, d.objects.get(job.obj_index as usize)) else {
+                dispatcher.submit(header, job.points);
+                continue;
+            };
+            let step = tracker.step(&sighting(job.obj_id, det, &job.points), h.seq);
+            match step {
+                Step::Follow { .. } => {
+                    let mut f = tracked_job(&header, &step);
+                    (f.job_id, f.attempt) = (next_follow, 1);
+                    next_follow += 1;
+                    f.trace.mark(Point::ClassifierOut);
+                    follow.send(f, &job.points)?;
+                    follows.insert(f.job_id, (f, job.points));
+                }
+                Step::Coarse { .. } => {
+                    coarse_out.insert(dispatcher.submit(tracked_job(&header, &step), job.points));
+                }
+                Step::Awaiting { .. } => {
+                    d.objects[job.obj_index as usize].state = ObjectState::AwaitingTrack as u32
+                }
+            }
         }
         d.trace.mark(Point::ClassifierOut);
         detections.send(d)?;

@@ -7,6 +7,7 @@ use posepipe_ipc::msg::FrameHeader;
 use posepipe_vision::{Classifier, PixelBox};
 
 use crate::plan::FrameObjects;
+use crate::track::Labels;
 use crate::{Config, StageError};
 
 /// The config's classifier, or `None` when stage 1 is disabled.
@@ -63,6 +64,48 @@ pub fn predict(
                     .parse::<u32>()
                     .ok()
                     .map(|id| (id, score as f32))
+            })
+        })
+        .collect())
+}
+
+/// [`predict`] with tracking: a box that continues a labelled one keeps its instance
+/// ([`Labels::recall`]), the others go through stage 1 and are remembered.
+pub fn predict_unlabelled(
+    classifier: Option<&mut Classifier>,
+    labels: &mut Labels,
+    h: &FrameHeader,
+    rgb_bytes: &[u8],
+    objects: &FrameObjects,
+) -> Result<Vec<Option<(u32, f32)>>, StageError> {
+    labels.begin_frame(h.scene_id, h.seq);
+    let kept: Vec<Option<(u32, f32)>> = objects
+        .objects
+        .iter()
+        .map(|o| labels.recall(o.gt.obj_id, o.bbox, h.seq))
+        .collect();
+    let todo = FrameObjects {
+        objects: objects
+            .objects
+            .iter()
+            .zip(&kept)
+            .filter(|(_, k)| k.is_none())
+            .map(|(o, _)| o.clone())
+            .collect(),
+        ..Default::default()
+    };
+    let mut fresh = predict(classifier, h, rgb_bytes, &todo)?.into_iter();
+    Ok(objects
+        .objects
+        .iter()
+        .zip(kept)
+        .map(|(o, k)| {
+            k.or_else(|| {
+                let p = fresh.next().flatten();
+                if let Some(p) = p {
+                    labels.remember(o.gt.obj_id, o.bbox, p, h.seq);
+                }
+                p
             })
         })
         .collect())

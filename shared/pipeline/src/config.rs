@@ -95,10 +95,12 @@
 //! jobs = { depth = 4, policy = "block" }
 //! coarse = { depth = 8, policy = "block" }
 //! poses = { depth = 64, policy = "block" }
+//! follow = { depth = 8, policy = "block" }   # tracked objects to the refiner; also the
+//!                              # follows awaiting an answer before new frames wait
 //! detections = { depth = 64, policy = "block" }
 //! results = { depth = 64, policy = "drop-oldest" }  # published frames, for other programs:
 //!                              # a slow subscriber loses the oldest, never stalls the run
-//! [track]                      # in process (`posepipe eval --track`); see pipeline::track
+//! [track]                      # see pipeline::track (owner: the classifier; needs the refiner)
 //! enabled = false              # follow each object by ICP from its last pose; coarse only for
 //!                              # a new object, on loss, and every check_every_n_frames
 //! check_every_n_frames = 15
@@ -113,6 +115,11 @@
 //! icp_damping = 0.001          # tracked ICP's damping (free directions of symmetric shapes)
 //! merged_views = false         # follow every stored view merged (the whole model) instead of
 //!                              # the view coarse chose (measured: no better, less precise)
+//! reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
+//!                              # stage-1 instance this long without the CNN (then one
+//!                              # such box a frame is classified again)
+//! wait_for_poses = false       # processes: plan a frame only once every track's answer is
+//!                              # in (one process's decisions; `eval --processes --track`)
 //! [supervise]
 //! restart_workers = true       # a worker that dies is started again and rejoins
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL
@@ -270,6 +277,9 @@ pub struct Queues {
     pub jobs: Queue,
     pub coarse: Queue,
     pub poses: Queue,
+    /// Tracked objects to follow, classifier -> refiner; also how many follows may wait for
+    /// the refiner's answer before the classifier leaves new frames queued.
+    pub follow: Queue,
     pub detections: Queue,
     pub results: Queue,
 }
@@ -392,6 +402,7 @@ impl Default for Queues {
             jobs: Queue::new(4, Policy::Block),
             coarse: Queue::new(8, Policy::Block),
             poses: Queue::new(64, Policy::Block),
+            follow: Queue::new(8, Policy::Block),
             detections: Queue::new(64, Policy::Block),
             results: Queue::new(64, Policy::DropOldest),
         }

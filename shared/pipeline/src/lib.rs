@@ -22,6 +22,7 @@ pub mod classify;
 pub mod config;
 pub mod crop;
 pub mod dispatch;
+pub mod follow;
 pub mod frame_source;
 pub mod inprocess;
 pub mod logging;

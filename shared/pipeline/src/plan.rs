@@ -26,6 +26,7 @@ use posepipe_ipc::msg::{
 
 use crate::config::{BoxSource, DetectorStage, Source};
 use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
+use crate::track::Labels;
 use crate::Config;
 
 /// An object of a frame: the box the stages use, a proposal's pixels, the annotation.
@@ -249,11 +250,13 @@ pub struct FramePlan {
 }
 
 /// What the classifier does with a frame, in one call for the process and the in-process
-/// runner: the frame's objects ([`frame_objects`]), stage 1 on them, the plan; the
-/// detections' `classify_ns` covers the objects and stage 1. `payload` is the frame's RGB8
-/// then depth bytes.
+/// runner: the frame's objects ([`frame_objects`]), stage 1 on them (with `labels`, tracking:
+/// only on the boxes that need it), the plan; the detections' `classify_ns` covers the objects
+/// and stage 1. `payload` is the frame's RGB8 then depth bytes.
+#[allow(clippy::too_many_arguments)]
 pub fn classify_and_plan(
     classifier: Option<&mut posepipe_vision::Classifier>,
+    labels: Option<&mut Labels>,
     detector: &DetectorStage,
     h: &FrameHeader,
     payload: &[u8],
@@ -264,7 +267,12 @@ pub fn classify_and_plan(
         payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
     let t0 = now_ns();
     let objects = frame_objects(h, depth, detector);
-    let predictions = crate::classify::predict(classifier, h, rgb, &objects)?;
+    let predictions = match labels {
+        Some(labels) if classifier.is_some() => {
+            crate::classify::predict_unlabelled(classifier, labels, h, rgb, &objects)?
+        }
+        _ => crate::classify::predict(classifier, h, rgb, &objects)?,
+    };
     let classify_ns = now_ns() - t0;
     let mut plan = plan_frame(
         h,

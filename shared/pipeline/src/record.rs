@@ -115,21 +115,7 @@ pub struct ResultFields {
     pub tracking: Option<Tracked>,
 }
 
-/// How a tracked run got an object's pose.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Tracked {
-    /// ICP from the track's prediction (no coarse registration).
-    Tracked,
-    /// Coarse: a new track.
-    New,
-    /// Coarse: the periodic check of a track.
-    Check,
-    /// The tracked ICP lost it; coarse found it again.
-    Recovered,
-    /// The tracked ICP lost it and coarse did not find it: the track ended.
-    Lost,
-}
+pub use posepipe_ipc::msg::Tracked;
 
 /// Why `results.jsonl` could not be read.
 #[derive(Debug, thiserror::Error)]
@@ -206,7 +192,7 @@ impl ObjectRecord {
             coarse_ms: r.coarse_ns as f64 / 1e6,
             icp_ms: r.icp_ns as f64 / 1e6,
             camera_from_model: r.camera_from_model.to_vec(),
-            tracking: None,
+            tracking: Tracked::from_u32(r.tracking),
         });
     }
 

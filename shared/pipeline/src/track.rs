@@ -9,19 +9,31 @@
 //!   proposals, a track of the same predicted instance whose last box overlaps (IoU >=
 //!   `match_iou`) or whose last 3-D centroid is within `match_distance_m`, the best overlap
 //!   first. One track per object and frame.
-//! - **Start**: the last `camera_from_model`, moved by the last frame-to-frame motion when the
-//!   track was seen in the two frames before (constant velocity in the camera frame: objects
-//!   stand still, the camera moves smoothly).
+//! - **Start**: the newest `camera_from_model` known, moved by the last frame-to-frame motion
+//!   once per frame since, when poses of two consecutive frames are known and within the jump
+//!   bounds of each other (constant velocity in the camera frame: objects stand still, the
+//!   camera moves smoothly; a coarse pose that disagrees with the followed one is no motion). Through the
+//!   processes the newest pose may be a frame or two old: the refiner's feedback arrives
+//!   after the classifier planned the next frame.
 //! - **Coarse**: a new track; a track last coarse-checked `check_every_n_frames` frames ago; a
 //!   tracked ICP that lost it: fitness under `min_fitness`, inlier RMSE over `max_rmse_m`, or
 //!   the pose moved from the start by more than `max_jump_m` / `max_jump_deg`. A loss that
 //!   coarse recovers counts as a recovery; one it cannot is reported not found, the track
-//!   ends and its reason says so.
+//!   ends and its reason says so. A new track's later sightings wait (`awaiting_track`) until
+//!   its first coarse result is known (never in one process, where it is at once).
+//! - **Stage 1** ([`Labels`]): a box that continues one of the frame before keeps its
+//!   instance for `reclassify_every_n_frames` frames without running the CNN.
 
 use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
 use posepipe_registration::icp::RegistrationResult;
+
+pub use posepipe_ipc::msg::Tracked;
+use posepipe_ipc::msg::{Detection, JobHeader, JobStatus, PoseResult};
+use posepipe_registration::transform::to_row_major;
+
+use crate::crop::JOB_STRIDE;
 
 /// `[track]` of the config.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -42,6 +54,13 @@ pub struct TrackParams {
     /// Follow the instance's stored views merged in the model frame (the whole model) instead
     /// of the one view coarse chose.
     pub merged_views: bool,
+    /// A box that continues one of the frame before keeps its stage-1 instance this many
+    /// frames before it is classified again.
+    pub reclassify_every_n_frames: u64,
+    /// Through the processes: the classifier plans a frame only once every track's answer for
+    /// the frames before is in (the same decisions as in one process, for evaluating a
+    /// recording); off, it never waits (a live camera: a pose heard late starts a later frame).
+    pub wait_for_poses: bool,
 }
 
 impl Default for TrackParams {
@@ -58,6 +77,35 @@ impl Default for TrackParams {
             max_missed_frames: 5,
             icp_damping: 1e-3,
             merged_views: false,
+            reclassify_every_n_frames: 30,
+            wait_for_poses: false,
+        }
+    }
+}
+
+impl TrackParams {
+    /// Why a tracked ICP result from `start` lost its object, or `None` when it holds.
+    pub fn lost(&self, start: &Matrix4<f64>, r: &RegistrationResult) -> Option<String> {
+        let (dt, dr) = pose_change(start, &r.target_from_source);
+        if r.fitness < self.min_fitness {
+            Some(format!(
+                "track lost: ICP fitness {:.2} < {:.2}",
+                r.fitness, self.min_fitness
+            ))
+        } else if r.inlier_rmse > self.max_rmse_m {
+            Some(format!(
+                "track lost: ICP RMSE {:.1} mm > {:.1} mm",
+                r.inlier_rmse * 1e3,
+                self.max_rmse_m * 1e3
+            ))
+        } else if dt > self.max_jump_m || dr > self.max_jump_deg {
+            Some(format!(
+                "track lost: jumped {:.0} mm / {:.0} deg from its prediction",
+                dt * 1e3,
+                dr
+            ))
+        } else {
+            None
         }
     }
 }
@@ -77,28 +125,60 @@ pub struct Sighting {
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Track {
+    /// Unique within the tracker's life (never 0).
+    pub id: u64,
     pub obj_id: u32,
     pub gt_obj_id: u32,
+    /// The last sighting's box and centroid.
     pub bbox: [i32; 4],
     pub centroid: [f64; 3],
-    pub camera_from_model: Matrix4<f64>,
-    /// The pose one frame before `camera_from_model`, when the track was seen then.
+    /// The newest pose and the frame it belongs to; `None` while the first coarse
+    /// registration is under way.
+    pub pose: Option<(u64, Matrix4<f64>)>,
+    /// The pose of the frame just before `pose`'s, when known (the velocity).
     pub previous: Option<Matrix4<f64>>,
     /// The stored view the coarse stage chose (ICP follows it).
     pub view: u32,
+    /// The last frame it was sighted in.
     pub last_seq: u64,
+    /// The last frame a coarse registration was asked for.
     pub last_coarse_seq: u64,
     /// A sighting of this frame continues it already.
     taken: bool,
+}
+
+impl Track {
+    /// The start for frame `seq`: the newest pose moved by the last frame-to-frame motion
+    /// once per frame since (constant velocity in the camera frame), or as it is without a
+    /// velocity.
+    pub fn predict(&self, seq: u64) -> Option<Matrix4<f64>> {
+        let (at, pose) = self.pose?;
+        let Some(prev) = self.previous else {
+            return Some(pose);
+        };
+        let motion = pose * prev.try_inverse().unwrap_or_else(Matrix4::identity);
+        let mut start = pose;
+        for _ in 0..seq.saturating_sub(at) {
+            start = motion * start;
+        }
+        Some(start)
+    }
 }
 
 /// What to do with a sighting.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Step {
     /// ICP of the track's view from `start`.
-    Follow { track: usize, start: Matrix4<f64> },
+    Follow {
+        track: u64,
+        view: u32,
+        start: Matrix4<f64>,
+    },
     /// Coarse registration, then ICP.
-    Coarse { track: Option<usize>, why: Why },
+    Coarse { track: u64, why: Why },
+    /// The track's first coarse registration has not returned (only when it runs elsewhere:
+    /// through the processes).
+    Awaiting { track: u64 },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -110,12 +190,35 @@ pub enum Why {
     Lost,
 }
 
-/// The tracks of one sequence.
+impl Why {
+    /// What a coarse result for this reason reports when it finds the object.
+    pub fn tracked(self) -> Tracked {
+        match self {
+            Why::New => Tracked::New,
+            Why::Check => Tracked::Check,
+            Why::Lost => Tracked::Recovered,
+        }
+    }
+}
+
+/// The report of a tracked coarse result: `requested` is the job's [`Why::tracked`]; a
+/// recovery that found nothing is `lost`.
+pub fn coarse_outcome(requested: Tracked, found: bool) -> Tracked {
+    match (requested, found) {
+        (Tracked::Recovered, false) => Tracked::Lost,
+        (t, _) => t,
+    }
+}
+
+/// The tracks of one sequence. A pure state machine fed sightings in frame order and poses
+/// in any order (a pose older than a track's newest is ignored), so its owner may hear the
+/// poses late, as the classifier does from the refiner.
 #[derive(Debug, Clone, Default)]
 pub struct Tracker {
     pub params: TrackParams,
     pub tracks: Vec<Track>,
     scene: Option<u32>,
+    next_id: u64,
 }
 
 fn iou(a: [i32; 4], b: [i32; 4]) -> f64 {
@@ -166,7 +269,12 @@ impl Tracker {
         }
     }
 
-    /// The track a sighting continues, if any (see the module's association rule).
+    pub fn get(&self, id: u64) -> Option<&Track> {
+        self.tracks.iter().find(|t| t.id == id)
+    }
+
+    /// The index of the track a sighting continues, if any (see the module's association
+    /// rule).
     pub fn associate(&self, s: &Sighting) -> Option<usize> {
         let free = |i: usize| !self.tracks[i].taken;
         if s.gt_obj_id != 0 {
@@ -187,107 +295,233 @@ impl Tracker {
             .map(|(i, _, _)| i)
     }
 
-    /// What to do with a sighting in frame `seq`; the track it continues is taken for the
-    /// frame.
+    /// What to do with a sighting in frame `seq`: the track it continues is taken for the
+    /// frame and moves to the sighting; a sighting that continues none starts a track whose
+    /// pose the first coarse registration gives.
     pub fn step(&mut self, s: &Sighting, seq: u64) -> Step {
         let Some(i) = self.associate(s) else {
+            self.next_id += 1;
+            let id = self.next_id;
+            self.tracks.push(Track {
+                id,
+                obj_id: s.obj_id,
+                gt_obj_id: s.gt_obj_id,
+                bbox: s.bbox,
+                centroid: s.centroid,
+                pose: None,
+                previous: None,
+                view: 0,
+                last_seq: seq,
+                last_coarse_seq: seq,
+                taken: true,
+            });
             return Step::Coarse {
-                track: None,
+                track: id,
                 why: Why::New,
             };
         };
-        self.tracks[i].taken = true;
-        let t = &self.tracks[i];
-        if seq.saturating_sub(t.last_coarse_seq) >= self.params.check_every_n_frames {
+        let check_every = self.params.check_every_n_frames;
+        let t = &mut self.tracks[i];
+        t.taken = true;
+        t.bbox = s.bbox;
+        t.centroid = s.centroid;
+        t.obj_id = s.obj_id;
+        t.last_seq = seq;
+        let Some(start) = t.predict(seq) else {
+            return Step::Awaiting { track: t.id };
+        };
+        if seq.saturating_sub(t.last_coarse_seq) >= check_every {
+            t.last_coarse_seq = seq;
             return Step::Coarse {
-                track: Some(i),
+                track: t.id,
                 why: Why::Check,
             };
         }
-        let start = match t.previous {
-            Some(prev) if t.last_seq + 1 == seq => {
-                let motion =
-                    t.camera_from_model * prev.try_inverse().unwrap_or_else(Matrix4::identity);
-                motion * t.camera_from_model
-            }
-            _ => t.camera_from_model,
-        };
-        Step::Follow { track: i, start }
-    }
-
-    /// Why a tracked ICP result lost its object, or `None` when it holds.
-    pub fn lost(&self, start: &Matrix4<f64>, r: &RegistrationResult) -> Option<String> {
-        let p = &self.params;
-        let (dt, dr) = pose_change(start, &r.target_from_source);
-        if r.fitness < p.min_fitness {
-            Some(format!(
-                "track lost: ICP fitness {:.2} < {:.2}",
-                r.fitness, p.min_fitness
-            ))
-        } else if r.inlier_rmse > p.max_rmse_m {
-            Some(format!(
-                "track lost: ICP RMSE {:.1} mm > {:.1} mm",
-                r.inlier_rmse * 1e3,
-                p.max_rmse_m * 1e3
-            ))
-        } else if dt > p.max_jump_m || dr > p.max_jump_deg {
-            Some(format!(
-                "track lost: jumped {:.0} mm / {:.0} deg from its prediction",
-                dt * 1e3,
-                dr
-            ))
-        } else {
-            None
+        Step::Follow {
+            track: t.id,
+            view: t.view,
+            start,
         }
     }
 
-    /// Records a pose for a sighting in frame `seq` (from coarse when `coarse`), continuing
-    /// `track` or starting one.
-    pub fn update(
+    /// Records a pose of track `id` in frame `seq` (from coarse registration when `coarse`:
+    /// its view becomes the one followed). A pose older than the track's newest only changes
+    /// the view; an unknown track (ended meanwhile) is ignored.
+    pub fn record(
         &mut self,
-        track: Option<usize>,
-        s: &Sighting,
+        id: u64,
+        seq: u64,
         camera_from_model: Matrix4<f64>,
         view: u32,
-        seq: u64,
         coarse: bool,
     ) {
-        match track.and_then(|i| self.tracks.get_mut(i)) {
-            Some(t) => {
-                t.previous = (t.last_seq + 1 == seq).then_some(t.camera_from_model);
-                t.camera_from_model = camera_from_model;
-                t.bbox = s.bbox;
-                t.centroid = s.centroid;
-                t.obj_id = s.obj_id;
-                t.last_seq = seq;
-                if coarse {
-                    t.view = view;
-                    t.last_coarse_seq = seq;
-                }
+        let Some(t) = self.tracks.iter_mut().find(|t| t.id == id) else {
+            return;
+        };
+        if coarse {
+            t.view = view;
+            t.last_coarse_seq = t.last_coarse_seq.max(seq);
+        }
+        match t.pose {
+            Some((at, _)) if at >= seq => {}
+            Some((at, pose)) => {
+                // A velocity only from a smooth step: a coarse pose that disagrees with the
+                // followed one (a symmetric turn, a recovery) is no camera motion.
+                let (dt, dr) = pose_change(&pose, &camera_from_model);
+                let smooth = dt <= self.params.max_jump_m && dr <= self.params.max_jump_deg;
+                t.previous = (at + 1 == seq && smooth).then_some(pose);
+                t.pose = Some((seq, camera_from_model));
             }
-            None => {
-                self.tracks.push(Track {
-                    obj_id: s.obj_id,
-                    gt_obj_id: s.gt_obj_id,
-                    bbox: s.bbox,
-                    centroid: s.centroid,
-                    camera_from_model,
-                    previous: None,
-                    view,
-                    last_seq: seq,
-                    last_coarse_seq: seq,
-                    taken: true,
-                });
-            }
+            None => t.pose = Some((seq, camera_from_model)),
         }
     }
 
-    /// Ends a track coarse could not recover.
-    pub fn end(&mut self, track: usize) {
-        if track < self.tracks.len() {
-            self.tracks.remove(track);
+    /// Ends a track (coarse could not find its object).
+    pub fn end(&mut self, id: u64) {
+        self.tracks.retain(|t| t.id != id);
+    }
+}
+
+/// Stage 1's answers for the boxes of a sequence, so that a box continuing one of the frame
+/// before (the same annotated object; a proposal: the best overlap, IoU >= `match_iou`)
+/// takes its instance without the CNN, and is classified again once
+/// `reclassify_every_n_frames` frames old (one such box a frame, the others wait their turn).
+/// Cleared on a new scene; a box unseen for more than `max_missed_frames` frames is forgotten.
+#[derive(Debug, Clone, Default)]
+pub struct Labels {
+    params: TrackParams,
+    scene: Option<u32>,
+    entries: Vec<Label>,
+    /// The frame that reclassified a box last.
+    reclassified: Option<u64>,
+}
+
+#[derive(Debug, Clone)]
+struct Label {
+    gt_obj_id: u32,
+    bbox: [i32; 4],
+    prediction: (u32, f32),
+    classified_seq: u64,
+    last_seq: u64,
+    taken: bool,
+}
+
+impl Labels {
+    pub fn new(params: TrackParams) -> Labels {
+        Labels {
+            params,
+            ..Default::default()
         }
     }
+
+    pub fn begin_frame(&mut self, scene_id: u32, seq: u64) {
+        if self.scene != Some(scene_id) {
+            self.entries.clear();
+            self.scene = Some(scene_id);
+        }
+        let max = self.params.max_missed_frames;
+        self.entries
+            .retain(|l| seq.saturating_sub(l.last_seq) <= max + 1);
+        for l in &mut self.entries {
+            l.taken = false;
+        }
+    }
+
+    /// The prediction a box of frame `seq` keeps, or `None` when it must be classified (no
+    /// box it continues, or its reclassification is due: then it is forgotten, and
+    /// [`Labels::remember`] records the new answer).
+    pub fn recall(&mut self, gt_obj_id: u32, bbox: [i32; 4], seq: u64) -> Option<(u32, f32)> {
+        let free = self.entries.iter().enumerate().filter(|(_, l)| !l.taken);
+        let i = if gt_obj_id != 0 {
+            free.filter(|(_, l)| l.gt_obj_id == gt_obj_id)
+                .map(|(i, _)| i)
+                .next()
+        } else {
+            free.map(|(i, l)| (i, iou(l.bbox, bbox)))
+                .filter(|&(_, o)| o >= self.params.match_iou)
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(i, _)| i)
+        }?;
+        // One reclassification a frame at most: boxes labelled together come due together,
+        // and a frame that ran the CNN on all of them would stall the ones behind it.
+        if seq.saturating_sub(self.entries[i].classified_seq)
+            >= self.params.reclassify_every_n_frames
+            && self.reclassified != Some(seq)
+        {
+            self.entries.remove(i);
+            self.reclassified = Some(seq);
+            return None;
+        }
+        let l = &mut self.entries[i];
+        (l.taken, l.bbox, l.last_seq) = (true, bbox, seq);
+        Some(l.prediction)
+    }
+
+    /// Records stage 1's answer for a box classified in frame `seq`.
+    pub fn remember(&mut self, gt_obj_id: u32, bbox: [i32; 4], prediction: (u32, f32), seq: u64) {
+        self.entries.push(Label {
+            gt_obj_id,
+            bbox,
+            prediction,
+            classified_seq: seq,
+            last_seq: seq,
+            taken: true,
+        });
+    }
+}
+
+/// The tracker's view of a dispatched object: its instance, annotation, box and the mean of
+/// its scene points.
+pub fn sighting(obj_id: u32, det: &Detection, points: &[f32]) -> Sighting {
+    let n = (points.len() / JOB_STRIDE).max(1) as f64;
+    let mut centroid = [0.0f64; 3];
+    for p in points.chunks_exact(JOB_STRIDE) {
+        for k in 0..3 {
+            centroid[k] += p[k] as f64 / n;
+        }
+    }
+    Sighting {
+        obj_id,
+        gt_obj_id: det.gt.obj_id,
+        bbox: det.bbox,
+        centroid,
+    }
+}
+
+/// The job header of a tracker step: a follow carries the track's view and start, a coarse
+/// job why it runs.
+pub fn tracked_job(jh: &JobHeader, step: &Step) -> JobHeader {
+    match *step {
+        Step::Follow { track, view, start } => JobHeader {
+            track_id: track,
+            tracking: Tracked::Tracked as u32,
+            view,
+            start: to_row_major(&start),
+            ..*jh
+        },
+        Step::Coarse { track, why } => JobHeader {
+            track_id: track,
+            tracking: why.tracked() as u32,
+            ..*jh
+        },
+        Step::Awaiting { track } => JobHeader {
+            track_id: track,
+            ..*jh
+        },
+    }
+}
+
+/// A tracked coarse result, in place: its report ([`coarse_outcome`]), and the reason of a
+/// loss coarse did not recover. True when it found the object.
+pub fn finish_tracked_coarse(r: &mut PoseResult) -> bool {
+    let found = r.status == JobStatus::Found as u32;
+    let requested = Tracked::from_u32(r.tracking).unwrap_or(Tracked::New);
+    r.tracking = coarse_outcome(requested, found) as u32;
+    if r.tracking == Tracked::Lost as u32 {
+        let why = r.reason();
+        r.set_reason(&format!("track lost; coarse did not recover it ({why})"));
+    }
+    found
 }
 
 #[cfg(test)]
@@ -321,6 +555,11 @@ mod tests {
         }
     }
 
+    fn close(a: &Matrix4<f64>, b: &Matrix4<f64>) -> bool {
+        let (dt, dr) = pose_change(a, b);
+        dt < 1e-9 && dr < 1e-6
+    }
+
     #[test]
     fn new_then_followed_with_constant_velocity_then_checked() {
         let mut tr = Tracker::new(TrackParams {
@@ -329,34 +568,33 @@ mod tests {
         });
         let s = sighting(4, 0, 100);
         tr.begin_frame(0, 0);
-        assert_eq!(
-            tr.step(&s, 0),
-            Step::Coarse {
-                track: None,
-                why: Why::New
-            }
-        );
-        tr.update(None, &s, pose(0.0, 0.0), 2, 0, true);
+        let Step::Coarse {
+            track,
+            why: Why::New,
+        } = tr.step(&s, 0)
+        else {
+            panic!("a new track")
+        };
+        tr.record(track, 0, pose(0.0, 0.0), 2, true);
         tr.begin_frame(0, 1);
-        let Step::Follow { track, start } = tr.step(&sighting(4, 0, 105), 1) else {
+        let Step::Follow { start, view, .. } = tr.step(&sighting(4, 0, 105), 1) else {
             panic!("followed")
         };
-        assert_eq!(start, pose(0.0, 0.0), "no velocity yet");
-        tr.update(Some(track), &s, pose(0.01, 0.02), 2, 1, false);
+        assert_eq!((start, view), (pose(0.0, 0.0), 2), "no velocity yet");
+        tr.record(track, 1, pose(0.01, 0.02), 2, false);
         tr.begin_frame(0, 2);
         let Step::Follow { start, .. } = tr.step(&s, 2) else {
             panic!("followed")
         };
         // The same camera motion again: T1 T0^-1 applied to T1.
         let motion = pose(0.01, 0.02) * pose(0.0, 0.0).try_inverse().unwrap();
-        let (dt, dr) = pose_change(&start, &(motion * pose(0.01, 0.02)));
-        assert!(dt < 1e-9 && dr < 1e-6, "constant velocity: {dt} {dr}");
-        tr.update(Some(0), &s, start, 2, 2, false);
+        assert!(close(&start, &(motion * pose(0.01, 0.02))));
+        tr.record(track, 2, start, 2, false);
         tr.begin_frame(0, 3);
         assert_eq!(
             tr.step(&s, 3),
             Step::Coarse {
-                track: Some(0),
+                track,
                 why: Why::Check
             }
         );
@@ -366,19 +604,51 @@ mod tests {
     }
 
     #[test]
+    fn poses_heard_late_predict_over_the_gap_and_stale_ones_are_ignored() {
+        let mut tr = Tracker::new(TrackParams::default());
+        let s = sighting(4, 7, 100);
+        tr.begin_frame(0, 0);
+        let Step::Coarse { track, .. } = tr.step(&s, 0) else {
+            panic!("new")
+        };
+        // Frame 1 comes before frame 0's coarse result: the track waits.
+        tr.begin_frame(0, 1);
+        assert_eq!(tr.step(&s, 1), Step::Awaiting { track });
+        tr.record(track, 0, pose(0.0, 0.0), 1, true);
+        tr.record(track, 1, pose(0.01, 0.0), 1, false);
+        // Frame 3 with the newest pose from frame 1: the motion is applied twice.
+        tr.begin_frame(0, 3);
+        let Step::Follow { start, .. } = tr.step(&s, 3) else {
+            panic!("followed")
+        };
+        assert!(close(&start, &pose(0.03, 0.0)), "{start}");
+        // A late check of frame 0 changes the view, not the newer pose.
+        tr.record(track, 0, pose(0.5, 0.0), 3, true);
+        let t = tr.get(track).unwrap();
+        assert_eq!((t.view, t.pose.unwrap().0), (3, 1));
+        tr.end(track);
+        tr.record(track, 4, pose(0.0, 0.0), 1, false);
+        assert!(tr.tracks.is_empty(), "an ended track stays ended");
+    }
+
+    #[test]
     fn proposals_associate_by_overlap_or_distance_and_one_track_per_frame() {
         let mut tr = Tracker::new(TrackParams::default());
         tr.begin_frame(0, 0);
-        tr.update(None, &sighting(4, 0, 100), pose(0.0, 0.0), 0, 0, true);
-        tr.update(None, &sighting(4, 0, 400), pose(0.3, 0.0), 0, 0, true);
+        for (x, m) in [(100, 0.0), (400, 0.3)] {
+            let Step::Coarse { track, .. } = tr.step(&sighting(4, 0, x), 0) else {
+                panic!("new")
+            };
+            tr.record(track, 0, pose(m, 0.0), 0, true);
+        }
         tr.begin_frame(0, 1);
         assert_eq!(tr.associate(&sighting(4, 0, 390)), Some(1));
         assert_eq!(tr.associate(&sighting(5, 0, 390)), None, "another instance");
         assert!(matches!(
             tr.step(&sighting(4, 0, 110), 1),
-            Step::Follow { track: 0, .. }
+            Step::Follow { track: 1, .. }
         ));
-        // Track 0 is taken this frame: a second sighting there starts a new track.
+        // Track 1 is taken this frame: a second sighting there starts a new track.
         assert_eq!(tr.associate(&sighting(4, 0, 105)), None);
         // Unseen for too long: dropped.
         tr.begin_frame(0, 20);
@@ -387,24 +657,64 @@ mod tests {
 
     #[test]
     fn losses_name_their_reason() {
-        let tr = Tracker::new(TrackParams::default());
+        let p = TrackParams::default();
         let start = pose(0.0, 0.0);
-        assert_eq!(tr.lost(&start, &fit(pose(0.001, 0.01), 0.8, 0.002)), None);
-        assert!(tr
+        assert_eq!(p.lost(&start, &fit(pose(0.001, 0.01), 0.8, 0.002)), None);
+        assert!(p
             .lost(&start, &fit(start, 0.1, 0.002))
             .unwrap()
             .contains("fitness"));
-        assert!(tr
+        assert!(p
             .lost(&start, &fit(start, 0.8, 0.02))
             .unwrap()
             .contains("RMSE"));
-        assert!(tr
+        assert!(p
             .lost(&start, &fit(pose(0.1, 0.0), 0.8, 0.002))
             .unwrap()
             .contains("jumped"));
-        assert!(tr
+        assert!(p
             .lost(&start, &fit(pose(0.0, 1.0), 0.8, 0.002))
             .unwrap()
             .contains("jumped"));
+        assert_eq!(coarse_outcome(Why::Lost.tracked(), false), Tracked::Lost);
+        assert_eq!(
+            coarse_outcome(Why::Lost.tracked(), true),
+            Tracked::Recovered
+        );
+        assert_eq!(coarse_outcome(Why::Check.tracked(), false), Tracked::Check);
+    }
+
+    #[test]
+    fn labels_are_kept_for_continuing_boxes_and_renewed_when_due() {
+        let mut l = Labels::new(TrackParams {
+            reclassify_every_n_frames: 3,
+            ..Default::default()
+        });
+        l.begin_frame(0, 0);
+        assert_eq!(l.recall(0, [100, 100, 50, 50], 0), None);
+        l.remember(0, [100, 100, 50, 50], (4, 0.9), 0);
+        l.remember(9, [300, 100, 50, 50], (5, 0.8), 0);
+        l.begin_frame(0, 1);
+        assert_eq!(l.recall(0, [105, 100, 50, 50], 1), Some((4, 0.9)));
+        assert_eq!(l.recall(0, [106, 100, 50, 50], 1), None, "taken this frame");
+        assert_eq!(
+            l.recall(9, [0, 0, 10, 10], 1),
+            Some((5, 0.8)),
+            "by annotation"
+        );
+        assert_eq!(l.recall(0, [400, 400, 50, 50], 1), None, "no overlap");
+        l.begin_frame(0, 3);
+        assert_eq!(l.recall(0, [110, 100, 50, 50], 3), None, "due again");
+        assert_eq!(
+            l.recall(9, [300, 100, 50, 50], 3),
+            Some((5, 0.8)),
+            "one a frame"
+        );
+        l.remember(0, [110, 100, 50, 50], (4, 0.7), 3);
+        l.begin_frame(0, 4);
+        assert_eq!(l.recall(9, [300, 100, 50, 50], 4), None, "its turn");
+        assert_eq!(l.recall(0, [110, 100, 50, 50], 4), Some((4, 0.7)));
+        l.begin_frame(1, 4);
+        assert_eq!(l.recall(9, [300, 100, 50, 50], 4), None, "a new scene");
     }
 }

@@ -116,12 +116,19 @@ pub struct Args {
     #[arg(long, default_value_t = 0)]
     pub max_frames: usize,
     /// Follow each object by ICP from its last pose; coarse registration only for a new
-    /// object, on loss, and every --check-every-n-frames (in this process; for sequences).
+    /// object, on loss, and every --check-every-n-frames (for sequences; also with
+    /// --processes).
     #[arg(long)]
     pub track: bool,
     /// With --track: frames between coarse checks of a tracked object.
     #[arg(long, default_value_t = 15)]
     pub check_every_n_frames: u64,
+    /// With --processes: the source's frame rate (default: as fast as taken). With --track and
+    /// no rate, the classifier plans each frame once the tracks' answers for the frames before
+    /// are in (one process's decisions); with a rate it runs as live and never waits (a pose
+    /// heard late starts a later frame; a new track's next sightings may be `awaiting_track`).
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Target mode: only this instance (name or model id) goes through stages 2 and 3; the
     /// others are classified only. metrics.json adds the target's own recall.
     #[arg(long)]
@@ -168,7 +175,13 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     };
     cfg.source.dataset = args.dataset.clone();
     cfg.source.split = args.split.clone();
-    cfg.source.fps = 0.0;
+    // A tracked sequence through the processes plays at its camera's rate: frames sent faster
+    // than poses come back would find every new track still awaiting its first pose.
+    cfg.source.fps = args.fps.unwrap_or(if args.track && args.processes {
+        30.0
+    } else {
+        0.0
+    });
     cfg.source.loops = 1;
     cfg.source.max_frames = args.max_frames;
     cfg.classifier.enabled = args.classifier.is_some();
@@ -202,8 +215,11 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     }
     cfg.track.enabled = args.track;
     cfg.track.check_every_n_frames = args.check_every_n_frames.max(1);
-    if args.track && args.processes {
-        bail!("--track runs in this process for now: leave out --processes");
+    // Evaluating a recording through the processes: every frame starts from the answers of
+    // the frames before, as in one process; paced (--fps), it runs as live and never waits.
+    cfg.track.wait_for_poses = args.fps.is_none();
+    if args.track && args.processes && !cfg.refine.enabled {
+        bail!("--track with --processes needs ICP (the refiner follows the tracks): leave out --icp none");
     }
     cfg.target = args.target.clone();
     posepipe_pipeline::plan::resolve_target(&cfg)?;
@@ -341,6 +357,7 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         Err(e) => metrics.notes.push(format!("no PR plot: {e:#}")),
     }
     stage_plot(args, &mut metrics, &mut plots);
+    error_plot(args, &objects, &mut metrics, &mut plots);
     let overlays = draw_overlays(args, &records, &objects, &mut metrics)?;
     write_json(&args.out.join("metrics.json"), &metrics)?;
     std::fs::write(
@@ -359,6 +376,49 @@ fn stage_plot(args: &Args, metrics: &mut Metrics, plots: &mut Vec<String>) {
     match plots::stage_bars(&args.out.join("stage_ms.png"), "Time per stage", &stages) {
         Ok(()) => plots.push("stage_ms.png".to_string()),
         Err(e) => metrics.notes.push(format!("no stage plot: {e:#}")),
+    }
+}
+
+/// Each annotated object's MSSD over its diameter, frame after frame (`pose_error.png`): where
+/// tracking holds, drifts, loses and recovers. Frames are numbered in run order.
+fn error_plot(
+    args: &Args,
+    objects: &[posepipe_eval::evaluate::ObjectEval],
+    metrics: &mut Metrics,
+    plots: &mut Vec<String>,
+) {
+    let mut frame_of = BTreeMap::new();
+    for o in objects {
+        let n = frame_of.len();
+        frame_of.entry((o.scene_id, o.im_id)).or_insert(n);
+    }
+    let mut series: BTreeMap<(u32, u32), Vec<(f64, f64)>> = BTreeMap::new();
+    for o in objects {
+        let points = series.entry((o.scene_id, o.gt_obj_id)).or_default();
+        if let (Some(m), true) = (o.mssd_m, o.diameter_m > 0.0) {
+            points.push((frame_of[&(o.scene_id, o.im_id)] as f64, m / o.diameter_m));
+        }
+    }
+    let names = &metrics.instance_names;
+    let series: Vec<(String, Vec<(f64, f64)>)> = series
+        .into_iter()
+        .map(|((scene, obj), p)| {
+            let name = names
+                .get(&obj.to_string())
+                .cloned()
+                .unwrap_or(obj.to_string());
+            (format!("scene {scene} {name}"), p)
+        })
+        .collect();
+    match plots::error_over_frames(
+        &args.out.join("pose_error.png"),
+        "Pose error per object over the frames",
+        "MSSD / diameter (0.1: dashed)",
+        0.1,
+        &series,
+    ) {
+        Ok(()) => plots.push("pose_error.png".to_string()),
+        Err(e) => metrics.notes.push(format!("no pose-error plot: {e:#}")),
     }
 }
 

@@ -113,6 +113,77 @@ pub fn pr_curves(
     })
 }
 
+/// Each object's pose error over the frames: one colour per labelled series of (frame, error)
+/// points, a line through consecutive frames (a frame without a pose leaves a gap), and the
+/// threshold as a dashed line.
+pub fn error_over_frames(
+    path: &Path,
+    title: &str,
+    y_desc: &str,
+    threshold: f64,
+    series: &[(String, Vec<(f64, f64)>)],
+) -> anyhow::Result<()> {
+    let x_max = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|q| q.0))
+        .fold(1.0, f64::max);
+    let y_max = (threshold * 3.0).max(1e-6);
+    png(path, (900, 480), |root| {
+        let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0f64..x_max, 0f64..y_max)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("frame")
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(e)?;
+        let dash: Vec<(f64, f64)> = (0..=60)
+            .map(|i| (x_max * i as f64 / 60.0, threshold))
+            .collect();
+        chart
+            .draw_series(dash.chunks(2).map(|c| PathElement::new(c.to_vec(), BLACK)))
+            .map_err(e)?;
+        for (i, (label, points)) in series.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            // Errors past the top are drawn at it.
+            let clamp = |&(x, y): &(f64, f64)| (x, y.min(y_max));
+            let mut runs: Vec<Vec<(f64, f64)>> = Vec::new();
+            for p in points {
+                match runs.last_mut() {
+                    Some(run) if run.last().is_some_and(|q| p.0 - q.0 <= 1.0) => run.push(clamp(p)),
+                    _ => runs.push(vec![clamp(p)]),
+                }
+            }
+            for (k, run) in runs.into_iter().enumerate() {
+                let drawn = chart
+                    .draw_series(LineSeries::new(run, color.stroke_width(2)))
+                    .map_err(e)?;
+                if k == 0 {
+                    drawn
+                        .label(label.as_str())
+                        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+                }
+            }
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 12))
+            .position(SeriesLabelPosition::UpperRight)
+            .draw()
+            .map_err(e)?;
+        Ok(())
+    })
+}
+
 /// One bar per stage: mean milliseconds, with a whisker to p95.
 pub fn stage_bars(path: &Path, title: &str, stage_ms: &[(String, Stats)]) -> anyhow::Result<()> {
     let names: Vec<&String> = stage_ms.iter().map(|(k, _)| k).collect();
