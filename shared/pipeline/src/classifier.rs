@@ -24,7 +24,7 @@ use posepipe_registration::transform::from_row_major;
 use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
 use crate::plan::{classify_and_plan, Cadence, Rules};
-use crate::track::{finish_tracked_coarse, sighting, tracked_job, Labels, Step, Tracker, Why};
+use crate::track::{finish_tracked_coarse, sighting, tracked_job, Step, Why};
 use crate::{Config, StageError};
 
 /// Follow jobs are numbered from here, apart from the dispatcher's.
@@ -49,14 +49,8 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let mut classifier = load_classifier(cfg)?;
     let rules = Rules::of(cfg, known_instances(cfg)?)?;
     let tracking = cfg.track.enabled && cfg.coarse.enabled;
-    // Tracking schedules coarse registration itself: no cadence skips.
-    let mut cadence = if cfg.track.enabled {
-        Cadence::new(1, 0)
-    } else {
-        Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms)
-    };
-    let mut tracker = Tracker::new(cfg.track.clone());
-    let mut labels = cfg.track.enabled.then(|| Labels::new(cfg.track.clone()));
+    let mut cadence = Cadence::of(cfg);
+    let (mut tracker, mut labels) = crate::track::of(cfg);
     let q = &cfg.queues;
     let frames = node.input(&topics::frames(q.frames))?;
     let detections = node.output(&topics::detections(q.detections))?;

@@ -19,7 +19,7 @@ use crate::frame_source::{read_frame, Replay};
 use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
 use crate::record::ObjectRecord;
 use crate::refiner::refine;
-use crate::track::{finish_tracked_coarse, sighting, tracked_job, Labels, Step, Tracker, Why};
+use crate::track::{finish_tracked_coarse, sighting, tracked_job, Step, Tracker, Why};
 use crate::worker::{register, CoarseSettings};
 use crate::{Config, StageError};
 
@@ -52,14 +52,8 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         None
     };
     let rules = Rules::of(cfg, known_instances(cfg)?)?;
-    // Tracking schedules coarse registration itself: no cadence skips.
-    let mut cadence = if cfg.track.enabled {
-        Cadence::new(1, 0)
-    } else {
-        Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms)
-    };
-    let mut tracker = Tracker::new(cfg.track.clone());
-    let mut labels = cfg.track.enabled.then(|| Labels::new(cfg.track.clone()));
+    let mut cadence = Cadence::of(cfg);
+    let (mut tracker, mut labels) = crate::track::of(cfg);
     let mut follower: Option<Follower> = None;
     let selection = FrameSelection::of(&cfg.source);
     let mut records = Vec::new();

@@ -162,6 +162,15 @@ impl Cadence {
         }
     }
 
+    /// The config's cadence; tracking schedules coarse registration itself: no cadence skips.
+    pub fn of(cfg: &Config) -> Cadence {
+        if cfg.track.enabled {
+            Cadence::new(1, 0)
+        } else {
+            Cadence::new(cfg.coarse.every_n_frames, cfg.coarse.every_ms)
+        }
+    }
+
     fn due(&self, key: (u32, u32), seq: u64, now_ns: u64) -> bool {
         self.last.get(&key).is_none_or(|&(s, t)| {
             seq >= s.saturating_add(self.every_n_frames)

@@ -470,6 +470,12 @@ impl Labels {
     }
 }
 
+/// The config's tracker, and its stage-1 labels when tracking is on.
+pub fn of(cfg: &crate::Config) -> (Tracker, Option<Labels>) {
+    let labels = cfg.track.enabled.then(|| Labels::new(cfg.track.clone()));
+    (Tracker::new(cfg.track.clone()), labels)
+}
+
 /// The tracker's view of a dispatched object: its instance, annotation, box and the mean of
 /// its scene points.
 pub fn sighting(obj_id: u32, det: &Detection, points: &[f32]) -> Sighting {
