@@ -78,6 +78,9 @@ impl<'a> Follower<'a> {
                 None => Ok(res.target_from_source),
                 Some(why) => Err(why),
             });
+        if let Err(why) = &outcome {
+            tracing::debug!("frame {} object {}: {why}", jh.seq, jh.obj_index);
+        }
         (r, outcome)
     }
 

@@ -31,8 +31,6 @@ pub struct Run {
     pub frames: usize,
     /// From the first frame read to the last one's records (loading models excluded).
     pub wall_s: f64,
-    /// Loading the classifier, the database and the dataset's index.
-    pub setup_s: f64,
 }
 
 /// Runs the config's frames (as the frame-source would send them; `loops = 0` never ends)
@@ -40,7 +38,6 @@ pub struct Run {
 /// are read (PNG decoding) on a thread of their own, one or two ahead, as the frame-source
 /// process would; everything else runs in order on this one.
 pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Run, StageError> {
-    let setup = Instant::now();
     let replay = Replay::open(cfg)?;
     let frames = replay.frames();
     let mut classifier = load_classifier(cfg)?;
@@ -58,7 +55,6 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
     let selection = FrameSelection::of(&cfg.source);
     let mut records = Vec::new();
     let (mut seq, mut job_id) = (0u64, 1u64);
-    let setup_s = setup.elapsed().as_secs_f64();
     let started = Instant::now();
     std::thread::scope(|scope| -> Result<(), StageError> {
         let (tx, rx) = std::sync::mpsc::sync_channel(2);
@@ -150,7 +146,6 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
         records,
         frames: seq as usize,
         wall_s: started.elapsed().as_secs_f64(),
-        setup_s,
     })
 }
 
@@ -176,10 +171,7 @@ fn track_object(
                     r.trace.mark(Point::SinkIn);
                     return r;
                 }
-                Err(why) => {
-                    tracing::debug!("frame {seq} object {}: {why}", jh.obj_index);
-                    (track, Why::Lost)
-                }
+                Err(_) => (track, Why::Lost),
             }
         }
         Step::Coarse { track, why } => (track, why),

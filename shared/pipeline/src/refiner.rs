@@ -92,8 +92,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                         out.send(r)?;
                     }
                     // Its result comes from the coarse recovery the classifier asks for.
-                    Err(why) => {
-                        tracing::debug!("frame {} object {}: {why}", h.seq, h.obj_index);
+                    Err(_) => {
                         u.outcome = TrackOutcome::Lost as u32;
                         tracks.send(u)?;
                     }
@@ -111,7 +110,6 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         }
         drop(sample);
         r.trace.mark(Point::RefinerOut);
-        tracing::debug!("result of job {} track {}", r.job_id, r.track_id);
         if let (Some(tracks), true) = (&tracks, r.track_id != 0) {
             let found = finish_tracked_coarse(&mut r);
             tracks.send(TrackUpdate {
