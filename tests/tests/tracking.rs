@@ -136,11 +136,13 @@ fn tracking_through_the_processes_makes_the_same_decisions_and_runs_live() {
         "a result never arrived: {printed}"
     );
     assert!(count(&live, "new") > 0, "{printed}");
-    // Boxes continuing labelled ones skip stage 1: most frames classify nothing.
+    // Boxes continuing labelled ones skip stage 1: after a scene's first frame, most frames
+    // run it on one box at most (a reclassification due, or a doubted label; a box new in
+    // view adds one), and a run on far fewer boxes than a per-frame run.
     if fixture().classifier.is_some() {
         let text = std::fs::read_to_string(fixture().dir.join("seq-tracked-inproc/results.jsonl"))
             .unwrap();
-        let frames: std::collections::BTreeMap<(u64, u64), f64> = text
+        let frames: std::collections::BTreeMap<(u64, u64), u64> = text
             .lines()
             .map(|l| {
                 let r: Value = serde_json::from_str(l).unwrap();
@@ -148,13 +150,22 @@ fn tracking_through_the_processes_makes_the_same_decisions_and_runs_live() {
                     r["scene_id"].as_u64().unwrap(),
                     r["im_id"].as_u64().unwrap(),
                 );
-                (key, r["classify_ms"].as_f64().unwrap_or(0.0))
+                (key, r["boxes_classified"].as_u64().unwrap())
             })
             .collect();
-        let light = frames.values().filter(|&&ms| ms < 1.0).count();
+        let boxes = text.lines().count() as u64;
+        let classified: u64 = frames.values().sum();
+        let first = |k: &(u64, u64)| !frames.keys().any(|o| o.0 == k.0 && o.1 < k.1);
+        let later: Vec<u64> = frames
+            .iter()
+            .filter(|(k, _)| !first(k))
+            .map(|(_, n)| *n)
+            .collect();
+        let light = later.iter().filter(|&&n| n <= 1).count();
+        assert!(light * 4 > later.len() * 3, "{frames:?}");
         assert!(
-            light * 2 > frames.len(),
-            "stage 1 ran on most frames: {frames:?}"
+            classified * 2 < boxes,
+            "stage 1 ran on {classified} of {boxes} boxes: {frames:?}"
         );
     }
 }

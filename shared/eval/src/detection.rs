@@ -80,7 +80,9 @@ pub fn match_proposals(
                     .then(a.obj_index.cmp(&b.obj_index))
             });
             // Stage 1's time is the frame's: an undetected object's row takes it too.
-            let classify_ms = props.first().map_or(0.0, |r| r.classify_ms);
+            let (classify_ms, boxes_classified) = props
+                .first()
+                .map_or((0.0, 0), |r| (r.classify_ms, r.boxes_classified));
             let mut owner: Vec<Option<&ObjectRecord>> = vec![None; annotated.len()];
             for p in props {
                 let best = annotated
@@ -120,6 +122,7 @@ pub fn match_proposals(
                         gt_camera_from_model: Vec::new(),
                         state: ObjectState::Undetected,
                         classify_ms,
+                        boxes_classified,
                         trace: BTreeMap::new(),
                         result: None,
                     },

@@ -218,6 +218,9 @@ pub struct TrackingMetrics {
     pub tracked: usize,
     pub coarse_calls: usize,
     pub coarse_calls_per_object_frame: f64,
+    /// Object-frames with no registration while their track waited for a coarse retry
+    /// (`deferred`, and the `suspended` losses that started a wait).
+    pub deferred: usize,
     /// Tracked ICP results that lost their object (recovered or not).
     pub track_losses: usize,
     /// Losses coarse registration found again in the same frame.
@@ -535,13 +538,15 @@ pub fn evaluate(
         let count = |of: &[Tracked]| events.iter().filter(|e| of.contains(e)).count();
         let object_frames = events.len();
         let tracked = count(&[Tracked::Tracked]);
-        let coarse_calls = object_frames - tracked;
+        let deferred = count(&[Tracked::Deferred, Tracked::Suspended]);
+        let coarse_calls = object_frames - tracked - deferred;
         TrackingMetrics {
             object_frames,
             tracked,
             coarse_calls,
             coarse_calls_per_object_frame: coarse_calls as f64 / object_frames.max(1) as f64,
-            track_losses: count(&[Tracked::Recovered, Tracked::Lost]),
+            deferred,
+            track_losses: count(&[Tracked::Recovered, Tracked::Lost, Tracked::Suspended]),
             recoveries: count(&[Tracked::Recovered]),
         }
     });

@@ -257,6 +257,8 @@ pub struct Detections {
     pub frames_dropped_before: u64,
     /// Classification time of the frame, ns (crop, CNN, regression).
     pub classify_ns: u64,
+    /// Boxes stage 1 ran on (with tracking, the others kept a continuing box's label).
+    pub classified: u64,
     pub objects: [Detection; MAX_OBJECTS],
     pub trace: Trace,
 }
@@ -286,7 +288,7 @@ pub struct JobHeader {
     /// `tracked` for an ICP follow, else the coarse registration's reason; 0: untracked).
     pub track_id: u64,
     pub tracking: u32,
-    /// A follow's stored view and start pose (row-major, metres).
+    /// A follow's (or a periodic check's) stored view and start pose (row-major, metres).
     pub view: u32,
     pub start: [f64; 16],
     pub trace: Trace,
@@ -305,8 +307,16 @@ pub enum Tracked {
     Check = 3,
     /// The tracked ICP lost it; coarse found it again.
     Recovered = 4,
-    /// The tracked ICP lost it and coarse did not find it: the track ended.
+    /// The tracked ICP lost it and coarse did not find it: the track waits for a retry.
     Lost = 5,
+    /// Coarse: a periodic check that kept the followed pose (coarse + ICP fitted it no
+    /// better, or found nothing).
+    Confirmed = 6,
+    /// The tracked ICP lost it again since the last ICP that held: no recovery now, the
+    /// track waits for a retry.
+    Suspended = 7,
+    /// No registration: coarse failed on the track lately and it waits for its retry.
+    Deferred = 8,
 }
 
 impl Tracked {
@@ -317,6 +327,9 @@ impl Tracked {
             Self::Check,
             Self::Recovered,
             Self::Lost,
+            Self::Confirmed,
+            Self::Suspended,
+            Self::Deferred,
         ]
         .into_iter()
         .find(|t| *t as u32 == v)
@@ -431,7 +444,10 @@ pub struct PoseResult {
     /// untracked).
     pub track_id: u64,
     pub tracking: u32,
-    pub reserved: u32,
+    /// A periodic check's prior (its job's `view` and `start`): the followed view and the
+    /// track's prediction, which stage 3 keeps unless coarse fits clearly better.
+    pub prior_view: u32,
+    pub prior: [f64; 16],
     pub trace: Trace,
 }
 
@@ -466,7 +482,8 @@ impl Default for PoseResult {
             reason: [0; 96],
             track_id: 0,
             tracking: 0,
-            reserved: 0,
+            prior_view: 0,
+            prior: [0.0; 16],
             trace: Trace::default(),
         }
     }
@@ -476,6 +493,7 @@ impl PoseResult {
     /// The result of job `h` on `worker`, before any stage filled it (status 0, no pose);
     /// it carries the job's trace.
     pub fn for_job(h: &JobHeader, worker: u32) -> PoseResult {
+        let check = h.tracking == Tracked::Check as u32;
         PoseResult {
             job_id: h.job_id,
             seq: h.seq,
@@ -488,6 +506,8 @@ impl PoseResult {
             attempt: h.attempt,
             track_id: h.track_id,
             tracking: h.tracking,
+            prior_view: if check { h.view } else { 0 },
+            prior: if check { h.start } else { [0.0; 16] },
             trace: h.trace,
             ..Default::default()
         }

@@ -6,7 +6,7 @@
 //! classifier --jobs/<worker>--> worker --coarse--> refiner --poses--> sink
 //! worker --done--> classifier (job completions: the dispatcher's only input from workers
 //!                  besides heartbeats, so results flow forward only)
-//! classifier --failed--> sink (jobs the dispatcher gave up on)
+//! classifier --failed--> sink (jobs the dispatcher gave up on; sightings of tracks waiting for a retry)
 //! with tracking: classifier --follow--> refiner --tracks--> classifier (the tracks' owner
 //!                hears each track's newest pose: the one edge that flows backwards)
 //! worker --heartbeats--> classifier;  frame-source --stream_end--> sink
@@ -76,7 +76,8 @@ pub fn done() -> Topic<JobDone> {
     Topic::new("done", CONTROL_QUEUE)
 }
 
-/// Jobs the dispatcher gave up on (their worker died twice), dispatcher -> sink.
+/// Results the classifier makes itself, classifier -> sink: jobs the dispatcher gave up on
+/// (their worker died twice), sightings of tracks waiting for a coarse retry.
 pub fn failed() -> Topic<PoseResult> {
     Topic::new("failed", CONTROL_QUEUE)
 }

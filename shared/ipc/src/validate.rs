@@ -192,7 +192,7 @@ impl Message for JobHeader {
             return Err(Invalid::Inconsistent("attempt 0"));
         }
         tracking(self.tracking)?;
-        if self.tracking == Tracked::Tracked as u32 {
+        if self.tracking == Tracked::Tracked as u32 || self.tracking == Tracked::Check as u32 {
             finite("start", &self.start)?;
         }
         Ok(())
@@ -238,6 +238,9 @@ impl Message for PoseResult {
             MAX_CANDIDATES,
         )?;
         tracking(self.tracking)?;
+        if self.tracking == Tracked::Check as u32 {
+            finite("prior", &self.prior)?;
+        }
         if self.status == JobStatus::Found as u32 {
             finite("camera_from_model", &self.camera_from_model)?;
             for c in self.candidates() {

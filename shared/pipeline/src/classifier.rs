@@ -24,7 +24,7 @@ use posepipe_registration::transform::from_row_major;
 use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
 use crate::plan::{classify_and_plan, Cadence, Rules};
-use crate::track::{finish_tracked_coarse, sighting, tracked_job, Step, Why};
+use crate::track::{finish_tracked_coarse, sighting, tracked_job, waiting_result, Step, Why};
 use crate::{Config, StageError};
 
 /// Follow jobs are numbered from here, apart from the dispatcher's.
@@ -111,15 +111,30 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                     }
                     Some(TrackOutcome::CoarseNotFound) => {
                         coarse_out.remove(&u.job_id);
-                        tracker.end(u.track_id)
+                        let t = tracker.fail(u.track_id, u.seq);
+                        if let (Some(t), Some(labels)) = (t, &mut labels) {
+                            labels.doubt(t);
+                        }
                     }
                     Some(TrackOutcome::Lost) => {
+                        if let (Some(t), Some(labels)) = (tracker.get(u.track_id), &mut labels) {
+                            labels.doubt(t);
+                        }
                         if let Some((h, points)) = follows.remove(&u.job_id) {
-                            let why = Step::Coarse {
-                                track: u.track_id,
-                                why: Why::Lost,
-                            };
-                            coarse_out.insert(dispatcher.submit(tracked_job(&h, &why), points));
+                            if tracker.lose(u.track_id, u.seq) {
+                                let why = Step::Coarse {
+                                    track: u.track_id,
+                                    why: Why::Lost,
+                                    prior: None,
+                                };
+                                let job = tracked_job(&h, &why);
+                                coarse_out.insert(dispatcher.submit(job, points));
+                            } else if let Some(failed) = &failed {
+                                let t = tracker.get(u.track_id);
+                                let retry = t.and_then(|t| t.retry_seq).unwrap_or(u.seq);
+                                let r = waiting_result(&h, u.track_id, Tracked::Suspended, retry);
+                                failed.send(r)?;
+                            }
                         }
                     }
                     None => {} // refused by the input's validation already
@@ -226,6 +241,16 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 }
                 Step::Awaiting { .. } => {
                     d.objects[job.obj_index as usize].state = ObjectState::AwaitingTrack as u32
+                }
+                Step::Deferred { track, retry_seq } => {
+                    // Waiting, its label stays in doubt: a new one retries at once.
+                    if let (Some(t), Some(labels)) = (tracker.get(track), &mut labels) {
+                        labels.doubt(t);
+                    }
+                    if let Some(failed) = &failed {
+                        let r = waiting_result(&header, track, Tracked::Deferred, retry_seq);
+                        failed.send(r)?;
+                    }
                 }
             }
         }

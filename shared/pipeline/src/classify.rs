@@ -70,14 +70,15 @@ pub fn predict(
 }
 
 /// [`predict`] with tracking: a box that continues a labelled one keeps its instance
-/// ([`Labels::recall`]), the others go through stage 1 and are remembered.
+/// ([`Labels::recall`]), the others go through stage 1 and are remembered. Also how many
+/// went through stage 1.
 pub fn predict_unlabelled(
     classifier: Option<&mut Classifier>,
     labels: &mut Labels,
     h: &FrameHeader,
     rgb_bytes: &[u8],
     objects: &FrameObjects,
-) -> Result<Vec<Option<(u32, f32)>>, StageError> {
+) -> Result<(Vec<Option<(u32, f32)>>, usize), StageError> {
     labels.begin_frame(h.scene_id, h.seq);
     let kept: Vec<Option<(u32, f32)>> = objects
         .objects
@@ -95,7 +96,7 @@ pub fn predict_unlabelled(
         ..Default::default()
     };
     let mut fresh = predict(classifier, h, rgb_bytes, &todo)?.into_iter();
-    Ok(objects
+    let predictions = objects
         .objects
         .iter()
         .zip(kept)
@@ -108,5 +109,6 @@ pub fn predict_unlabelled(
                 p
             })
         })
-        .collect())
+        .collect();
+    Ok((predictions, todo.objects.len()))
 }

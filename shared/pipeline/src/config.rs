@@ -104,6 +104,8 @@
 //! enabled = false              # follow each object by ICP from its last pose; coarse only for
 //!                              # a new object, on loss, and every check_every_n_frames
 //! check_every_n_frames = 15
+//! check_margin = 0.1           # a check replaces the followed pose only when coarse + ICP
+//!                              # scores (fitness x colour agreement) this much higher
 //! min_fitness = 0.3            # a tracked ICP under this fitness, ...
 //! max_rmse_m = 0.006           # ... over this RMSE, ...
 //! max_jump_m = 0.02            # ... or this far from its prediction has lost the object

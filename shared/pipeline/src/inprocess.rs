@@ -18,8 +18,10 @@ use crate::follow::Follower;
 use crate::frame_source::{read_frame, Replay};
 use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
 use crate::record::ObjectRecord;
-use crate::refiner::refine;
-use crate::track::{finish_tracked_coarse, sighting, tracked_job, Step, Tracker, Why};
+use crate::refiner::refine_coarse;
+use crate::track::{
+    finish_tracked_coarse, sighting, tracked_job, waiting_result, Labels, Step, Tracker, Why,
+};
 use crate::worker::{register, CoarseSettings};
 use crate::{Config, StageError};
 
@@ -116,10 +118,8 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                         r.trace.mark(Point::WorkerOut);
                         if cfg.refine.enabled {
                             r.trace.mark(Point::RefinerIn);
-                            if let (true, Some(scene)) =
-                                (r.status == JobStatus::Found as u32, &scene)
-                            {
-                                refine(views, &cfg.refine.icp, &mut r, &scene.fine);
+                            if let Some(scene) = &scene {
+                                refine_coarse(views, cfg, &mut r, &scene.fine);
                             }
                             r.trace.mark(Point::RefinerOut);
                         }
@@ -129,7 +129,16 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                     let r = if cfg.track.enabled {
                         let follower = follower
                             .get_or_insert_with(|| Follower::new(views, &settings.prepare, cfg));
-                        track_object(&mut tracker, follower, &jh, det, &job.points, coarse)
+                        let labels = labels.as_mut();
+                        track_object(
+                            &mut tracker,
+                            labels,
+                            follower,
+                            &jh,
+                            det,
+                            &job.points,
+                            coarse,
+                        )
                     } else {
                         coarse(&jh)
                     };
@@ -150,9 +159,11 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
 }
 
 /// One object with tracking on: ICP from its track's prediction when it has one (and no
-/// check is due), else (or when that lost it) `coarse`; the track follows the result.
+/// check is due), else (or when that lost it) `coarse`; the track follows the result. A loss
+/// or a coarse miss doubts the box's stage-1 label.
 fn track_object(
     tracker: &mut Tracker,
+    mut labels: Option<&mut Labels>,
     follower: &mut Follower,
     jh: &JobHeader,
     det: &Detection,
@@ -171,19 +182,39 @@ fn track_object(
                     r.trace.mark(Point::SinkIn);
                     return r;
                 }
-                Err(_) => (track, Why::Lost),
+                Err(_) => {
+                    if let (Some(t), Some(labels)) = (tracker.get(track), labels.as_mut()) {
+                        labels.doubt(t);
+                    }
+                    if !tracker.lose(track, seq) {
+                        let retry = tracker.get(track).and_then(|t| t.retry_seq).unwrap_or(seq);
+                        return waiting_result(jh, track, Tracked::Suspended, retry);
+                    }
+                    (track, Why::Lost)
+                }
             }
         }
-        Step::Coarse { track, why } => (track, why),
+        Step::Coarse { track, why, .. } => (track, why),
         // The first coarse result is known at once here: only a track it ended could wait.
         Step::Awaiting { track } => (track, Why::New),
+        Step::Deferred { track, retry_seq } => {
+            // Waiting, its label stays in doubt: a new one retries at once.
+            if let (Some(t), Some(labels)) = (tracker.get(track), labels) {
+                labels.doubt(t);
+            }
+            return waiting_result(jh, track, Tracked::Deferred, retry_seq);
+        }
     };
-    let mut r = coarse(&tracked_job(jh, &Step::Coarse { track, why }));
+    let prior = match step {
+        Step::Coarse { prior, .. } => prior,
+        _ => None,
+    };
+    let mut r = coarse(&tracked_job(jh, &Step::Coarse { track, why, prior }));
     if finish_tracked_coarse(&mut r) {
         let pose = from_row_major(&r.camera_from_model);
         tracker.record(track, seq, pose, r.view, true);
-    } else {
-        tracker.end(track);
+    } else if let (Some(t), Some(labels)) = (tracker.fail(track, seq), labels) {
+        labels.doubt(t);
     }
     r
 }

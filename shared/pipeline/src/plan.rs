@@ -261,7 +261,7 @@ pub struct FramePlan {
 /// What the classifier does with a frame, in one call for the process and the in-process
 /// runner: the frame's objects ([`frame_objects`]), stage 1 on them (with `labels`, tracking:
 /// only on the boxes that need it), the plan; the detections' `classify_ns` covers the objects
-/// and stage 1. `payload` is the frame's RGB8 then depth bytes.
+/// and stage 1, `classified` counts the boxes stage 1 ran on. `payload` is the frame's RGB8 then depth bytes.
 #[allow(clippy::too_many_arguments)]
 pub fn classify_and_plan(
     classifier: Option<&mut posepipe_vision::Classifier>,
@@ -276,11 +276,16 @@ pub fn classify_and_plan(
         payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
     let t0 = now_ns();
     let objects = frame_objects(h, depth, detector);
-    let predictions = match labels {
+    let (predictions, classified) = match labels {
         Some(labels) if classifier.is_some() => {
             crate::classify::predict_unlabelled(classifier, labels, h, rgb, &objects)?
         }
-        _ => crate::classify::predict(classifier, h, rgb, &objects)?,
+        _ => {
+            let ran = classifier.is_some();
+            let p = crate::classify::predict(classifier, h, rgb, &objects)?;
+            let n = if ran { p.len() } else { 0 };
+            (p, n)
+        }
     };
     let classify_ns = now_ns() - t0;
     let mut plan = plan_frame(
@@ -294,6 +299,7 @@ pub fn classify_and_plan(
         now_ns(),
     );
     plan.detections.classify_ns = classify_ns;
+    plan.detections.classified = classified as u64;
     Ok(plan)
 }
 

@@ -59,6 +59,9 @@ pub struct ObjectRecord {
     pub state: ObjectState,
     /// Stage 1 of the whole frame (all its boxes).
     pub classify_ms: f64,
+    /// The frame's boxes stage 1 ran on (with tracking, the others kept their label).
+    #[serde(default)]
+    pub boxes_classified: u64,
     /// Monotonic ns at each trace point reached.
     pub trace: BTreeMap<String, u64>,
     /// The pose result, for registered objects (and `lost` ones).
@@ -159,6 +162,7 @@ impl ObjectRecord {
             // The plan only writes known states; an unknown number reads as a bad box.
             state: ObjectState::from_u32(det.state).unwrap_or(ObjectState::BadBox),
             classify_ms: d.classify_ns as f64 / 1e6,
+            boxes_classified: d.classified,
             trace: trace_map(trace),
             result: None,
         }

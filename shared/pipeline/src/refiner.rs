@@ -24,31 +24,86 @@ use crate::worker::CoarseSettings;
 use crate::{Config, StageError};
 
 /// Stage 3 of one found result, in place: ICP from each of its candidates (or its pose) against
-/// `scene`.
-pub fn refine(views: &PreparedViews, icp: &IcpParams, r: &mut PoseResult, scene: &Fine) {
+/// `scene`. The refined pose's score (fitness x colour agreement), or `None` when ICP failed
+/// (the coarse pose stays, with the reason).
+pub fn refine(
+    views: &PreparedViews,
+    icp: &IcpParams,
+    r: &mut PoseResult,
+    scene: &Fine,
+) -> Option<f64> {
     let t = now_ns();
     let Some(view) = views.view(r.obj_id, r.view as usize) else {
         r.set_reason(&format!(
             "refiner: view {} of instance {} is not in the model database",
             r.view, r.obj_id
         ));
-        return;
+        return None;
     };
     let mut starts: Vec<_> = r.candidates().iter().map(from_row_major).collect();
     if starts.is_empty() {
         starts.push(from_row_major(&r.camera_from_model));
     }
-    match refine_view(view, scene, &starts, icp) {
+    let score = match refine_view(view, scene, &starts, icp) {
         Ok(refined) => {
             r.refined = 1;
             r.icp_start = refined.start as u32;
             r.icp_fitness = refined.result.fitness as f32;
             r.icp_rmse = refined.result.inlier_rmse as f32;
             r.camera_from_model = to_row_major(&refined.result.target_from_source);
+            Some(refined.score)
         }
-        Err(e) => r.set_reason(&format!("refiner: {e}")),
-    }
+        Err(e) => {
+            r.set_reason(&format!("refiner: {e}"));
+            None
+        }
+    };
     r.icp_ns = now_ns() - t;
+    score
+}
+
+/// Stage 3 of a coarse result, in place: [`refine`] when it found the object. A track's
+/// periodic check (`tracking = check`) also runs ICP from the track's prior (its prediction)
+/// with the same view (coarse's, or the followed one when coarse found nothing) and keeps
+/// that pose (`confirmed`) when it holds by the loss rule and coarse found nothing or scored
+/// at most `track.check_margin` higher: a coarse pose of a nearly symmetric object (a cap's
+/// brim on the table, a mug's hidden handle) that fits about as well is no reason to turn a
+/// track that was right, while a drifted track loses to a clearly better fit.
+pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, scene: &Fine) {
+    let found = r.status == JobStatus::Found as u32;
+    let coarse = if found {
+        refine(views, &cfg.refine.icp, r, scene)
+    } else {
+        None
+    };
+    if r.tracking != Tracked::Check as u32 || scene.points.is_empty() {
+        return;
+    }
+    let view_index = if found { r.view } else { r.prior_view };
+    let Some(view) = views.view(r.obj_id, view_index as usize) else {
+        return;
+    };
+    let t = now_ns();
+    let prior = from_row_major(&r.prior);
+    let held = refine_view(view, scene, &[prior], &cfg.refine.icp);
+    r.icp_ns += now_ns() - t;
+    let Ok(held) = held else {
+        return;
+    };
+    if cfg.track.lost(&prior, &held.result).is_some() {
+        return;
+    }
+    if coarse.is_some_and(|c| c > held.score * (1.0 + cfg.track.check_margin)) {
+        return;
+    }
+    r.status = JobStatus::Found as u32;
+    r.tracking = Tracked::Confirmed as u32;
+    r.view = view_index;
+    r.refined = 1;
+    r.icp_fitness = held.result.fitness as f32;
+    r.icp_rmse = held.result.inlier_rmse as f32;
+    r.camera_from_model = to_row_major(&held.result.target_from_source);
+    r.set_reason("");
 }
 
 pub fn run(cfg: &Config) -> Result<(), StageError> {
@@ -105,9 +160,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         };
         let mut r = *sample.header();
         r.trace.mark(Point::RefinerIn);
-        if r.status == JobStatus::Found as u32 {
-            refine(&views, &cfg.refine.icp, &mut r, &fine_of(sample.payload()));
-        }
+        refine_coarse(&views, cfg, &mut r, &fine_of(sample.payload()));
         drop(sample);
         r.trace.mark(Point::RefinerOut);
         if let (Some(tracks), true) = (&tracks, r.track_id != 0) {
@@ -129,4 +182,96 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         Ok(Flow::Busy)
     })?;
     crate::report::write(cfg, &node, "refiner")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Vector3};
+    use posepipe_cloud::synthetic::box_surface;
+    use posepipe_modeldb::{ModelDb, Object, View};
+    use posepipe_registration::pipeline::{prepare, PrepareParams};
+    use posepipe_registration::transform::transform_cloud;
+
+    /// One object (a 20 x 10 x 6 cm box) with one view, and a scene of it at `camera_from_model`.
+    fn setup() -> (PreparedViews, Fine, Matrix4) {
+        let params = PrepareParams::default();
+        let model = prepare(&box_surface([0.0; 3], [0.2, 0.1, 0.06], 0.004), &params).unwrap();
+        let view = View {
+            camera_from_model: Matrix4::identity(),
+            fine: model.fine.cloud.clone(),
+            keypoints: model.keypoints.iter().map(|&k| k as u32).collect(),
+            features: model.features.clone(),
+        };
+        let db = ModelDb {
+            prepare: params.clone(),
+            objects: vec![Object {
+                id: 4,
+                name: "box".into(),
+                views: vec![view],
+            }],
+        };
+        let mut truth = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.3).to_homogeneous();
+        truth[(2, 3)] = 0.8;
+        let scene_cloud = transform_cloud(&box_surface([0.0; 3], [0.2, 0.1, 0.06], 0.004), &truth);
+        let scene = prepare(&scene_cloud, &params).unwrap().fine;
+        (PreparedViews::new(&db), scene, truth)
+    }
+
+    type Matrix4 = nalgebra::Matrix4<f64>;
+
+    fn offset(m: &Matrix4, dx: f64) -> Matrix4 {
+        let mut m = *m;
+        m[(0, 3)] += dx;
+        m
+    }
+
+    fn check(found: bool, coarse_pose: &Matrix4, prior: &Matrix4) -> PoseResult {
+        let mut r = PoseResult {
+            obj_id: 4,
+            status: if found {
+                JobStatus::Found
+            } else {
+                JobStatus::NotFound
+            } as u32,
+            tracking: Tracked::Check as u32,
+            camera_from_model: to_row_major(coarse_pose),
+            prior: to_row_major(prior),
+            ..Default::default()
+        };
+        let (views, scene, _) = setup();
+        let cfg = Config {
+            track: crate::track::TrackParams {
+                enabled: true,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        refine_coarse(&views, &cfg, &mut r, &scene);
+        r
+    }
+
+    fn error_m(r: &PoseResult, truth: &Matrix4) -> f64 {
+        let p = from_row_major(&r.camera_from_model);
+        (p.fixed_view::<3, 1>(0, 3) - truth.fixed_view::<3, 1>(0, 3)).norm()
+    }
+
+    #[test]
+    fn a_check_keeps_the_track_unless_coarse_fits_clearly_better() {
+        let (_, _, truth) = setup();
+        // Both reach the truth: the followed pose stays (confirmed).
+        let r = check(true, &offset(&truth, 0.003), &offset(&truth, -0.003));
+        assert_eq!(r.tracking, Tracked::Confirmed as u32);
+        assert!(error_m(&r, &truth) < 0.002, "{}", error_m(&r, &truth));
+        // Coarse found nothing: the followed pose stays, found.
+        let r = check(false, &truth, &offset(&truth, 0.002));
+        assert_eq!(
+            (r.tracking, r.status),
+            (Tracked::Confirmed as u32, JobStatus::Found as u32)
+        );
+        // The track drifted half a box off: coarse's pose wins, the check says so.
+        let r = check(true, &truth, &offset(&truth, 0.1));
+        assert_eq!(r.tracking, Tracked::Check as u32);
+        assert!(error_m(&r, &truth) < 0.002);
+    }
 }

@@ -18,9 +18,16 @@
 //! - **Coarse**: a new track; a track last coarse-checked `check_every_n_frames` frames ago; a
 //!   tracked ICP that lost it: fitness under `min_fitness`, inlier RMSE over `max_rmse_m`, or
 //!   the pose moved from the start by more than `max_jump_m` / `max_jump_deg`. A loss that
-//!   coarse recovers counts as a recovery; one it cannot is reported not found, the track
-//!   ends and its reason says so. A new track's later sightings wait (`awaiting_track`) until
+//!   coarse recovers counts as a recovery; one it cannot is reported not found (`lost`) and
+//!   its reason says so. A new track's later sightings wait (`awaiting_track`) until
 //!   its first coarse result is known (never in one process, where it is at once).
+//! - **Retry**: a coarse registration that finds nothing, or a loss since the last tracked ICP
+//!   that held, makes the track wait 1, 2, 4, ... frames (at most `max_retry_wait_n_frames`)
+//!   before coarse tries again, as for a new track; meanwhile its sightings are reported not
+//!   found (`deferred`, or `suspended` for the loss that started the wait), and a new stage-1
+//!   label retries at once. Either doubts the box's label ([`Labels`]).
+//! - **Check**: a periodic check keeps the followed pose (`confirmed`) unless coarse + ICP
+//!   fits clearly better (`check_margin`; [`crate::refiner::refine_coarse`]).
 //! - **Stage 1** ([`Labels`]): a box that continues one of the frame before keeps its
 //!   instance for `reclassify_every_n_frames` frames without running the CNN.
 
@@ -61,6 +68,12 @@ pub struct TrackParams {
     /// the frames before is in (the same decisions as in one process, for evaluating a
     /// recording); off, it never waits (a live camera: a pose heard late starts a later frame).
     pub wait_for_poses: bool,
+    /// The longest wait, in frames, before coarse registration retries a track it failed on.
+    pub max_retry_wait_n_frames: u64,
+    /// On a periodic check, coarse + ICP replaces the followed pose only when its score
+    /// (fitness x colour agreement) beats ICP from the track's prediction by more than this
+    /// fraction.
+    pub check_margin: f64,
 }
 
 impl Default for TrackParams {
@@ -79,6 +92,8 @@ impl Default for TrackParams {
             merged_views: false,
             reclassify_every_n_frames: 30,
             wait_for_poses: false,
+            max_retry_wait_n_frames: 8,
+            check_margin: 0.1,
         }
     }
 }
@@ -143,6 +158,11 @@ pub struct Track {
     pub last_seq: u64,
     /// The last frame a coarse registration was asked for.
     pub last_coarse_seq: u64,
+    /// Coarse failures since the last tracked ICP that held (a miss, a loss).
+    pub failures: u32,
+    /// After a failure: the frame whose sighting registers it again (sooner when its label
+    /// changes).
+    pub retry_seq: Option<u64>,
     /// A sighting of this frame continues it already.
     taken: bool,
 }
@@ -174,11 +194,18 @@ pub enum Step {
         view: u32,
         start: Matrix4<f64>,
     },
-    /// Coarse registration, then ICP.
-    Coarse { track: u64, why: Why },
+    /// Coarse registration, then ICP. A periodic check carries the track's `prior` (its
+    /// view and prediction): the refiner keeps it unless coarse fits clearly better.
+    Coarse {
+        track: u64,
+        why: Why,
+        prior: Option<(u32, Matrix4<f64>)>,
+    },
     /// The track's first coarse registration has not returned (only when it runs elsewhere:
     /// through the processes).
     Awaiting { track: u64 },
+    /// Coarse failed on the track lately: no registration before frame `retry_seq`.
+    Deferred { track: u64, retry_seq: u64 },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -313,11 +340,14 @@ impl Tracker {
                 view: 0,
                 last_seq: seq,
                 last_coarse_seq: seq,
+                failures: 0,
+                retry_seq: None,
                 taken: true,
             });
             return Step::Coarse {
                 track: id,
                 why: Why::New,
+                prior: None,
             };
         };
         let check_every = self.params.check_every_n_frames;
@@ -325,8 +355,24 @@ impl Tracker {
         t.taken = true;
         t.bbox = s.bbox;
         t.centroid = s.centroid;
+        let relabelled = t.obj_id != s.obj_id;
         t.obj_id = s.obj_id;
         t.last_seq = seq;
+        if let Some(retry) = t.retry_seq {
+            if seq < retry && !relabelled {
+                return Step::Deferred {
+                    track: t.id,
+                    retry_seq: retry,
+                };
+            }
+            t.retry_seq = None;
+            t.last_coarse_seq = seq;
+            return Step::Coarse {
+                track: t.id,
+                why: Why::New,
+                prior: None,
+            };
+        }
         let Some(start) = t.predict(seq) else {
             return Step::Awaiting { track: t.id };
         };
@@ -335,6 +381,7 @@ impl Tracker {
             return Step::Coarse {
                 track: t.id,
                 why: Why::Check,
+                prior: Some((t.view, start)),
             };
         }
         Step::Follow {
@@ -362,6 +409,9 @@ impl Tracker {
             t.view = view;
             t.last_coarse_seq = t.last_coarse_seq.max(seq);
         }
+        if !coarse {
+            t.failures = 0;
+        }
         match t.pose {
             Some((at, _)) if at >= seq => {}
             Some((at, pose)) => {
@@ -376,9 +426,42 @@ impl Tracker {
         }
     }
 
-    /// Ends a track (coarse could not find its object).
-    pub fn end(&mut self, id: u64) {
-        self.tracks.retain(|t| t.id != id);
+    /// Ends a track; the track, when it was known.
+    pub fn end(&mut self, id: u64) -> Option<Track> {
+        let i = self.tracks.iter().position(|t| t.id == id)?;
+        Some(self.tracks.remove(i))
+    }
+
+    /// Coarse registration of track `id` in frame `seq` found nothing: the track forgets its
+    /// pose and waits for its retry, the longer the more failures in a row (1, 2, 4, ...
+    /// frames, at most `max_retry_wait_n_frames`), so an object no stored model fits (often
+    /// a wrong stage-1 instance) costs no coarse registration a frame. The track, when known.
+    pub fn fail(&mut self, id: u64, seq: u64) -> Option<&Track> {
+        let max_wait = self.params.max_retry_wait_n_frames.max(1);
+        let t = self.tracks.iter_mut().find(|t| t.id == id)?;
+        t.failures += 1;
+        let wait = 1u64
+            .checked_shl(t.failures - 1)
+            .unwrap_or(u64::MAX)
+            .min(max_wait);
+        t.retry_seq = Some(seq + wait);
+        (t.pose, t.previous) = (None, None);
+        Some(t)
+    }
+
+    /// The tracked ICP of track `id` lost its object in frame `seq`: true when coarse should
+    /// recover it now; false when it failed since its last ICP that held (a recovery that
+    /// would not hold), and then it waits as after [`Tracker::fail`].
+    pub fn lose(&mut self, id: u64, seq: u64) -> bool {
+        let Some(t) = self.tracks.iter_mut().find(|t| t.id == id) else {
+            return false;
+        };
+        if t.failures == 0 {
+            t.failures = 1;
+            return true;
+        }
+        self.fail(id, seq);
+        false
     }
 }
 
@@ -387,13 +470,14 @@ impl Tracker {
 /// takes its instance without the CNN, and is classified again once
 /// `reclassify_every_n_frames` frames old (one such box a frame, the others wait their turn).
 /// Cleared on a new scene; a box unseen for more than `max_missed_frames` frames is forgotten.
+/// A label whose track lost its object or whose coarse registration found nothing is doubted:
+/// classified again at the next turn (a wrong instance's model fits nothing, so it would
+/// otherwise cost a coarse registration a frame until its reclassification came due).
 #[derive(Debug, Clone, Default)]
 pub struct Labels {
     params: TrackParams,
     scene: Option<u32>,
     entries: Vec<Label>,
-    /// The frame that reclassified a box last.
-    reclassified: Option<u64>,
 }
 
 #[derive(Debug, Clone)]
@@ -404,6 +488,9 @@ struct Label {
     classified_seq: u64,
     last_seq: u64,
     taken: bool,
+    doubted: bool,
+    /// This frame's reclassification is this box's.
+    turn: bool,
 }
 
 impl Labels {
@@ -424,6 +511,19 @@ impl Labels {
             .retain(|l| seq.saturating_sub(l.last_seq) <= max + 1);
         for l in &mut self.entries {
             l.taken = false;
+            l.turn = false;
+        }
+        // One reclassification a frame at most (boxes labelled together come due together,
+        // and a frame that ran the CNN on all of them would stall the ones behind it): the
+        // due label classified longest ago, so none waits behind boxes that come first.
+        let every = self.params.reclassify_every_n_frames;
+        if let Some(l) = self
+            .entries
+            .iter_mut()
+            .filter(|l| l.doubted || seq.saturating_sub(l.classified_seq) >= every)
+            .min_by_key(|l| l.classified_seq)
+        {
+            l.turn = true;
         }
     }
 
@@ -442,14 +542,8 @@ impl Labels {
                 .max_by(|a, b| a.1.total_cmp(&b.1))
                 .map(|(i, _)| i)
         }?;
-        // One reclassification a frame at most: boxes labelled together come due together,
-        // and a frame that ran the CNN on all of them would stall the ones behind it.
-        if seq.saturating_sub(self.entries[i].classified_seq)
-            >= self.params.reclassify_every_n_frames
-            && self.reclassified != Some(seq)
-        {
+        if self.entries[i].turn {
             self.entries.remove(i);
-            self.reclassified = Some(seq);
             return None;
         }
         let l = &mut self.entries[i];
@@ -466,7 +560,29 @@ impl Labels {
             classified_seq: seq,
             last_seq: seq,
             taken: true,
+            doubted: false,
+            turn: false,
         });
+    }
+
+    /// Doubts the label of `track`'s box (see the type's doc).
+    pub fn doubt(&mut self, track: &Track) {
+        let i = if track.gt_obj_id != 0 {
+            self.entries
+                .iter()
+                .position(|l| l.gt_obj_id == track.gt_obj_id)
+        } else {
+            self.entries
+                .iter()
+                .enumerate()
+                .map(|(i, l)| (i, iou(l.bbox, track.bbox)))
+                .filter(|&(_, o)| o >= self.params.match_iou)
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|(i, _)| i)
+        };
+        if let Some(i) = i {
+            self.entries[i].doubted = true;
+        }
     }
 }
 
@@ -505,16 +621,40 @@ pub fn tracked_job(jh: &JobHeader, step: &Step) -> JobHeader {
             start: to_row_major(&start),
             ..*jh
         },
-        Step::Coarse { track, why } => JobHeader {
-            track_id: track,
-            tracking: why.tracked() as u32,
-            ..*jh
-        },
-        Step::Awaiting { track } => JobHeader {
+        Step::Coarse { track, why, prior } => {
+            let (view, start) = match prior {
+                Some((view, start)) => (view, to_row_major(&start)),
+                None => (0, [0.0; 16]),
+            };
+            JobHeader {
+                track_id: track,
+                tracking: why.tracked() as u32,
+                view,
+                start,
+                ..*jh
+            }
+        }
+        Step::Awaiting { track } | Step::Deferred { track, .. } => JobHeader {
             track_id: track,
             ..*jh
         },
     }
+}
+
+/// The result of a sighting whose track waits for a coarse retry (`Deferred`, or the
+/// `Suspended` loss that started the wait): not found, saying until when and why.
+pub fn waiting_result(jh: &JobHeader, track: u64, tracking: Tracked, retry_seq: u64) -> PoseResult {
+    let mut r = PoseResult::for_job(jh, 0);
+    r.track_id = track;
+    r.tracking = tracking as u32;
+    r.status = JobStatus::NotFound as u32;
+    let why = if tracking == Tracked::Suspended {
+        "track lost again since its last tracked ICP that held"
+    } else {
+        "coarse registration failed on this track lately"
+    };
+    r.set_reason(&format!("{why}; coarse retries at frame {retry_seq}"));
+    r
 }
 
 /// A tracked coarse result, in place: its report ([`coarse_outcome`]), and the reason of a
@@ -577,6 +717,7 @@ mod tests {
         let Step::Coarse {
             track,
             why: Why::New,
+            prior: None,
         } = tr.step(&s, 0)
         else {
             panic!("a new track")
@@ -597,11 +738,14 @@ mod tests {
         assert!(close(&start, &(motion * pose(0.01, 0.02))));
         tr.record(track, 2, start, 2, false);
         tr.begin_frame(0, 3);
+        // The check carries the followed view and the prediction.
+        let predicted = tr.tracks[0].predict(3).unwrap();
         assert_eq!(
             tr.step(&s, 3),
             Step::Coarse {
                 track,
-                why: Why::Check
+                why: Why::Check,
+                prior: Some((2, predicted)),
             }
         );
         // A new scene starts over.
@@ -722,5 +866,89 @@ mod tests {
         assert_eq!(l.recall(0, [110, 100, 50, 50], 4), Some((4, 0.7)));
         l.begin_frame(1, 4);
         assert_eq!(l.recall(9, [300, 100, 50, 50], 4), None, "a new scene");
+    }
+
+    #[test]
+    fn failures_back_off_and_a_new_label_retries_at_once() {
+        let mut tr = Tracker::new(TrackParams {
+            max_retry_wait_n_frames: 4,
+            ..Default::default()
+        });
+        let s = sighting(4, 7, 100);
+        tr.begin_frame(0, 0);
+        let Step::Coarse { track, .. } = tr.step(&s, 0) else {
+            panic!("new")
+        };
+        // Found, followed once (holds), then lost: recovered at once.
+        tr.record(track, 0, pose(0.0, 0.0), 1, true);
+        tr.begin_frame(0, 1);
+        assert!(matches!(tr.step(&s, 1), Step::Follow { .. }));
+        tr.record(track, 1, pose(0.0, 0.0), 1, false);
+        tr.begin_frame(0, 2);
+        assert!(matches!(tr.step(&s, 2), Step::Follow { .. }));
+        assert!(tr.lose(track, 2), "the first loss is recovered");
+        // The recovery holds no better: lost again, so no recovery and a wait of 2.
+        tr.record(track, 2, pose(0.0, 0.0), 1, true);
+        tr.begin_frame(0, 3);
+        assert!(matches!(tr.step(&s, 3), Step::Follow { .. }));
+        assert!(!tr.lose(track, 3));
+        tr.begin_frame(0, 4);
+        assert_eq!(
+            tr.step(&s, 4),
+            Step::Deferred {
+                track,
+                retry_seq: 5
+            }
+        );
+        tr.begin_frame(0, 5);
+        assert!(matches!(
+            tr.step(&s, 5),
+            Step::Coarse {
+                why: Why::New,
+                prior: None,
+                ..
+            }
+        ));
+        // Coarse finds nothing: 4 frames (the cap), unless stage 1 says another instance.
+        assert_eq!(tr.fail(track, 5).map(|t| t.retry_seq), Some(Some(9)));
+        tr.begin_frame(0, 6);
+        assert!(matches!(
+            tr.step(&s, 6),
+            Step::Deferred { retry_seq: 9, .. }
+        ));
+        tr.begin_frame(0, 7);
+        assert!(matches!(
+            tr.step(&sighting(5, 7, 100), 7),
+            Step::Coarse { why: Why::New, .. }
+        ));
+        // A tracked ICP that holds clears the failures: the next loss is recovered.
+        tr.record(track, 7, pose(0.0, 0.0), 1, true);
+        tr.begin_frame(0, 8);
+        tr.step(&sighting(5, 7, 100), 8);
+        tr.record(track, 8, pose(0.0, 0.0), 1, false);
+        assert!(tr.lose(track, 9));
+    }
+
+    #[test]
+    fn a_doubted_label_is_classified_again_at_the_next_turn() {
+        let mut l = Labels::new(TrackParams::default());
+        let mut tr = Tracker::new(TrackParams::default());
+        l.begin_frame(0, 0);
+        tr.begin_frame(0, 0);
+        for gt in [3, 9] {
+            l.remember(gt, [100, 100, 50, 50], (gt, 0.9), 0);
+            tr.step(&sighting(gt, gt, 100), 0);
+        }
+        for t in tr.tracks.clone() {
+            l.doubt(&t);
+        }
+        // Both doubted, one a frame: the one classified longest ago (a tie: the first).
+        l.begin_frame(0, 1);
+        assert_eq!(l.recall(9, [0, 0, 1, 1], 1), Some((9, 0.9)), "not its turn");
+        assert_eq!(l.recall(3, [0, 0, 1, 1], 1), None);
+        l.remember(3, [100, 100, 50, 50], (3, 0.9), 1);
+        l.begin_frame(0, 2);
+        assert_eq!(l.recall(3, [0, 0, 1, 1], 2), Some((3, 0.9)), "renewed");
+        assert_eq!(l.recall(9, [0, 0, 1, 1], 2), None, "its turn");
     }
 }

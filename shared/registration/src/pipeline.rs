@@ -303,6 +303,9 @@ pub struct Refined {
     pub result: RegistrationResult,
     /// Index into the starts.
     pub start: usize,
+    /// What chose it among the starts: ICP fitness x the view's colour agreement (1 without
+    /// colours).
+    pub score: f64,
     pub ms: f64,
 }
 
@@ -478,10 +481,11 @@ pub fn refine_view(
             best = Some((r, i, score));
         }
     }
-    let (result, start, _) = best.ok_or(RegisterError::NoStart)?;
+    let (result, start, score) = best.ok_or(RegisterError::NoStart)?;
     Ok(Refined {
         result,
         start,
+        score,
         ms: ms(t),
     })
 }

@@ -256,8 +256,8 @@ pub fn console(m: &Metrics) -> String {
     if let Some(t) = &m.tracking {
         let _ = writeln!(
             s,
-            "  tracking: {} of {} object-frames followed by ICP, coarse calls {:.3} per object-frame, {} track losses ({} recovered)",
-            t.tracked, t.object_frames, t.coarse_calls_per_object_frame, t.track_losses, t.recoveries
+            "  tracking: {} of {} object-frames followed by ICP, coarse calls {:.3} per object-frame, {} track losses ({} recovered), {} waiting for a coarse retry",
+            t.tracked, t.object_frames, t.coarse_calls_per_object_frame, t.track_losses, t.recoveries, t.deferred
         );
     }
     if let Some(t) = &m.target {
