@@ -58,7 +58,19 @@ fn check_accounting(run: &str, loops: u64) {
 
 #[test]
 fn full_pipeline_accounts_for_every_frame_and_object() {
-    assert_success(&launch(&config("full", "")));
+    // With the live view: a stats line from the published results (at least the last one).
+    let out = std::process::Command::new(bin("posepipe"))
+        .args(["launch", "--stats"])
+        .arg(config("full", ""))
+        .output()
+        .unwrap();
+    assert_success(&out);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.lines()
+            .any(|l| l.starts_with("stats") && l.contains("frames/s") && l.contains("icp")),
+        "{err}"
+    );
     check_accounting("full", 1);
     let s = summary("full");
     assert_eq!(s["lost"], 0, "{s}");
@@ -77,12 +89,19 @@ fn full_pipeline_accounts_for_every_frame_and_object() {
     assert!(found.iter().all(|l| l["refined"] == true));
     let csv = std::fs::read_to_string(fixture().dir.join("full/results_bop.csv")).unwrap();
     assert_eq!(csv.lines().count(), 1 + found.len());
-    // The profile reads the traces: every hop and stage present.
+    // The profile reads the traces: every hop and stage present; the timeline has a slice
+    // for every stage of every object and an arrow for every hop; the histograms are drawn.
+    let dir = fixture().dir.join("full");
     let out = std::process::Command::new(bin("posepipe"))
         .args(["profile"])
-        .arg(fixture().dir.join("full"))
+        .arg(&dir)
+        .arg("--trace")
+        .arg(dir.join("trace.json"))
+        .arg("--histogram")
+        .arg(dir.join("latency.png"))
         .output()
         .unwrap();
+    assert_success(&out);
     let table = String::from_utf8_lossy(&out.stdout);
     for span in [
         "source_sent -> classifier_in",
@@ -92,6 +111,49 @@ fn full_pipeline_accounts_for_every_frame_and_object() {
     ] {
         assert!(table.contains(span), "{table}");
     }
+    let png = std::fs::read(dir.join("latency.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
+    let doc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("trace.json")).unwrap()).unwrap();
+    let events = doc["traceEvents"].as_array().unwrap();
+    let slices: std::collections::HashSet<(u64, u64, String)> = events
+        .iter()
+        .filter(|e| e["ph"] == "X")
+        .map(|e| {
+            let d = &e["args"]["detail"];
+            let key = (d["seq"].as_u64().unwrap(), d["obj_index"].as_u64().unwrap());
+            (key.0, key.1, e["name"].as_str().unwrap().to_string())
+        })
+        .collect();
+    let stages = [
+        ("capture", "source_sent", "read frame"),
+        ("classifier_in", "classifier_out", "classify + plan"),
+        ("worker_in", "worker_out", "coarse"),
+        ("refiner_in", "refiner_out", "icp"),
+    ];
+    let mut checked = 0;
+    for l in &lines {
+        let t = &l["trace"];
+        for (a, b, name) in stages {
+            if t.get(a).is_some() && t.get(b).is_some() {
+                let key = (l["seq"].as_u64().unwrap(), l["obj_index"].as_u64().unwrap());
+                assert!(
+                    slices.contains(&(key.0, key.1, name.to_string())),
+                    "{name} of {l}"
+                );
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 3 * found.len(), "{checked}");
+    let (starts, ends) = (
+        events.iter().filter(|e| e["ph"] == "s").count(),
+        events.iter().filter(|e| e["ph"] == "f").count(),
+    );
+    assert!(
+        starts > 0 && starts == ends,
+        "{starts} flow starts, {ends} ends"
+    );
 }
 
 #[test]

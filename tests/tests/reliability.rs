@@ -84,6 +84,42 @@ fn a_live_run_name_is_refused_and_the_stages_die_with_their_launcher() {
     }
 }
 
+/// What a service manager does on stop (systemd's KillMode=mixed, `docker stop`): SIGTERM to
+/// the launcher alone. It stops every stage within the grace period, writes the run's summary
+/// and exits 130 (deploy/systemd's SuccessExitStatus).
+#[test]
+fn sigterm_to_the_launcher_stops_every_stage_and_keeps_the_summary() {
+    let cfg = config("sigterm", "");
+    edit_config(&cfg, "[source]\n", "[source]\nloops = 0\nfps = 5.0\n");
+    let mut child = launch_spawn(&cfg);
+    wait_for_results("sigterm");
+    let pids = stage_pids(&cfg);
+    assert!(pids.len() >= 5, "{pids:?}");
+    let kill = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the launcher did not stop on SIGTERM"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    assert!(
+        pids.iter().all(|p| !running(*p)),
+        "a stage outlived its launcher"
+    );
+    let s = summary("sigterm");
+    assert!(s["frames_received"].as_u64().unwrap() > 0, "{s}");
+}
+
 #[test]
 fn with_every_worker_killed_and_no_restarts_the_run_still_ends_with_every_object() {
     let cfg = config(

@@ -12,7 +12,8 @@
 //!   BOP ground truth: every metric above, per object and overall.
 //! - [`detection`]: a detected-box run's proposals matched to the annotated boxes (detection
 //!   precision and recall), rewritten as per-object records for [`evaluate`].
-//! - [`profile`]: per-stage and per-hop latency from the records' traces.
+//! - [`profile`]: per-stage and per-hop latency from the records' traces; [`timeline`]:
+//!   the traces as Chrome trace-event JSON (Perfetto, chrome://tracing).
 
 pub mod add;
 pub mod boxes;
@@ -23,3 +24,4 @@ pub mod pose;
 pub mod pr;
 pub mod profile;
 pub mod stats;
+pub mod timeline;

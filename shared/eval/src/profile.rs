@@ -97,8 +97,8 @@ pub fn spans(traces: &[Value]) -> Vec<Span> {
     by_name.into_values().collect()
 }
 
-/// Reads `results.jsonl` of a sink folder (or the file itself).
-pub fn read_traces(path: &Path) -> Result<Vec<Value>, ProfileError> {
+/// Reads the object lines of `results.jsonl` of a sink folder (or the file itself).
+pub fn read_records(path: &Path) -> Result<Vec<Value>, ProfileError> {
     let file = if path.is_dir() {
         path.join("results.jsonl")
     } else {
@@ -108,18 +108,24 @@ pub fn read_traces(path: &Path) -> Result<Vec<Value>, ProfileError> {
         path: file.clone(),
         source,
     })?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let v: Value = serde_json::from_str(line).map_err(|source| ProfileError::Line {
-            path: file.clone(),
-            line: i + 1,
-            source,
-        })?;
-        if let Some(t) = v.get("trace") {
-            out.push(t.clone());
-        }
-    }
-    Ok(out)
+    text.lines()
+        .enumerate()
+        .map(|(i, line)| {
+            serde_json::from_str(line).map_err(|source| ProfileError::Line {
+                path: file.clone(),
+                line: i + 1,
+                source,
+            })
+        })
+        .collect()
+}
+
+/// The traces of [`read_records`].
+pub fn read_traces(path: &Path) -> Result<Vec<Value>, ProfileError> {
+    Ok(read_records(path)?
+        .into_iter()
+        .filter_map(|mut v| v.get_mut("trace").map(Value::take))
+        .collect())
 }
 
 /// The table `posepipe profile` prints.

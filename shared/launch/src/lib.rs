@@ -19,6 +19,7 @@ use thiserror::Error;
 use posepipe_pipeline::Config;
 
 pub mod footprint;
+pub mod stats;
 pub mod watchdog;
 use watchdog::Watchdog;
 

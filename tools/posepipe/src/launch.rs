@@ -20,6 +20,10 @@ pub struct LaunchArgs {
     /// has room), and start nothing.
     #[arg(long)]
     pub dry_run: bool,
+    /// Print a line a second while it runs: frames and objects per second, p50/p99 of each
+    /// stage and of capture -> published (read from the run's published results).
+    #[arg(long)]
+    pub stats: bool,
 }
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
@@ -42,7 +46,25 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
         print!("{}", posepipe_launch::dry_run(&config)?);
         return Ok(ExitCode::SUCCESS);
     }
-    let report = posepipe_launch::launch(&config)?;
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let report = std::thread::scope(|scope| {
+        if args.stats {
+            let cfg = posepipe_pipeline::Config::load(&config)?;
+            let stop = &stop;
+            scope.spawn(move || {
+                let every = std::time::Duration::from_secs(1);
+                let print = |line: &str| eprintln!("{line}");
+                if let Err(e) =
+                    posepipe_launch::stats::watch(&cfg.run, cfg.queues.results, every, stop, print)
+                {
+                    eprintln!("stats: {e}");
+                }
+            });
+        }
+        let report = posepipe_launch::launch(&config);
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        anyhow::Ok(report?)
+    })?;
     if report.worker_restarts > 0 {
         println!("workers restarted: {}", report.worker_restarts);
     }
@@ -77,10 +99,21 @@ pub struct ProfileArgs {
     /// Also write every sample: span,kind,ms.
     #[arg(long)]
     pub csv: Option<PathBuf>,
+    /// Also write the traces as Chrome trace-event JSON (open in ui.perfetto.dev or
+    /// chrome://tracing): a track per process, a slice per stage per object, an arrow per hop.
+    #[arg(long)]
+    pub trace: Option<PathBuf>,
+    /// Also draw a latency histogram per hop and stage (PNG).
+    #[arg(long)]
+    pub histogram: Option<PathBuf>,
 }
 
 pub fn profile(args: ProfileArgs) -> anyhow::Result<ExitCode> {
-    let traces = profile::read_traces(&args.results)?;
+    let records = profile::read_records(&args.results)?;
+    let traces: Vec<_> = records
+        .iter()
+        .filter_map(|r| r.get("trace").cloned())
+        .collect();
     let spans = profile::spans(&traces);
     print!("{}", profile::table(&spans));
     let summary = if args.results.is_dir() {
@@ -106,6 +139,19 @@ pub fn profile(args: ProfileArgs) -> anyhow::Result<ExitCode> {
             }
         }
         std::fs::write(path, out)?;
+        println!("wrote {}", path.display());
+    }
+    if let Some(path) = &args.trace {
+        let doc = posepipe_eval::timeline::chrome_trace(&records);
+        std::fs::write(path, serde_json::to_vec(&doc)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        println!(
+            "wrote {} (open it in ui.perfetto.dev or chrome://tracing)",
+            path.display()
+        );
+    }
+    if let Some(path) = &args.histogram {
+        crate::eval::plots::latency_histograms(path, &spans)?;
         println!("wrote {}", path.display());
     }
     Ok(ExitCode::SUCCESS)

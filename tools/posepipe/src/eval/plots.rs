@@ -1,5 +1,6 @@
 //! PNG plots of an evaluation with plotters: the precision-recall curve over the minimum
-//! number of consistent correspondences, and per-stage time bars (mean with p95 whisker).
+//! number of consistent correspondences, per-stage time bars (mean with p95 whisker), each
+//! object's pose error over the frames, and (`posepipe profile`) a latency histogram per hop.
 //! Text needs a TrueType font: `POSEPIPE_FONT`, else DejaVu Sans from the usual system paths
 //! (Debian's fonts-dejavu-core) or `.posepipe/fonts` (deploy/setup.sh puts it there when the
 //! system has none); without one the plots are skipped with a message.
@@ -239,6 +240,76 @@ pub fn stage_bars(path: &Path, title: &str, stage_ms: &[(String, Stats)]) -> any
                     ("sans-serif", 14),
                 )])
                 .map_err(e)?;
+        }
+        Ok(())
+    })
+}
+
+/// One latency histogram per span of `posepipe profile` (hops and stages), in a grid: 30
+/// bins from 0 to the span's p99 (the samples above fall in the last bin, whose count says
+/// so), with p50 and p99 marked.
+pub fn latency_histograms(
+    path: &Path,
+    spans: &[posepipe_eval::profile::Span],
+) -> anyhow::Result<()> {
+    let spans: Vec<_> = spans.iter().filter(|s| !s.ms.is_empty()).collect();
+    anyhow::ensure!(!spans.is_empty(), "no traces to draw");
+    let cols = 3usize;
+    let rows = spans.len().div_ceil(cols);
+    png(path, (400 * cols as u32, 260 * rows as u32), |root| {
+        let e = |e: DrawingAreaErrorKind<_>| anyhow!("{e}");
+        for (area, span) in root.split_evenly((rows, cols)).iter().zip(&spans) {
+            let (p50, p99) = (span.percentile(50.0), span.percentile(99.0));
+            let top = (p99 * 1.05).max(1e-3);
+            const BINS: usize = 30;
+            let width = top / BINS as f64;
+            let mut counts = [0u32; BINS];
+            for &ms in &span.ms {
+                counts[((ms / width) as usize).min(BINS - 1)] += 1;
+            }
+            let peak = counts.iter().copied().max().unwrap_or(1).max(1);
+            let kind = if span.hop { "hop" } else { "stage" };
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    format!("{} ({kind}, n = {})", span.name, span.ms.len()),
+                    ("sans-serif", 13),
+                )
+                .margin(8)
+                .x_label_area_size(28)
+                .y_label_area_size(40)
+                .build_cartesian_2d(0f64..top, 0u32..peak + peak / 8 + 1)
+                .map_err(e)?;
+            chart
+                .configure_mesh()
+                .disable_x_mesh()
+                .light_line_style(WHITE)
+                .x_desc("ms")
+                .label_style(("sans-serif", 11))
+                .draw()
+                .map_err(e)?;
+            let color = if span.hop { BLUE } else { GREEN };
+            chart
+                .draw_series(counts.iter().enumerate().map(|(i, &c)| {
+                    let x0 = i as f64 * width;
+                    Rectangle::new([(x0, 0), (x0 + width, c)], color.mix(0.6).filled())
+                }))
+                .map_err(e)?;
+            for (v, label, at) in [(p50, "p50", peak), (p99, "p99", peak * 4 / 5)] {
+                let text = if v < 1.0 {
+                    format!("{label} {v:.4}")
+                } else {
+                    format!("{label} {v:.1}")
+                };
+                chart
+                    .draw_series([PathElement::new(
+                        vec![(v, 0), (v, peak)],
+                        RED.stroke_width(1),
+                    )])
+                    .map_err(e)?;
+                chart
+                    .draw_series([Text::new(text, (v, at), ("sans-serif", 11))])
+                    .map_err(e)?;
+            }
         }
         Ok(())
     })
