@@ -67,7 +67,8 @@ TOML
     while kill -0 $launcher 2>/dev/null; do
       for pid in $(pgrep -f "posepipe-.* --config $out/$name.toml" || true); do
         stat=$(cat /proc/$pid/stat 2>/dev/null) || continue
-        cmd=$(tr '\0' ' ' < /proc/$pid/cmdline 2>/dev/null | awk '{sub(".*posepipe-", "", $1); print $1 ($4 == "--id" ? $5 : "")}')
+        # A stage may exit between pgrep and here.
+        cmd=$({ tr '\0' ' ' < /proc/$pid/cmdline; } 2>/dev/null | awk '{sub(".*posepipe-", "", $1); print $1 ($4 == "--id" ? $5 : "")}') || continue
         [ -n "$cmd" ] || continue
         cpu[$cmd]=$(echo "$stat" | awk '{print $14 + $15}')
       done

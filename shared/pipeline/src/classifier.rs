@@ -24,7 +24,9 @@ use posepipe_registration::transform::from_row_major;
 use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
 use crate::plan::{classify_and_plan, Cadence, Rules};
-use crate::track::{finish_tracked_coarse, sighting, tracked_job, waiting_result, Step, Why};
+use crate::track::{
+    doubt, finish_tracked_coarse, sighting, tracked_job, waiting_result, Step, Why,
+};
 use crate::{Config, StageError};
 
 /// Follow jobs are numbered from here, apart from the dispatcher's.
@@ -111,15 +113,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                     }
                     Some(TrackOutcome::CoarseNotFound) => {
                         coarse_out.remove(&u.job_id);
-                        let t = tracker.fail(u.track_id, u.seq);
-                        if let (Some(t), Some(labels)) = (t, &mut labels) {
-                            labels.doubt(t);
-                        }
+                        doubt(labels.as_mut(), tracker.fail(u.track_id, u.seq));
                     }
                     Some(TrackOutcome::Lost) => {
-                        if let (Some(t), Some(labels)) = (tracker.get(u.track_id), &mut labels) {
-                            labels.doubt(t);
-                        }
+                        doubt(labels.as_mut(), tracker.get(u.track_id));
                         if let Some((h, points)) = follows.remove(&u.job_id) {
                             if tracker.lose(u.track_id, u.seq) {
                                 let why = Step::Coarse {
@@ -244,9 +241,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 }
                 Step::Deferred { track, retry_seq } => {
                     // Waiting, its label stays in doubt: a new one retries at once.
-                    if let (Some(t), Some(labels)) = (tracker.get(track), &mut labels) {
-                        labels.doubt(t);
-                    }
+                    doubt(labels.as_mut(), tracker.get(track));
                     if let Some(failed) = &failed {
                         let r = waiting_result(&header, track, Tracked::Deferred, retry_seq);
                         failed.send(r)?;

@@ -20,7 +20,7 @@ use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
 use crate::record::ObjectRecord;
 use crate::refiner::refine_coarse;
 use crate::track::{
-    finish_tracked_coarse, sighting, tracked_job, waiting_result, Labels, Step, Tracker, Why,
+    doubt, finish_tracked_coarse, sighting, tracked_job, waiting_result, Labels, Step, Tracker, Why,
 };
 use crate::worker::{register, CoarseSettings};
 use crate::{Config, StageError};
@@ -183,9 +183,7 @@ fn track_object(
                     return r;
                 }
                 Err(_) => {
-                    if let (Some(t), Some(labels)) = (tracker.get(track), labels.as_mut()) {
-                        labels.doubt(t);
-                    }
+                    doubt(labels.as_deref_mut(), tracker.get(track));
                     if !tracker.lose(track, seq) {
                         let retry = tracker.get(track).and_then(|t| t.retry_seq).unwrap_or(seq);
                         return waiting_result(jh, track, Tracked::Suspended, retry);
@@ -199,9 +197,7 @@ fn track_object(
         Step::Awaiting { track } => (track, Why::New),
         Step::Deferred { track, retry_seq } => {
             // Waiting, its label stays in doubt: a new one retries at once.
-            if let (Some(t), Some(labels)) = (tracker.get(track), labels) {
-                labels.doubt(t);
-            }
+            doubt(labels, tracker.get(track));
             return waiting_result(jh, track, Tracked::Deferred, retry_seq);
         }
     };
@@ -213,8 +209,8 @@ fn track_object(
     if finish_tracked_coarse(&mut r) {
         let pose = from_row_major(&r.camera_from_model);
         tracker.record(track, seq, pose, r.view, true);
-    } else if let (Some(t), Some(labels)) = (tracker.fail(track, seq), labels) {
-        labels.doubt(t);
+    } else {
+        doubt(labels, tracker.fail(track, seq));
     }
     r
 }

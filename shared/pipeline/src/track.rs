@@ -586,6 +586,13 @@ impl Labels {
     }
 }
 
+/// Doubts the stage-1 label of `track`'s box, where labels are kept and the track is known.
+pub fn doubt(labels: Option<&mut Labels>, track: Option<&Track>) {
+    if let (Some(labels), Some(track)) = (labels, track) {
+        labels.doubt(track);
+    }
+}
+
 /// The config's tracker, and its stage-1 labels when tracking is on.
 pub fn of(cfg: &crate::Config) -> (Tracker, Option<Labels>) {
     let labels = cfg.track.enabled.then(|| Labels::new(cfg.track.clone()));
