@@ -79,6 +79,9 @@
 //! max_tuples = 1000
 //! tuple_test = true
 //! min_inliers = 3
+//! runs = 8                     # a run with fewer than confident_inliers inliers is repeated
+//! confident_inliers = 12       # from another tuple sample, up to runs in all (most inliers
+//! candidates = 5               # win; distinct poses go to stage 3 as candidates)
 //! [refine.icp]
 //! method = "point-to-plane"    # "point-to-point", or "colored": point-to-plane, then
 //!                              # coloured ICP kept where more of the view lands on its colour

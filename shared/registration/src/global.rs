@@ -128,6 +128,22 @@ fn refine(
     t
 }
 
+/// The poses of `best_first` that are not within 1 cm and 2 degrees of a better one, at most
+/// `keep`.
+fn distinct(best_first: impl IntoIterator<Item = Transform>, keep: usize) -> Vec<Transform> {
+    let mut out: Vec<Transform> = Vec::new();
+    for t in best_first {
+        let near = out.iter().any(|c| {
+            let (deg, m) = crate::transform::pose_error(c, &t);
+            deg < 2.0 && m < 0.01
+        });
+        if !near && out.len() < keep.max(1) {
+            out.push(t);
+        }
+    }
+    out
+}
+
 fn finish(
     src: &[[f64; 3]],
     tgt: &[[f64; 3]],
@@ -351,16 +367,7 @@ pub fn ransac(
             .partial_cmp(&(a.0, a.1))
             .unwrap_or(std::cmp::Ordering::Equal)
     });
-    let mut candidates: Vec<Transform> = Vec::new();
-    for (_, _, t) in refined {
-        let near = candidates.iter().any(|c| {
-            let (deg, m) = crate::transform::pose_error(c, &t);
-            deg < 2.0 && m < 0.01
-        });
-        if !near {
-            candidates.push(t);
-        }
-    }
+    let candidates = distinct(refined.into_iter().map(|(_, _, t)| t), keep);
     let mut result = finish(
         src,
         tgt,
@@ -389,6 +396,15 @@ pub struct FgrParams {
     pub max_tuples: usize,
     pub tuple_test: bool,
     pub min_inliers: usize,
+    /// A result with fewer consistent correspondences than `confident_inliers` is run again
+    /// from another tuple sample (the graduated non-convexity can settle in a wrong basin when
+    /// few matches are right, as on noisy partial views), up to `runs` runs in all; the run
+    /// with the most inliers wins.
+    pub runs: usize,
+    pub confident_inliers: usize,
+    /// Distinct poses of the runs kept as candidates for stage 3 (see
+    /// [`GlobalResult::candidates`]).
+    pub candidates: usize,
     #[serde(skip)]
     pub seed: u64,
 }
@@ -403,6 +419,9 @@ impl Default for FgrParams {
             max_tuples: 1000,
             tuple_test: true,
             min_inliers: 3,
+            runs: 8,
+            confident_inliers: 12,
+            candidates: 5,
             seed: 0,
         }
     }
@@ -453,8 +472,46 @@ pub fn tuple_test(
 
 /// Fast Global Registration: Geman-McClure robust alignment of the correspondences (after the
 /// tuple test) with graduated non-convexity, in coordinates centred and scaled to unit size
-/// for conditioning; inliers are then counted on all given correspondences.
+/// for conditioning; inliers are then counted on all given correspondences. A run short of
+/// `confident_inliers` is repeated from another tuple sample (up to `runs`), the most inliers
+/// winning and the runs' distinct poses kept as candidates.
 pub fn fgr(
+    src: &[[f64; 3]],
+    tgt: &[[f64; 3]],
+    corr: &[Pair],
+    params: &FgrParams,
+) -> Result<GlobalResult, GlobalError> {
+    let mut runs: Vec<GlobalResult> = Vec::new();
+    for k in 0..params.runs.max(1) {
+        // Each run's own tuple sample, the same whatever the thread count.
+        let p = FgrParams {
+            seed: params.seed ^ (k as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+            ..params.clone()
+        };
+        let r = fgr_once(src, tgt, corr, &p)?;
+        let confident = r.inliers >= params.confident_inliers;
+        runs.push(r);
+        if confident {
+            break;
+        }
+    }
+    // Most inliers first (the earlier run on ties).
+    runs.sort_by_key(|r| std::cmp::Reverse(r.inliers));
+    let found: Vec<Transform> = runs
+        .iter()
+        .filter(|r| r.found)
+        .map(|r| r.target_from_source)
+        .collect();
+    let mut best = runs.swap_remove(0);
+    if !found.is_empty() {
+        best.candidates = distinct(found, params.candidates);
+    }
+    best.iterations = runs.iter().map(|r| r.iterations).sum::<usize>() + best.iterations;
+    Ok(best)
+}
+
+/// One FGR run (Zhou, Park and Koltun 2016) from one tuple sample.
+fn fgr_once(
     src: &[[f64; 3]],
     tgt: &[[f64; 3]],
     corr: &[Pair],
@@ -575,6 +632,11 @@ mod tests {
 
     /// 200 random points, a known move, 60% correct correspondences and 40% random ones.
     fn problem(seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<Pair>, Transform) {
+        problem_with(seed, 0.6)
+    }
+
+    /// [`problem`] with a share `right` of the correspondences correct.
+    fn problem_with(seed: u64, right: f64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<Pair>, Transform) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let src: Vec<[f64; 3]> = (0..200)
             .map(|_| {
@@ -589,7 +651,7 @@ mod tests {
         let tgt: Vec<[f64; 3]> = src.iter().map(|p| apply_f64(&truth, p)).collect();
         let corr = (0..200u32)
             .map(|i| {
-                if rng.random_bool(0.6) {
+                if rng.random_bool(right) {
                     [i, i]
                 } else {
                     [i, rng.random_range(0..200)]
@@ -661,5 +723,46 @@ mod tests {
             Err(GlobalError::BadCorrespondence { .. })
         ));
         assert!(!fgr(&src, &tgt, &[], &FgrParams::default()).unwrap().found);
+    }
+
+    #[test]
+    fn fgr_runs_again_when_unsure_and_keeps_the_runs_poses_as_candidates() {
+        let solved = |runs: usize| {
+            (0..30u64)
+                .filter(|&seed| {
+                    let (src, tgt, corr, truth) = problem_with(seed, 0.06);
+                    let params = FgrParams {
+                        runs,
+                        seed,
+                        ..Default::default()
+                    };
+                    let r = fgr(&src, &tgt, &corr, &params).unwrap();
+                    assert!(r.candidates.len() <= params.candidates);
+                    let (deg, m) = pose_error(&truth, &r.target_from_source);
+                    r.found && deg < 2.0 && m < 0.01
+                })
+                .count()
+        };
+        let (once, eight) = (solved(1), solved(8));
+        assert!(
+            eight > once,
+            "one run solved {once} of 30, eight runs {eight}"
+        );
+        // A confident first run is not repeated: the same result as a single run.
+        let (src, tgt, corr, _) = problem(3);
+        let one = fgr(
+            &src,
+            &tgt,
+            &corr,
+            &FgrParams {
+                runs: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let many = fgr(&src, &tgt, &corr, &FgrParams::default()).unwrap();
+        assert!(one.inliers >= FgrParams::default().confident_inliers);
+        assert_eq!(one.target_from_source, many.target_from_source);
+        assert_eq!(one.iterations, many.iterations);
     }
 }
