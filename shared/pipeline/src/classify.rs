@@ -21,6 +21,9 @@ pub fn load_classifier(cfg: &Config) -> Result<Option<Classifier>, StageError> {
     )?))
 }
 
+/// A box's predicted instance and its probability.
+pub type Prediction = Option<(u32, f32)>;
+
 /// Per object, the predicted instance and its probability (`None`: the box could not be
 /// cropped, or its label is not an instance id), or, when there is no classifier, the
 /// annotated instance with probability 1 (instance 0 with probability 0 for a proposal).
@@ -29,7 +32,7 @@ pub fn predict(
     h: &FrameHeader,
     rgb_bytes: &[u8],
     objects: &FrameObjects,
-) -> Result<Vec<Option<(u32, f32)>>, StageError> {
+) -> Result<Vec<Prediction>, StageError> {
     let objects = &objects.objects;
     let Some(c) = classifier else {
         return Ok(objects
@@ -78,9 +81,9 @@ pub fn predict_unlabelled(
     h: &FrameHeader,
     rgb_bytes: &[u8],
     objects: &FrameObjects,
-) -> Result<(Vec<Option<(u32, f32)>>, usize), StageError> {
+) -> Result<(Vec<Prediction>, usize), StageError> {
     labels.begin_frame(h.scene_id, h.seq);
-    let kept: Vec<Option<(u32, f32)>> = objects
+    let kept: Vec<Prediction> = objects
         .objects
         .iter()
         .map(|o| labels.recall(o.gt.obj_id, o.bbox, h.seq))

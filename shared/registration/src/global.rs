@@ -506,7 +506,7 @@ pub fn fgr(
     if !found.is_empty() {
         best.candidates = distinct(found, params.candidates);
     }
-    best.iterations = runs.iter().map(|r| r.iterations).sum::<usize>() + best.iterations;
+    best.iterations += runs.iter().map(|r| r.iterations).sum::<usize>();
     Ok(best)
 }
 
@@ -631,12 +631,15 @@ mod tests {
     use crate::transform::{from_axis_angle, pose_error};
 
     /// 200 random points, a known move, 60% correct correspondences and 40% random ones.
-    fn problem(seed: u64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<Pair>, Transform) {
+    /// Source points, target points, correspondences, the true move.
+    type Problem = (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<Pair>, Transform);
+
+    fn problem(seed: u64) -> Problem {
         problem_with(seed, 0.6)
     }
 
     /// [`problem`] with a share `right` of the correspondences correct.
-    fn problem_with(seed: u64, right: f64) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, Vec<Pair>, Transform) {
+    fn problem_with(seed: u64, right: f64) -> Problem {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let src: Vec<[f64; 3]> = (0..200)
             .map(|_| {
