@@ -426,10 +426,9 @@ impl Tracker {
         }
     }
 
-    /// Ends a track; the track, when it was known.
-    pub fn end(&mut self, id: u64) -> Option<Track> {
-        let i = self.tracks.iter().position(|t| t.id == id)?;
-        Some(self.tracks.remove(i))
+    /// Ends a track (its job failed).
+    pub fn end(&mut self, id: u64) {
+        self.tracks.retain(|t| t.id != id);
     }
 
     /// Coarse registration of track `id` in frame `seq` found nothing: the track forgets its
@@ -531,17 +530,7 @@ impl Labels {
     /// box it continues, or its reclassification is due: then it is forgotten, and
     /// [`Labels::remember`] records the new answer).
     pub fn recall(&mut self, gt_obj_id: u32, bbox: [i32; 4], seq: u64) -> Option<(u32, f32)> {
-        let free = self.entries.iter().enumerate().filter(|(_, l)| !l.taken);
-        let i = if gt_obj_id != 0 {
-            free.filter(|(_, l)| l.gt_obj_id == gt_obj_id)
-                .map(|(i, _)| i)
-                .next()
-        } else {
-            free.map(|(i, l)| (i, iou(l.bbox, bbox)))
-                .filter(|&(_, o)| o >= self.params.match_iou)
-                .max_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(i, _)| i)
-        }?;
+        let i = self.find(gt_obj_id, bbox, true)?;
         if self.entries[i].turn {
             self.entries.remove(i);
             return None;
@@ -567,22 +556,30 @@ impl Labels {
 
     /// Doubts the label of `track`'s box (see the type's doc).
     pub fn doubt(&mut self, track: &Track) {
-        let i = if track.gt_obj_id != 0 {
-            self.entries
-                .iter()
-                .position(|l| l.gt_obj_id == track.gt_obj_id)
-        } else {
-            self.entries
-                .iter()
-                .enumerate()
-                .map(|(i, l)| (i, iou(l.bbox, track.bbox)))
-                .filter(|&(_, o)| o >= self.params.match_iou)
-                .max_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|(i, _)| i)
-        };
-        if let Some(i) = i {
+        if let Some(i) = self.find(track.gt_obj_id, track.bbox, false) {
             self.entries[i].doubted = true;
         }
+    }
+
+    /// The label of a box: the same annotated object, else (a proposal) the best overlap of at
+    /// least `match_iou`; with `free`, only among labels no box of this frame took yet.
+    fn find(&self, gt_obj_id: u32, bbox: [i32; 4], free: bool) -> Option<usize> {
+        let candidates = self
+            .entries
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| !(free && l.taken));
+        if gt_obj_id != 0 {
+            return candidates
+                .filter(|(_, l)| l.gt_obj_id == gt_obj_id)
+                .map(|(i, _)| i)
+                .next();
+        }
+        candidates
+            .map(|(i, l)| (i, iou(l.bbox, bbox)))
+            .filter(|&(_, o)| o >= self.params.match_iou)
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
     }
 }
 
