@@ -90,6 +90,46 @@ fn target_mode_registers_only_the_target() {
         let registered = r["outcome"] != "classified_only";
         assert_eq!(registered, r["predicted"] == target, "{r}");
     }
+    // Tracked, stage 1 runs on one box a frame (new boxes first): the others of a scene's
+    // first frame are `unclassified`, then labelled frame by frame.
+    if fixture().classifier.is_some() {
+        let dir = "seq-target-tracked";
+        let (_, rows, _) = eval(
+            dir,
+            &[
+                "--max-frames",
+                "8",
+                "--track",
+                "--target",
+                &target.to_string(),
+            ],
+        );
+        let text = std::fs::read_to_string(fixture().dir.join(dir).join("results.jsonl")).unwrap();
+        let records: Vec<Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert!(records
+            .iter()
+            .all(|r| r["boxes_classified"].as_u64().unwrap() <= 1));
+        let count = |im: u64, state: Option<&str>| {
+            records
+                .iter()
+                .filter(|r| r["im_id"] == im && state.is_none_or(|s| r["state"] == s))
+                .count()
+        };
+        let waiting = |im: u64| count(im, Some("unclassified"));
+        assert_eq!(waiting(0), count(0, None) - 1, "{records:?}");
+        assert!(
+            (1..8).all(|im| waiting(im) <= waiting(im - 1)),
+            "{records:?}"
+        );
+        assert!(waiting(0) == 0 || waiting(7) < waiting(0), "{records:?}");
+        for r in rows.iter().filter(|r| r["outcome"] != "unclassified") {
+            let registered = r["outcome"] != "classified_only";
+            assert_eq!(registered, r["predicted"] == target, "{r}");
+        }
+    }
     // A name that is not an instance is refused, naming the known ones.
     let out = Command::new(bin("posepipe"))
         .args(["eval", "--dataset"])

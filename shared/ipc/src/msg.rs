@@ -150,6 +150,8 @@ pub enum ObjectState {
     /// Tracking: its new track's first coarse registration is still under way (through the
     /// processes only; the frame after it returns is followed).
     AwaitingTrack = 9,
+    /// Tracking: stage 1's per-frame budget went to other boxes; classified in a later frame.
+    Unclassified = 10,
 }
 
 impl ObjectState {
@@ -165,6 +167,7 @@ impl ObjectState {
             Unknown,
             Undetected,
             AwaitingTrack,
+            Unclassified,
         ]
         .into_iter()
         .find(|s| *s as u32 == v)
@@ -181,6 +184,7 @@ impl ObjectState {
             ObjectState::Unknown => "unknown",
             ObjectState::Undetected => "undetected",
             ObjectState::AwaitingTrack => "awaiting_track",
+            ObjectState::Unclassified => "unclassified",
         }
     }
 }

@@ -37,22 +37,21 @@ fn pid_alive(pid: u32) -> bool {
     pid != 0 && unsafe { libc::kill(pid as i32, 0) } == 0
 }
 
-/// The instances the config's database has views of (`None` without coarse registration).
-pub fn known_instances(cfg: &Config) -> Result<Option<HashSet<u32>>, StageError> {
+/// The config's model database for the plan's rules (`None` without coarse registration).
+pub fn rules_db(cfg: &Config) -> Result<Option<posepipe_modeldb::ModelDb>, StageError> {
     if !cfg.coarse.enabled {
         return Ok(None);
     }
-    let db = posepipe_modeldb::format::load(&cfg.coarse.db)?;
-    Ok(Some(db.objects.iter().map(|o| o.id).collect()))
+    Ok(Some(posepipe_modeldb::format::load(&cfg.coarse.db)?))
 }
 
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "classifier")?;
     let mut classifier = load_classifier(cfg)?;
-    let rules = Rules::of(cfg, known_instances(cfg)?)?;
+    let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
     let tracking = cfg.track.enabled && cfg.coarse.enabled;
     let mut cadence = Cadence::of(cfg);
-    let (mut tracker, mut labels) = crate::track::of(cfg);
+    let (mut tracker, mut labels) = crate::track::of(cfg, rules.target);
     let q = &cfg.queues;
     let frames = node.input(&topics::frames(q.frames))?;
     let detections = node.output(&topics::detections(q.detections))?;

@@ -7,7 +7,7 @@ use posepipe_ipc::msg::FrameHeader;
 use posepipe_vision::{Classifier, PixelBox};
 
 use crate::plan::FrameObjects;
-use crate::track::Labels;
+use crate::track::{Labels, Recall};
 use crate::{Config, StageError};
 
 /// The config's classifier, or `None` when stage 1 is disabled.
@@ -72,46 +72,160 @@ pub fn predict(
         .collect())
 }
 
+/// Stage 1 on a frame with tracking ([`predict_unlabelled`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Stage1 {
+    /// Per object, as [`predict`] (`None` also for an unclassified box).
+    pub predictions: Vec<Prediction>,
+    /// Boxes that went through stage 1.
+    pub classified: usize,
+    /// Indices of boxes left for a later frame by `classify_per_frame`.
+    pub unclassified: Vec<usize>,
+}
+
 /// [`predict`] with tracking: a box that continues a labelled one keeps its instance
-/// ([`Labels::recall`]), the others go through stage 1 and are remembered. Also how many
-/// went through stage 1.
+/// ([`Labels::recall`]); of the others, at most `track.classify_per_frame` (0: all) go
+/// through stage 1, new
+/// boxes first in frame order, then a due reclassification (which otherwise keeps its label);
+/// the answers are remembered.
 pub fn predict_unlabelled(
     classifier: Option<&mut Classifier>,
     labels: &mut Labels,
     h: &FrameHeader,
     rgb_bytes: &[u8],
     objects: &FrameObjects,
-) -> Result<(Vec<Prediction>, usize), StageError> {
+    likeness: Option<&[f32]>,
+) -> Result<Stage1, StageError> {
     labels.begin_frame(h.scene_id, h.seq);
-    let kept: Vec<Prediction> = objects
+    let recalls: Vec<Recall> = objects
         .objects
         .iter()
         .map(|o| labels.recall(o.gt.obj_id, o.bbox, h.seq))
         .collect();
+    let mut new: Vec<usize> = (0..recalls.len())
+        .filter(|&i| recalls[i] == Recall::New)
+        .collect();
+    if let Some(l) = likeness {
+        // Stable: equal likeness keeps frame order.
+        new.sort_by(|&a, &b| l[b].total_cmp(&l[a]));
+    }
+    let due = (0..recalls.len()).filter(|&i| matches!(recalls[i], Recall::Due(_)));
+    let mut chosen: Vec<usize> = new.into_iter().chain(due).collect();
+    let budget = labels.budget();
+    let unclassified = if budget > 0 && chosen.len() > budget {
+        chosen.split_off(budget)
+    } else {
+        Vec::new()
+    };
+    chosen.sort_unstable();
     let todo = FrameObjects {
-        objects: objects
-            .objects
-            .iter()
-            .zip(&kept)
-            .filter(|(_, k)| k.is_none())
-            .map(|(o, _)| o.clone())
-            .collect(),
+        objects: chosen.iter().map(|&i| objects.objects[i].clone()).collect(),
         ..Default::default()
     };
-    let mut fresh = predict(classifier, h, rgb_bytes, &todo)?.into_iter();
-    let predictions = objects
-        .objects
+    let fresh = predict(classifier, h, rgb_bytes, &todo)?;
+    let mut predictions: Vec<Prediction> = recalls
         .iter()
-        .zip(kept)
-        .map(|(o, k)| {
-            k.or_else(|| {
-                let p = fresh.next().flatten();
-                if let Some(p) = p {
-                    labels.remember(o.gt.obj_id, o.bbox, p, h.seq);
-                }
-                p
-            })
+        .map(|r| match *r {
+            Recall::Kept(p) | Recall::Due(p) => Some(p),
+            Recall::New => None,
         })
         .collect();
-    Ok((predictions, todo.objects.len()))
+    for (&i, p) in chosen.iter().zip(fresh) {
+        let o = &objects.objects[i];
+        if let Some(p) = p {
+            labels.remember(o.gt.obj_id, o.bbox, p, h.seq);
+        }
+        predictions[i] = p;
+    }
+    let mut unclassified: Vec<usize> = unclassified
+        .into_iter()
+        .filter(|&i| recalls[i] == Recall::New)
+        .collect();
+    unclassified.sort_unstable();
+    Ok(Stage1 {
+        predictions,
+        classified: chosen.len(),
+        unclassified,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::FrameObject;
+    use crate::track::TrackParams;
+    use posepipe_ipc::msg::GtObject;
+
+    fn boxes(n: u32) -> FrameObjects {
+        FrameObjects {
+            objects: (1..=n)
+                .map(|id| FrameObject {
+                    bbox: [id as i32 * 60, 0, 50, 50],
+                    pixels: None,
+                    gt: GtObject {
+                        obj_id: id,
+                        ..Default::default()
+                    },
+                })
+                .collect(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_budget_classifies_new_boxes_in_turn_and_due_ones_after() {
+        let mut labels = Labels::new(TrackParams {
+            classify_per_frame: Some(1),
+            reclassify_every_n_frames: 3,
+            ..Default::default()
+        });
+        let objects = boxes(3);
+        // Without a classifier stage 1 answers the annotated instance (probability 1).
+        let mut frame = |seq: u64| {
+            let h = FrameHeader {
+                seq,
+                ..Default::default()
+            };
+            predict_unlabelled(None, &mut labels, &h, &[], &objects, None).unwrap()
+        };
+        let s = frame(0);
+        assert_eq!(s.predictions, [Some((1, 1.0)), None, None]);
+        assert_eq!((s.classified, s.unclassified), (1, vec![1, 2]));
+        let s = frame(1);
+        assert_eq!(s.predictions, [Some((1, 1.0)), Some((2, 1.0)), None]);
+        assert_eq!((s.classified, s.unclassified), (1, vec![2]));
+        let s = frame(2);
+        assert_eq!((s.classified, s.unclassified.len()), (1, 0));
+        assert!(s.predictions.iter().all(Option::is_some));
+        // Box 1 is due at frame 3, box 2 at 4; one a frame, each keeping its label meanwhile.
+        for seq in 3..=5 {
+            let s = frame(seq);
+            assert_eq!((s.classified, s.unclassified.len()), (1, 0), "frame {seq}");
+            assert!(s.predictions.iter().all(Option::is_some));
+        }
+    }
+
+    #[test]
+    fn with_a_likeness_the_likeliest_new_box_goes_first() {
+        let mut labels = Labels::new(TrackParams {
+            classify_per_frame: Some(1),
+            ..Default::default()
+        });
+        let h = FrameHeader::default();
+        let s = predict_unlabelled(
+            None,
+            &mut labels,
+            &h,
+            &[],
+            &boxes(3),
+            Some(&[0.1, 0.7, 0.7]),
+        )
+        .unwrap();
+        assert_eq!(
+            s.predictions,
+            [None, Some((2, 1.0)), None],
+            "a tie keeps frame order"
+        );
+        assert_eq!(s.unclassified, [0, 2]);
+    }
 }

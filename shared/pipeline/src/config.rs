@@ -123,6 +123,10 @@
 //! reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
 //!                              # stage-1 instance this long without the CNN (then one
 //!                              # such box a frame is classified again)
+//! # classify_per_frame = 1     # at most this many boxes through stage 1 a frame (0: no
+//!                              # limit; new boxes first, the others `unclassified` until a
+//!                              # later frame): a new scene costs no more than its next frames.
+//!                              # Unset: 1 in target mode, else no limit
 //! wait_for_poses = false       # processes: plan a frame only once every track's answer is
 //!                              # in (one process's decisions; `eval --processes --track`)
 //! [supervise]

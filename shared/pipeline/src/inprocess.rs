@@ -12,7 +12,7 @@ use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::transform::from_row_major;
 
-use crate::classifier::known_instances;
+use crate::classifier::rules_db;
 use crate::classify::load_classifier;
 use crate::follow::Follower;
 use crate::frame_source::{read_frame, Replay};
@@ -50,9 +50,9 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
     } else {
         None
     };
-    let rules = Rules::of(cfg, known_instances(cfg)?)?;
+    let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
     let mut cadence = Cadence::of(cfg);
-    let (mut tracker, mut labels) = crate::track::of(cfg);
+    let (mut tracker, mut labels) = crate::track::of(cfg, rules.target);
     let mut follower: Option<Follower> = None;
     let selection = FrameSelection::of(&cfg.source);
     let mut records = Vec::new();

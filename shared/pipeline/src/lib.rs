@@ -21,6 +21,7 @@ pub mod classifier;
 pub mod classify;
 pub mod config;
 pub mod crop;
+pub mod cue;
 pub mod dispatch;
 pub mod follow;
 pub mod frame_source;

@@ -4,6 +4,8 @@
 //! object once stage 1 has spoken.
 //!
 //! Per object, in this order (the first that applies):
+//! 0. `unclassified`: tracking, and stage 1's per-frame budget (`track.classify_per_frame`)
+//!    went to other boxes of the frame: it is classified in a later one;
 //! 1. `bad_box`: stage 1 could not use the box (outside the image, no area);
 //! 2. `classified_only`: coarse registration is off, or target mode is on and the predicted
 //!    instance is not the target;
@@ -23,9 +25,11 @@ use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{
     Detection, Detections, EmptyFrame, FrameHeader, GtObject, ObjectState, MAX_OBJECTS,
 };
+use posepipe_modeldb::ModelDb;
 
 use crate::config::{BoxSource, DetectorStage, Source};
 use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
+use crate::cue::Chromaticity;
 use crate::track::Labels;
 use crate::Config;
 
@@ -193,17 +197,25 @@ pub struct Rules {
     pub stages: u32,
     /// Target mode: the one instance registered.
     pub target: Option<u32>,
+    /// Target mode: the target's stored colours, to classify the likeliest new box first.
+    pub target_colours: Option<Chromaticity>,
 }
 
 impl Rules {
-    pub fn of(cfg: &Config, known: Option<HashSet<u32>>) -> Result<Rules, crate::StageError> {
+    /// The config's rules; `db` (the model database, when coarse registration runs) says
+    /// which instances are known and what the target looks like.
+    pub fn of(cfg: &Config, db: Option<&ModelDb>) -> Result<Rules, crate::StageError> {
+        let target = resolve_target(cfg)?;
         Ok(Rules {
             coarse: cfg.coarse.enabled,
-            known,
+            known: db.map(|db| db.objects.iter().map(|o| o.id).collect()),
             min_points: cfg.prepare.min_points,
             min_score: cfg.classifier.min_score,
             stages: crate::stage_bits(cfg),
-            target: resolve_target(cfg)?,
+            target,
+            target_colours: db
+                .zip(target)
+                .and_then(|(db, t)| crate::cue::of_instance(db, t)),
         })
     }
 }
@@ -260,7 +272,7 @@ pub struct FramePlan {
 
 /// What the classifier does with a frame, in one call for the process and the in-process
 /// runner: the frame's objects ([`frame_objects`]), stage 1 on them (with `labels`, tracking:
-/// only on the boxes that need it), the plan; the detections' `classify_ns` covers the objects
+/// only on the boxes that need it, within its budget), the plan; the detections' `classify_ns` covers the objects
 /// and stage 1, `classified` counts the boxes stage 1 ran on. `payload` is the frame's RGB8 then depth bytes.
 #[allow(clippy::too_many_arguments)]
 pub fn classify_and_plan(
@@ -276,15 +288,30 @@ pub fn classify_and_plan(
         payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
     let t0 = now_ns();
     let objects = frame_objects(h, depth, detector);
-    let (predictions, classified) = match labels {
+    let stage1 = match labels {
         Some(labels) if classifier.is_some() => {
-            crate::classify::predict_unlabelled(classifier, labels, h, rgb, &objects)?
+            let likeness = rules
+                .target_colours
+                .as_ref()
+                .map(|t| crate::cue::likeness(t, h, rgb, &objects.objects));
+            crate::classify::predict_unlabelled(
+                classifier,
+                labels,
+                h,
+                rgb,
+                &objects,
+                likeness.as_deref(),
+            )?
         }
         _ => {
             let ran = classifier.is_some();
-            let p = crate::classify::predict(classifier, h, rgb, &objects)?;
-            let n = if ran { p.len() } else { 0 };
-            (p, n)
+            let predictions = crate::classify::predict(classifier, h, rgb, &objects)?;
+            let classified = if ran { predictions.len() } else { 0 };
+            crate::classify::Stage1 {
+                predictions,
+                classified,
+                unclassified: Vec::new(),
+            }
         }
     };
     let classify_ns = now_ns() - t0;
@@ -293,13 +320,19 @@ pub fn classify_and_plan(
         rgb,
         depth,
         &objects,
-        &predictions,
+        &stage1.predictions,
         rules,
         cadence,
         now_ns(),
     );
+    // Rule 0: no prediction because the budget went to other boxes, not a bad box.
+    for &i in &stage1.unclassified {
+        if let Some(d) = plan.detections.objects.get_mut(i) {
+            d.state = ObjectState::Unclassified as u32;
+        }
+    }
     plan.detections.classify_ns = classify_ns;
-    plan.detections.classified = classified as u64;
+    plan.detections.classified = stage1.classified as u64;
     Ok(plan)
 }
 
@@ -419,6 +452,7 @@ mod tests {
             min_score: 0.0,
             stages: 7,
             target: None,
+            target_colours: None,
         }
     }
 

@@ -29,7 +29,9 @@
 //! - **Check**: a periodic check keeps the followed pose (`confirmed`) unless coarse + ICP
 //!   fits clearly better (`check_margin`; [`crate::refiner::refine_coarse`]).
 //! - **Stage 1** ([`Labels`]): a box that continues one of the frame before keeps its
-//!   instance for `reclassify_every_n_frames` frames without running the CNN.
+//!   instance for `reclassify_every_n_frames` frames without running the CNN; at most
+//!   `classify_per_frame` boxes a frame run it (new boxes first), the rest are reported
+//!   `unclassified` and wait for the next frames.
 
 use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
@@ -64,6 +66,11 @@ pub struct TrackParams {
     /// A box that continues one of the frame before keeps its stage-1 instance this many
     /// frames before it is classified again.
     pub reclassify_every_n_frames: u64,
+    /// At most this many boxes go through stage 1 in a frame (0: no limit): new boxes first
+    /// (in frame order), then a due reclassification; the others wait for later frames
+    /// (`unclassified`), so a scene's first frame costs no more than the ones after it.
+    /// Unset: 1 in target mode (the other boxes are only classified), else no limit.
+    pub classify_per_frame: Option<usize>,
     /// Through the processes: the classifier plans a frame only once every track's answer for
     /// the frames before is in (the same decisions as in one process, for evaluating a
     /// recording); off, it never waits (a live camera: a pose heard late starts a later frame).
@@ -91,6 +98,7 @@ impl Default for TrackParams {
             icp_damping: 1e-3,
             merged_views: false,
             reclassify_every_n_frames: 30,
+            classify_per_frame: None,
             wait_for_poses: false,
             max_retry_wait_n_frames: 8,
             check_margin: 0.1,
@@ -464,10 +472,23 @@ impl Tracker {
     }
 }
 
+/// What stage 1 does for a box ([`Labels::recall`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Recall {
+    /// It continues a labelled box: this instance, without the CNN.
+    Kept((u32, f32)),
+    /// Its reclassification is due: classified when the frame's stage-1 budget allows,
+    /// otherwise it keeps this instance another frame.
+    Due((u32, f32)),
+    /// No label: classified when the budget allows, otherwise unclassified this frame.
+    New,
+}
+
 /// Stage 1's answers for the boxes of a sequence, so that a box continuing one of the frame
 /// before (the same annotated object; a proposal: the best overlap, IoU >= `match_iou`)
 /// takes its instance without the CNN, and is classified again once
-/// `reclassify_every_n_frames` frames old (one such box a frame, the others wait their turn).
+/// `reclassify_every_n_frames` frames old (one such box a frame, the others wait their turn;
+/// it yields to new boxes when `classify_per_frame` is spent).
 /// Cleared on a new scene; a box unseen for more than `max_missed_frames` frames is forgotten.
 /// A label whose track lost its object or whose coarse registration found nothing is doubted:
 /// classified again at the next turn (a wrong instance's model fits nothing, so it would
@@ -500,6 +521,11 @@ impl Labels {
         }
     }
 
+    /// Boxes stage 1 may run on in a frame (`classify_per_frame`; 0: no limit).
+    pub fn budget(&self) -> usize {
+        self.params.classify_per_frame.unwrap_or(0)
+    }
+
     pub fn begin_frame(&mut self, scene_id: u32, seq: u64) {
         if self.scene != Some(scene_id) {
             self.entries.clear();
@@ -526,23 +552,28 @@ impl Labels {
         }
     }
 
-    /// The prediction a box of frame `seq` keeps, or `None` when it must be classified (no
-    /// box it continues, or its reclassification is due: then it is forgotten, and
-    /// [`Labels::remember`] records the new answer).
-    pub fn recall(&mut self, gt_obj_id: u32, bbox: [i32; 4], seq: u64) -> Option<(u32, f32)> {
-        let i = self.find(gt_obj_id, bbox, true)?;
-        if self.entries[i].turn {
-            self.entries.remove(i);
-            return None;
-        }
+    /// What stage 1 does for a box of frame `seq` (see [`Recall`]); a continued label is taken
+    /// by this box for the frame.
+    pub fn recall(&mut self, gt_obj_id: u32, bbox: [i32; 4], seq: u64) -> Recall {
+        let Some(i) = self.find(gt_obj_id, bbox, true) else {
+            return Recall::New;
+        };
         let l = &mut self.entries[i];
         (l.taken, l.bbox, l.last_seq) = (true, bbox, seq);
-        Some(l.prediction)
+        if l.turn {
+            Recall::Due(l.prediction)
+        } else {
+            Recall::Kept(l.prediction)
+        }
     }
 
-    /// Records stage 1's answer for a box classified in frame `seq`.
+    /// Records stage 1's answer for a box classified in frame `seq` (a due label is renewed).
     pub fn remember(&mut self, gt_obj_id: u32, bbox: [i32; 4], prediction: (u32, f32), seq: u64) {
-        self.entries.push(Label {
+        let renewed = self
+            .entries
+            .iter_mut()
+            .find(|l| l.turn && l.last_seq == seq && l.gt_obj_id == gt_obj_id && l.bbox == bbox);
+        let label = Label {
             gt_obj_id,
             bbox,
             prediction,
@@ -551,7 +582,11 @@ impl Labels {
             taken: true,
             doubted: false,
             turn: false,
-        });
+        };
+        match renewed {
+            Some(l) => *l = label,
+            None => self.entries.push(label),
+        }
     }
 
     /// Doubts the label of `track`'s box (see the type's doc).
@@ -590,9 +625,15 @@ pub fn doubt(labels: Option<&mut Labels>, track: Option<&Track>) {
     }
 }
 
-/// The config's tracker, and its stage-1 labels when tracking is on.
-pub fn of(cfg: &crate::Config) -> (Tracker, Option<Labels>) {
-    let labels = cfg.track.enabled.then(|| Labels::new(cfg.track.clone()));
+/// The config's tracker, and its stage-1 labels when tracking is on; `target` is the
+/// resolved target instance (target mode).
+pub fn of(cfg: &crate::Config, target: Option<u32>) -> (Tracker, Option<Labels>) {
+    let labels = cfg.track.enabled.then(|| {
+        let mut params = cfg.track.clone();
+        let unset = usize::from(target.is_some());
+        params.classify_per_frame = Some(params.classify_per_frame.unwrap_or(unset));
+        Labels::new(params)
+    });
     (Tracker::new(cfg.track.clone()), labels)
 }
 
@@ -840,36 +881,48 @@ mod tests {
 
     #[test]
     fn labels_are_kept_for_continuing_boxes_and_renewed_when_due() {
+        use Recall::*;
         let mut l = Labels::new(TrackParams {
             reclassify_every_n_frames: 3,
             ..Default::default()
         });
         l.begin_frame(0, 0);
-        assert_eq!(l.recall(0, [100, 100, 50, 50], 0), None);
+        assert_eq!(l.recall(0, [100, 100, 50, 50], 0), New);
         l.remember(0, [100, 100, 50, 50], (4, 0.9), 0);
         l.remember(9, [300, 100, 50, 50], (5, 0.8), 0);
         l.begin_frame(0, 1);
-        assert_eq!(l.recall(0, [105, 100, 50, 50], 1), Some((4, 0.9)));
-        assert_eq!(l.recall(0, [106, 100, 50, 50], 1), None, "taken this frame");
+        assert_eq!(l.recall(0, [105, 100, 50, 50], 1), Kept((4, 0.9)));
+        assert_eq!(l.recall(0, [106, 100, 50, 50], 1), New, "taken this frame");
         assert_eq!(
             l.recall(9, [0, 0, 10, 10], 1),
-            Some((5, 0.8)),
+            Kept((5, 0.8)),
             "by annotation"
         );
-        assert_eq!(l.recall(0, [400, 400, 50, 50], 1), None, "no overlap");
+        assert_eq!(l.recall(0, [400, 400, 50, 50], 1), New, "no overlap");
         l.begin_frame(0, 3);
-        assert_eq!(l.recall(0, [110, 100, 50, 50], 3), None, "due again");
+        assert_eq!(l.recall(0, [110, 100, 50, 50], 3), Due((4, 0.9)));
         assert_eq!(
             l.recall(9, [300, 100, 50, 50], 3),
-            Some((5, 0.8)),
+            Kept((5, 0.8)),
             "one a frame"
         );
         l.remember(0, [110, 100, 50, 50], (4, 0.7), 3);
         l.begin_frame(0, 4);
-        assert_eq!(l.recall(9, [300, 100, 50, 50], 4), None, "its turn");
-        assert_eq!(l.recall(0, [110, 100, 50, 50], 4), Some((4, 0.7)));
-        l.begin_frame(1, 4);
-        assert_eq!(l.recall(9, [300, 100, 50, 50], 4), None, "a new scene");
+        assert_eq!(
+            l.recall(9, [300, 100, 50, 50], 4),
+            Due((5, 0.8)),
+            "its turn"
+        );
+        assert_eq!(
+            l.recall(0, [110, 100, 50, 50], 4),
+            Kept((4, 0.7)),
+            "renewed"
+        );
+        // Not classified (the budget went elsewhere): it keeps its label and stays due.
+        l.begin_frame(0, 5);
+        assert_eq!(l.recall(9, [300, 100, 50, 50], 5), Due((5, 0.8)));
+        l.begin_frame(1, 5);
+        assert_eq!(l.recall(9, [300, 100, 50, 50], 5), New, "a new scene");
     }
 
     #[test]
@@ -948,11 +1001,12 @@ mod tests {
         }
         // Both doubted, one a frame: the one classified longest ago (a tie: the first).
         l.begin_frame(0, 1);
-        assert_eq!(l.recall(9, [0, 0, 1, 1], 1), Some((9, 0.9)), "not its turn");
-        assert_eq!(l.recall(3, [0, 0, 1, 1], 1), None);
-        l.remember(3, [100, 100, 50, 50], (3, 0.9), 1);
+        use Recall::*;
+        assert_eq!(l.recall(9, [0, 0, 1, 1], 1), Kept((9, 0.9)), "not its turn");
+        assert_eq!(l.recall(3, [0, 0, 1, 1], 1), Due((3, 0.9)));
+        l.remember(3, [0, 0, 1, 1], (3, 0.9), 1);
         l.begin_frame(0, 2);
-        assert_eq!(l.recall(3, [0, 0, 1, 1], 2), Some((3, 0.9)), "renewed");
-        assert_eq!(l.recall(9, [0, 0, 1, 1], 2), None, "its turn");
+        assert_eq!(l.recall(3, [0, 0, 1, 1], 2), Kept((3, 0.9)), "renewed");
+        assert_eq!(l.recall(9, [0, 0, 1, 1], 2), Due((9, 0.9)), "its turn");
     }
 }

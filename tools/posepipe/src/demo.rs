@@ -212,6 +212,7 @@ fn eval_args(
         max_frames: 0,
         track: false,
         check_every_n_frames: 15,
+        classify_per_frame: None,
         fps: None,
         target: None,
     }

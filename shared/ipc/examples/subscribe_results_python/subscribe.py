@@ -19,7 +19,8 @@ import iceoryx2 as iox2
 
 MAX_OBJECTS = 16
 STATES = {1: "dispatched", 2: "skipped_cadence", 3: "no_points", 4: "bad_box",
-          5: "classified_only", 6: "not_in_database", 7: "unknown", 9: "awaiting_track"}
+          5: "classified_only", 6: "not_in_database", 7: "unknown", 9: "awaiting_track",
+          10: "unclassified"}
 EMPTY = {0: None, 1: "no_valid_depth", 2: "no_plane", 3: "nothing_on_surface"}
 STATUSES = {0: None, 1: "found", 2: "not_found", 3: "failed", 4: "lost"}
 

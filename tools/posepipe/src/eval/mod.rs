@@ -123,6 +123,10 @@ pub struct Args {
     /// With --track: frames between coarse checks of a tracked object.
     #[arg(long, default_value_t = 15)]
     pub check_every_n_frames: u64,
+    /// With --track: at most this many boxes through stage 1 a frame (0: no limit); the
+    /// others are `unclassified` until a later frame. Default: 1 with --target, else 0.
+    #[arg(long)]
+    pub classify_per_frame: Option<usize>,
     /// With --processes: the source's frame rate (default: as fast as taken). With --track and
     /// no rate, the classifier plans each frame once the tracks' answers for the frames before
     /// are in (one process's decisions); with a rate it runs as live and never waits (a pose
@@ -215,6 +219,7 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     }
     cfg.track.enabled = args.track;
     cfg.track.check_every_n_frames = args.check_every_n_frames.max(1);
+    cfg.track.classify_per_frame = args.classify_per_frame;
     // Evaluating a recording through the processes: every frame starts from the answers of
     // the frames before, as in one process; paced (--fps), it runs as live and never waits.
     cfg.track.wait_for_poses = args.fps.is_none();
