@@ -11,6 +11,7 @@
 //! - [`clock`]: the system-wide monotonic clock the traces use.
 //! - [`validate`]: what a received message must satisfy; the node API refuses, counts and
 //!   skips the rest.
+//! - [`wire`]: messages as bytes for a transport between hosts (the bridge).
 
 pub mod bus;
 pub mod clock;
@@ -19,6 +20,7 @@ pub mod node;
 pub mod published;
 pub mod topics;
 pub mod validate;
+pub mod wire;
 
 pub use bus::{BusError, Policy, Queue};
 pub use node::{Flow, Node};

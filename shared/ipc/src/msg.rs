@@ -8,6 +8,7 @@
 //! [`Heartbeat`]s and report finished jobs with [`JobDone`]; the frame-source ends a run with
 //! [`StreamEnd`]. The services are listed in [`crate::topics`].
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 use serde::{Deserialize, Serialize};
 
@@ -66,7 +67,7 @@ impl Point {
 
 /// Monotonic nanoseconds ([`crate::clock::now_ns`]) at each [`Point`]; 0 = not passed.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct Trace {
     pub t_ns: [u64; POINTS],
 }
@@ -277,7 +278,7 @@ impl Detections {
 /// User header of a registration job; the payload is the scene points inside the box
 /// (x, y, z in metres, camera frame) back to back.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct JobHeader {
     pub job_id: u64,
     pub seq: u64,
@@ -405,7 +406,7 @@ impl JobStatus {
 /// points with normals, six floats a point), so the refiner does not prepare it again; the
 /// refiner's output has no payload.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct PoseResult {
     pub job_id: u64,
     pub seq: u64,
@@ -425,10 +426,10 @@ pub struct PoseResult {
     pub coarse_rmse: f32,
     /// Keypoints of the prepared scene crop (the paper's inlier ratio is inliers over these).
     pub scene_keypoints: u32,
+    pub candidate_count: u32,
     /// Coarse candidate poses of the chosen view (row-major, metres), best first; stage 3
     /// refines from each and keeps the best.
     pub candidates: [[f64; 16]; MAX_CANDIDATES],
-    pub candidate_count: u32,
     /// 1 when ICP refined the pose.
     pub refined: u32,
     /// The candidate ICP's result came from.
@@ -533,7 +534,7 @@ impl PoseResult {
 
 /// A worker's periodic announcement: alive, how loaded, leaving.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct Heartbeat {
     pub worker: u32,
     pub pid: u32,
@@ -543,11 +544,15 @@ pub struct Heartbeat {
     pub leaving: u32,
     pub done: u64,
     pub t_ns: u64,
+    /// 0: a worker of this host. Else the host it runs on, as the bridge that forwarded the
+    /// heartbeat names it (`posepipe-bridge`): its pid is that host's, so only heartbeats
+    /// tell whether it lives.
+    pub remote_host: u64,
 }
 
 /// A worker finished a job (whatever its status): the dispatcher retires it.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct JobDone {
     pub job_id: u64,
     pub worker: u32,

@@ -31,7 +31,9 @@
 //! [coarse]
 //! enabled = true
 //! db = "target/demo/models.ppdb"
-//! workers = 2
+//! workers = 2                  # local worker processes; 0: only workers of other hosts
+//!                              # (posepipe-bridge; with none heard, jobs fail after
+//!                              # supervise.worker_timeout_ms)
 //! method = "ransac"            # or "fgr"
 //! seed = 0                     # RANSAC's and FGR's random streams
 //! every_n_frames = 1           # cadence: one instance at most every N frames ...
@@ -500,11 +502,6 @@ impl Config {
                 "coarse.ransac.candidates {} must be in 1..={max} (a result carries at most {max} to stage 3)",
                 self.coarse.ransac.candidates
             ));
-        }
-        if self.coarse.enabled && self.coarse.workers == 0 {
-            return Err(
-                "coarse.workers must be at least 1 when coarse registration is enabled".into(),
-            );
         }
         if self.refine.enabled && !self.coarse.enabled {
             return Err(

@@ -4,11 +4,12 @@
 //!
 //! Rules:
 //! - A worker joins with its first heartbeat and is live while its process exists and it was
-//!   heard from within `timeout`. A worker that says it is leaving gets nothing more.
+//!   heard from within `timeout` (a worker on another host, its heartbeats forwarded by
+//!   `posepipe-bridge`: while heard from within `timeout`). A worker that says it is leaving gets nothing more.
 //! - A job goes to exactly one worker: the live, non-leaving worker with the fewest
 //!   unfinished jobs (ties: lowest id), while it has fewer than `max_per_worker`.
 //! - A worker that is gone (dead process, silent past the timeout, or a new process under the
-//!   same id) has its unfinished jobs sent once more (attempt 2) to another worker; a job
+//!   same id: another pid or host) has its unfinished jobs sent once more (attempt 2) to another worker; a job
 //!   whose second worker is gone too is failed, with the reason.
 //! - A completion retires its job wherever it is (a retried job whose first worker answered
 //!   after all is done, and its queued retry is dropped).
@@ -25,6 +26,8 @@ pub const MAX_ATTEMPTS: u32 = 2;
 
 struct Worker {
     pid: u32,
+    /// `Heartbeat::remote_host` (0: this host).
+    host: u64,
     last_ns: u64,
     leaving: bool,
     outstanding: Vec<u64>,
@@ -92,21 +95,24 @@ impl Dispatcher {
             tracing::info!("worker {} (pid {}) joined", hb.worker, hb.pid);
             Worker {
                 pid: hb.pid,
+                host: hb.remote_host,
                 last_ns: now_ns,
                 leaving: false,
                 outstanding: Vec::new(),
             }
         });
         let mut failed = Vec::new();
-        if w.pid != hb.pid {
+        if (w.pid, w.host) != (hb.pid, hb.remote_host) {
             tracing::info!(
-                "worker {} restarted (pid {} -> {})",
+                "worker {} restarted (pid {} -> {}, host {:x} -> {:x})",
                 hb.worker,
                 w.pid,
-                hb.pid
+                hb.pid,
+                w.host,
+                hb.remote_host
             );
             let lost = std::mem::take(&mut w.outstanding);
-            w.pid = hb.pid;
+            (w.pid, w.host) = (hb.pid, hb.remote_host);
             self.requeue(lost, hb.worker, &mut failed);
         }
         let w = self.workers.get_mut(&hb.worker).expect("inserted above");
@@ -127,13 +133,15 @@ impl Dispatcher {
         }
     }
 
-    /// Drops the workers that are gone at `now_ns` (`alive(pid)` tells whether a process
-    /// exists) and requeues their jobs; returns the jobs that failed for good.
+    /// Drops the workers that are gone at `now_ns` (`alive(pid)` tells whether a process of
+    /// this host exists) and requeues their jobs; returns the jobs that failed for good.
     pub fn tick(&mut self, now_ns: u64, alive: impl Fn(u32) -> bool) -> Vec<PoseResult> {
         let dead: Vec<u32> = self
             .workers
             .iter()
-            .filter(|(_, w)| !alive(w.pid) || now_ns.saturating_sub(w.last_ns) > self.timeout_ns)
+            .filter(|(_, w)| {
+                (w.host == 0 && !alive(w.pid)) || now_ns.saturating_sub(w.last_ns) > self.timeout_ns
+            })
             .map(|(id, _)| *id)
             .collect();
         let mut failed = Vec::new();
@@ -375,5 +383,36 @@ mod tests {
         }
         assert!(d.next_assignment().is_none());
         assert!(d.backlogged());
+    }
+
+    #[test]
+    fn a_remote_worker_lives_by_its_heartbeats_and_a_new_host_is_a_restart() {
+        let mut d = Dispatcher::new(5 * S, 2);
+        let remote = |pid| Heartbeat {
+            remote_host: 0xab,
+            ..hb(7, pid)
+        };
+        d.heartbeat(&remote(10), 0);
+        let id = job(&mut d, 0);
+        assert_eq!(d.next_assignment().map(|a| a.worker), Some(7));
+        // Its pid is another host's: no process check, only the timeout.
+        assert!(d.tick(S, |_| false).is_empty());
+        assert_eq!(d.next_assignment(), None, "still out on worker 7");
+        // The same pid on another host is another process: its job goes out again.
+        d.heartbeat(
+            &Heartbeat {
+                remote_host: 0xcd,
+                ..remote(10)
+            },
+            2 * S,
+        );
+        let again = d.next_assignment().unwrap();
+        assert_eq!(
+            (again.worker, again.header.job_id, again.header.attempt),
+            (7, id, 2)
+        );
+        // Silent past the timeout: gone, and the retried job fails with it.
+        let failed = d.tick(8 * S, |_| true);
+        assert_eq!(failed.len(), 1);
     }
 }

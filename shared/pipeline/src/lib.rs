@@ -16,7 +16,10 @@
 //! - [`report`]: each stage's own counts at exit (refused messages), folded into the summary.
 //! - [`track`]: follow objects frame to frame by ICP, coarse only when new, lost or due.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
+//! - `bridge` (feature `zenoh`): a run's workers on another host, over Zenoh.
 
+#[cfg(feature = "zenoh")]
+pub mod bridge;
 pub mod classifier;
 pub mod classify;
 pub mod config;
@@ -60,6 +63,9 @@ pub enum StageError {
     /// The config and the database do not fit together.
     #[error("{0}")]
     Settings(String),
+    /// The bridge between hosts: its Zenoh session or a Zenoh operation failed.
+    #[error("bridge: {0}")]
+    Bridge(String),
     /// A recording's lists or folders cannot be read as frames.
     #[error("{0}")]
     Recording(String),

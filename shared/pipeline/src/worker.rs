@@ -148,6 +148,7 @@ fn heartbeat_thread(
                 leaving: live.leaving.load(Ordering::Relaxed) as u32,
                 done: live.done.load(Ordering::Relaxed),
                 t_ns: now_ns(),
+                remote_host: 0,
             })
         };
         while !live.stop.load(Ordering::Relaxed) {

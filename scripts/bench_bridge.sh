@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# The latency the Zenoh bridge adds per job (not a test): the demo data through the processes
+# twice at a gentle source rate (RATE_HZ, default 2: no queueing), RANSAC + ICP, 2 workers:
+# once local, once on "another host" (a second iceoryx2 domain on this machine, bridged by
+# Zenoh over localhost; the run itself has no worker). Per run, per-job hops p50 / p99 (ms):
+# classifier -> worker (the job), worker -> refiner (the result), and capture -> sink.
+#   scripts/bench_bridge.sh [LOOPS]     (after `posepipe demo`; builds posepipe-bridge)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+loops="${1:-3}"
+rate="${RATE_HZ:-2}"
+cargo build -q --release
+cargo build -q --release -p posepipe-bridge --features zenoh
+bin=target/release
+[ -f target/demo/models.ppdb ] || "$bin/posepipe" demo >/dev/null
+out=target/bench-bridge
+rm -rf "$out" && mkdir -p "$out"
+for d in a b; do
+  mkdir -p "$out/iceoryx2-$d"
+  printf '[global]\nroot-path = "%s/"\nprefix = "ppbench%s_"\n' "$PWD/$out/iceoryx2-$d" "$d" > "$out/iceoryx2-$d/iceoryx2.toml"
+done
+config() { # name workers
+  cat > "$out/$1.toml" <<TOML
+run = "bench-bridge-$1"
+[source]
+dataset = "target/demo/synth"
+fps = $rate.0
+loops = $loops
+[classifier]
+model = "target/demo/classifier.json"
+[coarse]
+db = "target/demo/models.ppdb"
+workers = $2
+[sink]
+out = "$out/$1"
+TOML
+}
+hops() { # run dir -> "job p50 p99 | result p50 p99 | e2e p50 p99"
+  "$bin/posepipe" profile "$1" | awk '
+    /^classifier_out -> worker_in/ {j = $(NF-3) " " $(NF-1)}
+    /^worker_out -> refiner_in/ {r = $(NF-3) " " $(NF-1)}
+    /^end to end/ {e = $(NF-3) " " $(NF-1)}
+    END {print j " | " r " | " e}'
+}
+config local 2
+"$bin/posepipe" launch "$out/local.toml" > "$out/local.log" 2>&1
+config bridged 0
+port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+export_b="POSEPIPE_ICEORYX2_CONFIG=$out/iceoryx2-b/iceoryx2.toml"
+export_a="POSEPIPE_ICEORYX2_CONFIG=$out/iceoryx2-a/iceoryx2.toml"
+pids=()
+env "$export_b" "$bin/posepipe-bridge" --config "$out/bridged.toml" --side workers --workers 0,1 \
+  --listen "tcp/127.0.0.1:$port" 2> "$out/bridge-workers.log" & pids+=($!)
+for id in 0 1; do
+  env "$export_b" "$bin/posepipe-worker" --config "$out/bridged.toml" --id $id 2> "$out/worker$id.log" >/dev/null & pids+=($!)
+done
+env "$export_a" "$bin/posepipe-bridge" --config "$out/bridged.toml" --side host --workers 0,1 \
+  --connect "tcp/127.0.0.1:$port" 2> "$out/bridge-host.log" & pids+=($!)
+env "$export_a" "$bin/posepipe" launch "$out/bridged.toml" > "$out/bridged.log" 2>&1
+kill -TERM "${pids[@]}" 2>/dev/null || true
+wait 2>/dev/null || true
+echo "demo data x $loops at $rate Hz, 2 workers, $(nproc) cores; hops per job in ms (p50 p99)"
+printf "%-8s %-16s %-16s %s\n" run "job hop" "result hop" "capture->sink"
+for r in local bridged; do
+  IFS='|' read -r j res e <<< "$(hops "$out/$r")"
+  printf "%-8s %-16s %-16s %s\n" "$r" "$j" "$res" "$e"
+  python3 -c "import json; s = json.load(open('$out/$r/summary.json')); print('         found', s.get('found'), 'lost', s.get('lost'), 'objects', s.get('objects'))"
+done

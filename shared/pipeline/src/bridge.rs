@@ -1,0 +1,282 @@
+//! The bridge (`posepipe-bridge`, cargo feature `zenoh`): a run's coarse workers on another
+//! host, over Zenoh. One bridge per host, each on its own host's iceoryx2:
+//!
+//! ```text
+//! host A (camera, classifier, refiner)          host B (workers)
+//! classifier --jobs/<id>--> bridge --Zenoh--> bridge --jobs/<id>--> worker <id>
+//! refiner <--coarse-- bridge <--Zenoh-- bridge <--coarse-- worker
+//! classifier <--done, heartbeats-- bridge <--Zenoh-- bridge <--done, heartbeats-- worker
+//! ```
+//!
+//! Rules:
+//! - The Zenoh key of a message is its iceoryx2 service name (`posepipe/<run>/<topic>`); the
+//!   bytes are [`posepipe_ipc::wire`]'s (both hosts little-endian).
+//! - The host side forwards the jobs of the remote worker ids it is given; the workers side
+//!   forwards those ids' jobs to its workers and everything its workers publish on `coarse`,
+//!   `done` and `heartbeats` back.
+//! - The workers side stamps each heartbeat with its host (`Heartbeat::remote_host`): the
+//!   dispatcher then judges a remote worker by its heartbeats alone (its pid is another
+//!   host's), and treats it as any other worker: least loaded first, timeouts, one retry.
+//! - Puts block rather than drop (Zenoh congestion control `Block`, reliable TCP), so the
+//!   bridge loses nothing while the link is up; if it breaks, the heartbeats stop and the
+//!   dispatcher retries the remote workers' jobs elsewhere, as for a dead worker.
+//! - Bytes that are no message of the key's type are refused, counted by topic and reason,
+//!   logged, and skipped; the receiving stage validates the rest as for any message.
+
+use std::collections::BTreeMap;
+
+use posepipe_ipc::msg::{Heartbeat, JobDone, JobHeader, PoseResult};
+use posepipe_ipc::{topics, wire, Flow, Node};
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::{Session, Wait};
+
+use crate::{Config, StageError};
+
+/// Which end of the link a bridge is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Side {
+    /// The host of the classifier and the refiner: sends jobs, hears results.
+    Host,
+    /// The host of the remote workers: hears jobs, sends results.
+    Workers,
+}
+
+/// A bridge's settings (its command line).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BridgeParams {
+    pub side: Side,
+    /// The remote workers' ids (their job queues `jobs/<id>`).
+    pub workers: Vec<u32>,
+    /// Zenoh endpoints to listen on (`tcp/0.0.0.0:7447`) and to connect to.
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+}
+
+/// What a bridge forwarded, by topic (`"<topic> in|out"`), and refused.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counts {
+    pub forwarded: BTreeMap<String, u64>,
+    pub refused: BTreeMap<String, u64>,
+}
+
+fn zerr(what: &str) -> impl Fn(zenoh::Error) -> StageError + '_ {
+    move |e| StageError::Bridge(format!("{what}: {e}"))
+}
+
+/// A Zenoh session in peer mode on `listen` / `connect` only (no multicast scouting: which
+/// hosts a run talks to is configured, not discovered).
+pub fn open_session(p: &BridgeParams) -> Result<Session, StageError> {
+    let mut c = zenoh::Config::default();
+    let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
+    let set = |c: &mut zenoh::Config, key: &str, value: String| {
+        c.insert_json5(key, &value)
+            .map_err(|e| StageError::Bridge(format!("zenoh config {key} = {value}: {e}")))
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "listen/endpoints", list(&p.listen))?;
+    set(&mut c, "connect/endpoints", list(&p.connect))?;
+    zenoh::open(c)
+        .wait()
+        .map_err(zerr("opening the zenoh session"))
+}
+
+/// This host as a nonzero id for `Heartbeat::remote_host`: its name and this process.
+fn host_id() -> u64 {
+    let name = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    // FNV-1a.
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for b in name.trim().bytes().chain(std::process::id().to_le_bytes()) {
+        h = (h ^ b as u64).wrapping_mul(0x100_0000_01b3);
+    }
+    h | 1
+}
+
+struct Link<'a> {
+    session: &'a Session,
+    node: &'a Node,
+    counts: Counts,
+}
+
+impl Link<'_> {
+    fn publisher(&self, topic: &str) -> Result<Publisher<'static>, StageError> {
+        self.session
+            .declare_publisher(self.node.service_name(topic))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zerr("declaring a zenoh publisher"))
+    }
+
+    fn subscriber(
+        &self,
+        topic: &str,
+    ) -> Result<Subscriber<FifoChannelHandler<Sample>>, StageError> {
+        self.session
+            .declare_subscriber(self.node.service_name(topic))
+            .wait()
+            .map_err(zerr("declaring a zenoh subscriber"))
+    }
+
+    fn put(&mut self, p: &Publisher<'_>, topic: &str, bytes: Vec<u8>) -> Result<(), StageError> {
+        p.put(bytes).wait().map_err(zerr("zenoh put"))?;
+        *self
+            .counts
+            .forwarded
+            .entry(format!("{topic} out"))
+            .or_default() += 1;
+        Ok(())
+    }
+
+    /// The next message on `sub`, decoded; bad bytes are refused and skipped.
+    fn take<T>(
+        &mut self,
+        sub: &Subscriber<FifoChannelHandler<Sample>>,
+        topic: &str,
+        decode: impl Fn(&[u8]) -> Result<T, wire::WireError>,
+    ) -> Result<Option<T>, StageError> {
+        loop {
+            let Some(sample) = sub.try_recv().map_err(zerr("zenoh receive"))? else {
+                return Ok(None);
+            };
+            match decode(&sample.payload().to_bytes()) {
+                Ok(m) => {
+                    *self
+                        .counts
+                        .forwarded
+                        .entry(format!("{topic} in"))
+                        .or_default() += 1;
+                    return Ok(Some(m));
+                }
+                Err(e) => {
+                    tracing::warn!("bridge: refused a `{topic}` message: {e}");
+                    *self
+                        .counts
+                        .refused
+                        .entry(format!("{topic}: {e}"))
+                        .or_default() += 1;
+                }
+            }
+        }
+    }
+}
+
+/// Runs one end of the bridge until stopped (SIGINT/SIGTERM); returns what it forwarded.
+pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
+    let side = match p.side {
+        Side::Host => "host",
+        Side::Workers => "workers",
+    };
+    let node = Node::new(&cfg.run, &format!("bridge {side}"))?;
+    let session = open_session(p)?;
+    let q = &cfg.queues;
+    let mut link = Link {
+        session: &session,
+        node: &node,
+        counts: Counts::default(),
+    };
+    let job_topic = |id: u32| format!("jobs/{id}");
+    match p.side {
+        Side::Host => {
+            let mut jobs = Vec::new();
+            for &id in &p.workers {
+                jobs.push((
+                    job_topic(id),
+                    node.input(&topics::jobs(id, q.jobs))?,
+                    link.publisher(&job_topic(id))?,
+                ));
+            }
+            let (coarse_in, done_in, hb_in) = (
+                link.subscriber("coarse")?,
+                link.subscriber("done")?,
+                link.subscriber("heartbeats")?,
+            );
+            let coarse = node.output(&topics::coarse(q.coarse))?;
+            let done = node.output(&topics::done())?;
+            let heartbeats = node.output(&topics::heartbeats())?;
+            node.run(|stopping| {
+                if stopping {
+                    return Ok::<_, StageError>(Flow::Done);
+                }
+                let mut busy = false;
+                for (topic, input, out) in &jobs {
+                    while let Some(s) = input.recv()? {
+                        link.put(out, topic, wire::encode(s.header(), s.payload()))?;
+                        busy = true;
+                    }
+                }
+                while let Some((h, points)) =
+                    link.take(&coarse_in, "coarse", wire::decode::<PoseResult, f32>)?
+                {
+                    coarse.send(h, &points)?;
+                    busy = true;
+                }
+                while let Some(d) = link.take(&done_in, "done", wire::decode_plain::<JobDone>)? {
+                    done.send(d)?;
+                    busy = true;
+                }
+                while let Some(b) =
+                    link.take(&hb_in, "heartbeats", wire::decode_plain::<Heartbeat>)?
+                {
+                    heartbeats.send(b)?;
+                    busy = true;
+                }
+                Ok(if busy { Flow::Busy } else { Flow::Idle })
+            })?;
+        }
+        Side::Workers => {
+            let mut jobs = Vec::new();
+            for &id in &p.workers {
+                jobs.push((
+                    job_topic(id),
+                    link.subscriber(&job_topic(id))?,
+                    node.output(&topics::jobs(id, q.jobs))?,
+                ));
+            }
+            let coarse_in = node.input(&topics::coarse(q.coarse))?;
+            let done_in = node.input(&topics::done())?;
+            let hb_in = node.input(&topics::heartbeats())?;
+            let (coarse, done, heartbeats) = (
+                link.publisher("coarse")?,
+                link.publisher("done")?,
+                link.publisher("heartbeats")?,
+            );
+            let host = host_id();
+            node.run(|stopping| {
+                if stopping {
+                    return Ok::<_, StageError>(Flow::Done);
+                }
+                let mut busy = false;
+                for (topic, sub, out) in &jobs {
+                    while let Some((h, points)) =
+                        link.take(sub, topic, wire::decode::<JobHeader, f32>)?
+                    {
+                        out.send(h, &points)?;
+                        busy = true;
+                    }
+                }
+                while let Some(s) = coarse_in.recv()? {
+                    link.put(&coarse, "coarse", wire::encode(s.header(), s.payload()))?;
+                    busy = true;
+                }
+                while let Some(d) = done_in.recv()? {
+                    link.put(&done, "done", wire::encode(&d, &[] as &[u8]))?;
+                    busy = true;
+                }
+                while let Some(mut b) = hb_in.recv()? {
+                    b.remote_host = host;
+                    link.put(&heartbeats, "heartbeats", wire::encode(&b, &[] as &[u8]))?;
+                    busy = true;
+                }
+                Ok(if busy { Flow::Busy } else { Flow::Idle })
+            })?;
+        }
+    }
+    for (k, n) in &link.counts.forwarded {
+        tracing::info!("bridge {side}: {k}: {n} messages");
+    }
+    crate::report::write(cfg, &node, &format!("bridge {side}"))?;
+    Ok(link.counts)
+}
