@@ -1,17 +1,21 @@
 #!/usr/bin/env bash
 # The latency the Zenoh bridge adds per job (not a test): the demo data through the processes
-# twice at a gentle source rate (RATE_HZ, default 2: no queueing), RANSAC + ICP, 2 workers:
+# twice at a gentle source rate (RATE_HZ, default 1), RANSAC + ICP, 2 workers, each sent a job
+# only once it is free (job queues of depth 1, so a hop is transit, not waiting):
 # once local, once on "another host" (a second iceoryx2 domain on this machine, bridged by
 # Zenoh over localhost; the run itself has no worker). Per run, per-job hops p50 / p99 (ms):
 # classifier -> worker (the job), worker -> refiner (the result), and capture -> sink.
 #   scripts/bench_bridge.sh [LOOPS]     (after `posepipe demo`; builds posepipe-bridge)
+#   BIN_DIR=target/debug scripts/bench_bridge.sh   # binaries `cargo test --all-features` built
 set -euo pipefail
 cd "$(dirname "$0")/.."
 loops="${1:-3}"
-rate="${RATE_HZ:-2}"
-cargo build -q --release
-cargo build -q --release -p posepipe-bridge --features zenoh
-bin=target/release
+rate="${RATE_HZ:-1}"
+bin="${BIN_DIR:-target/release}"
+if [ -z "${BIN_DIR:-}" ]; then
+  cargo build -q --release
+  cargo build -q --release -p posepipe-bridge --features zenoh
+fi
 [ -f target/demo/models.ppdb ] || "$bin/posepipe" demo >/dev/null
 out=target/bench-bridge
 rm -rf "$out" && mkdir -p "$out"
@@ -33,6 +37,8 @@ db = "target/demo/models.ppdb"
 workers = $2
 [sink]
 out = "$out/$1"
+[queues]
+jobs = { depth = 1, policy = "block" }
 TOML
 }
 hops() { # run dir -> "job p50 p99 | result p50 p99 | e2e p50 p99"
@@ -64,5 +70,5 @@ printf "%-8s %-16s %-16s %s\n" run "job hop" "result hop" "capture->sink"
 for r in local bridged; do
   IFS='|' read -r j res e <<< "$(hops "$out/$r")"
   printf "%-8s %-16s %-16s %s\n" "$r" "$j" "$res" "$e"
-  python3 -c "import json; s = json.load(open('$out/$r/summary.json')); print('         found', s.get('found'), 'lost', s.get('lost'), 'objects', s.get('objects'))"
+  python3 -c "import json; s = json.load(open('$out/$r/summary.json')); print('         objects', s['objects'], 'lost', s['lost'], 'duplicates', s['duplicates'], 'frames/s %.2f' % s['fps'])"
 done
