@@ -105,7 +105,7 @@ fn known(field: &'static str, value: u32, ok: bool) -> Result<(), Invalid> {
 }
 
 fn stride(payload_len: usize, stride: usize) -> Result<(), Invalid> {
-    if payload_len % stride != 0 {
+    if !payload_len.is_multiple_of(stride) {
         return Err(Invalid::PayloadStride {
             got: payload_len as u64,
             stride: stride as u64,

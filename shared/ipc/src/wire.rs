@@ -37,7 +37,7 @@ pub fn decode<H: Pod, E: Pod>(bytes: &[u8]) -> Result<(H, Vec<E>), WireError> {
     }
     let (head, rest) = bytes.split_at(need);
     let size = size_of::<E>().max(1);
-    if rest.len() % size != 0 {
+    if !rest.len().is_multiple_of(size) {
         return Err(WireError::Ragged {
             extra: rest.len(),
             size,

@@ -440,7 +440,7 @@ mod tests {
                 ..Default::default()
             };
         }
-        let depth = vec![0xe8, 0x03].repeat(16); // 1000 mm everywhere
+        let depth = [0xe8, 0x03].repeat(16); // 1000 mm everywhere
         (h, depth)
     }
 
