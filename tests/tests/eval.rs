@@ -262,6 +262,7 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     use posepipe_registration::icp::IcpParams;
     use posepipe_registration::pipeline::{prepare, register_views, Coarse, RegisterParams};
     use posepipe_registration::transform::to_row_major;
+    use posepipe_registration::turns::TurnParams;
 
     let f = fixture();
     let (dir, _) = eval("candidates", &["--max-frames", "1"]);
@@ -283,6 +284,7 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
         coarse: Coarse::Ransac(RansacParams::default()),
         icp: Some(IcpParams::default()),
         mutual: true,
+        turns: TurnParams::default(),
     };
     let (mut compared, mut several) = (0, 0);
     for l in lines.iter().filter(|l| l["status"] == "found") {

@@ -16,6 +16,7 @@ use std::path::Path;
 use nalgebra::Matrix4;
 use posepipe_cloud::{Descriptors, PointCloud};
 use posepipe_registration::pipeline::{PrepareParams, Prepared};
+use posepipe_registration::turns::ModelFrame;
 
 /// One stored view.
 #[derive(Debug, Clone, PartialEq)]
@@ -66,18 +67,26 @@ impl ModelDb {
 /// The database as stages 2 and 3 use it: each instance's views prepared for registration.
 pub struct PreparedViews {
     by_obj: HashMap<u32, Vec<Prepared>>,
+    /// Each instance's centre and principal axes, from its views together.
+    frames: HashMap<u32, ModelFrame>,
     /// How the views were prepared.
     pub prepare: PrepareParams,
 }
 
 impl PreparedViews {
     pub fn new(db: &ModelDb) -> PreparedViews {
+        let by_obj: HashMap<u32, Vec<Prepared>> = db
+            .objects
+            .iter()
+            .map(|o| (o.id, o.views.iter().map(View::prepared).collect()))
+            .collect();
+        let frames = by_obj
+            .iter()
+            .filter_map(|(id, views)| Some((*id, ModelFrame::of(views)?)))
+            .collect();
         PreparedViews {
-            by_obj: db
-                .objects
-                .iter()
-                .map(|o| (o.id, o.views.iter().map(View::prepared).collect()))
-                .collect(),
+            by_obj,
+            frames,
             prepare: db.prepare.clone(),
         }
     }
@@ -94,6 +103,12 @@ impl PreparedViews {
 
     pub fn view(&self, obj_id: u32, view: usize) -> Option<&Prepared> {
         self.views(obj_id)?.get(view)
+    }
+
+    /// An instance's centre and principal axes (model frame), `None` when it is not in the
+    /// database or its views have no points.
+    pub fn frame(&self, obj_id: u32) -> Option<&ModelFrame> {
+        self.frames.get(&obj_id)
     }
 
     pub fn contains(&self, obj_id: u32) -> bool {

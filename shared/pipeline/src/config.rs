@@ -95,6 +95,11 @@
 //! update_translation_m = 0.0
 //! lambda_geometric = 0.968     # coloured ICP: geometric weight (photometric: 1 - this)
 //! damping = 0.0                # Levenberg-Marquardt damping of the step (0: Open3D's solve)
+//! [refine.turns]               # turns about the model's principal axes the pose is checked
+//! step_deg = 30.0              # against (0: off); candidates land >= min_overlap_ratio as
+//! min_overlap_ratio = 0.8      # much of the view on the scene, the refine best by colour
+//! refine = 2                   # are refined; one wins where it scores higher (fitness x
+//! max_points = 200             # colour agreement); max_points: view points screened
 //! [queues]                     # per input: depth and drop-oldest | block
 //! frames = { depth = 4, policy = "block" }
 //! jobs = { depth = 4, policy = "block" }
@@ -148,6 +153,7 @@ use posepipe_ipc::{Policy, Queue};
 use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::IcpParams;
 use posepipe_registration::pipeline::{Coarse, CoarseMethod, PrepareParams};
+use posepipe_registration::turns::TurnParams;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -270,6 +276,8 @@ pub struct CoarseStage {
 pub struct RefineStage {
     pub enabled: bool,
     pub icp: IcpParams,
+    /// Turns of the refined pose that only colour tells apart (posepipe_registration::turns).
+    pub turns: TurnParams,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -393,6 +401,7 @@ impl Default for RefineStage {
         RefineStage {
             enabled: true,
             icp: IcpParams::default(),
+            turns: TurnParams::default(),
         }
     }
 }

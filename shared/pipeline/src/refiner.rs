@@ -13,10 +13,11 @@ use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_ipc::{topics, Flow, Node};
 use posepipe_modeldb::PreparedViews;
-use posepipe_registration::icp::IcpParams;
 use posepipe_registration::pipeline::{refine_view, Fine};
 use posepipe_registration::transform::{from_row_major, to_row_major};
+use posepipe_registration::turns;
 
+use crate::config::RefineStage;
 use crate::crop::fine_of;
 use crate::follow::Follower;
 use crate::track::finish_tracked_coarse;
@@ -24,11 +25,12 @@ use crate::worker::CoarseSettings;
 use crate::{Config, StageError};
 
 /// Stage 3 of one found result, in place: ICP from each of its candidates (or its pose) against
-/// `scene`. The refined pose's score (fitness x colour agreement), or `None` when ICP failed
-/// (the coarse pose stays, with the reason).
+/// `scene`, then the turns only colour tells apart ([`turns::search`]). The refined pose's
+/// score (fitness x colour agreement), or `None` when ICP failed (the coarse pose stays, with
+/// the reason).
 pub fn refine(
     views: &PreparedViews,
-    icp: &IcpParams,
+    stage: &RefineStage,
     r: &mut PoseResult,
     scene: &Fine,
 ) -> Option<f64> {
@@ -44,7 +46,13 @@ pub fn refine(
     if starts.is_empty() {
         starts.push(from_row_major(&r.camera_from_model));
     }
-    let score = match refine_view(view, scene, &starts, icp) {
+    let icp = &stage.icp;
+    let refined =
+        refine_view(view, scene, &starts, icp).and_then(|refined| match views.frame(r.obj_id) {
+            Some(frame) => turns::search(view, scene, refined, frame, icp, &stage.turns),
+            None => Ok(refined),
+        });
+    let score = match refined {
         Ok(refined) => {
             r.refined = 1;
             r.icp_start = refined.start as u32;
@@ -72,7 +80,7 @@ pub fn refine(
 pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, scene: &Fine) {
     let found = r.status == JobStatus::Found as u32;
     let coarse = if found {
-        refine(views, &cfg.refine.icp, r, scene)
+        refine(views, &cfg.refine, r, scene)
     } else {
         None
     };

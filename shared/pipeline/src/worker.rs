@@ -19,6 +19,7 @@ use posepipe_registration::pipeline::{
     choose_view, coarse_view, prepare, PrepareParams, Prepared, RegisterParams, ViewResult,
 };
 use posepipe_registration::transform::to_row_major;
+use posepipe_registration::turns::TurnParams;
 
 use crate::crop::{cloud_of, fine_float, FINE_STRIDE};
 use crate::{Config, StageError};
@@ -44,6 +45,7 @@ impl CoarseSettings {
                 coarse: cfg.coarse_params(),
                 icp: None,
                 mutual: true,
+                turns: TurnParams::OFF,
             },
         })
     }

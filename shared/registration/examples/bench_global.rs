@@ -24,6 +24,7 @@ use posepipe_registration::pipeline::{
     prepare, register_views, PrepareParams, Prepared, RegisterParams,
 };
 use posepipe_registration::transform::{self, pose_error, Transform};
+use posepipe_registration::turns::TurnParams;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::json;
@@ -102,6 +103,7 @@ fn main() {
                         coarse: coarse(name, trial),
                         icp,
                         mutual: true,
+                        turns: TurnParams::OFF,
                     },
                 )
                 .unwrap();
@@ -141,6 +143,7 @@ fn main() {
                     coarse: coarse(name, trial),
                     icp,
                     mutual: true,
+                    turns: TurnParams::OFF,
                 },
             )
             .unwrap();
@@ -178,6 +181,7 @@ fn main() {
                     coarse: coarse(name, trial),
                     icp,
                     mutual: true,
+                    turns: TurnParams::OFF,
                 },
             )
             .unwrap();

@@ -13,6 +13,8 @@
 //!   [`pipeline::register_views`]; stage 3 alone from explicit starts: [`pipeline::refine_view`]).
 //! - [`icp`]: point-to-point, point-to-plane and coloured ICP, and `evaluate_registration`;
 //!   [`colored`]: the target's colour gradients coloured ICP needs.
+//! - [`turns`]: turns of a (nearly) symmetric shape that only colour tells apart, searched
+//!   after stage 3 ([`turns::search`]).
 //! - [`transform`]: rigid transforms as `nalgebra::Matrix4<f64>`, named `target_from_source`.
 //!
 //! Every per-point loop runs on rayon; results do not depend on the thread count (each point's
@@ -30,5 +32,6 @@ pub mod neighbors;
 pub mod normals;
 pub mod pipeline;
 pub mod transform;
+pub mod turns;
 
 pub use neighbors::{Neighbor, NeighborIndex, Search};

@@ -27,6 +27,7 @@ use crate::matching::match_features;
 use crate::neighbors::{NeighborIndex, Search};
 use crate::normals::{estimate_normals, NormalParams};
 use crate::transform::Transform;
+use crate::turns::{search, ModelFrame, TurnParams};
 
 /// How clouds are prepared. Defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -262,6 +263,9 @@ pub struct RegisterParams {
     pub icp: Option<IcpParams>,
     /// Mutual filter on feature matches.
     pub mutual: bool,
+    /// Turns of the refined pose that only colour tells apart, searched after ICP
+    /// ([`crate::turns::search`]; needs `icp`).
+    pub turns: TurnParams,
 }
 
 impl Default for RegisterParams {
@@ -273,6 +277,7 @@ impl Default for RegisterParams {
                 ..Default::default()
             }),
             mutual: true,
+            turns: TurnParams::default(),
         }
     }
 }
@@ -526,7 +531,7 @@ pub fn choose_view(
 /// The paper's stages 2 and 3 over several views: coarse registration of every view in
 /// parallel, the found view with the most inliers kept (at least `min_inliers`; weighted by
 /// colour agreement where there are colours: [`choose_view`]), and only that view refined by
-/// ICP.
+/// ICP, then checked against its turns about the views' principal axes ([`search`]).
 pub fn register_views(
     views: &[Prepared],
     scene: &Prepared,
@@ -545,6 +550,10 @@ pub fn register_views(
     if let (Some(b), Some(icp)) = (best_view, &params.icp) {
         let r = &mut results[b];
         let refined = refine_view(&views[b], &scene.fine, &r.coarse.starts(), icp)?;
+        let refined = match ModelFrame::of(views) {
+            Some(frame) => search(&views[b], &scene.fine, refined, &frame, icp, &params.turns)?,
+            None => refined,
+        };
         r.refined = Some(refined.result);
         r.target_from_source = refined.result.target_from_source;
         r.timings.icp_ms = refined.ms;

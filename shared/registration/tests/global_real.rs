@@ -7,6 +7,7 @@ use posepipe_registration::pipeline::{
     prepare, register_views, Coarse, PrepareParams, RegisterParams,
 };
 use posepipe_registration::transform::{self, pose_error};
+use posepipe_registration::turns::TurnParams;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -22,6 +23,7 @@ fn params(coarse: Coarse) -> RegisterParams {
             ..Default::default()
         }),
         mutual: true,
+        turns: TurnParams::OFF,
     }
 }
 

@@ -24,6 +24,7 @@ use posepipe_vision::Backbone;
 
 use posepipe_registration::icp::IcpMethod;
 use posepipe_registration::pipeline::CoarseMethod;
+use posepipe_registration::turns::TurnParams;
 
 use crate::args::IcpArg;
 use crate::eval;
@@ -197,6 +198,7 @@ fn eval_args(
         classifier: Some(clf.to_owned()),
         method: CoarseMethod::Ransac,
         icp: IcpArg(Some(IcpMethod::PointToPlane)),
+        turn_step_deg: TurnParams::default().step_deg,
         every_n_frames: 1,
         boxes: eval::Boxes::Gt,
         out: PathBuf::new(),

@@ -12,6 +12,7 @@ use posepipe_registration::pipeline::{
     prepare, register_views, Coarse, CoarseMethod, PrepareParams, Prepared, RegisterParams,
 };
 use posepipe_registration::transform::{from_row_major, to_row_major, Transform};
+use posepipe_registration::turns::TurnParams;
 use serde_json::json;
 
 use crate::args::{IcpArg, MethodArg};
@@ -52,6 +53,11 @@ pub struct Args {
     pub ransac_budget: String,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// After ICP, turns about the model's principal axes (the sources' centre and axes) every
+    /// this many degrees are checked; one wins where it lands more of the view on the target
+    /// with its colour (0: off).
+    #[arg(long, default_value_t = TurnParams::default().step_deg)]
+    pub turn_step_deg: f64,
     /// Worker threads (default: all cores). Results do not depend on it.
     #[arg(long)]
     pub threads: Option<usize>,
@@ -115,6 +121,10 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
         }),
         None => Coarse::None { init },
     };
+    let turns = TurnParams {
+        step_deg: args.turn_step_deg,
+        ..Default::default()
+    };
     let icp = args.icp.0.map(|method| IcpParams {
         method,
         max_correspondence_m: args.max_corr,
@@ -127,6 +137,7 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
             coarse,
             icp,
             mutual: true,
+            turns,
         },
     )?;
     let view_json: Vec<_> = result

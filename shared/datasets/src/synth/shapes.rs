@@ -24,6 +24,15 @@ pub enum Texture {
     },
     /// Wood-like grain.
     Wood { light: Rgb, dark: Rgb },
+    /// A printed label over `base`: a rectangle `u0..u1` x `v0..v1` of `paper` with lines of
+    /// `ink` words, as on a can; it breaks any turn symmetry `base` has.
+    Label {
+        base: Box<Texture>,
+        u: [f32; 2],
+        v: [f32; 2],
+        paper: Rgb,
+        ink: Rgb,
+    },
 }
 
 fn hash(x: u32) -> u32 {
@@ -63,6 +72,27 @@ impl Texture {
                 let g =
                     0.5 + 0.5 * (u * 90.0 + 6.0 * (v * 7.0).sin() + 3.0 * (v * 23.0).sin()).sin();
                 [0, 1, 2].map(|k| light[k] * g + dark[k] * (1.0 - g))
+            }
+            Texture::Label {
+                base,
+                u: [u0, u1],
+                v: [v0, v1],
+                paper,
+                ink,
+            } => {
+                let (fu, fv) = (frac(u), frac(v));
+                if !(*u0..*u1).contains(&fu) || !(*v0..*v1).contains(&fv) {
+                    return base.sample(u, v);
+                }
+                // Four lines of text, each of five words with gaps between them.
+                let (lu, lv) = ((fu - u0) / (u1 - u0), (fv - v0) / (v1 - v0));
+                let in_line = frac(lv * 4.0) > 0.35 && (0.1..0.9).contains(&lv);
+                let in_word = frac(lu * 5.0) < 0.75 && (0.05..0.95).contains(&lu);
+                if in_line && in_word {
+                    *ink
+                } else {
+                    *paper
+                }
             }
         }
     }
@@ -256,13 +286,14 @@ pub struct Symmetries {
 }
 
 /// The symmetries of instance `k` of a category (see [`object`] for the shapes and textures):
-/// - cans and flashlights: cylinders about z whose bands vary along the height only, so any
-///   turn about z (a continuous symmetry);
+/// - the first can and the flashlights: cylinders about z whose bands vary along the height
+///   only, so any turn about z (a continuous symmetry); the second can's label breaks it;
 /// - bowls: turns about z by two checker cells (the pattern's period around), `n / 2 - 1`
 ///   discrete rotations for `n` cells;
 /// - cereal boxes (random blocks per face), mugs (handle) and caps (brim): none.
 pub fn symmetries(cat: Category, k: usize) -> Symmetries {
     match cat {
+        Category::SodaCan if k == 1 => Symmetries::default(),
         Category::SodaCan | Category::Flashlight => Symmetries {
             discrete: Vec::new(),
             continuous: vec![([0.0, 0.0, 1.0], [0.0; 3])],
@@ -321,12 +352,23 @@ pub fn object(cat: Category, k: usize) -> TexturedMesh {
             },
         ),
         Category::SodaCan => {
-            let colors = if k == 0 {
-                vec![p[0], p[3], p[0], p[1]]
+            if k == 0 {
+                let colors = vec![p[0], p[3], p[0], p[1]];
+                cylinder(0.033, 0.0, 0.122, Texture::Bands { colors, count: 7.0 })
             } else {
-                vec![p[2], p[1], p[3]]
-            };
-            cylinder(0.033, 0.0, 0.122, Texture::Bands { colors, count: 7.0 })
+                // Bands, and a label a quarter of the way round: only its print shows the
+                // can's turn.
+                let colors = vec![p[2], p[1], p[2]];
+                let base = Box::new(Texture::Bands { colors, count: 5.0 });
+                let tex = Texture::Label {
+                    base,
+                    u: [0.05, 0.3],
+                    v: [0.2, 0.8],
+                    paper: [0.95, 0.93, 0.85],
+                    ink: [0.75, 0.1, 0.1],
+                };
+                cylinder(0.033, 0.0, 0.122, tex)
+            }
         }
         Category::CoffeeMug => {
             let tex = Texture::Stripes {
@@ -428,6 +470,14 @@ mod tests {
             }
         }
         assert_eq!(symmetries(Category::Bowl, 0).discrete.len(), 2);
+        // The labelled can has none: its print changes under a turn about its axis.
+        assert_eq!(symmetries(Category::SodaCan, 1), Symmetries::default());
+        let labelled = object(Category::SodaCan, 1);
+        let (mid, turned) = (
+            labelled.texture.sample(0.17, 0.5),
+            labelled.texture.sample(0.67, 0.5),
+        );
+        assert_ne!(mid, turned, "the label shows the can's turn");
         assert_eq!(symmetries(Category::Bowl, 1).discrete.len(), 4);
     }
 }

@@ -67,7 +67,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let mut r = PoseResult::for_job(&jh, 0);
         if let Some(prepared) = register(&views, &settings, &jh, &job.points, &mut r) {
             if r.status == JobStatus::Found as u32 {
-                refine(&views, &cfg.refine.icp, &mut r, &prepared.fine);
+                refine(&views, &cfg.refine, &mut r, &prepared.fine);
             }
         }
         let t = [3, 7, 11].map(|i| r.camera_from_model[i]);

@@ -9,6 +9,7 @@ mod overlay;
 pub mod plots;
 pub mod report;
 
+use posepipe_registration::turns::TurnParams;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -75,6 +76,10 @@ pub struct Args {
     /// kept where it lands more of the view on the scene with its colour) or none.
     #[arg(long, default_value = "point-to-plane")]
     pub icp: IcpArg,
+    /// After ICP, turns about the model's principal axes every this many degrees are checked;
+    /// one wins where it lands more of the view on the scene with its colour (0: off).
+    #[arg(long, default_value_t = TurnParams::default().step_deg)]
+    pub turn_step_deg: f64,
     /// Cadence: an object is registered at most every N frames (skipped ones are misses).
     #[arg(long, default_value_t = 1)]
     pub every_n_frames: u64,
@@ -217,6 +222,7 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     if let Some(m) = args.icp.0 {
         cfg.refine.icp.method = m;
     }
+    cfg.refine.turns.step_deg = args.turn_step_deg;
     cfg.track.enabled = args.track;
     cfg.track.check_every_n_frames = args.check_every_n_frames.max(1);
     cfg.track.classify_per_frame = args.classify_per_frame;
