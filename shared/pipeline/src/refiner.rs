@@ -15,7 +15,7 @@ use posepipe_ipc::{topics, Flow, Node};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{refine_view, Fine};
 use posepipe_registration::transform::{from_row_major, to_row_major};
-use posepipe_registration::turns;
+use posepipe_registration::turns::{self, TurnParams};
 
 use crate::config::RefineStage;
 use crate::crop::fine_of;
@@ -70,8 +70,8 @@ pub fn refine(
     score
 }
 
-/// Stage 3 of a coarse result, in place: [`refine`] when it found the object. A track's
-/// periodic check (`tracking = check`) also runs ICP from the track's prior (its prediction)
+/// Stage 3 of a coarse result, in place: [`refine`] when it found the object (a check without
+/// the turn search). A track's periodic check (`tracking = check`) also runs ICP from the track's prior (its prediction)
 /// with the same view (coarse's, or the followed one when coarse found nothing) and keeps
 /// that pose (`confirmed`) when it holds by the loss rule and coarse found nothing or scored
 /// at most `track.check_margin` higher: a coarse pose of a nearly symmetric object (a cap's
@@ -79,12 +79,19 @@ pub fn refine(
 /// track that was right, while a drifted track loses to a clearly better fit.
 pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, scene: &Fine) {
     let found = r.status == JobStatus::Found as u32;
+    let check = r.tracking == Tracked::Check as u32;
+    // A check looks for drift: the track's turn was chosen by colour when it began, and a turn
+    // found now from a view that happens to fit colours better is no reason to flip it.
+    let stage = RefineStage {
+        turns: TurnParams::OFF,
+        ..cfg.refine.clone()
+    };
     let coarse = if found {
-        refine(views, &cfg.refine, r, scene)
+        refine(views, if check { &stage } else { &cfg.refine }, r, scene)
     } else {
         None
     };
-    if r.tracking != Tracked::Check as u32 || scene.points.is_empty() {
+    if !check || scene.points.is_empty() {
         return;
     }
     let view_index = if found { r.view } else { r.prior_view };
