@@ -5,7 +5,8 @@
 //!
 //! - [`build`]: from a BOP split or a UW RGB-D Object folder.
 //! - [`format`]: the versioned, checksummed file; loading is one read, one CRC and array copies.
-//! - [`PreparedViews`]: the database as stages 2 and 3 use it.
+//! - [`PreparedViews`]: the database as stages 2 and 3 use it, with each instance's centre and
+//!   principal axes (the turn search after stage 3).
 
 pub mod build;
 pub mod format;
