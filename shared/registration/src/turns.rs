@@ -69,7 +69,13 @@ pub struct ModelFrame {
     pub centre: Vector3<f64>,
     /// Unit axes, largest spread first.
     pub axes: [Vector3<f64>; 3],
+    /// The variance of the points along each axis (square metres).
+    pub spread: [f64; 3],
 }
+
+/// Least spread over largest at which a shape has no principal axes to speak of (a ball, a
+/// cube): its turns are then searched about every direction.
+pub const ISOTROPIC_SPREAD_RATIO: f64 = 0.7;
 
 impl ModelFrame {
     /// The centroid and principal axes of the object's stored views taken together: views from
@@ -96,23 +102,68 @@ impl ModelFrame {
         let mut order = [0usize, 1, 2];
         order.sort_by(|&a, &b| eigen.eigenvalues[b].total_cmp(&eigen.eigenvalues[a]));
         let axes = order.map(|i| eigen.eigenvectors.column(i).into_owned().normalize());
-        Some(ModelFrame { centre, axes })
+        let spread = order.map(|i| eigen.eigenvalues[i].max(0.0));
+        Some(ModelFrame {
+            centre,
+            axes,
+            spread,
+        })
     }
 
-    /// The turns (`model_from_model`) by every multiple of `step_rad` short of a full turn about
-    /// each axis through the centre, axis by axis.
-    pub fn turns(&self, step_rad: f64) -> Vec<Transform> {
-        let per_axis = ((2.0 * std::f64::consts::PI / step_rad).round() as usize).max(1);
+    /// Turns by `+-angle_rad` about each principal axis through the centre (six).
+    fn nudges(&self, angle_rad: f64) -> Vec<Transform> {
         let mut out = Vec::new();
         for axis in &self.axes {
-            for k in 1..per_axis {
-                let r =
-                    Rotation3::from_axis_angle(&Unit::new_normalize(*axis), k as f64 * step_rad);
-                let mut t = Transform::identity();
-                t.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
-                let c = self.centre;
-                t.fixed_view_mut::<3, 1>(0, 3).copy_from(&(c - r * c));
-                out.push(t);
+            for a in [angle_rad, -angle_rad] {
+                out.push(self.turn(axis, a));
+            }
+        }
+        out
+    }
+
+    /// The turn by `angle_rad` about `axis` through the centre.
+    fn turn(&self, axis: &Vector3<f64>, angle_rad: f64) -> Transform {
+        let r = Rotation3::from_axis_angle(&Unit::new_normalize(*axis), angle_rad);
+        let mut t = Transform::identity();
+        t.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+        t.fixed_view_mut::<3, 1>(0, 3)
+            .copy_from(&(self.centre - r * self.centre));
+        t
+    }
+
+    /// Whether the shape spreads about equally along every axis ([`ISOTROPIC_SPREAD_RATIO`]).
+    pub fn isotropic(&self) -> bool {
+        self.spread[2] >= ISOTROPIC_SPREAD_RATIO * self.spread[0]
+    }
+
+    /// The turns (`model_from_model`) through the centre by every multiple of `step_rad` short
+    /// of a full turn about each principal axis, axis by axis; for an [`isotropic`] shape,
+    /// about directions spread evenly over the sphere (about `step_rad` apart) by every
+    /// multiple up to a half turn, which covers every rotation to within about a step.
+    ///
+    /// [`isotropic`]: Self::isotropic
+    pub fn turns(&self, step_rad: f64) -> Vec<Transform> {
+        use std::f64::consts::PI;
+        let mut axes: Vec<(Vector3<f64>, usize)> = Vec::new();
+        if self.isotropic() {
+            // A Fibonacci sphere: n directions cover 4 pi / n steradians each.
+            let n = ((4.0 * PI / (step_rad * step_rad)).round() as usize).max(6);
+            let golden = PI * (3.0 - 5f64.sqrt());
+            let half_turn = ((PI / step_rad).floor() as usize).max(1);
+            for i in 0..n {
+                let z = 1.0 - (2 * i + 1) as f64 / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                let a = golden * i as f64;
+                axes.push((Vector3::new(r * a.cos(), r * a.sin(), z), half_turn + 1));
+            }
+        } else {
+            let per_axis = ((2.0 * PI / step_rad).round() as usize).max(1);
+            axes.extend(self.axes.iter().map(|a| (*a, per_axis)));
+        }
+        let mut out = Vec::new();
+        for (axis, steps) in axes {
+            for k in 1..steps {
+                out.push(self.turn(&axis, k as f64 * step_rad));
             }
         }
         out
@@ -194,7 +245,30 @@ pub fn search(
     if candidates.is_empty() {
         return Ok(refined);
     }
-    let starts: Vec<Transform> = candidates.iter().map(|(i, _)| pose * turns[*i]).collect();
+    // Each candidate climbs by smaller turns about the axes (a third, then a ninth of a step)
+    // while its colours agree better: the shape cannot settle a turn it does not see.
+    let step = params.step_deg.to_radians();
+    let starts: Vec<Transform> = candidates
+        .iter()
+        .map(|&(i, agree)| {
+            let mut best = (pose * turns[i], agree);
+            for fine in [step / 3.0, step / 3.0, step / 9.0, step / 9.0] {
+                let climbed = frame
+                    .nudges(fine)
+                    .iter()
+                    .map(|n| {
+                        let t = best.0 * n;
+                        (t, overlap(view, scene, &sample, &t, d).1)
+                    })
+                    .max_by(|a, b| a.1.total_cmp(&b.1));
+                match climbed {
+                    Some(c) if c.1 > best.1 => best = c,
+                    _ => {}
+                }
+            }
+            best.0
+        })
+        .collect();
     // A turn of a nearly symmetric shape leaves the ICP system nearly free along the symmetry:
     // damped, as the follower's ICP is, so that a step along it cannot throw the pose off.
     let damped = IcpParams {
@@ -342,5 +416,83 @@ mod tests {
         )
         .unwrap();
         assert_eq!(off, wrong);
+    }
+
+    /// A ball with a print of three colour caps on white: its shape fits every turn.
+    fn printed_ball(radius: f32) -> PointCloud {
+        let n = 6000;
+        let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+        let (mut points, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
+        for i in 0..n {
+            let z = 1.0 - (2 * i + 1) as f32 / n as f32;
+            let r = (1.0 - z * z).sqrt();
+            let a = golden * i as f32;
+            let d = [r * a.cos(), r * a.sin(), z];
+            points.push(d.map(|c| c * radius));
+            normals.push(d);
+            colors.push(if d[0] > 0.6 {
+                [220, 30, 30]
+            } else if d[1] > 0.5 {
+                [30, 40, 210]
+            } else if d[2] > 0.7 || (d[2] < -0.3 && d[0] < 0.0) {
+                [30, 170, 40]
+            } else {
+                [235, 235, 235]
+            });
+        }
+        let mut c = PointCloud::from_points(points);
+        c.normals = Some(normals);
+        c.colors = Some(colors);
+        c
+    }
+
+    #[test]
+    fn a_printed_ball_turned_any_way_comes_back_by_its_print() {
+        let ball = printed_ball(0.06);
+        let p = PrepareParams::default();
+        let view = prepare(&ball, &p).unwrap();
+        let frame = ModelFrame::of(std::slice::from_ref(&view)).unwrap();
+        assert!(frame.isotropic());
+        let turns = frame.turns(30f64.to_radians());
+        assert!(turns.len() > 200, "{}", turns.len());
+        // The camera sees the half facing it.
+        let pose = camera_from_model();
+        let mut seen = transform_cloud(&ball, &pose);
+        let keep: Vec<bool> = seen
+            .points
+            .iter()
+            .zip(seen.normals.as_ref().unwrap())
+            .map(|(q, n)| (0..3).map(|k| q[k] * n[k]).sum::<f32>() < 0.0)
+            .collect();
+        fn pick<T: Copy>(v: &[T], keep: &[bool]) -> Vec<T> {
+            v.iter()
+                .zip(keep)
+                .filter(|(_, k)| **k)
+                .map(|(x, _)| *x)
+                .collect()
+        }
+        seen = PointCloud {
+            points: pick(&seen.points, &keep),
+            normals: Some(pick(seen.normals.as_ref().unwrap(), &keep)),
+            colors: Some(pick(seen.colors.as_ref().unwrap(), &keep)),
+            ..PointCloud::from_points(Vec::new())
+        };
+        seen.width = seen.points.len() as u32;
+        let scene = prepare(&seen, &p).unwrap().fine;
+        let wrong = pose * from_axis_angle([1.0, 2.0, 0.5], 100f64.to_radians(), [0.0; 3]);
+        let wrong = refined_from(&view, &scene, wrong);
+        let (deg, _) = pose_error(&pose, &wrong.result.target_from_source);
+        assert!(deg > 60.0, "ICP alone cannot turn a ball: {deg}");
+        let fixed = search(
+            &view,
+            &scene,
+            wrong,
+            &frame,
+            &IcpParams::default(),
+            &TurnParams::default(),
+        )
+        .unwrap();
+        let (deg, m) = pose_error(&pose, &fixed.result.target_from_source);
+        assert!(deg < 6.0 && m < 1e-3, "{deg} deg {m} m");
     }
 }
