@@ -329,6 +329,16 @@ mod tests {
         camera_from_model() * turn[0]
     }
 
+    fn turn_search(
+        view: &Prepared,
+        scene: &Fine,
+        refined: Refined,
+        frame: &ModelFrame,
+        params: &TurnParams,
+    ) -> Refined {
+        search(view, scene, refined, frame, &IcpParams::default(), params).unwrap()
+    }
+
     fn refined_from(view: &Prepared, scene: &Fine, start: Transform) -> Refined {
         refine_view(view, scene, &[start], &IcpParams::default()).unwrap()
     }
@@ -360,30 +370,14 @@ mod tests {
         // ICP alone stays: the turned box fits the shape exactly.
         let (deg, _) = pose_error(&camera_from_model(), &wrong.result.target_from_source);
         assert!(deg > 170.0, "{deg}");
-        let fixed = search(
-            &view,
-            &scene,
-            wrong,
-            &frame,
-            &IcpParams::default(),
-            &TurnParams::default(),
-        )
-        .unwrap();
+        let fixed = turn_search(&view, &scene, wrong, &frame, &TurnParams::default());
         let (deg, m) = pose_error(&camera_from_model(), &fixed.result.target_from_source);
         assert!(deg < 0.5 && m < 1e-3, "{deg} deg {m} m");
         assert!(fixed.score > wrong.score);
         assert_eq!(fixed.start, wrong.start);
         // Searching from the right pose keeps it.
         let right = refined_from(&view, &scene, camera_from_model());
-        let kept = search(
-            &view,
-            &scene,
-            right,
-            &frame,
-            &IcpParams::default(),
-            &TurnParams::default(),
-        )
-        .unwrap();
+        let kept = turn_search(&view, &scene, right, &frame, &TurnParams::default());
         assert_eq!(kept.result, right.result);
     }
 
@@ -391,30 +385,14 @@ mod tests {
     fn without_colour_or_turned_off_the_pose_stays() {
         let (view, scene, frame) = setup(false);
         let wrong = refined_from(&view, &scene, end_for_end(&frame));
-        let kept = search(
-            &view,
-            &scene,
-            wrong,
-            &frame,
-            &IcpParams::default(),
-            &TurnParams::default(),
-        )
-        .unwrap();
+        let kept = turn_search(&view, &scene, wrong, &frame, &TurnParams::default());
         assert_eq!(
             kept.result, wrong.result,
             "shape alone cannot prefer a turn"
         );
         let (view, scene, frame) = setup(true);
         let wrong = refined_from(&view, &scene, end_for_end(&frame));
-        let off = search(
-            &view,
-            &scene,
-            wrong,
-            &frame,
-            &IcpParams::default(),
-            &TurnParams::OFF,
-        )
-        .unwrap();
+        let off = turn_search(&view, &scene, wrong, &frame, &TurnParams::OFF);
         assert_eq!(off, wrong);
     }
 
@@ -483,15 +461,7 @@ mod tests {
         let wrong = refined_from(&view, &scene, wrong);
         let (deg, _) = pose_error(&pose, &wrong.result.target_from_source);
         assert!(deg > 60.0, "ICP alone cannot turn a ball: {deg}");
-        let fixed = search(
-            &view,
-            &scene,
-            wrong,
-            &frame,
-            &IcpParams::default(),
-            &TurnParams::default(),
-        )
-        .unwrap();
+        let fixed = turn_search(&view, &scene, wrong, &frame, &TurnParams::default());
         let (deg, m) = pose_error(&pose, &fixed.result.target_from_source);
         assert!(deg < 6.0 && m < 1e-3, "{deg} deg {m} m");
     }
