@@ -245,14 +245,21 @@ pub fn search(
     if candidates.is_empty() {
         return Ok(refined);
     }
-    // Each candidate climbs by smaller turns about the axes (a third, then a ninth of a step)
-    // while its colours agree better: the shape cannot settle a turn it does not see.
+    // On a ball-like shape each candidate climbs by smaller turns about the axes (a third, then
+    // a ninth of a step) while its colours agree better: there the shape holds no turn, so ICP
+    // cannot finish it. Elsewhere ICP settles what the shape constrains, and a climb by colour
+    // alone trades fit for print (measured: a plain red cap's brim on the table, 22 -> 25 deg).
     let step = params.step_deg.to_radians();
+    let climbs: &[f64] = if frame.isotropic() {
+        &[step / 3.0, step / 3.0, step / 9.0, step / 9.0]
+    } else {
+        &[]
+    };
     let starts: Vec<Transform> = candidates
         .iter()
         .map(|&(i, agree)| {
             let mut best = (pose * turns[i], agree);
-            for fine in [step / 3.0, step / 3.0, step / 9.0, step / 9.0] {
+            for &fine in climbs {
                 let climbed = frame
                     .nudges(fine)
                     .iter()
