@@ -82,12 +82,18 @@ pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, sc
     let check = r.tracking == Tracked::Check as u32;
     // A check looks for drift: the track's turn was chosen by colour when it began, and a turn
     // found now from a view that happens to fit colours better is no reason to flip it.
-    let stage = RefineStage {
-        turns: TurnParams::OFF,
-        ..cfg.refine.clone()
+    let without_turns;
+    let stage = if check {
+        without_turns = RefineStage {
+            turns: TurnParams::OFF,
+            ..cfg.refine.clone()
+        };
+        &without_turns
+    } else {
+        &cfg.refine
     };
     let coarse = if found {
-        refine(views, if check { &stage } else { &cfg.refine }, r, scene)
+        refine(views, stage, r, scene)
     } else {
         None
     };

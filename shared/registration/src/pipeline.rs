@@ -382,6 +382,11 @@ pub fn coarse_view(
 /// wood has about the wood's intensity.
 pub const COLOR_AGREEMENT_MAX_DIFF: u8 = 30;
 
+/// Whether two colours agree: each channel within [`COLOR_AGREEMENT_MAX_DIFF`].
+pub fn colors_agree(a: &[u8; 3], b: &[u8; 3]) -> bool {
+    (0..3).all(|k| a[k].abs_diff(b[k]) <= COLOR_AGREEMENT_MAX_DIFF)
+}
+
 /// The fraction of `view`'s points that, moved by `t`, land within `max_d` of a scene point of
 /// about the same colour (each channel within [`COLOR_AGREEMENT_MAX_DIFF`]); `None` when either
 /// cloud has no colours. A turn that geometry cannot see (a labelled can about its axis) leaves the
@@ -403,7 +408,7 @@ pub fn color_agreement(view: &Prepared, scene: &Fine, t: &Transform, max_d: f64)
             let q = crate::transform::apply(t, p);
             index.nearest(&q).is_some_and(|n| {
                 let s = &sc[n.index as usize];
-                n.dist2 < max_d2 && (0..3).all(|k| c[k].abs_diff(s[k]) <= COLOR_AGREEMENT_MAX_DIFF)
+                n.dist2 < max_d2 && colors_agree(c, s)
             })
         })
         .count();

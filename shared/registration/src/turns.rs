@@ -13,9 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::icp::IcpParams;
 use crate::nearest::Hint;
-use crate::pipeline::{
-    refine_view, Fine, Prepared, Refined, RegisterError, COLOR_AGREEMENT_MAX_DIFF,
-};
+use crate::pipeline::{colors_agree, refine_view, Fine, Prepared, Refined, RegisterError};
 use crate::transform::{apply, Transform};
 
 /// Levenberg-Marquardt damping (at least) of ICP from a turn (see `IcpParams::damping`).
@@ -192,10 +190,8 @@ fn overlap(
             continue;
         };
         near += 1;
-        agree += colours.is_none_or(|(vc, sc)| {
-            let (c, s) = (vc[i], sc[n.index as usize]);
-            (0..3).all(|k| c[k].abs_diff(s[k]) <= COLOR_AGREEMENT_MAX_DIFF)
-        }) as usize;
+        agree +=
+            colours.is_none_or(|(vc, sc)| colors_agree(&vc[i], &sc[n.index as usize])) as usize;
     }
     let n = sample.len().max(1) as f64;
     (near as f64 / n, agree as f64 / n)
