@@ -23,7 +23,7 @@ pub struct Count {
 }
 
 impl Count {
-    fn add(&mut self, ok: bool) {
+    pub fn add(&mut self, ok: bool) {
         self.total += 1;
         self.correct += ok as usize;
         self.accuracy = self.correct as f64 / self.total as f64;

@@ -115,6 +115,7 @@ pub fn match_proposals(
                         obj_index: 0,
                         obj_id: 0,
                         score: 0.0,
+                        stage1: None,
                         gt_obj_id: 0,
                         gt_visib_fract: 0.0,
                         gt_bbox: [0; 4],

@@ -46,7 +46,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::add::{add, add_s};
-use crate::classification::{Accuracy, Classified};
+use crate::classification::{Accuracy, Classified, Count};
 use crate::pr::{auc, average_precision, pr_curve, PrPoint};
 use crate::stats::{median, Stats};
 use crate::{boxes, pose};
@@ -148,6 +148,14 @@ pub struct ObjectEval {
     pub gt_camera_from_model: Vec<f64>,
 }
 
+/// Stage 1's accuracy before stage 2 changed some of its answers.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Stage1Accuracy {
+    pub count: Count,
+    /// Answers stage 2 replaced.
+    pub changed: usize,
+}
+
 /// `metrics.json`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
@@ -157,6 +165,10 @@ pub struct Metrics {
     /// Instance classification accuracy over the evaluated objects.
     pub accuracy: f64,
     pub classification: Accuracy,
+    /// Stage 1's own answers where stage 2 kept another instance for some
+    /// (`ObjectRecord::stage1`): their accuracy, and how many answers changed (`None`: none).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage1_accuracy: Option<Stage1Accuracy>,
     /// Instance id -> name, where the dataset names them (`object_names.json`).
     #[serde(default)]
     pub instance_names: BTreeMap<String, String>,
@@ -272,6 +284,7 @@ pub fn evaluate(
         m
     });
     let mut classified = Vec::new();
+    let (mut stage1, mut changed) = (Count::default(), 0);
     let mut out = Vec::new();
     let mut detections = Vec::new();
     let (mut classify_ms, mut prepare_ms, mut coarse_ms, mut icp_ms) =
@@ -295,6 +308,8 @@ pub fn evaluate(
             truth: rec.gt_obj_id.to_string(),
             predicted: (rec.obj_id != 0).then(|| rec.obj_id.to_string()),
         });
+        changed += rec.stage1.is_some() as usize;
+        stage1.add(rec.stage1.map_or(rec.obj_id, |s| s.0) == rec.gt_obj_id);
         classify_ms.push(rec.classify_ms / per_frame[&rec.seq].max(1) as f64);
         if !models.contains_key(&rec.gt_obj_id) {
             let i = info.get(&rec.gt_obj_id).cloned().ok_or_else(|| {
@@ -571,6 +586,10 @@ pub fn evaluate(
         objects: n,
         accuracy: accuracy.overall.accuracy,
         classification: accuracy,
+        stage1_accuracy: (changed > 0).then_some(Stage1Accuracy {
+            count: stage1,
+            changed,
+        }),
         instance_names: ds
             .object_names()
             .into_iter()

@@ -14,6 +14,8 @@ use serde::{Deserialize, Serialize};
 
 /// Most coarse candidate poses a result carries to stage 3.
 pub const MAX_CANDIDATES: usize = 8;
+/// Stage 1's runners-up a job carries (`JobHeader::runners_up`).
+pub const RUNNERS_UP: usize = 2;
 
 /// Most objects per frame a message carries; more are counted (`FrameHeader::overflow`,
 /// `Detections::overflow`) and not carried.
@@ -289,6 +291,10 @@ pub struct JobHeader {
     pub score: f32,
     /// 1 on first dispatch, 2 when retried after its worker died.
     pub attempt: u32,
+    /// Stage 1's next likeliest instances after `obj_id` (0: none) and their probabilities:
+    /// where stage 1 is unsure, stage 2 registers them too and keeps the best fit.
+    pub runners_up: [u32; RUNNERS_UP],
+    pub runner_up_scores: [f32; RUNNERS_UP],
     /// With tracking: the object's track (0: none) and why this job runs (a [`Tracked`]:
     /// `tracked` for an ICP follow, else the coarse registration's reason; 0: untracked).
     pub track_id: u64,

@@ -192,6 +192,7 @@ impl Message for JobHeader {
             return Err(Invalid::Inconsistent("attempt 0"));
         }
         tracking(self.tracking)?;
+        finite("runner_up_scores", &self.runner_up_scores.map(f64::from))?;
         if self.tracking == Tracked::Tracked as u32 || self.tracking == Tracked::Check as u32 {
             finite("start", &self.start)?;
         }

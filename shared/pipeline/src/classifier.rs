@@ -208,16 +208,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             tracker.begin_frame(h.scene_id, h.seq);
         }
         for job in plan.jobs {
-            let header = JobHeader {
-                seq: h.seq,
-                scene_id: h.scene_id,
-                im_id: h.im_id,
-                obj_index: job.obj_index,
-                obj_id: job.obj_id,
-                score: job.score,
-                trace: h.trace,
-                ..Default::default()
-            };
+            let header = job.header(h.seq, h.scene_id, h.im_id, h.trace);
             let (Some(follow), Some(det)) = (&follow, d.objects.get(job.obj_index as usize)) else {
                 dispatcher.submit(header, job.points);
                 continue;

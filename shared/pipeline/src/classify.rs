@@ -3,7 +3,7 @@
 //! the paper's oracle).
 
 use posepipe_cloud::rgbd::RgbImage;
-use posepipe_ipc::msg::FrameHeader;
+use posepipe_ipc::msg::{FrameHeader, RUNNERS_UP};
 use posepipe_vision::{Classifier, PixelBox};
 
 use crate::plan::FrameObjects;
@@ -21,8 +21,29 @@ pub fn load_classifier(cfg: &Config) -> Result<Option<Classifier>, StageError> {
     )?))
 }
 
-/// A box's predicted instance and its probability.
-pub type Prediction = Option<(u32, f32)>;
+/// Stage 1's answer for a box: the likeliest instance and its probability, and the next
+/// likeliest (most likely first; instance 0 where the classifier knows fewer), which stage 2
+/// registers too where stage 1 is unsure (`coarse.verify_below`).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Answer {
+    pub obj_id: u32,
+    pub score: f32,
+    pub runners_up: [(u32, f32); RUNNERS_UP],
+}
+
+impl From<(u32, f32)> for Answer {
+    /// An answer without runners-up (the oracle's, or a label kept from an earlier frame).
+    fn from((obj_id, score): (u32, f32)) -> Answer {
+        Answer {
+            obj_id,
+            score,
+            runners_up: [(0, 0.0); RUNNERS_UP],
+        }
+    }
+}
+
+/// A box's answer; `None` when it could not be classified.
+pub type Prediction = Option<Answer>;
 
 /// Per object, the predicted instance and its probability (`None`: the box could not be
 /// cropped, or its label is not an instance id), or, when there is no classifier, the
@@ -37,7 +58,7 @@ pub fn predict(
     let Some(c) = classifier else {
         return Ok(objects
             .iter()
-            .map(|o| Some((o.gt.obj_id, if o.gt.obj_id == 0 { 0.0 } else { 1.0 })))
+            .map(|o| Some((o.gt.obj_id, if o.gt.obj_id == 0 { 0.0 } else { 1.0 }).into()))
             .collect());
     };
     if objects.is_empty() {
@@ -62,11 +83,16 @@ pub fn predict(
         .into_iter()
         .map(|p| {
             p.ok().and_then(|p| {
+                let id = |cls: usize| c.label(cls).parse::<u32>().ok();
                 let (cls, score) = p.best();
-                c.label(cls)
-                    .parse::<u32>()
-                    .ok()
-                    .map(|id| (id, score as f32))
+                let mut answer = Answer::from((id(cls)?, score as f32));
+                let others = p.scores[1..]
+                    .iter()
+                    .filter_map(|&(k, s)| Some((id(k)?, s as f32)));
+                for (slot, other) in answer.runners_up.iter_mut().zip(others) {
+                    *slot = other;
+                }
+                Some(answer)
             })
         })
         .collect())
@@ -126,14 +152,14 @@ pub fn predict_unlabelled(
     let mut predictions: Vec<Prediction> = recalls
         .iter()
         .map(|r| match *r {
-            Recall::Kept(p) | Recall::Due(p) => Some(p),
+            Recall::Kept(p) | Recall::Due(p) => Some(p.into()),
             Recall::New => None,
         })
         .collect();
     for (&i, p) in chosen.iter().zip(fresh) {
         let o = &objects.objects[i];
         if let Some(p) = p {
-            labels.remember(o.gt.obj_id, o.bbox, p, h.seq);
+            labels.remember(o.gt.obj_id, o.bbox, (p.obj_id, p.score), h.seq);
         }
         predictions[i] = p;
     }
@@ -189,10 +215,13 @@ mod tests {
             predict_unlabelled(None, &mut labels, &h, &[], &objects, None).unwrap()
         };
         let s = frame(0);
-        assert_eq!(s.predictions, [Some((1, 1.0)), None, None]);
+        assert_eq!(s.predictions, [Some((1, 1.0).into()), None, None]);
         assert_eq!((s.classified, s.unclassified), (1, vec![1, 2]));
         let s = frame(1);
-        assert_eq!(s.predictions, [Some((1, 1.0)), Some((2, 1.0)), None]);
+        assert_eq!(
+            s.predictions,
+            [Some((1, 1.0).into()), Some((2, 1.0).into()), None]
+        );
         assert_eq!((s.classified, s.unclassified), (1, vec![2]));
         let s = frame(2);
         assert_eq!((s.classified, s.unclassified.len()), (1, 0));
@@ -223,7 +252,7 @@ mod tests {
         .unwrap();
         assert_eq!(
             s.predictions,
-            [None, Some((2, 1.0)), None],
+            [None, Some((2, 1.0).into()), None],
             "a tie keeps frame order"
         );
         assert_eq!(s.unclassified, [0, 2]);

@@ -38,6 +38,10 @@
 //! seed = 0                     # RANSAC's and FGR's random streams
 //! every_n_frames = 1           # cadence: one instance at most every N frames ...
 //! every_ms = 0                 # ... and at most every T ms (0: no limit)
+//! verify_below = 0.9           # stage 1 less sure than this (or its instance not found):
+//!                              # its runners-up are registered too, the instance that
+//!                              # explains the box best kept (0: never)
+//! verify_runners_up = 1        # how many runners-up (at most 2)
 //! [refine]
 //! enabled = true               # ICP of every coarse result
 //! [sink]
@@ -149,6 +153,7 @@
 use std::path::{Path, PathBuf};
 
 use posepipe_detect::DetectParams;
+use posepipe_ipc::msg::RUNNERS_UP;
 use posepipe_ipc::{Policy, Queue};
 use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::IcpParams;
@@ -267,6 +272,11 @@ pub struct CoarseStage {
     pub seed: u64,
     pub every_n_frames: u64,
     pub every_ms: u64,
+    /// Stage 1's top probability under which its runners-up are registered too and the best
+    /// explained instance kept (`posepipe_pipeline::verify`; 0: never).
+    pub verify_below: f32,
+    /// How many of stage 1's runners-up such a box registers (at most `RUNNERS_UP`, 2).
+    pub verify_runners_up: usize,
     pub ransac: RansacParams,
     pub fgr: FgrParams,
 }
@@ -379,6 +389,8 @@ impl Default for CoarseStage {
             seed: 0,
             every_n_frames: 1,
             every_ms: 0,
+            verify_below: 0.9,
+            verify_runners_up: 1,
             ransac: RansacParams::default(),
             fgr: FgrParams::default(),
         }
@@ -504,6 +516,18 @@ impl Config {
         }
         if self.coarse.every_n_frames == 0 {
             return Err("coarse.every_n_frames must be at least 1".into());
+        }
+        if self.coarse.verify_runners_up > RUNNERS_UP {
+            return Err(format!(
+                "coarse.verify_runners_up {} must be at most {RUNNERS_UP} (what a job carries)",
+                self.coarse.verify_runners_up
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.coarse.verify_below) {
+            return Err(format!(
+                "coarse.verify_below {} must be in 0..=1 (a probability)",
+                self.coarse.verify_below
+            ));
         }
         let max = posepipe_ipc::msg::MAX_CANDIDATES;
         if !(1..=max).contains(&self.coarse.ransac.candidates) {

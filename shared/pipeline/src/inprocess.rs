@@ -100,15 +100,8 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                 if let (Some(job), Some((views, settings))) = (job, &stage2) {
                     let jh = JobHeader {
                         job_id,
-                        seq,
-                        scene_id: h.scene_id,
-                        im_id: h.im_id,
-                        obj_index: job.obj_index,
-                        obj_id: job.obj_id,
-                        score: job.score,
                         attempt: 1,
-                        trace: d.trace,
-                        ..Default::default()
+                        ..job.header(seq, h.scene_id, h.im_id, d.trace)
                     };
                     job_id += 1;
                     let coarse = |jh: &JobHeader| {

@@ -37,6 +37,7 @@ pub mod report;
 pub mod service;
 pub mod sink;
 pub mod track;
+pub mod verify;
 pub mod worker;
 
 use thiserror::Error;

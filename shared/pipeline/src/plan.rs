@@ -23,10 +23,12 @@ use posepipe_cloud::rgbd::Intrinsics;
 use posepipe_detect::{propose, DepthFrame, Empty};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{
-    Detection, Detections, EmptyFrame, FrameHeader, GtObject, ObjectState, MAX_OBJECTS,
+    Detection, Detections, EmptyFrame, FrameHeader, GtObject, JobHeader, ObjectState, Trace,
+    MAX_OBJECTS, RUNNERS_UP,
 };
 use posepipe_modeldb::ModelDb;
 
+use crate::classify::Prediction;
 use crate::config::{BoxSource, DetectorStage, Source};
 use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
 use crate::cue::Chromaticity;
@@ -259,8 +261,30 @@ pub struct PlannedJob {
     pub obj_index: u32,
     pub obj_id: u32,
     pub score: f32,
+    /// Stage 1's runners-up (`classify::Answer`), for stage 2's verification.
+    pub runners_up: [(u32, f32); RUNNERS_UP],
     /// Scene points in the box with their colours (`crop::JOB_STRIDE` floats a point).
     pub points: Vec<f32>,
+}
+
+impl PlannedJob {
+    /// The job's header for frame `seq` (`job_id` and `attempt` left to the dispatcher).
+    pub fn header(&self, seq: u64, scene_id: u32, im_id: u32, trace: Trace) -> JobHeader {
+        let mut h = JobHeader {
+            seq,
+            scene_id,
+            im_id,
+            obj_index: self.obj_index,
+            obj_id: self.obj_id,
+            score: self.score,
+            trace,
+            ..Default::default()
+        };
+        for (k, &(id, p)) in self.runners_up.iter().enumerate() {
+            (h.runners_up[k], h.runner_up_scores[k]) = (id, p);
+        }
+        h
+    }
 }
 
 /// A frame's objects with their states, and the jobs to dispatch.
@@ -345,7 +369,7 @@ pub fn plan_frame(
     rgb: &[u8],
     depth: &[u8],
     objects: &FrameObjects,
-    predictions: &[Option<(u32, f32)>],
+    predictions: &[Prediction],
     rules: &Rules,
     cadence: &mut Cadence,
     now_ns: u64,
@@ -378,7 +402,8 @@ pub fn plan_frame(
         };
         let state = match predictions.get(i).copied().flatten() {
             None => ObjectState::BadBox,
-            Some((obj_id, score)) => {
+            Some(answer) => {
+                let (obj_id, score) = (answer.obj_id, answer.score);
                 (det.obj_id, det.score) = (obj_id, score);
                 let key = (obj_id, i as u32);
                 if !rules.coarse || rules.target.is_some_and(|t| t != obj_id) {
@@ -402,6 +427,7 @@ pub fn plan_frame(
                             obj_index: i as u32,
                             obj_id,
                             score,
+                            runners_up: answer.runners_up,
                             points,
                         });
                         ObjectState::Dispatched
@@ -421,6 +447,7 @@ pub fn plan_frame(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::classify::Answer;
     use posepipe_ipc::msg::GtObject;
 
     fn frame(seq: u64, n: usize) -> (FrameHeader, Vec<u8>) {
@@ -471,7 +498,8 @@ mod tests {
     #[test]
     fn each_rule_in_its_order() {
         let (h, depth) = frame(0, 4);
-        let preds = [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))];
+        let preds =
+            [None, Some((2, 0.9)), Some((1, 0.8)), Some((1, 0.7))].map(|p| p.map(Answer::from));
         // The frame's four annotated boxes under `rules`, with a fresh cadence.
         let plan = |rules: &Rules| {
             plan_frame(
@@ -531,7 +559,7 @@ mod tests {
             &[0; 48],
             &depth,
             &masked,
-            &[Some((1, 1.0))],
+            &[Some((1, 1.0).into())],
             &few,
             &mut Cadence::new(1, 0),
             0,
@@ -543,7 +571,7 @@ mod tests {
     #[test]
     fn cadence_by_frames_and_by_time() {
         let mut c = Cadence::new(2, 0);
-        let preds = [Some((1, 1.0))];
+        let preds = [Some((1, 1.0).into())];
         let mut dispatched = Vec::new();
         for seq in 0..5 {
             let (h, depth) = frame(seq, 1);

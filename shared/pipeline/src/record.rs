@@ -46,6 +46,11 @@ pub struct ObjectRecord {
     pub obj_id: u32,
     /// Classifier probability of the predicted instance.
     pub score: f32,
+    /// Stage 1's own answer (instance, probability) where stage 2 registered its runners-up
+    /// and kept another instance (`posepipe_pipeline::verify`); `obj_id` and `score` are then
+    /// the kept one's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage1: Option<(u32, f32)>,
     pub gt_obj_id: u32,
     pub gt_visib_fract: f32,
     /// `[x, y, w, h]` pixels of the annotated visible part.
@@ -154,6 +159,7 @@ impl ObjectRecord {
             obj_index: det.obj_index,
             obj_id: det.obj_id,
             score: det.score,
+            stage1: None,
             gt_obj_id: det.gt.obj_id,
             gt_visib_fract: det.gt.visib_fract,
             gt_bbox: det.gt.bbox,
@@ -172,6 +178,10 @@ impl ObjectRecord {
     /// frame's.
     pub fn set_result(&mut self, r: &PoseResult, trace: &Trace) {
         self.trace = trace_map(trace);
+        if r.obj_id != 0 && r.obj_id != self.obj_id && r.status == JobStatus::Found as u32 {
+            self.stage1 = Some((self.obj_id, self.score));
+            (self.obj_id, self.score) = (r.obj_id, r.score);
+        }
         self.result = Some(ResultFields {
             status: match JobStatus::from_u32(r.status) {
                 Some(JobStatus::Found) => Status::Found,
@@ -463,6 +473,24 @@ mod tests {
         let bop = back.bop_line().unwrap();
         assert!(bop.starts_with("2,7,5,0.75,1.000000 0.000000"), "{bop}");
         assert!(bop.contains("100.000 200.000 333.333"), "{bop}");
+        assert_eq!(back.stage1, None);
+        // Stage 2 kept another instance than stage 1's: the line says both.
+        let mut rec = record();
+        rec.set_result(
+            &PoseResult {
+                obj_id: 9,
+                score: 0.2,
+                ..r
+            },
+            &Trace::default(),
+        );
+        assert_eq!(
+            (rec.obj_id, rec.score, rec.stage1),
+            (9, 0.2, Some((5, 0.75)))
+        );
+        let back: ObjectRecord =
+            serde_json::from_str(&serde_json::to_string(&rec).unwrap()).unwrap();
+        assert_eq!(back, rec);
     }
 
     #[test]

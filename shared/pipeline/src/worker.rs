@@ -1,8 +1,10 @@
 //! coarse-registration worker: stage 2 for the jobs sent to it. For the job's instance it
 //! prepares the scene crop once (fine cloud with normals, keypoints, FPFH), registers every
 //! stored view to it (RANSAC or FGR, 1 cm) and keeps the view with the most consistent
-//! correspondences (at least the method's `min_inliers`). The result goes forward with the
-//! prepared crop, so stage 3 does not prepare it again; a completion goes to the dispatcher.
+//! correspondences (at least the method's `min_inliers`); where stage 1 was unsure, its
+//! runners-up too, keeping the instance that explains the box best ([`crate::verify`]). The
+//! result goes forward with the prepared crop, so stage 3 does not prepare it again; a
+//! completion goes to the dispatcher.
 //! A heartbeat every 100 ms, from a thread of its own (so a long job never makes a live worker
 //! look dead), says it is alive and how busy; on SIGTERM it announces it is leaving, finishes
 //! its queued jobs and exits.
@@ -16,23 +18,27 @@ use posepipe_ipc::msg::*;
 use posepipe_ipc::{topics, Flow, Node};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{
-    choose_view, coarse_view, prepare, PrepareParams, Prepared, RegisterParams, ViewResult,
+    choose_view, coarse_view, prepare, refine_view, PrepareParams, Prepared, RegisterError,
+    RegisterParams, ViewResult,
 };
 use posepipe_registration::transform::to_row_major;
 use posepipe_registration::turns::TurnParams;
 
 use crate::crop::{cloud_of, fine_float, FINE_STRIDE};
+use crate::verify::{box_overlap, Verify};
 use crate::{Config, StageError};
 
 /// Heartbeat period.
 const BEAT: Duration = Duration::from_millis(100);
 
-/// Stage 2's settings: the config's coarse method, and the scene preparation the database's
-/// views were made with.
+/// Stage 2's settings: the config's coarse method, the scene preparation the database's
+/// views were made with, and when stage 1's answer is checked by registration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CoarseSettings {
     pub prepare: PrepareParams,
     pub register: RegisterParams,
+    /// `None`: stage 1's instance is registered alone.
+    pub verify: Option<Verify>,
 }
 
 impl CoarseSettings {
@@ -47,12 +53,49 @@ impl CoarseSettings {
                 mutual: true,
                 turns: TurnParams::OFF,
             },
+            verify: (cfg.coarse.verify_below > 0.0).then(|| Verify {
+                below: cfg.coarse.verify_below,
+                runners_up: cfg.coarse.verify_runners_up,
+                icp: cfg.refine.icp,
+            }),
         })
     }
 }
 
+/// One instance's coarse registration: every stored view, in order on this process's threads
+/// (the pool's threads serve each view), then the same choice as `pipeline::register_views`.
+fn coarse_instance(
+    model_views: &[Prepared],
+    scene: &Prepared,
+    register: &RegisterParams,
+) -> Result<Option<(usize, ViewResult)>, RegisterError> {
+    let mut results: Vec<(usize, ViewResult)> = Vec::new();
+    for (i, v) in model_views.iter().enumerate() {
+        let res = coarse_view(v, scene, register)?;
+        if res.coarse.found {
+            results.push((i, res));
+        }
+    }
+    let found: Vec<(usize, &ViewResult)> = results.iter().map(|(i, v)| (*i, v)).collect();
+    let best = choose_view(model_views, scene, &found, register);
+    Ok(best.and_then(|b| results.into_iter().find(|(i, _)| *i == b)))
+}
+
+/// An instance's score where stage 1 was unsure: its probability times the refined fit (stage
+/// 3's ICP from the coarse candidates, without the turn search) times how well the registered
+/// view fills the box. 0 where ICP fails.
+fn verified_score(view: &Prepared, scene: &Prepared, res: &ViewResult, p: f32, v: &Verify) -> f64 {
+    let Ok(refined) = refine_view(view, &scene.fine, &res.coarse.starts(), &v.icp) else {
+        return 0.0;
+    };
+    let t = &refined.result.target_from_source;
+    p as f64 * refined.score * box_overlap(&view.fine.points, t, &scene.fine.points)
+}
+
 /// Stage 2 of one job: fills the result's status and pose fields, and returns the prepared
-/// scene crop (`None` when it could not be prepared).
+/// scene crop (`None` when it could not be prepared). Where stage 1 was unsure or its
+/// instance did not register, its runners-up are registered too and the best explained
+/// instance replaces its answer (`obj_id`, `score`; [`crate::verify`]).
 pub fn register(
     views: &PreparedViews,
     settings: &CoarseSettings,
@@ -61,14 +104,14 @@ pub fn register(
     r: &mut PoseResult,
 ) -> Option<Prepared> {
     let t = now_ns();
-    let Some(model_views) = views.views(h.obj_id) else {
+    if !views.contains(h.obj_id) {
         r.status = JobStatus::Failed as u32;
         r.set_reason(&format!(
             "instance {} is not in the model database",
             h.obj_id
         ));
         return None;
-    };
+    }
     let scene = match prepare(&cloud_of(points), &settings.prepare) {
         Ok(s) => s,
         Err(e) => {
@@ -81,28 +124,46 @@ pub fn register(
     r.prepare_ns = now_ns() - t;
     r.scene_keypoints = scene.keypoints.len() as u32;
     let t = now_ns();
-    // Views in order on this process's threads (the pool's threads serve each view), then
-    // the same choice as pipeline::register_views.
-    let mut results: Vec<(usize, ViewResult)> = Vec::new();
-    for (i, v) in model_views.iter().enumerate() {
-        let res = coarse_view(v, &scene, &settings.register);
-        match res {
-            Ok(res) if res.coarse.found => results.push((i, res)),
-            Ok(_) => {}
+    let coarse = |obj_id: u32| -> Result<Option<(usize, ViewResult)>, RegisterError> {
+        match views.views(obj_id) {
+            Some(model_views) => coarse_instance(model_views, &scene, &settings.register),
+            // A runner-up the database lacks is no hypothesis.
+            None => Ok(None),
+        }
+    };
+    let primary = coarse(h.obj_id);
+    let runners_up = match (&settings.verify, &primary) {
+        (Some(v), Ok(found)) if v.unsure(h) || found.is_none() => v.runners_up(h),
+        _ => Vec::new(),
+    };
+    let mut hypotheses = vec![((h.obj_id, h.score), primary)];
+    hypotheses.extend(runners_up.into_iter().map(|(id, p)| ((id, p), coarse(id))));
+    let scored = hypotheses.len() > 1;
+    let mut best: Option<(u32, f32, usize, ViewResult, f64)> = None;
+    for ((obj_id, p), found) in hypotheses {
+        let found = match found {
+            Ok(found) => found,
             Err(e) => {
                 r.status = JobStatus::Failed as u32;
                 r.set_reason(&e.to_string());
                 r.coarse_ns = now_ns() - t;
                 return Some(scene);
             }
+        };
+        let Some((i, res)) = found else { continue };
+        let score = match (&settings.verify, views.view(obj_id, i)) {
+            (Some(v), Some(view)) if scored => verified_score(view, &scene, &res, p, v),
+            _ => 1.0,
+        };
+        // Ties keep the earlier hypothesis: stage 1's answer first.
+        if best.as_ref().is_none_or(|b| score > b.4) {
+            best = Some((obj_id, p, i, res, score));
         }
     }
-    let found: Vec<(usize, &ViewResult)> = results.iter().map(|(i, v)| (*i, v)).collect();
-    let best = choose_view(model_views, &scene, &found, &settings.register)
-        .and_then(|b| results.into_iter().find(|(i, _)| *i == b));
     r.coarse_ns = now_ns() - t;
     match best {
-        Some((i, res)) => {
+        Some((obj_id, p, i, res, _)) => {
+            (r.obj_id, r.score) = (obj_id, p);
             r.status = JobStatus::Found as u32;
             r.view = i as u32;
             r.inliers = res.coarse.inliers as u32;
@@ -215,4 +276,113 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     crate::report::write(cfg, &node, &format!("worker {id}"))?;
     tracing::info!("worker {id}: {done} jobs done, leaving");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use posepipe_cloud::synthetic::{box_surface, concat};
+    use posepipe_cloud::PointCloud;
+    use posepipe_modeldb::{ModelDb, Object, View};
+    use posepipe_registration::transform::{
+        from_axis_angle, from_row_major, pose_error, transform_cloud,
+    };
+
+    use crate::crop::JOB_STRIDE;
+
+    /// An asymmetric object: a tall box with a small box stuck to one side.
+    fn object() -> PointCloud {
+        concat(&[
+            box_surface([0.0, 0.0, 0.0], [0.07, 0.2, 0.1], 0.002),
+            box_surface([0.055, -0.06, 0.0], [0.04, 0.05, 0.06], 0.002),
+        ])
+    }
+
+    fn view(cloud: &PointCloud, params: &PrepareParams) -> View {
+        let p = prepare(cloud, params).unwrap();
+        View {
+            camera_from_model: nalgebra::Matrix4::identity(),
+            fine: p.fine.cloud.clone(),
+            keypoints: p.keypoints.iter().map(|&k| k as u32).collect(),
+            features: p.features.clone(),
+        }
+    }
+
+    /// Instance 4 is the object, 7 a 4 cm cube; the scene crop is the object alone.
+    fn setup() -> (
+        PreparedViews,
+        CoarseSettings,
+        Vec<f32>,
+        nalgebra::Matrix4<f64>,
+    ) {
+        let params = PrepareParams::default();
+        let db = ModelDb {
+            prepare: params.clone(),
+            objects: vec![
+                Object {
+                    id: 4,
+                    name: "object".into(),
+                    views: vec![view(&object(), &params)],
+                },
+                Object {
+                    id: 7,
+                    name: "cube".into(),
+                    views: vec![view(&box_surface([0.0; 3], [0.04; 3], 0.002), &params)],
+                },
+            ],
+        };
+        let views = PreparedViews::new(&db);
+        let settings = CoarseSettings::of(&Config::default(), &views).unwrap();
+        let truth = from_axis_angle([0.2, 1.0, 0.1], 0.5, [0.05, -0.02, 0.9]);
+        let scene = transform_cloud(&object(), &truth);
+        let points = scene
+            .points
+            .iter()
+            .flat_map(|p| [p[0], p[1], p[2], 0.0])
+            .collect::<Vec<f32>>();
+        assert_eq!(points.len() % JOB_STRIDE, 0);
+        (views, settings, points, truth)
+    }
+
+    fn job(obj_id: u32, score: f32, runner_up: (u32, f32)) -> JobHeader {
+        JobHeader {
+            obj_id,
+            score,
+            runners_up: [runner_up.0, 0],
+            runner_up_scores: [runner_up.1, 0.0],
+            attempt: 1,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn an_unsure_answer_gives_way_to_the_runner_up_that_explains_the_box() {
+        let (views, settings, points, truth) = setup();
+        assert_eq!(settings.verify.as_ref().map(|v| v.below), Some(0.9));
+        let h = job(7, 0.6, (4, 0.35));
+        let mut r = PoseResult::for_job(&h, 0);
+        assert!(register(&views, &settings, &h, &points, &mut r).is_some());
+        assert_eq!(
+            (r.status, r.obj_id, r.score),
+            (JobStatus::Found as u32, 4, 0.35)
+        );
+        let (deg, m) = pose_error(&truth, &from_row_major(&r.camera_from_model));
+        // The coarse pose (stage 3 refines it).
+        assert!(deg < 15.0 && m < 0.02, "{deg} deg {m} m");
+    }
+
+    #[test]
+    fn without_verification_or_on_a_track_the_answer_stands() {
+        let (views, mut settings, points, _) = setup();
+        let mut tracked = job(7, 0.6, (4, 0.35));
+        tracked.tracking = Tracked::New as u32;
+        let mut r = PoseResult::for_job(&tracked, 0);
+        register(&views, &settings, &tracked, &points, &mut r);
+        assert_eq!(r.obj_id, 7);
+        settings.verify = None;
+        let h = job(7, 0.6, (4, 0.35));
+        let mut r = PoseResult::for_job(&h, 0);
+        register(&views, &settings, &h, &points, &mut r);
+        assert_eq!(r.obj_id, 7);
+    }
 }

@@ -199,6 +199,7 @@ fn eval_args(
         method: CoarseMethod::Ransac,
         icp: IcpArg(Some(IcpMethod::PointToPlane)),
         turn_step_deg: TurnParams::default().step_deg,
+        verify_below: posepipe_pipeline::Config::default().coarse.verify_below,
         every_n_frames: 1,
         boxes: eval::Boxes::Gt,
         out: PathBuf::new(),

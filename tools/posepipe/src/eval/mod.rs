@@ -80,6 +80,10 @@ pub struct Args {
     /// one wins where it lands more of the view on the scene with its colour (0: off).
     #[arg(long, default_value_t = TurnParams::default().step_deg)]
     pub turn_step_deg: f64,
+    /// Stage 1's top probability under which its two runners-up are registered too and the
+    /// instance whose registration explains the box best is kept (0: never)
+    #[arg(long, default_value_t = posepipe_pipeline::Config::default().coarse.verify_below)]
+    pub verify_below: f32,
     /// Cadence: an object is registered at most every N frames (skipped ones are misses).
     #[arg(long, default_value_t = 1)]
     pub every_n_frames: u64,
@@ -223,6 +227,7 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
         cfg.refine.icp.method = m;
     }
     cfg.refine.turns.step_deg = args.turn_step_deg;
+    cfg.coarse.verify_below = args.verify_below;
     cfg.track.enabled = args.track;
     cfg.track.check_every_n_frames = args.check_every_n_frames.max(1);
     cfg.track.classify_per_frame = args.classify_per_frame;
@@ -597,6 +602,7 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
         objects: items.len(),
         accuracy: classification.overall.accuracy,
         classification,
+        stage1_accuracy: None,
         instance_names: BTreeMap::new(),
         found: 0,
         true_positives: 0,

@@ -213,6 +213,14 @@ pub fn console(m: &Metrics) -> String {
         "  instance accuracy: {}",
         count(&m.classification.overall)
     );
+    if let Some(a) = &m.stage1_accuracy {
+        let _ = writeln!(
+            s,
+            "    stage 1 alone: {} ({} answers changed by registering its runners-up)",
+            count(&a.count),
+            a.changed
+        );
+    }
     for (k, c) in by_number(&m.classification.per_scene) {
         let _ = writeln!(s, "    scene {k}: {}", count(c));
     }
