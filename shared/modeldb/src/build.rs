@@ -136,15 +136,7 @@ fn make_view(
         view: label,
         source,
     })?;
-    let mut fine = p.fine.into_cloud();
-    // Curvature is not needed downstream and not stored.
-    fine.curvature = None;
-    Ok(View {
-        camera_from_model,
-        fine,
-        keypoints: p.keypoints.iter().map(|&k| k as u32).collect(),
-        features: p.features,
-    })
+    Ok(View::from_prepared(camera_from_model, p))
 }
 
 /// From a BOP split: per object the `views` best-spread annotated images (visible fraction at

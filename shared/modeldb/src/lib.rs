@@ -33,6 +33,18 @@ pub struct View {
 }
 
 impl View {
+    /// A prepared cloud stored as a view (curvature is not needed downstream and not stored).
+    pub fn from_prepared(camera_from_model: Matrix4<f64>, p: Prepared) -> View {
+        let mut fine = p.fine.into_cloud();
+        fine.curvature = None;
+        View {
+            camera_from_model,
+            fine,
+            keypoints: p.keypoints.iter().map(|&k| k as u32).collect(),
+            features: p.features,
+        }
+    }
+
     /// The view as stage 2 consumes it.
     pub fn prepared(&self) -> Prepared {
         Prepared::from_parts(

@@ -218,12 +218,7 @@ mod tests {
     fn setup() -> (PreparedViews, Fine, Matrix4) {
         let params = PrepareParams::default();
         let model = prepare(&box_surface([0.0; 3], [0.2, 0.1, 0.06], 0.004), &params).unwrap();
-        let view = View {
-            camera_from_model: Matrix4::identity(),
-            fine: model.fine.cloud.clone(),
-            keypoints: model.keypoints.iter().map(|&k| k as u32).collect(),
-            features: model.features.clone(),
-        };
+        let view = View::from_prepared(Matrix4::identity(), model);
         let db = ModelDb {
             prepare: params.clone(),
             objects: vec![Object {

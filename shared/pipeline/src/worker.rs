@@ -299,13 +299,10 @@ mod tests {
     }
 
     fn view(cloud: &PointCloud, params: &PrepareParams) -> View {
-        let p = prepare(cloud, params).unwrap();
-        View {
-            camera_from_model: nalgebra::Matrix4::identity(),
-            fine: p.fine.cloud.clone(),
-            keypoints: p.keypoints.iter().map(|&k| k as u32).collect(),
-            features: p.features.clone(),
-        }
+        View::from_prepared(
+            nalgebra::Matrix4::identity(),
+            prepare(cloud, params).unwrap(),
+        )
     }
 
     /// Instance 4 is the object, 7 a 4 cm cube; the scene crop is the object alone.
