@@ -53,7 +53,7 @@ impl CoarseSettings {
                 mutual: true,
                 turns: TurnParams::OFF,
             },
-            verify: (cfg.coarse.verify_below > 0.0).then(|| Verify {
+            verify: (cfg.coarse.verify_below > 0.0).then_some(Verify {
                 below: cfg.coarse.verify_below,
                 runners_up: cfg.coarse.verify_runners_up,
                 icp: cfg.refine.icp,
