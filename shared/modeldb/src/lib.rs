@@ -17,7 +17,7 @@ use std::path::Path;
 use nalgebra::Matrix4;
 use posepipe_cloud::{Descriptors, PointCloud};
 use posepipe_registration::pipeline::{PrepareParams, Prepared};
-use posepipe_registration::turns::ModelFrame;
+use posepipe_registration::turns::Surface;
 
 /// One stored view.
 #[derive(Debug, Clone, PartialEq)]
@@ -80,8 +80,8 @@ impl ModelDb {
 /// The database as stages 2 and 3 use it: each instance's views prepared for registration.
 pub struct PreparedViews {
     by_obj: HashMap<u32, Vec<Prepared>>,
-    /// Each instance's centre and principal axes, from its views together.
-    frames: HashMap<u32, ModelFrame>,
+    /// Each instance's surface (centre and principal axes too), from its views together.
+    surfaces: HashMap<u32, Surface>,
     /// How the views were prepared.
     pub prepare: PrepareParams,
 }
@@ -93,13 +93,13 @@ impl PreparedViews {
             .iter()
             .map(|o| (o.id, o.views.iter().map(View::prepared).collect()))
             .collect();
-        let frames = by_obj
+        let surfaces = by_obj
             .iter()
-            .filter_map(|(id, views)| Some((*id, ModelFrame::of(views)?)))
+            .filter_map(|(id, views)| Some((*id, Surface::of(views)?)))
             .collect();
         PreparedViews {
             by_obj,
-            frames,
+            surfaces,
             prepare: db.prepare.clone(),
         }
     }
@@ -118,10 +118,10 @@ impl PreparedViews {
         self.views(obj_id)?.get(view)
     }
 
-    /// An instance's centre and principal axes (model frame), `None` when it is not in the
-    /// database or its views have no points.
-    pub fn frame(&self, obj_id: u32) -> Option<&ModelFrame> {
-        self.frames.get(&obj_id)
+    /// An instance's surface, centre and principal axes (model frame), `None` when it is not
+    /// in the database or its views have no points.
+    pub fn surface(&self, obj_id: u32) -> Option<&Surface> {
+        self.surfaces.get(&obj_id)
     }
 
     pub fn contains(&self, obj_id: u32) -> bool {

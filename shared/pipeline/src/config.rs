@@ -100,10 +100,10 @@
 //! lambda_geometric = 0.968     # coloured ICP: geometric weight (photometric: 1 - this)
 //! damping = 0.0                # Levenberg-Marquardt damping of the step (0: Open3D's solve)
 //! [refine.turns]               # turns about the model's principal axes the pose is checked
-//! step_deg = 30.0              # against (0: off); candidates land >= min_overlap_ratio as
-//! min_overlap_ratio = 0.8      # much of the view on the scene, the refine best by colour
-//! refine = 2                   # are refined; one wins where it scores higher (fitness x
-//! max_points = 200             # colour agreement); max_points: view points screened
+//! step_deg = 30.0              # against (0: off); candidates cover >= min_overlap_ratio as
+//! min_overlap_ratio = 0.8      # many scene points; the refine best by scene points their
+//! refine = 1                   # surface explains with colour are refined (the view facing
+//! max_points = 200             # the camera) and win by that count; max_points: scene points screened
 //! [queues]                     # per input: depth and drop-oldest | block
 //! frames = { depth = 4, policy = "block" }
 //! jobs = { depth = 4, policy = "block" }

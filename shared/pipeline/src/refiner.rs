@@ -15,7 +15,7 @@ use posepipe_ipc::{topics, Flow, Node};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{refine_view, Fine};
 use posepipe_registration::transform::{from_row_major, to_row_major};
-use posepipe_registration::turns::{self, TurnParams};
+use posepipe_registration::turns::{self, TurnParams, Turned};
 
 use crate::config::RefineStage;
 use crate::crop::fine_of;
@@ -25,9 +25,10 @@ use crate::worker::CoarseSettings;
 use crate::{Config, StageError};
 
 /// Stage 3 of one found result, in place: ICP from each of its candidates (or its pose) against
-/// `scene`, then the turns only colour tells apart ([`turns::search`]). The refined pose's
-/// score (fitness x colour agreement), or `None` when ICP failed (the coarse pose stays, with
-/// the reason).
+/// `scene`, then the turns only colour tells apart ([`turns::search`]; a kept turn brings the
+/// view it was refined with, which becomes the result's `view`). The refined pose's score
+/// (fitness x colour agreement), or `None` when ICP failed (the coarse pose stays, with the
+/// reason).
 pub fn refine(
     views: &PreparedViews,
     stage: &RefineStage,
@@ -35,7 +36,8 @@ pub fn refine(
     scene: &Fine,
 ) -> Option<f64> {
     let t = now_ns();
-    let Some(view) = views.view(r.obj_id, r.view as usize) else {
+    let (Some(all), Some(view)) = (views.views(r.obj_id), views.view(r.obj_id, r.view as usize))
+    else {
         r.set_reason(&format!(
             "refiner: view {} of instance {} is not in the model database",
             r.view, r.obj_id
@@ -47,14 +49,21 @@ pub fn refine(
         starts.push(from_row_major(&r.camera_from_model));
     }
     let icp = &stage.icp;
+    let view_index = r.view as usize;
     let refined =
-        refine_view(view, scene, &starts, icp).and_then(|refined| match views.frame(r.obj_id) {
-            Some(frame) => turns::search(view, scene, refined, frame, icp, &stage.turns),
-            None => Ok(refined),
+        refine_view(view, scene, &starts, icp).and_then(|refined| match views.surface(r.obj_id) {
+            Some(surface) => {
+                turns::search(all, view_index, scene, refined, surface, icp, &stage.turns)
+            }
+            None => Ok(Turned {
+                refined,
+                view: view_index,
+            }),
         });
     let score = match refined {
-        Ok(refined) => {
+        Ok(Turned { refined, view }) => {
             r.refined = 1;
+            r.view = view as u32;
             r.icp_start = refined.start as u32;
             r.icp_fitness = refined.result.fitness as f32;
             r.icp_rmse = refined.result.inlier_rmse as f32;

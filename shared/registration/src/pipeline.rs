@@ -27,7 +27,7 @@ use crate::matching::match_features;
 use crate::neighbors::{NeighborIndex, Search};
 use crate::normals::{estimate_normals, NormalParams};
 use crate::transform::Transform;
-use crate::turns::{search, ModelFrame, TurnParams};
+use crate::turns::{search, Surface, TurnParams, Turned};
 
 /// How clouds are prepared. Defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -318,7 +318,10 @@ pub struct Refined {
 #[derive(Debug, Clone, PartialEq)]
 pub struct MultiViewResult {
     pub views: Vec<ViewResult>,
-    /// Index of the found view with the most coarse inliers (ties: lowest index).
+    /// Index of the found view with the most coarse inliers (ties: lowest index, weighted by
+    /// colour agreement: [`choose_view`]), or, where the turn search kept a turn, the view
+    /// that turn was refined with (its `refined` and pose are the result; its own coarse
+    /// result stays as it was).
     pub best_view: Option<usize>,
 }
 
@@ -536,7 +539,8 @@ pub fn choose_view(
 /// The paper's stages 2 and 3 over several views: coarse registration of every view in
 /// parallel, the found view with the most inliers kept (at least `min_inliers`; weighted by
 /// colour agreement where there are colours: [`choose_view`]), and only that view refined by
-/// ICP, then checked against its turns about the views' principal axes ([`search`]).
+/// ICP, then checked against its turns about the views' principal axes ([`search`], judged by
+/// the views together: [`Surface`]).
 pub fn register_views(
     views: &[Prepared],
     scene: &Prepared,
@@ -551,17 +555,19 @@ pub fn register_views(
         .enumerate()
         .filter(|(_, v)| v.coarse.found)
         .collect();
-    let best_view = choose_view(views, scene, &found, params);
+    let mut best_view = choose_view(views, scene, &found, params);
     if let (Some(b), Some(icp)) = (best_view, &params.icp) {
-        let r = &mut results[b];
-        let refined = refine_view(&views[b], &scene.fine, &r.coarse.starts(), icp)?;
-        let refined = match ModelFrame::of(views) {
-            Some(frame) => search(&views[b], &scene.fine, refined, &frame, icp, &params.turns)?,
-            None => refined,
+        let refined = refine_view(&views[b], &scene.fine, &results[b].coarse.starts(), icp)?;
+        // A turn may bring another side to the camera, and the view of that side refines it.
+        let turned = match Surface::of(views) {
+            Some(surface) => search(views, b, &scene.fine, refined, &surface, icp, &params.turns)?,
+            None => Turned { refined, view: b },
         };
-        r.refined = Some(refined.result);
-        r.target_from_source = refined.result.target_from_source;
-        r.timings.icp_ms = refined.ms;
+        let r = &mut results[turned.view];
+        r.refined = Some(turned.refined.result);
+        r.target_from_source = turned.refined.result.target_from_source;
+        r.timings.icp_ms = turned.refined.ms;
+        best_view = Some(turned.view);
     }
     Ok(MultiViewResult {
         views: results,

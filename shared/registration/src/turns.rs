@@ -1,38 +1,43 @@
 //! Turns that geometry cannot see. A shape that is (nearly) symmetric — a box end for end, a can
-//! about its axis, a mug whose handle is hidden, a ball any way — fits the scene about as well
-//! turned, so features and ICP settle on one of those poses by chance, and only the print tells
-//! them apart. [`search`] turns stage 3's pose about the model's own principal axes (through its
-//! centre) in steps, keeps the turns whose shape still lands on the scene nearly as well, refines
-//! those whose colours agree best, and takes a refined turn where it scores higher than the pose
-//! by the rule [`refine_view`] chooses among starts with (ICP fitness x colour agreement).
+//! about its axis, a cap whose brim lies on the table, a mug whose handle is hidden, a ball any
+//! way — fits the scene about as well turned, so features and ICP settle on one of those poses
+//! by chance, and only the print (or a part the camera sees on one side only) tells them apart.
+//! [`search`] turns stage 3's pose about the model's own principal axes (through its centre) in
+//! steps, keeps the turns whose shape still lands on the scene nearly as well, settles them by
+//! a few ICP steps, and judges them by the object's whole [`Surface`] (every stored view
+//! together): how many scene points it explains with their colour. The best is refined by ICP
+//! with the stored view that faces the camera at that turn, and kept where it explains more
+//! of the scene than the pose.
 
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::icp::IcpParams;
+use crate::downsample::uniform_sampling;
+use crate::icp::{icp, IcpParams};
 use crate::nearest::Hint;
+use crate::neighbors::{NeighborIndex, Search};
 use crate::pipeline::{colors_agree, refine_view, Fine, Prepared, Refined, RegisterError};
 use crate::transform::{apply, Transform};
 
 /// Levenberg-Marquardt damping (at least) of ICP from a turn (see `IcpParams::damping`).
 const TURN_DAMPING: f64 = 1e-3;
 
-/// How [`search`] looks for turns. Defaults: 30 degree steps, 2 refined.
+/// How [`search`] looks for turns. Defaults: 30 degree steps, 1 refined.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct TurnParams {
     /// Step of the turns about each principal axis (degrees): 360 / step - 1 turns an axis.
     /// 0 turns the search off.
     pub step_deg: f64,
-    /// A turn is a candidate where at least this fraction as many view points land on the
-    /// scene as at the pose (within twice ICP's distance: a turn is up to half a step off).
+    /// A turn is a candidate where its surface lies within twice ICP's distance of at least
+    /// this fraction as many scene points as at the pose (a turn is up to half a step off).
     pub min_overlap_ratio: f64,
-    /// Candidates refined by ICP, the best by overlap x colour agreement first; 0 turns the
-    /// search off.
+    /// Candidates refined by ICP, those explaining most scene points with their colour first;
+    /// 0 turns the search off.
     pub refine: usize,
-    /// View points the screening looks at, at most (evenly strided).
+    /// Scene points the screening looks at, at most (evenly strided; geometry on half of them).
     pub max_points: usize,
 }
 
@@ -41,7 +46,7 @@ impl Default for TurnParams {
         TurnParams {
             step_deg: 30.0,
             min_overlap_ratio: 0.8,
-            refine: 2,
+            refine: 1,
             max_points: 200,
         }
     }
@@ -168,127 +173,385 @@ impl ModelFrame {
     }
 }
 
-/// Of the `view`'s points at `sample`, moved by `t`: the share within `max_d` of a scene point,
-/// and the share that also meet one of about their colour (every near one where either cloud
-/// has no colours).
-fn overlap(
-    view: &Prepared,
-    scene: &Fine,
-    sample: &[usize],
-    t: &Transform,
-    max_d: f64,
-) -> (f64, f64) {
-    let max_d2 = (max_d * max_d) as f32;
-    let index = scene.index();
-    let colours = view.fine.colors.as_deref().zip(scene.colors.as_deref());
-    let (mut near, mut agree) = (0usize, 0usize);
-    // Neighbouring sample points search from each other's leaf, within the bound only.
-    let mut hint = Hint::default();
-    for &i in sample {
-        let q = apply(t, &view.fine.points[i]);
-        let Some(n) = index.nearest_within(&q, max_d2, &mut hint) else {
-            continue;
-        };
-        near += 1;
-        agree +=
-            colours.is_none_or(|(vc, sc)| colors_agree(&vc[i], &sc[n.index as usize])) as usize;
-    }
-    let n = sample.len().max(1) as f64;
-    (near as f64 / n, agree as f64 / n)
+/// Spacing (metres) of a [`Surface`]'s points: half the scene crop's 1 cm voxels, so a scene
+/// point of the object has surface points from several views within ICP's distance.
+const SURFACE_LEAF_M: f32 = 0.005;
+
+/// ICP steps that settle a turn on the scene (what its shape constrains) before its colours
+/// are judged: a turn about an axis through the centroid leaves a cap's dome a little off and
+/// tilted, and a print of 30 degree stripes does not agree until it sits.
+const ALIGN_ITERATIONS: usize = 6;
+
+/// Scene points a turn is finally judged on, per point screened.
+const JUDGED_POINTS_PER_SAMPLED: usize = 4;
+
+/// Surface points near a scene point whose colours are compared with its own, at most.
+const AGREEMENT_NEIGHBOURS: usize = 8;
+
+/// Translation steps that bring a turn back onto the scene before it is screened.
+const RECENTRE_STEPS: usize = 3;
+
+/// An object's whole surface as its stored views saw it, in the model frame: the views' points
+/// together, one per 5 mm voxel, with their normals and colours, and the object's centre and
+/// axes. A turn of a pose is judged by how many scene points this explains with their colour:
+/// a single view, turned, puts its points on the object's far side, while the surface shows
+/// whatever side the turn brings to the camera; and counting scene points (not view points)
+/// notices what only one turn explains, as a cap's brim on the table.
+pub struct Surface {
+    pub frame: ModelFrame,
+    points: Vec<[f32; 3]>,
+    normals: Vec<[f32; 3]>,
+    colors: Option<Vec<[u8; 3]>>,
+    index: NeighborIndex,
+    /// Largest distance of a surface point from the centre (metres).
+    radius_m: f64,
 }
 
-/// Stage 3's `refined` pose of `view`, or a turn of it about `frame`'s axes that scores higher
-/// once refined (see the module docs). The result keeps `refined.start`; its time includes the
-/// search.
-pub fn search(
-    view: &Prepared,
-    scene: &Fine,
-    refined: Refined,
-    frame: &ModelFrame,
-    icp: &IcpParams,
-    params: &TurnParams,
-) -> Result<Refined, RegisterError> {
-    if !params.enabled() || view.fine.is_empty() || scene.is_empty() {
-        return Ok(refined);
-    }
-    let t0 = std::time::Instant::now();
-    let stride = view.fine.len().div_ceil(params.max_points);
-    let sample: Vec<usize> = (0..view.fine.len())
-        .step_by(stride)
-        .filter(|&i| view.fine.points[i].iter().all(|c| c.is_finite()))
-        .collect();
-    let d = 2.0 * icp.max_correspondence_m;
-    let pose = refined.result.target_from_source;
-    let (base_near, base_agree) = overlap(view, scene, &sample, &pose, d);
-    let turns = frame.turns(params.step_deg.to_radians());
-    let screened: Vec<(usize, f64, f64)> = turns
-        .par_iter()
-        .enumerate()
-        .map(|(i, turn)| {
-            let (near, agree) = overlap(view, scene, &sample, &(pose * turn), d);
-            (i, near, agree)
+impl Surface {
+    /// The surface of an object's `views` (model frame, with normals); `None` without finite
+    /// points or where a view has no normals.
+    pub fn of(views: &[Prepared]) -> Option<Surface> {
+        let frame = ModelFrame::of(views)?;
+        let (mut all, mut all_normals, mut all_colors) = (Vec::new(), Vec::new(), Vec::new());
+        let coloured = views.iter().all(|v| v.fine.colors.is_some());
+        for v in views {
+            all.extend_from_slice(&v.fine.points);
+            all_normals.extend_from_slice(v.fine.normals.as_deref()?);
+            if let Some(c) = v.fine.colors.as_deref().filter(|_| coloured) {
+                all_colors.extend_from_slice(c);
+            }
+        }
+        let keep = uniform_sampling(&all, SURFACE_LEAF_M);
+        if keep.is_empty() {
+            return None;
+        }
+        let points: Vec<[f32; 3]> = keep.iter().map(|&i| all[i]).collect();
+        let radius_m = points
+            .iter()
+            .map(|p| (to_f64(p) - frame.centre).norm())
+            .fold(0.0, f64::max);
+        Some(Surface {
+            frame,
+            normals: keep.iter().map(|&i| all_normals[i]).collect(),
+            colors: coloured.then(|| keep.iter().map(|&i| all_colors[i]).collect()),
+            index: NeighborIndex::new(&points),
+            points,
+            radius_m,
         })
-        .collect();
-    let mut candidates: Vec<(usize, f64)> = screened
-        .into_iter()
-        .filter(|&(_, near, agree)| {
-            near >= params.min_overlap_ratio * base_near && agree > base_agree
-        })
-        .map(|(i, _, agree)| (i, agree))
-        .collect();
-    candidates.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
-    candidates.truncate(params.refine);
-    if candidates.is_empty() {
-        return Ok(refined);
     }
-    // On a ball-like shape each candidate climbs by smaller turns about the axes (a third, then
-    // a ninth of a step) while its colours agree better: there the shape holds no turn, so ICP
-    // cannot finish it. Elsewhere ICP settles what the shape constrains, and a climb by colour
-    // alone trades fit for print (measured: a plain red cap's brim on the table, 22 -> 25 deg).
-    let step = params.step_deg.to_radians();
-    let climbs: &[f64] = if frame.isotropic() {
-        &[step / 3.0, step / 3.0, step / 9.0, step / 9.0]
-    } else {
-        &[]
-    };
-    let starts: Vec<Transform> = candidates
-        .iter()
-        .map(|&(i, agree)| {
-            let mut best = (pose * turns[i], agree);
-            for &fine in climbs {
-                let climbed = frame
-                    .nudges(fine)
-                    .iter()
-                    .map(|n| {
-                        let t = best.0 * n;
-                        (t, overlap(view, scene, &sample, &t, d).1)
-                    })
-                    .max_by(|a, b| a.1.total_cmp(&b.1));
-                match climbed {
-                    Some(c) if c.1 > best.1 => best = c,
-                    _ => {}
+
+    /// Of the scene points at `sample`: how many have a surface point posed by
+    /// `camera_from_model` within `max_d`, and how many of those have one of about their
+    /// colour too (every near one where either has no colours).
+    fn explains(
+        &self,
+        scene: &Fine,
+        sample: &[usize],
+        camera_from_model: &Transform,
+        max_d: f64,
+    ) -> (usize, usize) {
+        let model_from_camera = rigid_inverse(camera_from_model);
+        let colours = self.colors.as_deref().zip(scene.colors.as_deref());
+        let max_d2 = (max_d * max_d) as f32;
+        let (mut near, mut agree) = (0, 0);
+        let (mut hint, mut hits) = (Hint::default(), Vec::new());
+        for &i in sample {
+            let q = apply(&model_from_camera, &scene.points[i]);
+            let Some(nearest) = self.index.nearest_within(&q, max_d2, &mut hint) else {
+                continue;
+            };
+            near += 1;
+            let Some((mc, sc)) = colours else {
+                agree += 1;
+                continue;
+            };
+            // The nearest point settles most; the views' shading differs, so any near one of
+            // the scene point's colour counts.
+            agree += (colors_agree(&mc[nearest.index as usize], &sc[i]) || {
+                let search = Search::Hybrid {
+                    radius_m: max_d as f32,
+                    max_nn: AGREEMENT_NEIGHBOURS,
+                };
+                self.index.search(&q, search, &mut hits);
+                hits.iter()
+                    .any(|h| colors_agree(&mc[h.index as usize], &sc[i]))
+            }) as usize;
+        }
+        (near, agree)
+    }
+
+    /// How many of the scene points at `sample` have a surface point posed by
+    /// `camera_from_model` within `max_d`.
+    fn covers(
+        &self,
+        scene: &Fine,
+        sample: &[usize],
+        camera_from_model: &Transform,
+        max_d: f64,
+    ) -> usize {
+        let model_from_camera = rigid_inverse(camera_from_model);
+        let max_d2 = (max_d * max_d) as f32;
+        let mut hint = Hint::default();
+        sample
+            .iter()
+            .filter(|&&i| {
+                let q = apply(&model_from_camera, &scene.points[i]);
+                self.index.nearest_within(&q, max_d2, &mut hint).is_some()
+            })
+            .count()
+    }
+
+    /// `camera_from_model` moved so that the scene points at `sample` meet the surface on
+    /// average (points within `reach_m` of it, `RECENTRE_STEPS` steps): a turn about an axis
+    /// through the centroid moves a shape whose centroid is off its axis of symmetry (a cap
+    /// with its brim) off the scene, and a step or two of translation brings it back.
+    fn recentred(
+        &self,
+        scene: &Fine,
+        sample: &[usize],
+        camera_from_model: &Transform,
+        reach_m: f64,
+    ) -> Transform {
+        let reach2 = (reach_m * reach_m) as f32;
+        let mut t = *camera_from_model;
+        for _ in 0..RECENTRE_STEPS {
+            let model_from_camera = rigid_inverse(&t);
+            let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+            let mut hint = Hint::default();
+            for &i in sample {
+                let q = apply(&model_from_camera, &scene.points[i]);
+                if let Some(m) = self.index.nearest_within(&q, reach2, &mut hint) {
+                    sum += to_f64(&self.points[m.index as usize]) - to_f64(&q);
+                    n += 1;
                 }
             }
-            best.0
+            if n == 0 {
+                break;
+            }
+            let mut shift = Transform::identity();
+            shift
+                .fixed_view_mut::<3, 1>(0, 3)
+                .copy_from(&(-sum / n as f64));
+            t *= shift;
+        }
+        t
+    }
+
+    /// ICP of the scene points at `sample` onto the surface from `camera_from_model`, a few
+    /// damped steps at `max_d`: the pose with what the shape constrains settled.
+    fn settle(
+        &self,
+        scene: &Fine,
+        sample: &[usize],
+        camera_from_model: &Transform,
+        max_d: f64,
+    ) -> Transform {
+        let source: Vec<[f32; 3]> = sample.iter().map(|&i| scene.points[i]).collect();
+        let params = IcpParams {
+            max_correspondence_m: max_d,
+            max_iterations: ALIGN_ITERATIONS,
+            damping: TURN_DAMPING,
+            ..IcpParams::default()
+        };
+        let init = rigid_inverse(camera_from_model);
+        match icp(
+            &source,
+            &self.points,
+            Some(&self.normals),
+            &self.index,
+            &init,
+            &params,
+        ) {
+            Ok(r) if r.fitness > 0.0 => rigid_inverse(&r.target_from_source),
+            _ => *camera_from_model,
+        }
+    }
+}
+
+/// The inverse of a rigid transform.
+fn rigid_inverse(t: &Transform) -> Transform {
+    let r = t.fixed_view::<3, 3>(0, 0).transpose();
+    let p = -(r * t.fixed_view::<3, 1>(0, 3));
+    let mut out = Transform::identity();
+    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&p);
+    out
+}
+
+fn to_f64(p: &[f32; 3]) -> Vector3<f64> {
+    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
+/// The view of `views` that faces the camera most squarely at `camera_from_model`: the
+/// highest mean cosine between its normals and the direction to the camera (normals face
+/// the capturing camera, so a view seen from where it was taken scores near 1). A turn
+/// brings another side of the object to the camera; ICP from it needs the view of that side.
+pub fn facing_view(views: &[Prepared], camera_from_model: &Transform) -> Option<usize> {
+    const SAMPLE: usize = 200;
+    let facing = |v: &Prepared| -> f64 {
+        let Some(normals) = v.fine.normals.as_deref() else {
+            return f64::NEG_INFINITY;
+        };
+        let stride = v.fine.len().div_ceil(SAMPLE).max(1);
+        let (mut sum, mut n) = (0.0, 0usize);
+        for i in (0..v.fine.len()).step_by(stride) {
+            let p = to_f64(&apply(camera_from_model, &v.fine.points[i]));
+            let m = to_f64(&crate::transform::rotate(camera_from_model, &normals[i]));
+            let (pn, mn) = (p.norm(), m.norm());
+            if pn > 0.0 && mn > 0.0 && pn.is_finite() && mn.is_finite() {
+                sum += -p.dot(&m) / (pn * mn);
+                n += 1;
+            }
+        }
+        if n == 0 {
+            f64::NEG_INFINITY
+        } else {
+            sum / n as f64
+        }
+    };
+    views
+        .iter()
+        .map(facing)
+        .enumerate()
+        .filter(|(_, f)| f.is_finite())
+        .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)))
+        .map(|(i, _)| i)
+}
+
+/// What [`search`] settled on: the pose (refined), and the view it was refined with.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Turned {
+    pub refined: Refined,
+    pub view: usize,
+}
+
+/// Stage 3's `refined` pose of `views[view]`, or a turn of it about the object's axes that
+/// explains more of the scene with its colours once refined (see the module docs). The scene
+/// points judged are those within the object's reach of its centre (turns keep the centre).
+/// Turns whose shape lands on them about as well as the pose's (`min_overlap_ratio`, at twice
+/// ICP's distance) are settled by a few ICP steps onto the surface; the best `refine` of those
+/// whose colours agree better than the pose's are refined by ICP with the view that faces the
+/// camera at the turn; the one explaining the most scene points with their colour, if more
+/// than the pose, wins. The result keeps `refined.start`; its time includes the search.
+pub fn search(
+    views: &[Prepared],
+    view: usize,
+    scene: &Fine,
+    refined: Refined,
+    surface: &Surface,
+    icp: &IcpParams,
+    params: &TurnParams,
+) -> Result<Turned, RegisterError> {
+    let kept = |refined| Ok(Turned { refined, view });
+    if !params.enabled() || scene.is_empty() || view >= views.len() {
+        return kept(refined);
+    }
+    let t0 = std::time::Instant::now();
+    let d = icp.max_correspondence_m;
+    let pose = refined.result.target_from_source;
+    let centre =
+        pose.fixed_view::<3, 3>(0, 0) * surface.frame.centre + pose.fixed_view::<3, 1>(0, 3);
+    let reach2 = (surface.radius_m + d).powi(2);
+    let around: Vec<usize> = (0..scene.len())
+        .filter(|&i| (to_f64(&scene.points[i]) - centre).norm_squared() <= reach2)
+        .collect();
+    let strided = |n: usize| -> Vec<usize> {
+        let stride = around.len().div_ceil(n).max(1);
+        around.iter().copied().step_by(stride).collect()
+    };
+    let sample = strided(params.max_points);
+    // The last word on a turn, on more of them.
+    let judged = strided(JUDGED_POINTS_PER_SAMPLED * params.max_points);
+    // Geometry is screened and settled on half as many.
+    let coarse_sample: Vec<usize> = sample.iter().copied().step_by(2).collect();
+    let base_near = surface.covers(scene, &coarse_sample, &pose, 2.0 * d);
+    let (_, base_agree) = surface.explains(scene, &sample, &pose, d);
+    if base_near == 0 {
+        return kept(refined);
+    }
+    let turns = surface.frame.turns(params.step_deg.to_radians());
+    // The best few then climb by smaller turns about the axes (a third, then a ninth of a
+    // step) while they explain more with their colours: a shape that holds a turn loosely (a
+    // cap's brim on the table) or not at all (a ball) leaves ICP unable to finish it.
+    let step = params.step_deg.to_radians();
+    let climbs: &[f64] = if surface.frame.isotropic() {
+        &[step / 3.0, step / 3.0, step / 9.0, step / 9.0]
+    } else {
+        &[step / 3.0, step / 9.0]
+    };
+    let screened: Vec<(usize, Transform)> = (0..turns.len())
+        .into_par_iter()
+        .filter_map(|i| {
+            let t = surface.recentred(scene, &coarse_sample, &(pose * turns[i]), 3.0 * d);
+            let near = surface.covers(scene, &coarse_sample, &t, 2.0 * d);
+            ((near as f64) >= params.min_overlap_ratio * base_near as f64).then_some((i, t))
         })
         .collect();
+    let mut candidates: Vec<(usize, Transform, usize)> = screened
+        .par_iter()
+        .filter_map(|&(i, t)| {
+            let t = surface.settle(scene, &coarse_sample, &t, 2.0 * d);
+            let agree = surface.explains(scene, &sample, &t, d).1;
+            (agree > base_agree).then_some((i, t, agree))
+        })
+        .collect();
+    candidates.sort_by(|a, b| b.2.cmp(&a.2).then(a.0.cmp(&b.0)));
+    candidates.truncate(params.refine);
+    for (_, t, agree) in &mut candidates {
+        for &fine in climbs {
+            let climbed = surface
+                .frame
+                .nudges(fine)
+                .iter()
+                .map(|n| {
+                    let c = *t * n;
+                    (c, surface.explains(scene, &sample, &c, d).1)
+                })
+                .max_by(|a, b| a.1.cmp(&b.1));
+            match climbed {
+                Some(c) if c.1 > *agree => (*t, *agree) = c,
+                _ => {}
+            }
+        }
+    }
+    if candidates.is_empty() {
+        return kept(refined);
+    }
     // A turn of a nearly symmetric shape leaves the ICP system nearly free along the symmetry:
     // damped, as the follower's ICP is, so that a step along it cannot throw the pose off.
     let damped = IcpParams {
         damping: icp.damping.max(TURN_DAMPING),
         ..*icp
     };
-    let turned = refine_view(view, scene, &starts, &damped)?;
-    let ms = refined.ms + t0.elapsed().as_secs_f64() * 1e3;
-    Ok(if turned.score > refined.score {
-        Refined {
-            result: turned.result,
-            start: refined.start,
-            score: turned.score,
-            ms,
+    let (_, base_explained) = surface.explains(scene, &judged, &pose, d);
+    let mut best: Option<(Refined, usize, usize)> = None;
+    for (_, start, _) in &candidates {
+        // Refined only where it already explains more than the pose: ICP is the cost here.
+        if surface.explains(scene, &judged, start, d).1 <= base_explained {
+            continue;
         }
-    } else {
-        Refined { ms, ..refined }
+        let v = facing_view(views, start).unwrap_or(view);
+        let turned = refine_view(&views[v], scene, &[*start], &damped)?;
+        let (_, explained) = surface.explains(scene, &judged, &turned.result.target_from_source, d);
+        if explained > base_explained && best.is_none_or(|b| explained > b.2) {
+            best = Some((turned, v, explained));
+        }
+    }
+    let ms = refined.ms + t0.elapsed().as_secs_f64() * 1e3;
+    Ok(match best {
+        Some((turned, v, _)) => Turned {
+            refined: Refined {
+                result: turned.result,
+                start: refined.start,
+                score: turned.score,
+                ms,
+            },
+            view: v,
+        },
+        None => Turned {
+            refined: Refined { ms, ..refined },
+            view,
+        },
     })
 }
 
@@ -332,14 +595,25 @@ mod tests {
         camera_from_model() * turn[0]
     }
 
+    /// [`search`] with one view.
     fn turn_search(
         view: &Prepared,
         scene: &Fine,
         refined: Refined,
-        frame: &ModelFrame,
         params: &TurnParams,
     ) -> Refined {
-        search(view, scene, refined, frame, &IcpParams::default(), params).unwrap()
+        let views = std::slice::from_ref(view);
+        let surface = Surface::of(views).unwrap();
+        let turned = search(
+            views,
+            0,
+            scene,
+            refined,
+            &surface,
+            &IcpParams::default(),
+            params,
+        );
+        turned.unwrap().refined
     }
 
     fn refined_from(view: &Prepared, scene: &Fine, start: Transform) -> Refined {
@@ -373,14 +647,14 @@ mod tests {
         // ICP alone stays: the turned box fits the shape exactly.
         let (deg, _) = pose_error(&camera_from_model(), &wrong.result.target_from_source);
         assert!(deg > 170.0, "{deg}");
-        let fixed = turn_search(&view, &scene, wrong, &frame, &TurnParams::default());
+        let fixed = turn_search(&view, &scene, wrong, &TurnParams::default());
         let (deg, m) = pose_error(&camera_from_model(), &fixed.result.target_from_source);
         assert!(deg < 0.5 && m < 1e-3, "{deg} deg {m} m");
         assert!(fixed.score > wrong.score);
         assert_eq!(fixed.start, wrong.start);
         // Searching from the right pose keeps it.
         let right = refined_from(&view, &scene, camera_from_model());
-        let kept = turn_search(&view, &scene, right, &frame, &TurnParams::default());
+        let kept = turn_search(&view, &scene, right, &TurnParams::default());
         assert_eq!(kept.result, right.result);
     }
 
@@ -388,14 +662,14 @@ mod tests {
     fn without_colour_or_turned_off_the_pose_stays() {
         let (view, scene, frame) = setup(false);
         let wrong = refined_from(&view, &scene, end_for_end(&frame));
-        let kept = turn_search(&view, &scene, wrong, &frame, &TurnParams::default());
+        let kept = turn_search(&view, &scene, wrong, &TurnParams::default());
         assert_eq!(
             kept.result, wrong.result,
             "shape alone cannot prefer a turn"
         );
         let (view, scene, frame) = setup(true);
         let wrong = refined_from(&view, &scene, end_for_end(&frame));
-        let off = turn_search(&view, &scene, wrong, &frame, &TurnParams::OFF);
+        let off = turn_search(&view, &scene, wrong, &TurnParams::OFF);
         assert_eq!(off, wrong);
     }
 
@@ -464,8 +738,140 @@ mod tests {
         let wrong = refined_from(&view, &scene, wrong);
         let (deg, _) = pose_error(&pose, &wrong.result.target_from_source);
         assert!(deg > 60.0, "ICP alone cannot turn a ball: {deg}");
-        let fixed = turn_search(&view, &scene, wrong, &frame, &TurnParams::default());
+        let fixed = turn_search(&view, &scene, wrong, &TurnParams::default());
         let (deg, m) = pose_error(&pose, &fixed.result.target_from_source);
         assert!(deg < 6.0 && m < 1e-3, "{deg} deg {m} m");
+    }
+
+    /// A red can (model frame, z up, on z = 0; tall, so that its axis is its longest principal
+    /// one) with a white label round its +x side: only the label shows its turn. Points every
+    /// 4 mm with outward normals.
+    fn labelled_can() -> PointCloud {
+        use std::f32::consts::PI;
+        let (r, h, step) = (0.04f32, 0.14f32, 0.004f32);
+        let (mut points, mut normals, mut colors) = (Vec::new(), Vec::new(), Vec::new());
+        let around = (2.0 * PI * r / step) as usize;
+        for i in 0..around {
+            let a = 2.0 * PI * i as f32 / around as f32 - PI;
+            for j in 0..=(h / step) as usize {
+                let z = j as f32 * step;
+                points.push([r * a.cos(), r * a.sin(), z]);
+                normals.push([a.cos(), a.sin(), 0.0]);
+                let label = a.abs() < 1.0 && (0.03..0.11).contains(&z);
+                colors.push(if label {
+                    [235, 235, 225]
+                } else {
+                    [200, 40, 40]
+                });
+            }
+        }
+        for ring in 0..(r / step) as usize {
+            let rr = ring as f32 * step;
+            let n = ((2.0 * PI * rr / step) as usize).max(1);
+            for i in 0..n {
+                let a = 2.0 * PI * i as f32 / n as f32;
+                points.push([rr * a.cos(), rr * a.sin(), h]);
+                normals.push([0.0, 0.0, 1.0]);
+                colors.push([200, 40, 40]);
+            }
+        }
+        let mut c = PointCloud::from_points(points);
+        c.normals = Some(normals);
+        c.colors = Some(colors);
+        c
+    }
+
+    /// OpenCV `camera_from_model` of a camera at `eye` (model frame, z up) looking at `at`.
+    fn looking(eye: [f64; 3], at: [f64; 3]) -> Transform {
+        let (eye, at) = (Vector3::from(eye), Vector3::from(at));
+        let forward = (at - eye).normalize();
+        let right = forward.cross(&Vector3::z()).normalize();
+        let down = forward.cross(&right);
+        let r = Matrix3::from_rows(&[right.transpose(), down.transpose(), forward.transpose()]);
+        crate::transform::from_parts(&r, (-(r * eye)).into())
+    }
+
+    /// The points of `c` whose normals face `eye` (model frame).
+    fn facing(c: &PointCloud, eye: [f32; 3]) -> PointCloud {
+        let normals = c.normals.as_ref().unwrap();
+        let keep: Vec<usize> = (0..c.len())
+            .filter(|&i| {
+                (0..3)
+                    .map(|k| (eye[k] - c.points[i][k]) * normals[i][k])
+                    .sum::<f32>()
+                    > 0.0
+            })
+            .collect();
+        let mut out = PointCloud::from_points(keep.iter().map(|&i| c.points[i]).collect());
+        out.normals = Some(keep.iter().map(|&i| normals[i]).collect());
+        out.colors = c
+            .colors
+            .as_ref()
+            .map(|cs| keep.iter().map(|&i| cs[i]).collect());
+        out
+    }
+
+    #[test]
+    fn a_label_only_other_views_saw_turns_a_can_back_with_the_view_that_sees_it() {
+        use crate::pipeline::PrepareParams;
+        let p = PrepareParams::default();
+        // Views from four sides; the one from behind (3) never saw the label.
+        let view_from = |eye: [f32; 3]| {
+            let prep = PrepareParams {
+                viewpoint: eye,
+                ..p.clone()
+            };
+            prepare(&facing(&labelled_can(), eye), &prep).unwrap()
+        };
+        let views = [
+            view_from([0.6, 0.0, 0.35]),
+            view_from([0.0, 0.6, 0.35]),
+            view_from([0.0, -0.6, 0.35]),
+            view_from([-0.6, 0.0, 0.35]),
+        ];
+        assert!(views[3]
+            .fine
+            .colors
+            .as_ref()
+            .unwrap()
+            .iter()
+            .all(|c| c[1] < 100));
+        // The scene: the can seen from the label's side.
+        let eye = [0.6, 0.1, 0.35];
+        let camera_from_model = looking(eye, [0.0, 0.0, 0.07]);
+        let seen = facing(&labelled_can(), eye.map(|v| v as f32));
+        let scene = prepare(&transform_cloud(&seen, &camera_from_model), &p)
+            .unwrap()
+            .fine;
+        // Turned about its axis, seen by the view from behind, which fits it just as well
+        // (damped ICP: a can's axis leaves the system free).
+        let icp = IcpParams {
+            damping: TURN_DAMPING,
+            ..IcpParams::default()
+        };
+        let z = from_axis_angle([0.0, 0.0, 1.0], 150f64.to_radians(), [0.0; 3]);
+        let wrong = refine_view(&views[3], &scene, &[camera_from_model * z], &icp).unwrap();
+        let (deg, _) = pose_error(&camera_from_model, &wrong.result.target_from_source);
+        assert!(deg > 120.0, "{deg}");
+        let params = TurnParams::default();
+        let surface = Surface::of(&views).unwrap();
+        let turned = search(&views, 3, &scene, wrong, &surface, &icp, &params).unwrap();
+        let (deg, m) = pose_error(
+            &camera_from_model,
+            &turned.refined.result.target_from_source,
+        );
+        // ICP has no grip about the axis: the climb (last step 3.3 deg) and the label's edge at
+        // the 1 cm voxels set the resolution.
+        assert!(deg < 10.0 && m < 2e-3, "{deg} deg {m} m");
+        assert_eq!(
+            turned.view, 0,
+            "refined with the view that faces the camera"
+        );
+        assert_eq!(facing_view(&views, &camera_from_model), Some(0));
+        // The view from behind alone, turned, never shows the label: the old rule's blind spot.
+        let blind = Surface::of(&views[3..]).unwrap();
+        let kept = search(&views[3..], 0, &scene, wrong, &blind, &icp, &params).unwrap();
+        let (deg, _) = pose_error(&camera_from_model, &kept.refined.result.target_from_source);
+        assert!(deg > 60.0, "{deg}");
     }
 }
