@@ -36,7 +36,10 @@ pub fn refine(
     scene: &Fine,
 ) -> Option<f64> {
     let t = now_ns();
-    let (Some(all), Some(view)) = (views.views(r.obj_id), views.view(r.obj_id, r.view as usize))
+    let view_index = r.view as usize;
+    let Some((all, view)) = views
+        .views(r.obj_id)
+        .and_then(|all| Some((all, all.get(view_index)?)))
     else {
         r.set_reason(&format!(
             "refiner: view {} of instance {} is not in the model database",
@@ -49,7 +52,6 @@ pub fn refine(
         starts.push(from_row_major(&r.camera_from_model));
     }
     let icp = &stage.icp;
-    let view_index = r.view as usize;
     let refined =
         refine_view(view, scene, &starts, icp).and_then(|refined| match views.surface(r.obj_id) {
             Some(surface) => {

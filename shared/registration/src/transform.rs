@@ -44,6 +44,13 @@ pub fn transform_cloud(cloud: &PointCloud, t: &Transform) -> PointCloud {
     out
 }
 
+/// The inverse of a rigid transform (transposed rotation; no general matrix inverse).
+pub fn rigid_inverse(t: &Transform) -> Transform {
+    let r = t.fixed_view::<3, 3>(0, 0).transpose();
+    let p = -(r * t.fixed_view::<3, 1>(0, 3));
+    from_parts(&r, [p[0], p[1], p[2]])
+}
+
 /// Builds a transform from a rotation (axis, angle in radians) and a translation in metres.
 pub fn from_axis_angle(axis: [f64; 3], angle_rad: f64, translation_m: [f64; 3]) -> Transform {
     let r = Rotation3::from_axis_angle(&Unit::new_normalize(Vector3::from(axis)), angle_rad);

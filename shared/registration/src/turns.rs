@@ -19,7 +19,7 @@ use crate::icp::{icp, IcpParams};
 use crate::nearest::Hint;
 use crate::neighbors::{NeighborIndex, Search};
 use crate::pipeline::{colors_agree, refine_view, Fine, Prepared, Refined, RegisterError};
-use crate::transform::{apply, Transform};
+use crate::transform::{apply, rigid_inverse, rotate, Transform};
 
 /// Levenberg-Marquardt damping (at least) of ICP from a turn (see `IcpParams::damping`).
 const TURN_DAMPING: f64 = 1e-3;
@@ -240,27 +240,26 @@ impl Surface {
         })
     }
 
-    /// Of the scene points at `sample`: how many have a surface point posed by
-    /// `camera_from_model` within `max_d`, and how many of those have one of about their
-    /// colour too (every near one where either has no colours).
+    /// How many of the scene points at `sample` have a surface point posed by
+    /// `camera_from_model` within `max_d` of about their colour (any near one where either has
+    /// no colours).
     fn explains(
         &self,
         scene: &Fine,
         sample: &[usize],
         camera_from_model: &Transform,
         max_d: f64,
-    ) -> (usize, usize) {
+    ) -> usize {
         let model_from_camera = rigid_inverse(camera_from_model);
         let colours = self.colors.as_deref().zip(scene.colors.as_deref());
         let max_d2 = (max_d * max_d) as f32;
-        let (mut near, mut agree) = (0, 0);
+        let mut agree = 0;
         let (mut hint, mut hits) = (Hint::default(), Vec::new());
         for &i in sample {
             let q = apply(&model_from_camera, &scene.points[i]);
             let Some(nearest) = self.index.nearest_within(&q, max_d2, &mut hint) else {
                 continue;
             };
-            near += 1;
             let Some((mc, sc)) = colours else {
                 agree += 1;
                 continue;
@@ -277,7 +276,7 @@ impl Surface {
                     .any(|h| colors_agree(&mc[h.index as usize], &sc[i]))
             }) as usize;
         }
-        (near, agree)
+        agree
     }
 
     /// How many of the scene points at `sample` have a surface point posed by
@@ -368,16 +367,6 @@ impl Surface {
     }
 }
 
-/// The inverse of a rigid transform.
-fn rigid_inverse(t: &Transform) -> Transform {
-    let r = t.fixed_view::<3, 3>(0, 0).transpose();
-    let p = -(r * t.fixed_view::<3, 1>(0, 3));
-    let mut out = Transform::identity();
-    out.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    out.fixed_view_mut::<3, 1>(0, 3).copy_from(&p);
-    out
-}
-
 fn to_f64(p: &[f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
@@ -396,7 +385,7 @@ pub fn facing_view(views: &[Prepared], camera_from_model: &Transform) -> Option<
         let (mut sum, mut n) = (0.0, 0usize);
         for i in (0..v.fine.len()).step_by(stride) {
             let p = to_f64(&apply(camera_from_model, &v.fine.points[i]));
-            let m = to_f64(&crate::transform::rotate(camera_from_model, &normals[i]));
+            let m = to_f64(&rotate(camera_from_model, &normals[i]));
             let (pn, mn) = (p.norm(), m.norm());
             if pn > 0.0 && mn > 0.0 && pn.is_finite() && mn.is_finite() {
                 sum += -p.dot(&m) / (pn * mn);
@@ -465,7 +454,7 @@ pub fn search(
     // Geometry is screened and settled on half as many.
     let coarse_sample: Vec<usize> = sample.iter().copied().step_by(2).collect();
     let base_near = surface.covers(scene, &coarse_sample, &pose, 2.0 * d);
-    let (_, base_agree) = surface.explains(scene, &sample, &pose, d);
+    let base_agree = surface.explains(scene, &sample, &pose, d);
     if base_near == 0 {
         return kept(refined);
     }
@@ -491,7 +480,7 @@ pub fn search(
         .par_iter()
         .filter_map(|&(i, t)| {
             let t = surface.settle(scene, &coarse_sample, &t, 2.0 * d);
-            let agree = surface.explains(scene, &sample, &t, d).1;
+            let agree = surface.explains(scene, &sample, &t, d);
             (agree > base_agree).then_some((i, t, agree))
         })
         .collect();
@@ -505,7 +494,7 @@ pub fn search(
                 .iter()
                 .map(|n| {
                     let c = *t * n;
-                    (c, surface.explains(scene, &sample, &c, d).1)
+                    (c, surface.explains(scene, &sample, &c, d))
                 })
                 .max_by(|a, b| a.1.cmp(&b.1));
             match climbed {
@@ -523,16 +512,16 @@ pub fn search(
         damping: icp.damping.max(TURN_DAMPING),
         ..*icp
     };
-    let (_, base_explained) = surface.explains(scene, &judged, &pose, d);
+    let base_explained = surface.explains(scene, &judged, &pose, d);
     let mut best: Option<(Refined, usize, usize)> = None;
     for (_, start, _) in &candidates {
         // Refined only where it already explains more than the pose: ICP is the cost here.
-        if surface.explains(scene, &judged, start, d).1 <= base_explained {
+        if surface.explains(scene, &judged, start, d) <= base_explained {
             continue;
         }
         let v = facing_view(views, start).unwrap_or(view);
         let turned = refine_view(&views[v], scene, &[*start], &damped)?;
-        let (_, explained) = surface.explains(scene, &judged, &turned.result.target_from_source, d);
+        let explained = surface.explains(scene, &judged, &turned.result.target_from_source, d);
         if explained > base_explained && best.is_none_or(|b| explained > b.2) {
             best = Some((turned, v, explained));
         }
