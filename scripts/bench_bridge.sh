@@ -5,17 +5,14 @@
 # once local, once on "another host" (a second iceoryx2 domain on this machine, bridged by
 # Zenoh over localhost; the run itself has no worker). Per run, per-job hops p50 / p99 (ms):
 # classifier -> worker (the job), worker -> refiner (the result), and capture -> sink.
-#   scripts/bench_bridge.sh [LOOPS]     (after `posepipe demo`; builds posepipe-bridge)
-#   BIN_DIR=target/debug scripts/bench_bridge.sh   # binaries `cargo test --all-features` built
+#   scripts/bench_bridge.sh [LOOPS]     (after `posepipe demo`; `cargo build --release` builds
+#                                        posepipe-bridge with the rest)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 loops="${1:-3}"
 rate="${RATE_HZ:-1}"
 bin="${BIN_DIR:-target/release}"
-if [ -z "${BIN_DIR:-}" ]; then
-  cargo build -q --release
-  cargo build -q --release -p posepipe-bridge --features zenoh
-fi
+[ -n "${BIN_DIR:-}" ] || cargo build -q --release
 [ -f target/demo/models.ppdb ] || "$bin/posepipe" demo >/dev/null
 out=target/bench-bridge
 rm -rf "$out" && mkdir -p "$out"

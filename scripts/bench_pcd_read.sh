@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 source scripts/bench_env.sh
 data="${POSEPIPE_SHARED_DATA:-../shared/data}"
 scene="$data/pcl/milk_cartoon_all_small_clorox.pcd"
-ours_ns=$(cargo bench -q -p posepipe-cloud --bench read_pcd -- --output-format bencher pcd_read_scene 2>/dev/null \
+ours_ns=$(cargo bench -q -p posepipe-bench --bench read_pcd -- --output-format bencher pcd_read_scene 2>/dev/null \
   | awk '/pcd_read_scene_binary_compressed/ {gsub(",", "", $5); print $5}')
 o3d_ns=$("$PY" - "$scene" <<'PYEOF'
 import sys, time, statistics

@@ -46,7 +46,8 @@ export CC_aarch64_unknown_linux_gnu=aarch64-linux-gnu-gcc
 export AR_aarch64_unknown_linux_gnu=aarch64-linux-gnu-ar
 # iceoryx2's bindgen reads the target's libc headers.
 export BINDGEN_EXTRA_CLANG_ARGS_aarch64_unknown_linux_gnu="--sysroot=/usr/aarch64-linux-gnu"
-cargo build --release --target "$triple" --bins
+# The embedded build leaves the Zenoh bridge out (a second host is not its use).
+cargo build --release --target "$triple" --workspace --exclude posepipe-bridge --exclude posepipe-bench --bins
 STRIP=aarch64-linux-gnu-strip "$root/scripts/bundle.sh" "$out" "$root/target/$triple/release" "$lib"
 file "$out"/bin/* | sed 's/^/cross: /' >&2
 

@@ -1,6 +1,6 @@
 //! Helpers for the cross-process tests: a small generated dataset with its database and
-//! classifier, configs, and the built binaries (`cargo test --workspace` builds the services
-//! because each has an integration test).
+//! classifier, configs, and the built binaries (the README's test command builds them first:
+//! `cargo build --release` shares its build with `cargo test --release`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
@@ -19,7 +19,7 @@ pub fn bin(name: &str) -> PathBuf {
     let p = bin_dir().join(name);
     assert!(
         p.exists(),
-        "{} missing: run `cargo test --workspace` (it builds every service)",
+        "{} missing: run `cargo build --release` first (the README's test command does)",
         p.display()
     );
     p
@@ -183,11 +183,12 @@ pub fn expected_objects() -> std::collections::BTreeMap<(u64, u64), usize> {
 }
 
 /// A service binary given a config with a bad value fails with one line naming the file and
-/// the field (each service's own test calls this).
-pub fn check_bad_config_is_reported(binary: &str, extra_args: &[&str]) {
+/// the field (tests/system/services.rs and the bridge's test call this).
+pub fn check_bad_config_is_reported(binary: impl AsRef<Path>, extra_args: &[&str]) {
+    let binary = binary.as_ref();
     let dir = std::env::temp_dir().join(format!(
         "pp-svc-{}-{}",
-        Path::new(binary).file_name().unwrap().to_string_lossy(),
+        binary.file_name().unwrap().to_string_lossy(),
         std::process::id()
     ));
     std::fs::create_dir_all(&dir).unwrap();

@@ -1,9 +1,11 @@
-//! posepipe-bridge: `posepipe_pipeline::bridge` as a process (see its docs). One per host: on
+//! posepipe-bridge: the [`bridge`] as a process (see its docs). One per host: on
 //! the camera's host `--side host`, on the workers' host `--side workers`, both given the
 //! remote worker ids and the same launch config.
 
 use clap::{Parser, ValueEnum};
-use posepipe_pipeline::bridge::{BridgeParams, Side};
+mod bridge;
+
+use bridge::{BridgeParams, Side};
 
 #[derive(Clone, Copy, ValueEnum)]
 enum SideArg {
@@ -43,7 +45,5 @@ fn main() -> std::process::ExitCode {
         listen: args.listen,
         connect: args.connect,
     };
-    posepipe_pipeline::service::main(&args.config, |cfg| {
-        posepipe_pipeline::bridge::run(cfg, &params).map(|_| ())
-    })
+    posepipe_pipeline::service::main(&args.config, |cfg| bridge::run(cfg, &params).map(|_| ()))
 }

@@ -77,7 +77,8 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
     edit_config(&cfg, "[coarse]\n", "[coarse]\nworkers = 0\n");
     let (a, b) = (domain("a"), domain("b"));
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let bridge = Path::new(env!("CARGO_BIN_EXE_posepipe-bridge"));
+    let bridge = bin("posepipe-bridge");
+    let bridge = bridge.as_path();
     let worker = bin("posepipe-worker");
     // Host B: its bridge listens, its two workers join through it.
     let mut b_bridge = spawn(
@@ -166,7 +167,7 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
 #[test]
 fn bad_config_is_reported() {
     check_bad_config_is_reported(
-        env!("CARGO_BIN_EXE_posepipe-bridge"),
+        bin("posepipe-bridge"),
         &["--side", "host", "--workers", "1"],
     );
 }

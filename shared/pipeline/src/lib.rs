@@ -16,10 +16,7 @@
 //! - [`report`]: each stage's own counts at exit (refused messages), folded into the summary.
 //! - [`track`]: follow objects frame to frame by ICP, coarse only when new, lost or due.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
-//! - `bridge` (feature `zenoh`): a run's workers on another host, over Zenoh.
 
-#[cfg(feature = "zenoh")]
-pub mod bridge;
 pub mod classifier;
 pub mod classify;
 pub mod config;

@@ -11,7 +11,7 @@ use posepipe_registration::icp::{icp_with_colors, Colors, IcpMethod, IcpParams};
 use posepipe_registration::transform::from_axis_angle;
 use posepipe_registration::NeighborIndex;
 
-#[path = "../tests/common/colored_pair.rs"]
+#[path = "../tests/registration/common/colored_pair.rs"]
 mod colored_pair;
 
 fn main() {

@@ -13,7 +13,7 @@
 
 use std::time::Instant;
 
-#[path = "../tests/common/milk.rs"]
+#[path = "../tests/registration/common/milk.rs"]
 mod milk;
 use milk::{coarse, half_view, partial_noisy, random_move};
 

@@ -74,7 +74,7 @@ pub enum BoxError {
 /// Reusable crop-resize-normalize state (the resizer keeps its buffers between calls).
 pub struct Preprocessor {
     resizer: fr::Resizer,
-    resized: fr::images::Image<'static>,
+    resized: fr::images::TypedImage<'static, fr::pixels::U8x3>,
     size: u32,
     options_alg: fr::ResizeAlg,
     scale: [f32; 3],
@@ -98,7 +98,7 @@ impl Preprocessor {
         let offset = [0, 1, 2].map(|c| -config.mean_rgb[c] / config.std_rgb[c]);
         Preprocessor {
             resizer: fr::Resizer::new(),
-            resized: fr::images::Image::new(size, size, fr::PixelType::U8x3),
+            resized: fr::images::TypedImage::new(size, size),
             size,
             options_alg,
             scale,
@@ -120,23 +120,24 @@ impl Preprocessor {
     ) -> Result<(), BoxError> {
         b.check(image.width, image.height)?;
         assert_eq!(out.len(), self.tensor_len(), "output slice length");
-        let src = fr::images::ImageRef::new(
+        let src = fr::images::TypedImageRef::<fr::pixels::U8x3>::from_buffer(
             image.width,
             image.height,
             image.data.as_flattened(),
-            fr::PixelType::U8x3,
         )
         .expect("RgbImage holds width*height pixels");
         let options = fr::ResizeOptions::new()
             .resize_alg(self.options_alg)
             .crop(b.x as f64, b.y as f64, b.w as f64, b.h as f64);
+        // Typed: the untyped `resize` instantiates all 13 pixel types (a minute of build).
         self.resizer
-            .resize(&src, &mut self.resized, &options)
-            .expect("box checked against the image; pixel types equal");
+            .resize_typed(&src, &mut self.resized, &options)
+            .expect("box checked against the image");
         let plane = (self.size * self.size) as usize;
         let (r, rest) = out.split_at_mut(plane);
         let (g, bl) = rest.split_at_mut(plane);
-        for (i, px) in self.resized.buffer().chunks_exact(3).enumerate() {
+        for (i, px) in self.resized.pixels().iter().enumerate() {
+            let px = px.0;
             r[i] = px[0] as f32 * self.scale[0] + self.offset[0];
             g[i] = px[1] as f32 * self.scale[1] + self.offset[1];
             bl[i] = px[2] as f32 * self.scale[2] + self.offset[2];

@@ -29,16 +29,21 @@ pub struct LaunchArgs {
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     // A target from the command line goes into a copy of the config the stages read.
     let mut config = args.config.clone();
+    // Created exclusively (O_EXCL, mode 0600, a random name), so a file or link planted in the
+    // temp directory is never followed; removed when the launch ends.
     let _copy = match &args.target {
         Some(t) => {
             let mut cfg = posepipe_pipeline::Config::load(&args.config)?;
             cfg.target = Some(t.clone());
-            let path =
-                std::env::temp_dir().join(format!("posepipe-launch-{}.toml", std::process::id()));
-            std::fs::write(&path, toml::to_string(&cfg)?)
-                .with_context(|| format!("writing {}", path.display()))?;
-            config = path.clone();
-            Some(RemoveOnDrop(path))
+            let mut file = tempfile::Builder::new()
+                .prefix("posepipe-launch-")
+                .suffix(".toml")
+                .tempfile()
+                .context("creating the target's config copy in the temp directory")?;
+            std::io::Write::write_all(&mut file, toml::to_string(&cfg)?.as_bytes())
+                .with_context(|| format!("writing {}", file.path().display()))?;
+            config = file.path().to_owned();
+            Some(file)
         }
         None => None,
     };
@@ -81,15 +86,6 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
-}
-
-/// Deletes a temporary file when dropped.
-struct RemoveOnDrop(PathBuf);
-
-impl Drop for RemoveOnDrop {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_file(&self.0);
-    }
 }
 
 #[derive(clap::Args)]

@@ -33,7 +33,7 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use crate::{Config, StageError};
+use posepipe_pipeline::{Config, StageError};
 
 /// Which end of the link a bridge is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -277,6 +277,6 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
     for (k, n) in &link.counts.forwarded {
         tracing::info!("bridge {side}: {k}: {n} messages");
     }
-    crate::report::write(cfg, &node, &format!("bridge {side}"))?;
+    posepipe_pipeline::report::write(cfg, &node, &format!("bridge {side}"))?;
     Ok(link.counts)
 }

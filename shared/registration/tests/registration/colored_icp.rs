@@ -25,9 +25,7 @@ struct Expected {
     colored: BTreeMap<String, BTreeMap<String, Result>>,
 }
 
-#[path = "common/colored_pair.rs"]
-mod colored_pair;
-use colored_pair::pair;
+use crate::common::colored_pair::pair;
 
 fn mat(m: &[[f64; 4]; 4]) -> Transform {
     Transform::from_fn(|r, c| m[r][c])
@@ -38,7 +36,8 @@ fn colored_icp_matches_open3d() {
     let Some((source, target)) = pair() else {
         panic!("the shared data folder (../shared/data) is needed");
     };
-    let exp: Expected = serde_json::from_str(include_str!("data/colored_icp_open3d.json")).unwrap();
+    let exp: Expected =
+        serde_json::from_str(include_str!("../data/colored_icp_open3d.json")).unwrap();
     assert_eq!(
         (source.len(), target.len()),
         (exp.source_points, exp.target_points)

@@ -1,6 +1,6 @@
 //! Bad models, boxes and images: a clear error naming the file or box, the rest still done.
 
-mod common;
+use crate::common;
 
 use posepipe_vision::{Backbone, BackboneConfig, BoxError, LoadError, PixelBox};
 

@@ -343,13 +343,14 @@ fn an_over_full_frame_a_corrupt_depth_image_and_a_mismatched_pair_are_counted() 
 
 #[test]
 fn a_job_longer_than_the_worker_timeout_is_not_mistaken_for_a_dead_worker() {
-    // RANSAC without early exit: each job takes well over the 300 ms timeout, while the
-    // worker's heartbeat thread keeps beating every 100 ms.
+    // RANSAC without early exit: each job takes well over the 300 ms timeout (60k draws:
+    // about 0.85 s on a 2 GHz core; 20k took 0.28 s on one, too close to prove anything),
+    // while the worker's heartbeat thread keeps beating every 100 ms.
     let cfg = config(
         "long-jobs",
-        "[coarse.ransac]\nconfidence = 1.0\nmax_iterations = 20000\n[supervise]\nworker_timeout_ms = 300\n",
+        "[coarse.ransac]\nconfidence = 1.0\nmax_iterations = 60000\n[supervise]\nworker_timeout_ms = 300\n",
     );
-    edit_config(&cfg, "[source]\n", "[source]\nmax_frames = 2\n");
+    edit_config(&cfg, "[source]\n", "[source]\nmax_frames = 1\n");
     let out = launch(&cfg);
     assert_success(&out);
     let s = summary("long-jobs");

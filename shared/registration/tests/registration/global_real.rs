@@ -11,8 +11,7 @@ use posepipe_registration::turns::TurnParams;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-mod common;
-use common::milk::{coarse, load, partial_noisy, random_move, Data};
+use crate::common::milk::{coarse, load, partial_noisy, random_move, Data};
 
 fn params(coarse: Coarse) -> RegisterParams {
     RegisterParams {

@@ -2,7 +2,7 @@
 //! check, re-run here), onnxruntime-python on the same tensor, and real photos end to end
 //! through the Rust preprocessing.
 
-mod common;
+use crate::common;
 
 use posepipe_vision::{Backbone, PixelBox};
 

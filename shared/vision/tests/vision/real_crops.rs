@@ -2,7 +2,7 @@
 //! standardize, logistic regression, held-out accuracy. The set is tiny (4 instances, 2-3
 //! views each), so this checks the path, not the number.
 
-mod common;
+use crate::common;
 
 use posepipe_datasets::crops::{list, Format, Selection};
 use posepipe_vision::classifier::ClassifierModel;

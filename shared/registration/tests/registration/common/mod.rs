@@ -1,0 +1,2 @@
+pub mod colored_pair;
+pub mod milk;

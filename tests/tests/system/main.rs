@@ -1,0 +1,12 @@
+//! The cross-process tests, one binary: the fixture (a generated dataset, its database and
+//! classifier) is built once for all of them, and tests that share no run name run in parallel.
+
+mod eval;
+mod examples;
+mod pipeline;
+mod recording;
+mod reliability;
+mod results;
+mod services;
+mod shared_memory;
+mod tracking;
