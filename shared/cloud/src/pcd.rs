@@ -258,6 +258,14 @@ pub fn parse_pcd_header(bytes: &[u8]) -> Result<(PcdHeader, usize), PcdFormatErr
                 size,
             });
         }
+        // A field of no values would make a point of no bytes: any WIDTH would then fit in
+        // any file, and the reader would allocate WIDTH points from a header alone.
+        if count == 0 {
+            return Err(PcdFormatError::BadHeader {
+                line: line_no,
+                reason: format!("field `{name}` has COUNT 0 (each field holds at least one value)"),
+            });
+        }
         let kind = match kind {
             'I' => FieldKind::Signed,
             'U' => FieldKind::Unsigned,
@@ -753,6 +761,38 @@ mod tests {
         for bytes in [text.as_bytes(), text.replace("binary", "ascii").as_bytes()] {
             let err = parse_pcd(bytes).unwrap_err();
             assert!(err.to_string().contains("overflows"), "{err}");
+        }
+    }
+
+    #[test]
+    fn a_field_of_count_zero_is_refused_before_anything_is_allocated() {
+        // 145 bytes: points of no bytes, so 10^12 of them "fit" in any file.
+        for data in ["ascii", "binary", "binary_compressed"] {
+            let text = format!("VERSION .7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 0 0 0 1\nWIDTH 1000000000000\nHEIGHT 1\nPOINTS 1000000000000\nDATA {data}\n");
+            let err = parse_pcd(text.as_bytes()).unwrap_err();
+            assert!(err.to_string().contains("COUNT 0"), "{data}: {err}");
+            // The `rgb` field alone of count 0 (its colour column read 4 bytes a point).
+            let text = format!("VERSION .7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 0\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA {data}\n000000000000");
+            let err = parse_pcd(text.as_bytes()).unwrap_err();
+            assert!(
+                err.to_string().contains("`rgb` has COUNT 0"),
+                "{data}: {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_width_the_file_cannot_hold_is_refused_before_allocating() {
+        for data in ["ascii", "binary", "binary_compressed"] {
+            let text = format!("VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1000000000\nHEIGHT 1\nPOINTS 1000000000\nDATA {data}\n\x10\x00\x00\x00\x00\x5a\x62\x02abcdefghijklmnop");
+            let err = parse_pcd(text.as_bytes()).unwrap_err();
+            assert!(
+                matches!(
+                    err,
+                    PcdFormatError::Truncated { .. } | PcdFormatError::CompressedSize(_)
+                ),
+                "{data}: {err}"
+            );
         }
     }
 

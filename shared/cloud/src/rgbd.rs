@@ -90,25 +90,73 @@ pub enum RgbdError {
     /// The depth scale is not a positive finite number.
     #[error("depth scale {0} is not a positive number")]
     BadScale(f32),
+    /// The image's header declares a size past the reader's [`ImageLimits`].
+    #[error("{path}: {width}x{height} image is larger than the {max_width}x{max_height} allowed")]
+    TooLarge {
+        path: PathBuf,
+        width: u32,
+        height: u32,
+        max_width: u32,
+        max_height: u32,
+    },
 }
 
-fn open(path: &Path) -> Result<image::DynamicImage, RgbdError> {
+/// The largest image a reader decodes, checked against the file's header before anything is
+/// decoded (a 0.5 MB PNG can declare 16000 x 16000 pixels).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageLimits {
+    pub max_width: u32,
+    pub max_height: u32,
+}
+
+impl Default for ImageLimits {
+    /// 8192 x 8192: past every RGB-D camera; 128 MiB as 16-bit depth.
+    fn default() -> ImageLimits {
+        ImageLimits {
+            max_width: 8192,
+            max_height: 8192,
+        }
+    }
+}
+
+fn open(path: &Path, limits: ImageLimits) -> Result<image::DynamicImage, RgbdError> {
     let decode = |reason: String| RgbdError::Decode {
         path: path.to_owned(),
         reason,
     };
-    image::ImageReader::open(path)
-        .map_err(|e| decode(e.to_string()))?
-        .with_guessed_format()
-        .map_err(|e| decode(e.to_string()))?
-        .decode()
-        .map_err(|e| decode(e.to_string()))
+    let reader = || {
+        image::ImageReader::open(path)
+            .map_err(|e| decode(e.to_string()))?
+            .with_guessed_format()
+            .map_err(|e| decode(e.to_string()))
+    };
+    let (width, height) = reader()?
+        .into_dimensions()
+        .map_err(|e| decode(e.to_string()))?;
+    if width > limits.max_width || height > limits.max_height {
+        return Err(RgbdError::TooLarge {
+            path: path.to_owned(),
+            width,
+            height,
+            max_width: limits.max_width,
+            max_height: limits.max_height,
+        });
+    }
+    reader()?.decode().map_err(|e| decode(e.to_string()))
 }
 
-/// Loads a single-channel 16-bit PNG depth image.
+/// Loads a single-channel 16-bit PNG depth image, at most [`ImageLimits::default`] in size.
 pub fn load_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, RgbdError> {
+    load_depth_png_within(path, ImageLimits::default())
+}
+
+/// Loads a single-channel 16-bit PNG depth image of at most `limits`.
+pub fn load_depth_png_within(
+    path: impl AsRef<Path>,
+    limits: ImageLimits,
+) -> Result<DepthImage, RgbdError> {
     let path = path.as_ref();
-    match open(path)? {
+    match open(path, limits)? {
         image::DynamicImage::ImageLuma16(img) => Ok(DepthImage {
             width: img.width(),
             height: img.height(),
@@ -125,7 +173,7 @@ pub fn load_depth_png(path: impl AsRef<Path>) -> Result<DepthImage, RgbdError> {
 /// Loads an 8-bit colour image (RGB, RGBA or grey; alpha dropped).
 pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
     let path = path.as_ref();
-    let img = open(path)?;
+    let img = open(path, ImageLimits::default())?;
     use image::ColorType::*;
     match img.color() {
         Rgb8 | Rgba8 | L8 | La8 => {}
@@ -158,8 +206,16 @@ fn into_rgb_image(img: image::DynamicImage) -> RgbImage {
 /// Loads an 8-bit colour image for colour features: RGB or RGBA (alpha dropped). Grey and
 /// 16-bit images are errors, since a colour classifier would silently see wrong input.
 pub fn load_color(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
+    load_color_within(path, ImageLimits::default())
+}
+
+/// [`load_color`] of an image of at most `limits`.
+pub fn load_color_within(
+    path: impl AsRef<Path>,
+    limits: ImageLimits,
+) -> Result<RgbImage, RgbdError> {
     let path = path.as_ref();
-    let img = open(path)?;
+    let img = open(path, limits)?;
     let color = img.color();
     if !matches!(color, image::ColorType::Rgb8 | image::ColorType::Rgba8) {
         return Err(RgbdError::PixelFormat {
@@ -219,6 +275,65 @@ pub fn depth_to_cloud(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A PNG of a signature, an IHDR chunk declaring `w` x `h` 16-bit grey and an empty
+    /// IDAT chunk: no pixels.
+    fn png_header(w: u32, h: u32) -> Vec<u8> {
+        let mut ihdr = b"IHDR".to_vec();
+        ihdr.extend(w.to_be_bytes());
+        ihdr.extend(h.to_be_bytes());
+        ihdr.extend([16, 0, 0, 0, 0]);
+        let crc = crc32(&ihdr);
+        let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+        png.extend(13u32.to_be_bytes());
+        png.extend(ihdr);
+        png.extend(crc.to_be_bytes());
+        png.extend(0u32.to_be_bytes());
+        png.extend(b"IDAT");
+        png.extend(crc32(b"IDAT").to_be_bytes());
+        png
+    }
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 {
+                    0xedb8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+
+    #[test]
+    fn an_image_larger_than_the_limits_is_refused_from_its_header() {
+        let dir = std::env::temp_dir().join(format!("pp-rgbd-limits-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("huge.png");
+        std::fs::write(&path, png_header(16000, 16000)).unwrap();
+        let err = load_depth_png(&path).unwrap_err();
+        assert!(
+            matches!(err, RgbdError::TooLarge { width: 16000, .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains("16000x16000"), "{err}");
+        let small = ImageLimits {
+            max_width: 640,
+            max_height: 480,
+        };
+        std::fs::write(&path, png_header(641, 480)).unwrap();
+        let err = load_color_within(&path, small).unwrap_err();
+        assert!(matches!(err, RgbdError::TooLarge { .. }), "{err}");
+        // Within the limits the header passes and decoding reports the missing pixels.
+        std::fs::write(&path, png_header(640, 480)).unwrap();
+        let err = load_depth_png_within(&path, small).unwrap_err();
+        assert!(matches!(err, RgbdError::Decode { .. }), "{err}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
 
     #[test]
     fn project_inverts_unproject() {

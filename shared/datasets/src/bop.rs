@@ -90,6 +90,9 @@ pub struct Scene {
     pub dir: PathBuf,
     /// By image id.
     pub frames: BTreeMap<u32, Frame>,
+    /// The images' width and height from the dataset's `camera.json`, when it has one: no
+    /// larger image is decoded.
+    pub image_size: Option<(u32, u32)>,
 }
 
 impl Scene {
@@ -179,6 +182,29 @@ impl Ctx<'_> {
             .ok_or_else(|| self.err(&format!("{key}/{field}"), "missing or not a number"))
     }
 
+    /// A number that must be above 0 (focal lengths, depth scales).
+    fn positive(&self, v: &Value, key: &str, field: &str) -> Result<f64, BopError> {
+        let x = self.num(v, key, field)?;
+        if x <= 0.0 {
+            return Err(self.err(&format!("{key}/{field}"), format!("{x} is not above 0")));
+        }
+        Ok(x)
+    }
+
+    /// A camera matrix `[fx, s, cx, 0, fy, cy, 0, 0, 1]` with positive focal lengths.
+    fn cam_k(&self, v: &Value, key: &str) -> Result<Intrinsics, BopError> {
+        let k = self.nums::<9>(v, key, "cam_K")?;
+        if k[0] <= 0.0 || k[4] <= 0.0 || k[3] != 0.0 || k[6] != 0.0 || k[7] != 0.0 || k[8] != 1.0 {
+            return Err(self.err(
+                &format!("{key}/cam_K"),
+                format!(
+                    "{k:?} is no camera matrix [fx, s, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0"
+                ),
+            ));
+        }
+        Ok(intrinsics(k))
+    }
+
     fn id(&self, key: &str) -> Result<u32, BopError> {
         key.parse()
             .map_err(|_| self.err(key, "key is not an unpadded id"))
@@ -221,6 +247,9 @@ fn pose(r: [f64; 9], t_mm: [f64; 3]) -> Matrix4<f64> {
     m
 }
 
+/// The largest image side `camera.json` may declare.
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
 /// A BOP dataset folder.
 #[derive(Debug, Clone)]
 pub struct Dataset {
@@ -244,17 +273,27 @@ impl Dataset {
             let v = read_json(&cam_path)?;
             let c = Ctx { path: &cam_path };
             let n = |f: &str| c.num(&v, "camera", f);
-            let (w, h) = (n("width")?, n("height")?);
+            let size = |f: &str| {
+                let x = n(f)?;
+                if x.fract() != 0.0 || !(1.0..=MAX_IMAGE_SIDE as f64).contains(&x) {
+                    return Err(c.err(
+                        &format!("camera/{f}"),
+                        format!("{x} is not a whole number of pixels in [1, {MAX_IMAGE_SIDE}]"),
+                    ));
+                }
+                Ok(x as u32)
+            };
+            let positive = |f: &str| c.positive(&v, "camera", f);
             Some(Camera {
-                width: w as u32,
-                height: h as u32,
+                width: size("width")?,
+                height: size("height")?,
                 intrinsics: Intrinsics {
-                    fx: n("fx")? as f32,
-                    fy: n("fy")? as f32,
+                    fx: positive("fx")? as f32,
+                    fy: positive("fy")? as f32,
                     cx: n("cx")? as f32,
                     cy: n("cy")? as f32,
                 },
-                depth_scale_m: (n("depth_scale")? / 1000.0) as f32,
+                depth_scale_m: (positive("depth_scale")? / 1000.0) as f32,
             })
         } else {
             None
@@ -292,15 +331,15 @@ impl Dataset {
         let mut frames = BTreeMap::new();
         for (key, v) in cc.obj(&cams, "root")? {
             let im = cc.id(key)?;
-            let k = cc.nums::<9>(v, key, "cam_K")?;
+            let intrinsics = cc.cam_k(v, key)?;
             let depth_scale = match v.get("depth_scale") {
-                Some(_) => cc.num(v, key, "depth_scale")?,
+                Some(_) => cc.positive(v, key, "depth_scale")?,
                 None => 1.0,
             };
             frames.insert(
                 im,
                 Frame {
-                    intrinsics: intrinsics(k),
+                    intrinsics,
                     depth_scale_m: (depth_scale / 1000.0) as f32,
                     objects: Vec::new(),
                 },
@@ -317,11 +356,21 @@ impl Dataset {
             let list = list.as_array().ok_or_else(|| gc.err(key, "not a list"))?;
             for (i, o) in list.iter().enumerate() {
                 let k = format!("{key}/{i}");
+                // BOP ids start at 1; one past u32 would otherwise wrap onto another object.
                 let obj_id = o
                     .get("obj_id")
                     .and_then(Value::as_u64)
-                    .ok_or_else(|| gc.err(&k, "obj_id missing or not an id"))?
-                    as u32;
+                    .and_then(|id| u32::try_from(id).ok())
+                    .filter(|&id| id >= 1)
+                    .ok_or_else(|| {
+                        gc.err(
+                            &k,
+                            format!(
+                                "obj_id {} is not an id in [1, 2^32)",
+                                o.get("obj_id").map_or("missing".into(), |v| v.to_string())
+                            ),
+                        )
+                    })?;
                 let r = gc.nums::<9>(o, &k, "cam_R_m2c")?;
                 let t = gc.nums::<3>(o, &k, "cam_t_m2c")?;
                 frame.objects.push(GtObject {
@@ -380,6 +429,7 @@ impl Dataset {
             id: scene_id,
             dir,
             frames,
+            image_size: self.camera.as_ref().map(|c| (c.width, c.height)),
         })
     }
 
@@ -460,5 +510,100 @@ impl Dataset {
             *p = p.map(|v| v / 1000.0);
         }
         Ok(mesh)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const CAM_K: &str = "[500, 0, 320, 0, 500, 240, 0, 0, 1]";
+    const GT: &str =
+        r#"{"cam_R_m2c": [1, 0, 0, 0, 1, 0, 0, 0, 1], "cam_t_m2c": [0, 0, 500], "obj_id": OBJ}"#;
+
+    /// A BOP folder of one test scene with one frame: `camera` as camera.json (none if empty),
+    /// the frame's cam_K and depth_scale, and one object of id `obj`.
+    fn folder(camera: &str, cam_k: &str, depth_scale: &str, obj: &str) -> tempfile::TempDir {
+        let dir = tempfile::tempdir().unwrap();
+        if !camera.is_empty() {
+            std::fs::write(dir.path().join("camera.json"), camera).unwrap();
+        }
+        let scene = dir.path().join("test/000001");
+        std::fs::create_dir_all(&scene).unwrap();
+        std::fs::write(
+            scene.join("scene_camera.json"),
+            format!(r#"{{"0": {{"cam_K": {cam_k}, "depth_scale": {depth_scale}}}}}"#),
+        )
+        .unwrap();
+        std::fs::write(
+            scene.join("scene_gt.json"),
+            format!(r#"{{"0": [{}]}}"#, GT.replace("OBJ", obj)),
+        )
+        .unwrap();
+        dir
+    }
+
+    fn scene_err(camera: &str, cam_k: &str, depth_scale: &str, obj: &str) -> String {
+        let dir = folder(camera, cam_k, depth_scale, obj);
+        let r = Dataset::open(dir.path()).and_then(|d| d.scene("test", 1));
+        r.map(|_| String::new()).unwrap_or_else(|e| e.to_string())
+    }
+
+    #[test]
+    fn a_valid_scene_reads() {
+        let camera = r#"{"width": 640, "height": 480, "fx": 500, "fy": 500, "cx": 320, "cy": 240, "depth_scale": 1}"#;
+        let dir = folder(camera, CAM_K, "0.1", "3");
+        let ds = Dataset::open(dir.path()).unwrap();
+        let scene = ds.scene("test", 1).unwrap();
+        assert_eq!(scene.image_size, Some((640, 480)));
+        assert_eq!(scene.frames[&0].objects[0].obj_id, 3);
+        assert!((scene.frames[&0].depth_scale_m - 1e-4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn ids_past_u32_scales_and_camera_matrices_out_of_range_are_refused() {
+        // 2^32 + 10 used to wrap to object 10.
+        let e = scene_err("", CAM_K, "1", "4294967306");
+        assert!(e.contains("obj_id 4294967306"), "{e}");
+        assert!(scene_err("", CAM_K, "1", "0").contains("obj_id 0"));
+        for scale in ["0", "-1"] {
+            let e = scene_err("", CAM_K, scale, "1");
+            assert!(
+                e.contains("depth_scale") && e.contains("not above 0"),
+                "{e}"
+            );
+        }
+        for k in [
+            "[0, 0, 320, 0, 500, 240, 0, 0, 1]",
+            "[500, 0, 320, 0, -500, 240, 0, 0, 1]",
+            "[500, 0, 320, 0, 500, 240, 0, 0, 0]",
+        ] {
+            let e = scene_err("", k, "1", "1");
+            assert!(
+                e.contains("cam_K") && e.contains("no camera matrix"),
+                "{k}: {e}"
+            );
+        }
+        for (field, camera) in [
+            (
+                "width",
+                r#"{"width": 1e12, "height": 480, "fx": 1, "fy": 1, "cx": 0, "cy": 0, "depth_scale": 1}"#,
+            ),
+            (
+                "height",
+                r#"{"width": 640, "height": 0, "fx": 1, "fy": 1, "cx": 0, "cy": 0, "depth_scale": 1}"#,
+            ),
+            (
+                "fx",
+                r#"{"width": 640, "height": 480, "fx": 0, "fy": 1, "cx": 0, "cy": 0, "depth_scale": 1}"#,
+            ),
+            (
+                "depth_scale",
+                r#"{"width": 640, "height": 480, "fx": 1, "fy": 1, "cx": 0, "cy": 0, "depth_scale": -2}"#,
+            ),
+        ] {
+            let e = scene_err(camera, CAM_K, "1", "1");
+            assert!(e.contains(&format!("camera/{field}")), "{field}: {e}");
+        }
     }
 }

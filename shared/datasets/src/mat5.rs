@@ -83,6 +83,9 @@ pub enum MatError {
     /// An element's structure is not what MATLAB writes.
     #[error("element at byte {at}: {reason}")]
     Malformed { at: usize, reason: String },
+    /// Decoding would pass [`MAX_DECODED`] bytes (inflated data and f64 values together).
+    #[error("element at byte {at} decodes past the {} MiB a MAT-file may decode to", MAX_DECODED >> 20)]
+    TooLarge { at: usize },
 }
 
 const MI_INT8: u32 = 1;
@@ -104,9 +107,11 @@ const MX_STRUCT: u8 = 2;
 const MX_CHAR: u8 = 4;
 
 const MAX_DEPTH: usize = 16;
-/// Inflated elements are capped so a tiny corrupt stream cannot claim gigabytes: at 1 GiB,
-/// and at what deflate can expand the stream to (at most 1032 bytes per input byte).
-const MAX_INFLATED: u64 = 1 << 30;
+/// What one file may decode to, inflated bytes and f64 values together: a 1 MB file of
+/// compressed int8 zeros inflates to 1 GB and converts to 8 GB of f64 otherwise. Dataset
+/// label files decode to a few MB.
+pub const MAX_DECODED: usize = 256 << 20;
+/// Deflate expands a stream at most 1032 bytes per input byte.
 const MAX_DEFLATE_RATIO: u64 = 1032;
 
 /// Reads every top-level variable: (name, value).
@@ -126,6 +131,7 @@ pub fn parse(bytes: &[u8]) -> Result<Vec<(String, Value)>, MatError> {
     }
     let mut out = Vec::new();
     let mut pos = 128;
+    let mut budget = MAX_DECODED;
     while pos + 8 <= bytes.len() {
         let (ty, data, next) = element(bytes, pos)?;
         match ty {
@@ -139,16 +145,20 @@ pub fn parse(bytes: &[u8]) -> Result<Vec<(String, Value)>, MatError> {
                 let mut inflated = vec![0u8; 8];
                 z.read_exact(&mut inflated).map_err(inflate_err)?;
                 let declared = u32::from_le_bytes(inflated[4..8].try_into().unwrap()) as u64;
-                let cap = MAX_INFLATED.min(data.len() as u64 * MAX_DEFLATE_RATIO + 64);
-                z.take(declared.min(cap))
+                let cap = (budget as u64).min(data.len() as u64 * MAX_DEFLATE_RATIO + 64);
+                if declared > cap {
+                    return Err(MatError::TooLarge { at: pos });
+                }
+                z.take(declared)
                     .read_to_end(&mut inflated)
                     .map_err(inflate_err)?;
+                budget -= inflated.len() - 8;
                 let (ty, inner, _) = element(&inflated, 0)?;
                 if ty == MI_MATRIX {
-                    out.push(matrix(inner, 0, 0)?);
+                    out.push(matrix(inner, 0, 0, &mut budget)?);
                 }
             }
-            MI_MATRIX => out.push(matrix(data, pos + 8, 0)?),
+            MI_MATRIX => out.push(matrix(data, pos + 8, 0, &mut budget)?),
             _ => {}
         }
         pos = next;
@@ -197,7 +207,16 @@ fn element(buf: &[u8], pos: usize) -> Result<(u32, &[u8], usize), MatError> {
     Ok((w0, data, (pos + 8 + padded).min(buf.len())))
 }
 
-fn numbers(ty: u32, data: &[u8], at: usize) -> Result<Vec<f64>, MatError> {
+/// `data` as f64 values, charged to `budget` before anything is allocated.
+fn numbers(ty: u32, data: &[u8], at: usize, budget: &mut usize) -> Result<Vec<f64>, MatError> {
+    let width = match ty {
+        MI_INT8 | MI_UINT8 | MI_UTF8 => 1,
+        MI_INT16 | MI_UINT16 => 2,
+        MI_INT32 | MI_UINT32 | MI_SINGLE => 4,
+        _ => 8,
+    };
+    let bytes = data.len() / width * std::mem::size_of::<f64>();
+    *budget = budget.checked_sub(bytes).ok_or(MatError::TooLarge { at })?;
     macro_rules! conv {
         ($t:ty) => {
             data.chunks_exact(std::mem::size_of::<$t>())
@@ -227,7 +246,12 @@ fn numbers(ty: u32, data: &[u8], at: usize) -> Result<Vec<f64>, MatError> {
 
 /// A miMATRIX element's contents (`data`, which starts at byte `at` of its buffer):
 /// returns (name, value).
-fn matrix(data: &[u8], at: usize, depth: usize) -> Result<(String, Value), MatError> {
+fn matrix(
+    data: &[u8],
+    at: usize,
+    depth: usize,
+    budget: &mut usize,
+) -> Result<(String, Value), MatError> {
     if depth > MAX_DEPTH {
         return Err(MatError::Malformed {
             at,
@@ -250,7 +274,7 @@ fn matrix(data: &[u8], at: usize, depth: usize) -> Result<(String, Value), MatEr
     if ty != MI_INT32 {
         return Err(bad("dimensions missing"));
     }
-    let dims: Vec<usize> = numbers(ty, dims_raw, at)?
+    let dims: Vec<usize> = numbers(ty, dims_raw, at, budget)?
         .into_iter()
         .map(|d| d.max(0.0) as usize)
         .collect();
@@ -273,14 +297,14 @@ fn matrix(data: &[u8], at: usize, depth: usize) -> Result<(String, Value), MatEr
                 if ty != MI_MATRIX {
                     return Err(bad("cell item is not a matrix"));
                 }
-                items.push(matrix(inner, at + p + 8, depth + 1)?.1);
+                items.push(matrix(inner, at + p + 8, depth + 1, budget)?.1);
                 p = next;
             }
             Value::Cell { dims, items }
         }
         MX_STRUCT => {
             let (_, len_raw, q) = element(data, p)?;
-            let name_len = numbers(MI_INT32, len_raw, at)?
+            let name_len = numbers(MI_INT32, len_raw, at, budget)?
                 .first()
                 .copied()
                 .unwrap_or(0.0) as usize;
@@ -307,7 +331,7 @@ fn matrix(data: &[u8], at: usize, depth: usize) -> Result<(String, Value), MatEr
                     if ty != MI_MATRIX {
                         return Err(bad("struct field is not a matrix"));
                     }
-                    row.push(matrix(inner, at + p + 8, depth + 1)?.1);
+                    row.push(matrix(inner, at + p + 8, depth + 1, budget)?.1);
                     p = next;
                 }
                 items.push(row);
@@ -322,7 +346,7 @@ fn matrix(data: &[u8], at: usize, depth: usize) -> Result<(String, Value), MatEr
             let (ty, raw, _) = element(data, p)?;
             let text = match ty {
                 MI_UTF8 => String::from_utf8_lossy(raw).into_owned(),
-                _ => numbers(ty, raw, at)?
+                _ => numbers(ty, raw, at, budget)?
                     .into_iter()
                     .map(|c| char::from_u32(c as u32).unwrap_or('\u{fffd}'))
                     .collect(),
@@ -334,10 +358,70 @@ fn matrix(data: &[u8], at: usize, depth: usize) -> Result<(String, Value), MatEr
             let (ty, raw, _) = element(data, p)?;
             Value::Numeric {
                 dims,
-                data: numbers(ty, raw, at)?,
+                data: numbers(ty, raw, at, budget)?,
             }
         }
         other => return Err(bad(&format!("unsupported array class {other}"))),
     };
     Ok((name, value))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write as _;
+
+    fn tag(ty: u32, data: &[u8]) -> Vec<u8> {
+        let mut out = [ty.to_le_bytes(), (data.len() as u32).to_le_bytes()].concat();
+        out.extend_from_slice(data);
+        out.resize(out.len().div_ceil(8) * 8, 0);
+        out
+    }
+
+    /// A MAT-file with one compressed int8 matrix `x` of `rows` x 1 holding `values`.
+    fn compressed_int8(rows: i32, values: &[u8]) -> Vec<u8> {
+        let mut body = tag(MI_UINT32, &[8, 0, 0, 0, 0, 0, 0, 0]); // mxINT8_CLASS
+        body.extend(tag(
+            MI_INT32,
+            &[rows.to_le_bytes(), 1i32.to_le_bytes()].concat(),
+        ));
+        body.extend(tag(MI_INT8, b"x"));
+        body.extend(tag(MI_INT8, values));
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+        z.write_all(&tag(MI_MATRIX, &body)).unwrap();
+        let zipped = z.finish().unwrap();
+        let mut file = b"MATLAB 5.0 MAT-file, test".to_vec();
+        file.resize(124, b' ');
+        file.extend_from_slice(&[0, 1, b'I', b'M']);
+        file.extend_from_slice(&MI_COMPRESSED.to_le_bytes());
+        file.extend_from_slice(&(zipped.len() as u32).to_le_bytes());
+        file.extend(zipped);
+        file
+    }
+
+    #[test]
+    fn reads_a_compressed_int8_matrix() {
+        let vars = parse(&compressed_int8(3, &[1, 2, 255])).unwrap();
+        assert_eq!(
+            vars,
+            vec![(
+                "x".to_string(),
+                Value::Numeric {
+                    dims: vec![3, 1],
+                    data: vec![1.0, 2.0, -1.0]
+                }
+            )]
+        );
+    }
+
+    #[test]
+    fn int8_zeros_that_decode_past_the_bound_are_refused() {
+        // 40 MiB of zeros compress to about 40 KB and would convert to 320 MiB of f64.
+        let n = 40 << 20;
+        let file = compressed_int8(n as i32, &vec![0; n]);
+        assert!(file.len() < 100_000, "{}", file.len());
+        let err = parse(&file).unwrap_err();
+        assert!(matches!(err, MatError::TooLarge { .. }), "{err}");
+        assert!(err.to_string().contains("256 MiB"), "{err}");
+    }
 }

@@ -160,6 +160,9 @@ impl<'a> Cursor<'a> {
     }
 }
 
+/// The largest voxel or radius a database may declare: past any object it could describe.
+const MAX_PREPARE_SIZE_M: f64 = 1.0;
+
 fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
     let mut c = Cursor { b: p, pos: 0 };
     let voxel_m = f64::from_le_bytes(c.take(8, "preparation")?.try_into().unwrap());
@@ -170,9 +173,11 @@ fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
         fpfh_radius_m: sizes[1],
         viewpoint: [0.0; 3],
     };
-    if !(voxel_m > 0.0 && sizes.iter().all(|v| *v > 0.0)) {
+    // A CRC only says the bytes are the ones written: the values are checked as well.
+    let size_ok = |v: f64| v > 0.0 && v <= MAX_PREPARE_SIZE_M;
+    if !(size_ok(voxel_m) && sizes.iter().all(|&v| size_ok(v as f64))) {
         return Err(format!(
-            "preparation sizes must be positive: voxel {voxel_m} m, radii {sizes:?} m"
+            "preparation sizes must be in (0, {MAX_PREPARE_SIZE_M}] m: voxel {voxel_m} m, radii {sizes:?} m"
         ));
     }
     let n_obj = c.u32("object count")?;
@@ -193,12 +198,25 @@ fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
                 .map(|x| f64::from_le_bytes(x.try_into().unwrap()))
                 .collect();
             let camera_from_model = Matrix4::from_row_slice(&m);
+            let bottom = [m[12], m[13], m[14], m[15]];
+            if m.iter().any(|x| !x.is_finite()) || bottom != [0.0, 0.0, 0.0, 1.0] {
+                return Err(what("pose is not a finite rigid transform"));
+            }
             let n = c.u32(&what("point count"))? as usize;
             let k = c.u32(&what("keypoint count"))? as usize;
             let dim = c.u32(&what("feature dim"))? as usize;
             let has_colors = c.u32(&what("colour flag"))? == 1;
             let points = c.triples(n, &what("positions"))?;
             let normals = c.triples(n, &what("normals"))?;
+            if let Some(i) = points.iter().position(|p| p.iter().any(|x| !x.is_finite())) {
+                return Err(what(&format!("point {i} is not finite")));
+            }
+            if let Some(i) = normals
+                .iter()
+                .position(|p| p.iter().any(|x| !x.is_finite()))
+            {
+                return Err(what(&format!("normal {i} is not finite")));
+            }
             let colors = if has_colors {
                 let raw = c.take(n.checked_mul(3).ok_or("count overflows")?, &what("colours"))?;
                 c.align4();
@@ -221,6 +239,9 @@ fn decode_payload(p: &[u8]) -> Result<ModelDb, String> {
                 k.checked_mul(dim).ok_or("count overflows")?,
                 &what("features"),
             )?;
+            if values.iter().any(|x| !x.is_finite()) {
+                return Err(what("a feature value is not finite"));
+            }
             let mut fine = PointCloud::from_points(points);
             fine.normals = Some(normals);
             fine.colors = colors;

@@ -172,6 +172,34 @@ fn corrupt_databases_are_refused() {
 }
 
 #[test]
+fn a_database_with_a_valid_checksum_but_impossible_values_is_refused() {
+    let (db, guard) = synth_db("values");
+    let mut cases: Vec<(&str, ModelDb, &str)> = Vec::new();
+    let mut d = db.clone();
+    d.prepare.voxel_m = f64::INFINITY;
+    cases.push(("voxel.ppdb", d, "preparation sizes"));
+    let mut d = db.clone();
+    d.prepare.fpfh_radius_m = f32::INFINITY;
+    cases.push(("radius.ppdb", d, "preparation sizes"));
+    let mut d = db.clone();
+    d.objects[0].views[0].fine.points[3][1] = f32::NAN;
+    cases.push(("nan.ppdb", d, "point 3 is not finite"));
+    let mut d = db.clone();
+    d.objects[0].views[0].camera_from_model[(3, 0)] = 2.0;
+    cases.push(("pose.ppdb", d, "not a finite rigid transform"));
+    let mut d = db.clone();
+    d.objects[0].views[0].features.values[0] = f32::NEG_INFINITY;
+    cases.push(("feature.ppdb", d, "feature value is not finite"));
+    for (name, d, needle) in cases {
+        // `encode` writes a correct checksum over the bad values.
+        let p = guard.path().join(name);
+        std::fs::write(&p, format::encode(&d)).unwrap();
+        let e = format::load(&p).unwrap_err().to_string();
+        assert!(e.contains(name) && e.contains(needle), "{e}");
+    }
+}
+
+#[test]
 fn uw_object_views_build() {
     let Some(root) = shared_data::file("uw/rgbd-cropped-dataset") else {
         return;

@@ -233,8 +233,16 @@ pub fn frame_message(
     frame: &Frame,
     payload: &mut Vec<u8>,
 ) -> Result<Option<FrameHeader>, StageError> {
-    let rgb = rgbd::load_color(scene.rgb_path(im))?;
-    let depth = rgbd::load_depth_png(scene.depth_path(im))?;
+    // No image larger than the dataset's camera (camera.json) is decoded.
+    let limits = scene
+        .image_size
+        .map(|(max_width, max_height)| rgbd::ImageLimits {
+            max_width,
+            max_height,
+        })
+        .unwrap_or_default();
+    let rgb = rgbd::load_color_within(scene.rgb_path(im), limits)?;
+    let depth = rgbd::load_depth_png_within(scene.depth_path(im), limits)?;
     if (rgb.width, rgb.height) != (depth.width, depth.height) {
         tracing::warn!(
             "scene {} image {im}: colour {}x{} and depth {}x{} differ; skipped",

@@ -147,6 +147,9 @@ impl ModelFrame {
     /// [`isotropic`]: Self::isotropic
     pub fn turns(&self, step_rad: f64) -> Vec<Transform> {
         use std::f64::consts::PI;
+        // At most 41k turns for a ball: a step of 1e-9 rad asked for a 4 GiB list (configs
+        // refuse steps under 1 degree; this holds for every caller).
+        let step_rad = step_rad.max(1f64.to_radians());
         let mut axes: Vec<(Vector3<f64>, usize)> = Vec::new();
         if self.isotropic() {
             // A Fibonacci sphere: n directions cover 4 pi / n steradians each.
