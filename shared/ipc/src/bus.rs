@@ -178,16 +178,22 @@ pub fn iceoryx2_config() -> Result<&'static Config, BusError> {
         .map_err(|e| BusError::Config { message: e.clone() })
 }
 
-/// Removes the shared memory of processes that died without cleaning up (kill -9, crash).
-/// Returns how many dead nodes were cleaned.
-pub fn clean_stale() -> usize {
+/// Removes the shared memory of run `run`'s processes that died without cleaning up (kill -9,
+/// crash): its nodes are named `<run>-<stage>`. Other applications' dead nodes, and other
+/// runs', are left to their owners. Returns how many dead nodes were cleaned.
+pub fn clean_stale(run: &str) -> usize {
+    let prefix = format!("{run}-");
     let mut cleaned = 0;
     let Ok(config) = iceoryx2_config() else {
         return 0;
     };
     let _ = Node::<Ipc>::list(config, |state| {
         if let NodeState::Dead(view) = state {
-            if view.try_remove_stale_resources().is_ok() {
+            let ours = view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str().starts_with(&prefix));
+            if ours && view.try_remove_stale_resources().is_ok() {
                 cleaned += 1;
             }
         }

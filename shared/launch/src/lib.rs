@@ -266,9 +266,12 @@ pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
         libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
     }
-    let cleaned = posepipe_ipc::bus::clean_stale();
+    let cleaned = posepipe_ipc::bus::clean_stale(&cfg.run);
     if cleaned > 0 {
-        println!("launch: removed the shared memory of {cleaned} dead processes");
+        println!(
+            "launch: removed the shared memory of {cleaned} dead processes of run {}",
+            cfg.run
+        );
     }
     let live = posepipe_ipc::bus::live_nodes(&cfg.run);
     if !live.is_empty() {

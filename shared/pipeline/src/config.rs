@@ -153,7 +153,6 @@
 use std::path::{Path, PathBuf};
 
 use posepipe_detect::DetectParams;
-use posepipe_ipc::msg::RUNNERS_UP;
 use posepipe_ipc::{Policy, Queue};
 use posepipe_registration::global::{FgrParams, RansacParams};
 use posepipe_registration::icp::IcpParams;
@@ -485,7 +484,9 @@ impl Config {
         Ok(config)
     }
 
-    fn check(&self) -> Result<(), String> {
+    /// Every numeric key in its range ([`crate::ranges`]), then the rules between keys
+    /// (`load` runs it; a config built in code, as `posepipe eval` does, calls it itself).
+    pub fn check(&self) -> Result<(), String> {
         if self.run.is_empty()
             || !self
                 .run
@@ -497,64 +498,17 @@ impl Config {
                 self.run
             ));
         }
-        if !(self.source.fps >= 0.0 && self.source.fps.is_finite()) {
-            return Err(format!("source.fps {} must be >= 0", self.source.fps));
-        }
-        if self.source.format != SourceFormat::Bop {
-            let Some(c) = &self.source.camera else {
-                return Err(
-                    "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording"
-                        .into(),
-                );
-            };
-            if ![c.fx, c.fy, c.depth_scale_m]
-                .iter()
-                .all(|v| *v > 0.0 && v.is_finite())
-            {
-                return Err("source.camera: fx, fy and depth_scale_m must be positive".into());
-            }
-        }
-        if self.coarse.every_n_frames == 0 {
-            return Err("coarse.every_n_frames must be at least 1".into());
-        }
-        if self.coarse.verify_runners_up > RUNNERS_UP {
-            return Err(format!(
-                "coarse.verify_runners_up {} must be at most {RUNNERS_UP} (what a job carries)",
-                self.coarse.verify_runners_up
-            ));
-        }
-        if !(0.0..=1.0).contains(&self.coarse.verify_below) {
-            return Err(format!(
-                "coarse.verify_below {} must be in 0..=1 (a probability)",
-                self.coarse.verify_below
-            ));
-        }
-        let max = posepipe_ipc::msg::MAX_CANDIDATES;
-        if !(1..=max).contains(&self.coarse.ransac.candidates) {
-            return Err(format!(
-                "coarse.ransac.candidates {} must be in 1..={max} (a result carries at most {max} to stage 3)",
-                self.coarse.ransac.candidates
-            ));
+        crate::ranges::check(self)?;
+        if self.source.format != SourceFormat::Bop && self.source.camera.is_none() {
+            return Err(
+                "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording"
+                    .into(),
+            );
         }
         if self.refine.enabled && !self.coarse.enabled {
             return Err(
                 "refine.enabled needs coarse.enabled: ICP starts from the coarse pose".into(),
             );
-        }
-        for (name, q) in [
-            ("frames", self.queues.frames),
-            ("jobs", self.queues.jobs),
-            ("coarse", self.queues.coarse),
-            ("poses", self.queues.poses),
-            ("detections", self.queues.detections),
-            ("results", self.queues.results),
-        ] {
-            if q.depth == 0 || q.depth > 1024 {
-                return Err(format!(
-                    "queues.{name}.depth {} must be in 1..=1024",
-                    q.depth
-                ));
-            }
         }
         Ok(())
     }

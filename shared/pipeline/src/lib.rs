@@ -5,7 +5,8 @@
 //! (`posepipe_ipc::node`) around it; the in-process runner calls the same functions, so both
 //! paths make the same decisions and the same records. See ARCHITECTURE.md for the messages.
 //!
-//! - [`config`]: the launch config (every stage parameter, documented defaults).
+//! - [`config`]: the launch config (every stage parameter, documented defaults);
+//!   [`ranges`]: the range of each of its numeric keys, checked in one place.
 //! - [`plan`]: which frames a source sends and what happens to each object of a frame.
 //! - [`classify`]: stage 1 on a frame's boxes.
 //! - [`dispatch`]: the job dispatcher as a state machine (no transport).
@@ -28,6 +29,7 @@ pub mod frame_source;
 pub mod inprocess;
 pub mod logging;
 pub mod plan;
+pub mod ranges;
 pub mod record;
 pub mod refiner;
 pub mod report;

@@ -42,6 +42,12 @@ pub struct Args {
     /// Frames drawn with their poses per method.
     #[arg(long, default_value_t = 2)]
     pub overlays: usize,
+    /// Train views per object (the turntable the database and the classifier learn from).
+    #[arg(long, default_value_t = 36)]
+    pub train_views: usize,
+    /// Frames per scene of the 30 Hz sequence.
+    #[arg(long, default_value_t = 20)]
+    pub sequence_frames: usize,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -49,7 +55,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let t = Instant::now();
     let params = SynthParams {
         seed: args.seed,
-        train_views: 36,
+        train_views: args.train_views,
         test_scenes: args.scenes,
         frames_per_scene: 2,
         noise: true,
@@ -235,7 +241,7 @@ fn tracked_sequence(
             seed: args.seed,
             train_views: 0,
             test_scenes: 2,
-            frames_per_scene: 20,
+            frames_per_scene: args.sequence_frames,
             noise: true,
             sequence: true,
         },
@@ -252,7 +258,10 @@ fn tracked_sequence(
         print!("{}", eval::report::console(&ev.metrics));
         rows.push((name, ev.metrics));
     }
-    println!("\nA 30 Hz sequence (2 scenes x 20 frames, RANSAC + ICP, ground-truth boxes): tracked vs per frame");
+    println!(
+        "\nA 30 Hz sequence (2 scenes x {} frames, RANSAC + ICP, ground-truth boxes): tracked vs per frame",
+        args.sequence_frames
+    );
     println!(
         "  {:<10} {:>8} {:>8} {:>14} {:>8} {:>12}",
         "run", "ADD(-S)", "ADD-S", "coarse/object", "losses", "FPS (e2e)"

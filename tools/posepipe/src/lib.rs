@@ -1,11 +1,12 @@
 //! `posepipe`: the command-line front end. Each subcommand lives in its own module and is thin
-//! glue over the libraries in `shared/`.
+//! glue over the libraries in `shared/`. A library with a one-line binary (`src/main.rs`), so
+//! the tests reach the modules they check without a test build of the whole front end.
 
 mod args;
 mod build_db;
 mod classify;
 mod demo;
-mod eval;
+pub mod eval;
 mod info;
 mod launch;
 mod register;
@@ -54,7 +55,8 @@ enum Command {
     Demo(demo::Args),
 }
 
-fn main() -> ExitCode {
+/// The `posepipe` program.
+pub fn main() -> ExitCode {
     // Output piped into `head` and closed early ends the program quietly, as other Unix
     // tools do, instead of a panic in `println!`.
     // SAFETY: restores the default disposition of one signal before any thread starts.

@@ -51,7 +51,19 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
         .tempdir()
         .unwrap();
     let out_dir = guard.path().to_owned();
-    let out = posepipe(&["demo", "--out", out_dir.to_str().unwrap(), "--scenes", "1"]);
+    // The smallest demo that still runs every part: one scene, 12 train views a model (the
+    // database still picks 10), a 6-frame sequence.
+    let out = posepipe(&[
+        "demo",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--scenes",
+        "1",
+        "--train-views",
+        "12",
+        "--sequence-frames",
+        "6",
+    ]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -208,6 +220,71 @@ fn register_finds_the_milk_carton_in_the_scene() {
         v["transformation"][0][3].as_f64().unwrap().abs() < 0.002,
         "{}",
         v["transformation"]
+    );
+}
+
+#[test]
+fn absurd_config_values_are_refused_by_dry_run_naming_the_key() {
+    let dir = tempfile::tempdir().unwrap();
+    for (section, line, needle) in [
+        (
+            "source",
+            "fps = 1e-300",
+            "source.fps must be in [0.001, 1000] or 0 (off), got 1e-300",
+        ),
+        (
+            "refine.turns",
+            "step_deg = 1e-9",
+            "refine.turns.step_deg must be in [1, 180] or 0 (off)",
+        ),
+        (
+            "coarse.ransac",
+            "max_iterations = 9223372036854775807",
+            "coarse.ransac.max_iterations must be in [1, 10000000]",
+        ),
+        (
+            "coarse.ransac",
+            "confidence = 2",
+            "coarse.ransac.confidence must be in [0, 1], got 2",
+        ),
+        (
+            "queues",
+            "follow = { depth = 0, policy = \"block\" }",
+            "queues.follow.depth must be in [1, 1024], got 0",
+        ),
+    ] {
+        let path = dir.path().join("absurd.toml");
+        std::fs::write(&path, format!("[{section}]\n{line}\n")).unwrap();
+        let out = posepipe(&["launch", path.to_str().unwrap(), "--dry-run"]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{line}: accepted");
+        assert!(
+            err.contains("absurd.toml") && err.contains(needle),
+            "{line}: {err}"
+        );
+    }
+}
+
+#[test]
+fn eval_refuses_flags_uw_scenes_data_cannot_use() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = posepipe(&[
+        "eval",
+        "--dataset",
+        dir.path().to_str().unwrap(),
+        "--format",
+        "uw-scenes",
+        "--boxes",
+        "detected",
+        "--track",
+        "--out",
+        dir.path().join("out").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--boxes detected, --track not supported"),
+        "{err}"
     );
 }
 
@@ -461,4 +538,98 @@ fn train_classifier_then_classify_real_uw_crops() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("maskcrop.png") && err.contains("RGB"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+mod overlay {
+    use nalgebra::Matrix4;
+    use posepipe_cli::eval::overlay::{write, Drawn};
+    use posepipe_cloud::rgbd::{Intrinsics, RgbImage};
+
+    #[test]
+    fn a_box_in_front_of_the_camera_is_drawn_where_it_projects() {
+        let k = Intrinsics {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 80.0,
+            cy: 60.0,
+        };
+        let rgb = RgbImage {
+            width: 160,
+            height: 120,
+            data: vec![[0, 0, 0]; 160 * 120],
+        };
+        let pose = Matrix4::new_translation(&nalgebra::Vector3::new(0.0, 0.0, 1.0));
+        let dir = std::env::temp_dir().join(format!("pp-overlay-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("o.png");
+        let cube = ([-0.05, -0.05, -0.05], [0.1, 0.1, 0.1]);
+        write(
+            &path,
+            &rgb,
+            &k,
+            &[Drawn {
+                truth: Some((pose, cube.0, cube.1)),
+                estimate: Some(((pose, cube.0, cube.1), vec![[0.0, 0.0, 0.0]])),
+                good: true,
+                label: String::new(),
+            }],
+        )
+        .unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        // The model point at the optical centre, the front face's corner at 500*0.05/0.95 px.
+        assert_eq!(img.get_pixel(80, 60).0, [40, 230, 60]);
+        let corner = (80.0 - 500.0 * 0.05 / 0.95f64).round() as u32;
+        let near = (corner - 1..=corner + 1).any(|x| img.get_pixel(x, 60).0[1] > 100);
+        assert!(near, "no edge near x = {corner}");
+        assert_eq!(img.get_pixel(5, 5).0, [0, 0, 0]);
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
+
+mod plots {
+    use posepipe_cli::eval::plots::{font, pr_curves, stage_bars};
+    use posepipe_eval::pr::PrPoint;
+    use posepipe_eval::stats::Stats;
+
+    #[test]
+    fn plots_are_pngs_with_ink() {
+        if let Err(e) = font() {
+            // deploy/setup.sh installs the font; CI (POSEPIPE_REQUIRE_MODELS=1) must have it.
+            assert!(
+                std::env::var("POSEPIPE_REQUIRE_MODELS").as_deref() != Ok("1"),
+                "{e}"
+            );
+            eprintln!("skipped: {e}");
+            return;
+        }
+        let dir = std::env::temp_dir().join(format!("pp-plots-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let curve = vec![
+            PrPoint {
+                threshold: 3.0,
+                precision: 0.5,
+                recall: 0.8,
+            },
+            PrPoint {
+                threshold: 9.0,
+                precision: 1.0,
+                recall: 0.2,
+            },
+        ];
+        pr_curves(&dir.join("pr.png"), "PR", &[("ransac".into(), curve)]).unwrap();
+        let st = vec![
+            ("classify".to_string(), Stats::of(&[4.0, 5.0, 9.0]).unwrap()),
+            ("coarse".to_string(), Stats::of(&[20.0, 30.0]).unwrap()),
+        ];
+        stage_bars(&dir.join("bars.png"), "stages", &st).unwrap();
+        for f in ["pr.png", "bars.png"] {
+            let img = image::open(dir.join(f)).unwrap().to_rgb8();
+            let dark = img
+                .pixels()
+                .filter(|p| p.0.iter().all(|c| *c < 100))
+                .count();
+            assert!(dark > 500, "{f}: {dark} dark pixels");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
 }

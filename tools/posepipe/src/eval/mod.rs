@@ -5,7 +5,7 @@
 //! poses drawn. On UW RGB-D Scenes (`--format uw-scenes`) only stage 1 can be scored: there
 //! are no ground-truth poses.
 
-mod overlay;
+pub mod overlay;
 pub mod plots;
 pub mod report;
 
@@ -240,6 +240,9 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     cfg.target = args.target.clone();
     posepipe_pipeline::plan::resolve_target(&cfg)?;
     cfg.sink.out = args.out.join("pipeline");
+    // The flags land in config keys, whose ranges are checked as a config file's are.
+    cfg.check()
+        .map_err(|e| anyhow::anyhow!("{e} (from the command line's flags)"))?;
     let missing = cfg.missing_inputs();
     if !missing.is_empty() {
         bail!("{}", missing.join("; "));
@@ -510,7 +513,46 @@ fn draw_overlays(
 }
 
 /// UW RGB-D Scenes: stage 1 on every labelled box of the selected frames.
+/// The flags of `eval` that UW RGB-D Scenes data cannot use (no poses, no depth proposals
+/// scored against its boxes yet), given with other than their default values.
+fn unsupported_on_uw_scenes(args: &Args) -> Vec<&'static str> {
+    let d = posepipe_pipeline::Config::default();
+    [
+        ("--boxes detected", args.boxes == Boxes::Detected),
+        ("--db", args.db.is_some()),
+        ("--processes", args.processes),
+        ("--results", args.results.is_some()),
+        ("--track", args.track),
+        ("--target", args.target.is_some()),
+        ("--fps", args.fps.is_some()),
+        ("--overlays", args.overlays > 0),
+        ("--every-n-frames", args.every_n_frames != 1),
+        ("--box-pixels", args.box_pixels),
+        ("--min-score", args.min_score != 0.0),
+        ("--max-frames", args.max_frames != 0),
+        ("--classify-per-frame", args.classify_per_frame.is_some()),
+        (
+            "--turn-step-deg",
+            args.turn_step_deg != TurnParams::default().step_deg,
+        ),
+        ("--verify-below", args.verify_below != d.coarse.verify_below),
+        ("--seed", args.seed != 0),
+    ]
+    .into_iter()
+    .filter(|&(_, given)| given)
+    .map(|(flag, _)| flag)
+    .collect()
+}
+
 fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
+    let unsupported = unsupported_on_uw_scenes(args);
+    if !unsupported.is_empty() {
+        bail!(
+            "{}: UW RGB-D Scenes data has no poses, so eval scores stage 1 on its annotated boxes only; {} not supported there",
+            args.dataset.display(),
+            unsupported.join(", ")
+        );
+    }
     let model = args.classifier.as_ref().context(
         "--classifier is needed for UW RGB-D Scenes (there are no poses: stage 1 is all it can score)",
     )?;
