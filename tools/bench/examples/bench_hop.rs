@@ -6,7 +6,7 @@
 //! `fill + send -> receive` (copying the frame into the loaned sample first). Also the cost of
 //! the per-frame trace (one CLOCK_MONOTONIC read per point).
 //!
-//!     cargo run --release -p posepipe-ipc --example bench_hop [FRAMES]
+//!     cargo run --release -p posepipe-bench --example bench_hop [FRAMES]
 
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
