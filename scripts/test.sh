@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # The README's test command. Every phase shares one build, the release profile that the
 # README's `cargo build --release` makes, so after that build only the test harnesses compile:
-#   build         cargo build --release             (a no-op after the README's build), while
-#                 deploy/setup.sh runs beside it    (models, ONNX Runtime; instant when done)
+#   setup         deploy/setup.sh                   (models, ONNX Runtime; instant when done)
+#   build         cargo build --release             (a no-op after the README's build)
 #   test-build    cargo test --release --no-run     the test harnesses, on the same build
 #   test          cargo test --release              every unit, integration and doc test,
 #                                                   the Zenoh bridge's two-domain test included
-# (Two test binaries at a time measured no faster: the cross-process tests already keep both
-# cores busy.)
+# (Measured and dropped: setup beside the build, which starved it, 40 s later than after it;
+# two test binaries at a time, no faster: the cross-process tests keep both cores busy.)
 # It prints how long each phase and each test binary took, then one closing line
 # `tests: N passed, N failed`. Extra arguments go to the test binaries (after `--`).
 set -euo pipefail
@@ -30,16 +30,6 @@ phase() {
         echo "test.sh: phase '$name' failed (exit $rc)" >&2
         exit "$rc"
     fi
-}
-
-# The release build, with deploy/setup.sh (Python, one core) beside it.
-build() {
-    ./deploy/setup.sh >"$logs/setup.out" 2>&1 &
-    local setup=$! rc=0
-    cargo build --release || rc=$?
-    wait "$setup" || { cat "$logs/setup.out"; echo "test.sh: deploy/setup.sh failed" >&2; return 1; }
-    cat "$logs/setup.out"
-    return "$rc"
 }
 
 # Per phase, then per test binary: its tests and the seconds its run took (from cargo's
@@ -69,7 +59,8 @@ summary() {
     echo "tests: $passed passed, $failed failed"
 }
 
-phase build build
+phase setup ./deploy/setup.sh
+phase build cargo build --release
 phase test-build cargo test --release --no-run
 phase test cargo test --release -- "$@"
 summary
