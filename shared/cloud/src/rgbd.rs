@@ -124,15 +124,15 @@ fn open(path: &Path, limits: ImageLimits) -> Result<image::DynamicImage, RgbdErr
         path: path.to_owned(),
         reason,
     };
-    let reader = || {
-        image::ImageReader::open(path)
-            .map_err(|e| decode(e.to_string()))?
-            .with_guessed_format()
-            .map_err(|e| decode(e.to_string()))
-    };
-    let (width, height) = reader()?
-        .into_dimensions()
+    use image::ImageDecoder as _;
+    // One open: the decoder has read the header, and nothing is decoded before the check.
+    let decoder = image::ImageReader::open(path)
+        .map_err(|e| decode(e.to_string()))?
+        .with_guessed_format()
+        .map_err(|e| decode(e.to_string()))?
+        .into_decoder()
         .map_err(|e| decode(e.to_string()))?;
+    let (width, height) = decoder.dimensions();
     if width > limits.max_width || height > limits.max_height {
         return Err(RgbdError::TooLarge {
             path: path.to_owned(),
@@ -142,7 +142,7 @@ fn open(path: &Path, limits: ImageLimits) -> Result<image::DynamicImage, RgbdErr
             max_height: limits.max_height,
         });
     }
-    reader()?.decode().map_err(|e| decode(e.to_string()))
+    image::DynamicImage::from_decoder(decoder).map_err(|e| decode(e.to_string()))
 }
 
 /// Loads a single-channel 16-bit PNG depth image, at most [`ImageLimits::default`] in size.

@@ -146,21 +146,23 @@ pub const RANGES: &[(&str, Range)] = &[
     ("track.check_margin", Range::In(0.0, 10.0)),
 ];
 
+/// Whether dotted `key` is one `pattern` names (`*` stands for any one key).
+fn matches(pattern: &str, key: &str) -> bool {
+    let (mut p, mut k) = (pattern.split('.'), key.split('.'));
+    loop {
+        match (p.next(), k.next()) {
+            (None, None) => return true,
+            (Some(a), Some(b)) if a == "*" || a == b => {}
+            _ => return false,
+        }
+    }
+}
+
 /// The range of a dotted key, if it has one.
 pub fn range_of(key: &str) -> Option<Range> {
-    let matches = |pattern: &str| {
-        let (mut p, mut k) = (pattern.split('.'), key.split('.'));
-        loop {
-            match (p.next(), k.next()) {
-                (None, None) => return true,
-                (Some(a), Some(b)) if a == "*" || a == b => {}
-                _ => return false,
-            }
-        }
-    };
     RANGES
         .iter()
-        .find(|(pattern, _)| matches(pattern))
+        .find(|(pattern, _)| matches(pattern, key))
         .map(|&(_, r)| r)
 }
 
@@ -246,12 +248,7 @@ mod tests {
         // And no range names a key the config does not have.
         for (pattern, _) in RANGES {
             assert!(
-                keys.iter()
-                    .any(|(k, _)| range_of(k) == range_of(pattern) && {
-                        let p: Vec<_> = pattern.split('.').collect();
-                        let k: Vec<_> = k.split('.').collect();
-                        p.len() == k.len() && p.iter().zip(&k).all(|(a, b)| *a == "*" || a == b)
-                    }),
+                keys.iter().any(|(k, _)| matches(pattern, k)),
                 "{pattern} matches no key"
             );
         }
