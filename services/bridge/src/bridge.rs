@@ -26,7 +26,8 @@
 use std::collections::BTreeMap;
 
 use posepipe_ipc::msg::{Heartbeat, JobDone, JobHeader, PoseResult};
-use posepipe_ipc::{topics, wire, Flow, Node};
+use posepipe_ipc::stage::Polling;
+use posepipe_ipc::{topics, wire, Node};
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -34,6 +35,10 @@ use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use posepipe_pipeline::{Config, StageError};
+
+/// How often the bridge polls its Zenoh subscribers when idle (Zenoh does not wake the
+/// iceoryx2 `WaitSet`; the iceoryx2 side does).
+const ZENOH_POLL: std::time::Duration = std::time::Duration::from_micros(500);
 
 /// Which end of the link a bridge is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -196,10 +201,7 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
             let coarse = node.output(&topics::coarse(q.coarse))?;
             let done = node.output(&topics::done())?;
             let heartbeats = node.output(&topics::heartbeats())?;
-            node.run(|stopping| {
-                if stopping {
-                    return Ok::<_, StageError>(Flow::Done);
-                }
+            let step = || {
                 let mut busy = false;
                 for (topic, input, out) in &jobs {
                     while let Some(s) = input.recv()? {
@@ -223,7 +225,11 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     heartbeats.send(b)?;
                     busy = true;
                 }
-                Ok(if busy { Flow::Busy } else { Flow::Idle })
+                Ok::<_, StageError>(busy)
+            };
+            node.run(&mut Polling {
+                step,
+                period: ZENOH_POLL,
             })?;
         }
         Side::Workers => {
@@ -244,10 +250,7 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                 link.publisher("heartbeats")?,
             );
             let host = host_id();
-            node.run(|stopping| {
-                if stopping {
-                    return Ok::<_, StageError>(Flow::Done);
-                }
+            let step = || {
                 let mut busy = false;
                 for (topic, sub, out) in &jobs {
                     while let Some((h, points)) =
@@ -270,7 +273,11 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     link.put(&heartbeats, "heartbeats", wire::encode(&b, &[] as &[u8]))?;
                     busy = true;
                 }
-                Ok(if busy { Flow::Busy } else { Flow::Idle })
+                Ok::<_, StageError>(busy)
+            };
+            node.run(&mut Polling {
+                step,
+                period: ZENOH_POLL,
             })?;
         }
     }

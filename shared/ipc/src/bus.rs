@@ -146,6 +146,8 @@ pub enum BusError {
         source: Cause,
     },
     /// Receiving failed.
+    #[error("waiting for the inputs of `{name}`: {message}")]
+    Wait { name: String, message: String },
     #[error("receiving on `{name}`: {source}")]
     Receive {
         name: String,

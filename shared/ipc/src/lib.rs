@@ -3,7 +3,9 @@
 //! - [`msg`]: `#[repr(C)]` + `ZeroCopySend` payloads and user headers; every message carries
 //!   a [`msg::Trace`], the monotonic time at each point it passed.
 //! - [`node`]: the node API of a stage process: typed input/output ports opened from
-//!   topics, and one run loop.
+//!   topics, each with an event service that wakes its readers.
+//! - [`stage`]: a process as a [`Stage`] (a typed event enum, one method per event) and the
+//!   one loop that feeds it, asleep in a `WaitSet` between messages.
 //! - [`published`]: the per-frame results a run publishes for other programs, the one
 //!   description of their layout.
 //! - [`topics`]: the services of a run and their message types.
@@ -18,9 +20,11 @@ pub mod clock;
 pub mod msg;
 pub mod node;
 pub mod published;
+pub mod stage;
 pub mod topics;
 pub mod validate;
 pub mod wire;
 
 pub use bus::{BusError, Policy, Queue};
-pub use node::{Flow, Node};
+pub use node::Node;
+pub use stage::Stage;

@@ -1,25 +1,39 @@
 //! The node API every stage process uses: one [`Node`] per process, typed ports opened from
-//! [`Topic`]s (which know their service name, message type and queue), and one run loop.
+//! [`Topic`]s (which know their service name, message type and queue), and one event loop
+//! ([`Node::run`], in [`crate::stage`]) that feeds a [`Stage`](crate::Stage) its events.
+//!
+//! Every topic has an iceoryx2 event service of the same name beside its publish-subscribe
+//! one: a writer notifies it after each message, and a node's run loop waits on the
+//! notifications of all its inputs (a `WaitSet`), so an idle stage sleeps in the kernel
+//! and a message is handled the moment it arrives.
 //!
 //! ```no_run
-//! use posepipe_ipc::{node::Flow, topics, Node, Policy, Queue};
-//! # fn main() -> Result<(), posepipe_ipc::BusError> {
+//! use posepipe_ipc::msg::PoseResult;
+//! use posepipe_ipc::node::{Input, Output};
+//! use posepipe_ipc::{topics, BusError, Node, Policy, Queue, Stage};
+//!
+//! /// Forwards every pose it reads.
+//! struct Echo {
+//!     input: Input<PoseResult>,
+//!     output: Output<PoseResult>,
+//! }
+//!
+//! impl Stage for Echo {
+//!     type Event = PoseResult;
+//!     type Error = BusError;
+//!     fn next_event(&mut self) -> Result<Option<PoseResult>, BusError> {
+//!         self.input.recv()
+//!     }
+//!     fn handle(&mut self, pose: PoseResult) -> Result<(), BusError> {
+//!         self.output.send(pose)
+//!     }
+//! }
+//!
+//! # fn main() -> Result<(), BusError> {
 //! let node = Node::new("demo", "echo")?;
-//! let q = Queue::new(4, Policy::Block);
-//! let input = node.input(&topics::poses(q))?;
+//! let input = node.input(&topics::poses(Queue::new(4, Policy::Block)))?;
 //! let output = node.output(&topics::failed())?;
-//! node.run(|stopping| {
-//!     if stopping {
-//!         return Ok::<_, posepipe_ipc::BusError>(Flow::Done);
-//!     }
-//!     match input.recv()? {
-//!         Some(r) => {
-//!             output.send(r)?;
-//!             Ok(Flow::Busy)
-//!         }
-//!         None => Ok(Flow::Idle),
-//!     }
-//! })
+//! node.run(&mut Echo { input, output })
 //! # }
 //! ```
 
@@ -30,6 +44,8 @@ use std::marker::PhantomData;
 use std::rc::Rc;
 use std::time::Duration;
 
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -40,9 +56,9 @@ use crate::bus::{
 };
 use crate::validate::{Invalid, Message};
 
-/// How long an idle stage sleeps before it polls again.
-pub const IDLE: Duration = Duration::from_micros(500);
-/// How often a stage's run loop publishes its [`crate::msg::Progress`].
+/// How often a stage's run loop publishes its [`crate::msg::Progress`] (also the longest it
+/// sleeps without a notification: a message from a writer that does not notify waits at
+/// most this long).
 pub const PROGRESS_PERIOD: Duration = Duration::from_millis(500);
 
 /// A service of a run carrying fixed-size messages `T`.
@@ -165,6 +181,7 @@ pub struct Input<T: Debug + ZeroCopySend + Copy + 'static> {
 /// A writer of fixed-size messages, following its topic's queue policy.
 pub struct Output<T: Debug + ZeroCopySend + Copy + 'static> {
     port: Publisher<Ipc, T, ()>,
+    wake: Wake,
     service: String,
 }
 
@@ -179,7 +196,20 @@ pub struct SliceInput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend
 /// A writer of header + slice messages, following its topic's queue policy.
 pub struct SliceOutput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> {
     port: Publisher<Ipc, [E], H>,
+    wake: Wake,
     service: String,
+}
+
+/// The notifier of a topic's event service: wakes the topic's readers after a message.
+struct Wake(Notifier<Ipc>);
+
+impl Wake {
+    fn notify(&self, service: &str) {
+        // A lost notification only delays the reader to its next tick (PROGRESS_PERIOD).
+        if let Err(e) = self.0.notify() {
+            tracing::debug!("{service}: readers not notified ({e:?})");
+        }
+    }
 }
 
 /// A received header + slice, still in shared memory.
@@ -231,13 +261,12 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Input<T> {
 
 impl<T: Debug + ZeroCopySend + Copy + 'static> Output<T> {
     pub fn send(&self, value: T) -> Result<(), BusError> {
-        self.port
-            .send_copy(value)
-            .map(|_| ())
-            .map_err(|e| BusError::Send {
-                name: self.service.clone(),
-                source: cause(e),
-            })
+        self.port.send_copy(value).map_err(|e| BusError::Send {
+            name: self.service.clone(),
+            source: cause(e),
+        })?;
+        self.wake.notify(&self.service);
+        Ok(())
     }
 }
 
@@ -293,7 +322,9 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
         *sample.user_header_mut() = header;
         let mut sample = sample.write_from_slice(payload);
         finish(sample.user_header_mut());
-        sample.send().map(|_| ()).map_err(|e| self.send_err(e))
+        sample.send().map_err(|e| self.send_err(e))?;
+        self.wake.notify(&self.service);
+        Ok(())
     }
 
     /// Loans `len` elements of shared memory, writes `header`, fills the elements in place
@@ -312,7 +343,9 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
         *sample.user_header_mut() = header;
         let mut sample = sample.write_from_fn(fill);
         finish(sample.user_header_mut());
-        sample.send().map(|_| ()).map_err(|e| self.send_err(e))
+        sample.send().map_err(|e| self.send_err(e))?;
+        self.wake.notify(&self.service);
+        Ok(())
     }
 }
 
@@ -327,6 +360,7 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
             .buffer_size(self.queue.depth.max(1))
             .create()
             .map_err(port_err(&service))?;
+        node.listen(&service, self.slots)?;
         Ok(Input {
             port,
             service,
@@ -342,7 +376,12 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
             .map_err(port_err(&service))?;
-        Ok(Output { port, service })
+        let wake = node.notifier(&service, self.slots)?;
+        Ok(Output {
+            port,
+            wake,
+            service,
+        })
     }
 }
 
@@ -361,6 +400,7 @@ where
             .buffer_size(self.queue.depth.max(1))
             .create()
             .map_err(port_err(&service))?;
+        node.listen(&service, self.slots)?;
         Ok(SliceInput {
             port,
             service,
@@ -383,27 +423,25 @@ where
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
             .map_err(port_err(&service))?;
-        Ok(SliceOutput { port, service })
+        let wake = node.notifier(&service, self.slots)?;
+        Ok(SliceOutput {
+            port,
+            wake,
+            service,
+        })
     }
-}
-
-/// What one step of a stage's loop did.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Flow {
-    /// Work was done: step again at once.
-    Busy,
-    /// Nothing to do: sleep [`IDLE`], then step again.
-    Idle,
-    /// The stage is finished.
-    Done,
 }
 
 /// One process's iceoryx2 node, named `<run>-<process>`, and its run's services.
 pub struct Node {
-    node: iceoryx2::node::Node<Ipc>,
+    pub(crate) node: iceoryx2::node::Node<Ipc>,
     run: String,
-    process: String,
+    pub(crate) process: String,
     refused: Rc<Refused>,
+    /// One per input: what the run loop waits on.
+    pub(crate) listeners: RefCell<Vec<Listener<Ipc>>>,
+    /// Waits of the run loop that a notification ended.
+    pub(crate) woken_by_messages: std::cell::Cell<u64>,
 }
 
 impl Node {
@@ -424,7 +462,15 @@ impl Node {
             run: run.into(),
             process: process.into(),
             refused: Rc::default(),
+            listeners: RefCell::default(),
+            woken_by_messages: Default::default(),
         })
+    }
+
+    /// How many of the run loop's waits a message's notification ended (the others: a
+    /// deadline or the progress period).
+    pub fn woken_by_messages(&self) -> u64 {
+        self.woken_by_messages.get()
     }
 
     /// Messages this node's inputs refused so far, `"<topic>: <reason>"` -> count (the
@@ -480,40 +526,45 @@ impl Node {
         let _ = out.flush();
     }
 
-    /// The stage loop: announces `ready`, then calls `step(stopping)` until it returns
-    /// [`Flow::Done`]. `stopping` turns true once a stop was asked for; the step then finishes
-    /// what it must (drain, write its summary) and returns `Done`.
-    ///
-    /// Every [`PROGRESS_PERIOD`] it publishes how many steps did work (on `progress`, for
-    /// the launcher's watchdog; drop-oldest, so it never waits).
-    pub fn run<E: From<BusError>>(
+    /// The event service beside a topic's publish-subscribe service (same name, sized for
+    /// its readers and writers).
+    fn wake_service(
         &self,
-        mut step: impl FnMut(bool) -> Result<Flow, E>,
-    ) -> Result<(), E> {
-        let progress = self.output(&crate::topics::progress())?;
-        let mut last_report = std::time::Instant::now();
-        let mut busy_steps = 0u64;
-        self.ready();
-        let mut stopping = false;
-        loop {
-            let flow = step(stopping)?;
-            if flow == Flow::Busy {
-                busy_steps += 1;
-            }
-            if last_report.elapsed() >= PROGRESS_PERIOD {
-                // A lost report only delays the watchdog; the stage goes on.
-                let _ = progress.send(crate::msg::Progress::new(&self.process, busy_steps));
-                last_report = std::time::Instant::now();
-            }
-            let dt = match flow {
-                Flow::Done => return Ok(()),
-                Flow::Busy => Duration::ZERO,
-                Flow::Idle => IDLE,
-            };
-            if !self.tick(dt) {
-                stopping = true;
-            }
-        }
+        service: &str,
+        slots: Slots,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, BusError> {
+        let svc = |source| BusError::Service {
+            name: format!("{service} (event)"),
+            source,
+        };
+        let sn: ServiceName = service.try_into().map_err(|e| svc(cause(e)))?;
+        self.node
+            .service_builder(&sn)
+            .event()
+            .max_listeners(slots.readers)
+            .max_notifiers(MAX_PUBLISHERS)
+            .open_or_create()
+            .map_err(|e| svc(cause(e)))
+    }
+
+    /// Listens to a topic's notifications: the run loop wakes on them.
+    fn listen(&self, service: &str, slots: Slots) -> Result<(), BusError> {
+        let listener = self
+            .wake_service(service, slots)?
+            .listener_builder()
+            .create()
+            .map_err(port_err(service))?;
+        self.listeners.borrow_mut().push(listener);
+        Ok(())
+    }
+
+    fn notifier(&self, service: &str, slots: Slots) -> Result<Wake, BusError> {
+        let notifier = self
+            .wake_service(service, slots)?
+            .notifier_builder()
+            .create()
+            .map_err(port_err(service))?;
+        Ok(Wake(notifier))
     }
 
     fn fixed<T: Debug + ZeroCopySend + 'static>(
@@ -704,22 +755,5 @@ mod tests {
         assert!(matches!(err, BusError::Service { .. }), "{err}");
         assert!(std::error::Error::source(&err).is_some());
         assert!(err.to_string().contains("detections"), "{err}");
-    }
-
-    #[test]
-    fn the_run_loop_steps_until_done() {
-        let node = Node::new(&run_name("loop"), "a").unwrap();
-        let mut n = 0;
-        node.run(|stopping| {
-            assert!(!stopping);
-            n += 1;
-            Ok::<_, BusError>(match n {
-                1 => Flow::Idle,
-                2 => Flow::Busy,
-                _ => Flow::Done,
-            })
-        })
-        .unwrap();
-        assert_eq!(n, 3);
     }
 }

@@ -13,21 +13,25 @@
 //! a worker for a coarse recovery, as in one process) or a coarse outcome. Boxes continuing
 //! labelled ones skip stage 1 ([`Labels`]).
 
+use std::collections::hash_map::Entry;
 use std::collections::{HashMap, HashSet};
+use std::time::{Duration, Instant};
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_ipc::node::SliceOutput;
-use posepipe_ipc::{topics, Flow, Node};
+use posepipe_ipc::node::{Input, Output, Received, SliceInput, SliceOutput};
+use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::from_row_major;
 
 use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
 use crate::plan::{classify_and_plan, Cadence, Rules};
 use crate::track::{
-    doubt, finish_tracked_coarse, sighting, tracked_job, waiting_result, Step, Why,
+    doubt, finish_tracked_coarse, react, sighting, tracked_job, waiting_result, AfterLoss, Labels,
+    Step, Tracker, Why,
 };
 use crate::{Config, StageError};
+use posepipe_vision::Classifier;
 
 /// Follow jobs are numbered from here, apart from the dispatcher's.
 const FOLLOW_IDS: u64 = 1 << 62;
@@ -45,203 +49,324 @@ pub fn rules_db(cfg: &Config) -> Result<Option<posepipe_modeldb::ModelDb>, Stage
     Ok(Some(posepipe_modeldb::format::load(&cfg.coarse.db)?))
 }
 
-pub fn run(cfg: &Config) -> Result<(), StageError> {
-    let node = Node::new(&cfg.run, "classifier")?;
-    let mut classifier = load_classifier(cfg)?;
-    let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
-    let tracking = cfg.track.enabled && cfg.coarse.enabled;
-    let mut cadence = Cadence::of(cfg);
-    let (mut tracker, mut labels) = crate::track::of(cfg, rules.target);
-    let q = &cfg.queues;
-    let frames = node.input(&topics::frames(q.frames))?;
-    let detections = node.output(&topics::detections(q.detections))?;
-    let coarse_on = cfg.coarse.enabled;
-    let (heartbeats, done, failed) = if coarse_on {
-        (
-            Some(node.input(&topics::heartbeats())?),
-            Some(node.input(&topics::done())?),
-            Some(node.output(&topics::failed())?),
-        )
-    } else {
-        (None, None, None)
-    };
-    let (follow, updates) = if tracking {
-        (
-            Some(node.output(&topics::follow(q.follow))?),
-            Some(node.input(&topics::tracks())?),
-        )
-    } else {
-        (None, None)
-    };
-    // Follows sent and not yet answered, by job id (a loss sends their points to a worker).
-    let mut follows: HashMap<u64, (JobHeader, Vec<f32>)> = HashMap::new();
-    let mut next_follow = FOLLOW_IDS;
-    // Coarse jobs of tracks whose answer has not come back (for `track.wait_for_poses`).
-    let mut coarse_out: HashSet<u64> = HashSet::new();
-    let mut job_outputs: HashMap<u32, SliceOutput<JobHeader, f32>> = HashMap::new();
-    let mut dispatcher = Dispatcher::new(
-        cfg.supervise.worker_timeout_ms.saturating_mul(1_000_000),
-        q.jobs.depth,
-    );
-    let (mut expected_seq, mut refused_before) = (0u64, 0u64);
+/// How often the dispatcher's clock runs (worker timeouts, dead processes) while it holds
+/// jobs: the workers' heartbeat period.
+const DISPATCH_PERIOD: Duration = Duration::from_millis(100);
 
-    node.run(|stopping| {
-        if stopping {
-            return Ok::<_, StageError>(Flow::Done);
-        }
-        let mut busy = false;
-        if let Some(updates) = &updates {
-            while let Some(u) = updates.recv()? {
-                busy = true;
-                tracing::debug!(
-                    "track {} frame {}: outcome {} (job {})",
-                    u.track_id,
-                    u.seq,
-                    u.outcome,
-                    u.job_id
-                );
-                let pose = from_row_major(&u.camera_from_model);
-                match TrackOutcome::from_u32(u.outcome) {
-                    Some(TrackOutcome::Followed) => {
-                        follows.remove(&u.job_id);
-                        tracker.record(u.track_id, u.seq, pose, u.view, false);
+/// The classifier process: stage 1 and the plan per frame, the dispatcher, the tracks.
+struct ClassifierProcess<'a> {
+    cfg: &'a Config,
+    node: &'a Node,
+    classifier: Option<Classifier>,
+    rules: Rules,
+    cadence: Cadence,
+    tracker: Tracker,
+    labels: Option<Labels>,
+    frames: SliceInput<FrameHeader, u8>,
+    detections: Output<Detections>,
+    /// With coarse registration: heartbeats and completions in, give-ups out.
+    coarse: Option<(Input<Heartbeat>, Input<JobDone>, Output<PoseResult>)>,
+    /// With tracking: follow jobs out, the refiner's track outcomes in.
+    tracking: Option<(SliceOutput<JobHeader, f32>, Input<TrackUpdate>)>,
+    /// Follows sent and not yet answered, by job id (a loss sends their points to a worker).
+    follows: HashMap<u64, (JobHeader, Vec<f32>)>,
+    next_follow: u64,
+    /// Coarse jobs of tracks whose answer has not come back (for `track.wait_for_poses`).
+    coarse_out: HashSet<u64>,
+    job_outputs: HashMap<u32, SliceOutput<JobHeader, f32>>,
+    dispatcher: Dispatcher,
+    /// Messages came that may let the dispatcher assign or give up: run it next.
+    dispatch_due: bool,
+    next_dispatch: Instant,
+    expected_seq: u64,
+    refused_before: u64,
+}
+
+/// What happens to the classifier: a message on one of its inputs, or the dispatcher's turn
+/// (after messages, and every [`DISPATCH_PERIOD`] while it holds jobs).
+enum Event {
+    Track(TrackUpdate),
+    Done(JobDone),
+    Heartbeat(Heartbeat),
+    Dispatch,
+    Frame(Received<FrameHeader, u8>),
+}
+
+impl ClassifierProcess<'_> {
+    fn on_track(&mut self, u: TrackUpdate) -> Result<(), StageError> {
+        tracing::debug!(
+            "track {} frame {}: outcome {} (job {})",
+            u.track_id,
+            u.seq,
+            u.outcome,
+            u.job_id
+        );
+        let pose = from_row_major(&u.camera_from_model);
+        let (tracker, labels) = (&mut self.tracker, self.labels.as_mut());
+        match TrackOutcome::from_u32(u.outcome) {
+            Some(TrackOutcome::Followed) => {
+                self.follows.remove(&u.job_id);
+                react::followed(tracker, u.track_id, u.seq, pose, u.view);
+            }
+            Some(TrackOutcome::CoarseFound) => {
+                self.coarse_out.remove(&u.job_id);
+                react::coarse(tracker, labels, u.track_id, u.seq, Some((pose, u.view)));
+            }
+            Some(TrackOutcome::CoarseNotFound) => {
+                self.coarse_out.remove(&u.job_id);
+                react::coarse(tracker, labels, u.track_id, u.seq, None);
+            }
+            Some(TrackOutcome::Lost) => match self.follows.remove(&u.job_id) {
+                Some((h, points)) => match react::lost(tracker, labels, u.track_id, u.seq) {
+                    AfterLoss::Recover => {
+                        let why = Step::Coarse {
+                            track: u.track_id,
+                            why: Why::Lost,
+                            prior: None,
+                        };
+                        let job = tracked_job(&h, &why);
+                        self.coarse_out.insert(self.dispatcher.submit(job, points));
                     }
-                    Some(TrackOutcome::CoarseFound) => {
-                        coarse_out.remove(&u.job_id);
-                        tracker.record(u.track_id, u.seq, pose, u.view, true)
-                    }
-                    Some(TrackOutcome::CoarseNotFound) => {
-                        coarse_out.remove(&u.job_id);
-                        doubt(labels.as_mut(), tracker.fail(u.track_id, u.seq));
-                    }
-                    Some(TrackOutcome::Lost) => {
-                        doubt(labels.as_mut(), tracker.get(u.track_id));
-                        if let Some((h, points)) = follows.remove(&u.job_id) {
-                            if tracker.lose(u.track_id, u.seq) {
-                                let why = Step::Coarse {
-                                    track: u.track_id,
-                                    why: Why::Lost,
-                                    prior: None,
-                                };
-                                let job = tracked_job(&h, &why);
-                                coarse_out.insert(dispatcher.submit(job, points));
-                            } else if let Some(failed) = &failed {
-                                let t = tracker.get(u.track_id);
-                                let retry = t.and_then(|t| t.retry_seq).unwrap_or(u.seq);
-                                let r = waiting_result(&h, u.track_id, Tracked::Suspended, retry);
-                                failed.send(r)?;
-                            }
+                    AfterLoss::Suspended { retry_seq } => {
+                        if let Some((_, _, failed)) = &self.coarse {
+                            let r = waiting_result(&h, u.track_id, Tracked::Suspended, retry_seq);
+                            failed.send(r)?;
                         }
                     }
-                    None => {} // refused by the input's validation already
-                }
-            }
+                },
+                None => doubt(labels, tracker.get(u.track_id)),
+            },
+            None => {} // refused by the input's validation already
         }
-        if let (Some(hb), Some(done), Some(failed)) = (&heartbeats, &done, &failed) {
-            // Completions first: a job whose result is already on its way is done, even if
-            // its worker died right after sending it.
-            while let Some(d) = done.recv()? {
-                dispatcher.done(d.job_id);
-                busy = true;
-            }
-            let mut gave_up = Vec::new();
-            while let Some(b) = hb.recv()? {
-                gave_up.extend(dispatcher.heartbeat(&b, now_ns()));
-            }
-            gave_up.extend(dispatcher.tick(now_ns(), pid_alive));
-            for mut r in gave_up {
-                if r.track_id != 0 {
-                    finish_tracked_coarse(&mut r);
-                    tracker.end(r.track_id);
-                    coarse_out.remove(&r.job_id);
-                }
-                failed.send(r)?;
-                busy = true;
-            }
-            while let Some(a) = dispatcher.next_assignment() {
-                let out = match job_outputs.entry(a.worker) {
-                    std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-                    std::collections::hash_map::Entry::Vacant(e) => {
-                        e.insert(node.output(&topics::jobs(a.worker, q.jobs))?)
-                    }
-                };
-                let mut h = a.header;
-                h.trace.mark(Point::ClassifierOut);
-                out.send(h, dispatcher.points(h.job_id))?;
-                busy = true;
-            }
-        }
-        // Jobs pile up, or follows wait on the refiner (the next frame's starts would be
-        // older), or (`wait_for_poses`) any track's answer is out: leave the frames queued.
-        let waiting = cfg.track.wait_for_poses && !(follows.is_empty() && coarse_out.is_empty());
-        if dispatcher.backlogged() || follows.len() >= q.follow.depth || waiting {
-            // Idle unless this step did work: waiting must not take a core from the stages
-            // it waits for.
-            return Ok(if busy { Flow::Busy } else { Flow::Idle });
-        }
-        let Some(sample) = frames.recv()? else {
-            return Ok(if busy { Flow::Busy } else { Flow::Idle });
+        Ok(())
+    }
+
+    /// Jobs the dispatcher gave up on go to the sink as failed (a track's ends the track).
+    fn give_up(&mut self, results: Vec<PoseResult>) -> Result<(), StageError> {
+        let Some((_, _, failed)) = &self.coarse else {
+            return Ok(());
         };
+        for mut r in results {
+            if r.track_id != 0 {
+                finish_tracked_coarse(&mut r);
+                self.tracker.end(r.track_id);
+                self.coarse_out.remove(&r.job_id);
+            }
+            failed.send(r)?;
+        }
+        Ok(())
+    }
+
+    /// The dispatcher's clock, its give-ups and its assignments.
+    fn on_dispatch(&mut self) -> Result<(), StageError> {
+        self.dispatch_due = false;
+        self.next_dispatch = Instant::now() + DISPATCH_PERIOD;
+        if self.coarse.is_none() {
+            return Ok(());
+        }
+        let gave_up = self.dispatcher.tick(now_ns(), pid_alive);
+        self.give_up(gave_up)?;
+        while let Some(a) = self.dispatcher.next_assignment() {
+            let out = match self.job_outputs.entry(a.worker) {
+                Entry::Occupied(e) => e.into_mut(),
+                Entry::Vacant(e) => e.insert(
+                    self.node
+                        .output(&topics::jobs(a.worker, self.cfg.queues.jobs))?,
+                ),
+            };
+            let mut h = a.header;
+            h.trace.mark(Point::ClassifierOut);
+            out.send(h, self.dispatcher.points(h.job_id))?;
+        }
+        Ok(())
+    }
+
+    /// Jobs pile up, or follows wait on the refiner (the next frame's starts would be older),
+    /// or (`wait_for_poses`) any track's answer is out: the frames stay queued.
+    fn holding_frames(&self) -> bool {
+        let waiting = self.cfg.track.wait_for_poses
+            && !(self.follows.is_empty() && self.coarse_out.is_empty());
+        self.dispatcher.backlogged()
+            || self.follows.len() >= self.cfg.queues.follow.depth
+            || waiting
+    }
+
+    fn on_frame(&mut self, sample: Received<FrameHeader, u8>) -> Result<(), StageError> {
         let mut h = *sample.header();
         h.trace.mark(Point::ClassifierIn);
         // A sequence gap is frames the queue dropped, less those refused as invalid (the
         // node counted those; the frame's size was checked against its payload there).
-        let refused = node.refused_on("frames");
+        let refused = self.node.refused_on("frames");
         let dropped = h
             .seq
-            .saturating_sub(expected_seq)
-            .saturating_sub(refused - refused_before);
-        (expected_seq, refused_before) = (h.seq.saturating_add(1), refused);
-        let bytes = sample.payload();
+            .saturating_sub(self.expected_seq)
+            .saturating_sub(refused - self.refused_before);
+        (self.expected_seq, self.refused_before) = (h.seq.saturating_add(1), refused);
         let plan = classify_and_plan(
-            classifier.as_mut(),
-            labels.as_mut(),
-            &cfg.detector,
+            self.classifier.as_mut(),
+            self.labels.as_mut(),
+            &self.cfg.detector,
             &h,
-            bytes,
-            &rules,
-            &mut cadence,
+            sample.payload(),
+            &self.rules,
+            &mut self.cadence,
         )?;
+        drop(sample);
         let mut d = plan.detections;
         d.frames_dropped_before = dropped;
-        if tracking {
-            tracker.begin_frame(h.scene_id, h.seq);
+        if self.tracking.is_some() {
+            self.tracker.begin_frame(h.scene_id, h.seq);
         }
         for job in plan.jobs {
             let header = job.header(h.seq, h.scene_id, h.im_id, h.trace);
-            let (Some(follow), Some(det)) = (&follow, d.objects.get(job.obj_index as usize)) else {
-                dispatcher.submit(header, job.points);
+            let (Some((follow, _)), Some(det)) =
+                (&self.tracking, d.objects.get(job.obj_index as usize))
+            else {
+                self.dispatcher.submit(header, job.points);
                 continue;
             };
-            let step = tracker.step(&sighting(job.obj_id, det, &job.points), h.seq);
+            let step = self
+                .tracker
+                .step(&sighting(job.obj_id, det, &job.points), h.seq);
             match step {
                 Step::Follow { .. } => {
                     let mut f = tracked_job(&header, &step);
-                    (f.job_id, f.attempt) = (next_follow, 1);
-                    next_follow += 1;
+                    (f.job_id, f.attempt) = (self.next_follow, 1);
+                    self.next_follow += 1;
                     f.trace.mark(Point::ClassifierOut);
                     follow.send(f, &job.points)?;
-                    follows.insert(f.job_id, (f, job.points));
+                    self.follows.insert(f.job_id, (f, job.points));
                 }
                 Step::Coarse { .. } => {
-                    coarse_out.insert(dispatcher.submit(tracked_job(&header, &step), job.points));
+                    let id = self
+                        .dispatcher
+                        .submit(tracked_job(&header, &step), job.points);
+                    self.coarse_out.insert(id);
                 }
                 Step::Awaiting { .. } => {
                     d.objects[job.obj_index as usize].state = ObjectState::AwaitingTrack as u32
                 }
                 Step::Deferred { track, retry_seq } => {
-                    // Waiting, its label stays in doubt: a new one retries at once.
-                    doubt(labels.as_mut(), tracker.get(track));
-                    if let Some(failed) = &failed {
-                        let r = waiting_result(&header, track, Tracked::Deferred, retry_seq);
-                        failed.send(r)?;
+                    react::deferred(&self.tracker, self.labels.as_mut(), track);
+                    if let Some((_, _, failed)) = &self.coarse {
+                        failed.send(waiting_result(
+                            &header,
+                            track,
+                            Tracked::Deferred,
+                            retry_seq,
+                        ))?;
                     }
                 }
             }
         }
         d.trace.mark(Point::ClassifierOut);
-        detections.send(d)?;
-        Ok(Flow::Busy)
-    })?;
+        self.detections.send(d)?;
+        Ok(())
+    }
+}
+
+impl Stage for ClassifierProcess<'_> {
+    type Event = Event;
+    type Error = StageError;
+
+    /// Track outcomes, then completions (a job whose result is on its way is done, even if
+    /// its worker died right after sending it), then heartbeats, then the dispatcher, then a
+    /// frame unless frames are held.
+    fn next_event(&mut self) -> Result<Option<Event>, StageError> {
+        if let Some((_, updates)) = &self.tracking {
+            if let Some(u) = updates.recv()? {
+                return Ok(Some(Event::Track(u)));
+            }
+        }
+        if let Some((heartbeats, done, _)) = &self.coarse {
+            if let Some(d) = done.recv()? {
+                return Ok(Some(Event::Done(d)));
+            }
+            if let Some(b) = heartbeats.recv()? {
+                return Ok(Some(Event::Heartbeat(b)));
+            }
+            let timed = self.dispatcher.unfinished() > 0 && Instant::now() >= self.next_dispatch;
+            if self.dispatch_due || timed {
+                return Ok(Some(Event::Dispatch));
+            }
+        }
+        if self.holding_frames() {
+            return Ok(None);
+        }
+        Ok(self.frames.recv()?.map(Event::Frame))
+    }
+
+    fn handle(&mut self, event: Event) -> Result<(), StageError> {
+        // Any message may let the dispatcher assign (a frame's jobs, a freed worker).
+        self.dispatch_due = !matches!(event, Event::Dispatch);
+        match event {
+            Event::Track(u) => self.on_track(u),
+            Event::Done(d) => {
+                self.dispatcher.done(d.job_id);
+                Ok(())
+            }
+            Event::Heartbeat(b) => {
+                let gave_up = self.dispatcher.heartbeat(&b, now_ns());
+                self.give_up(gave_up)
+            }
+            Event::Dispatch => self.on_dispatch(),
+            Event::Frame(sample) => self.on_frame(sample),
+        }
+    }
+
+    fn wake_at(&self) -> Option<Instant> {
+        (self.coarse.is_some() && self.dispatcher.unfinished() > 0).then_some(self.next_dispatch)
+    }
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let node = Node::new(&cfg.run, "classifier")?;
+    let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
+    let tracking = cfg.track.enabled && cfg.coarse.enabled;
+    let (tracker, labels) = crate::track::of(cfg, rules.target);
+    let q = &cfg.queues;
+    let coarse = if cfg.coarse.enabled {
+        Some((
+            node.input(&topics::heartbeats())?,
+            node.input(&topics::done())?,
+            node.output(&topics::failed())?,
+        ))
+    } else {
+        None
+    };
+    let tracking = if tracking {
+        Some((
+            node.output(&topics::follow(q.follow))?,
+            node.input(&topics::tracks())?,
+        ))
+    } else {
+        None
+    };
+    let mut stage = ClassifierProcess {
+        cfg,
+        node: &node,
+        classifier: load_classifier(cfg)?,
+        cadence: Cadence::of(cfg),
+        rules,
+        tracker,
+        labels,
+        frames: node.input(&topics::frames(q.frames))?,
+        detections: node.output(&topics::detections(q.detections))?,
+        coarse,
+        tracking,
+        follows: HashMap::new(),
+        next_follow: FOLLOW_IDS,
+        coarse_out: HashSet::new(),
+        job_outputs: HashMap::new(),
+        dispatcher: Dispatcher::new(
+            cfg.supervise.worker_timeout_ms.saturating_mul(1_000_000),
+            q.jobs.depth,
+        ),
+        dispatch_due: false,
+        next_dispatch: Instant::now(),
+        expected_seq: 0,
+        refused_before: 0,
+    };
+    node.run(&mut stage)?;
     crate::report::write(cfg, &node, "classifier")
 }

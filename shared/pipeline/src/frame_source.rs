@@ -13,7 +13,8 @@ use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::{Dataset, Frame, Scene};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{FrameHeader, GtObject, Point, SkipReason, StreamEnd, MAX_OBJECTS};
-use posepipe_ipc::{topics, Flow, Node};
+use posepipe_ipc::node::SliceOutput;
+use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::to_row_major;
 
 use crate::config::{Camera, SourceFormat};
@@ -353,56 +354,126 @@ pub fn frames_topic(
     topics::frames(cfg.queues.frames).fixed_len(frame_len)
 }
 
+/// The frame-source process: reads each frame ahead, sends it when its time comes.
+struct Source<'a> {
+    frames: &'a [FrameRef<'a>],
+    selection: FrameSelection,
+    order: Box<dyn Iterator<Item = usize> + 'a>,
+    frame_len: usize,
+    output: SliceOutput<FrameHeader, u8>,
+    payload: Vec<u8>,
+    /// The frame read and waiting for its time.
+    ready: Option<FrameHeader>,
+    period: Option<Duration>,
+    next: Instant,
+    sent: u64,
+    skipped: [u64; posepipe_ipc::msg::SKIP_REASONS],
+    at_end: bool,
+}
+
+/// What happens to the source: a frame is to be read, or the one read is due.
+enum Event {
+    Read(usize),
+    Send,
+}
+
+impl Source<'_> {
+    fn skip(&mut self, why: SkipReason) {
+        self.skipped[why as usize - 1] += 1;
+    }
+
+    fn on_read(&mut self, i: usize) {
+        let h = match read_frame(self.sent, self.frames[i], &mut self.payload) {
+            Ok(h) => h,
+            Err(why) => return self.skip(why),
+        };
+        if self.payload.len() != self.frame_len {
+            tracing::warn!(
+                "frame {i}: {}x{}, not the stream's size ({} bytes a frame); skipped",
+                h.width,
+                h.height,
+                self.frame_len
+            );
+            return self.skip(SkipReason::NotStreamSize);
+        }
+        self.ready = Some(h);
+    }
+
+    fn on_send(&mut self) -> Result<(), StageError> {
+        let Some(mut h) = self.ready.take() else {
+            return Ok(());
+        };
+        if let Some(p) = self.period {
+            self.next += p;
+        }
+        h.trace.mark(Point::Capture);
+        h.trace.mark(Point::SourceSent);
+        self.output.send(h, &self.payload)?;
+        self.sent += 1;
+        Ok(())
+    }
+}
+
+impl Stage for Source<'_> {
+    type Event = Event;
+    type Error = StageError;
+
+    fn next_event(&mut self) -> Result<Option<Event>, StageError> {
+        if self.ready.is_some() {
+            let due = self.period.is_none() || Instant::now() >= self.next;
+            return Ok(due.then_some(Event::Send));
+        }
+        match self.order.next() {
+            Some(i) => Ok(Some(Event::Read(i))),
+            None => {
+                self.at_end = true;
+                Ok(None)
+            }
+        }
+    }
+
+    fn handle(&mut self, event: Event) -> Result<(), StageError> {
+        match event {
+            Event::Read(i) => {
+                self.on_read(i);
+                Ok(())
+            }
+            Event::Send => self.on_send(),
+        }
+    }
+
+    fn wake_at(&self) -> Option<Instant> {
+        self.ready.and(self.period).map(|_| self.next)
+    }
+
+    fn finished(&self) -> bool {
+        self.at_end || self.selection.enough(self.sent)
+    }
+}
+
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "frame-source")?;
     let replay = Replay::open(cfg)?;
     let frames = replay.frames();
     let selection = FrameSelection::of(&cfg.source);
-    let mut payload = Vec::new();
     let frame_len = frame_len(&replay, cfg);
-    let output = node.output(&frames_topic(cfg, frame_len))?;
+    let mut source = Source {
+        frames: &frames,
+        order: Box::new(selection.order(frames.len())),
+        selection,
+        frame_len,
+        output: node.output(&frames_topic(cfg, frame_len))?,
+        payload: Vec::new(),
+        ready: None,
+        period: (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps)),
+        next: Instant::now(),
+        sent: 0,
+        skipped: [0; posepipe_ipc::msg::SKIP_REASONS],
+        at_end: false,
+    };
     let end = node.output(&topics::stream_end())?;
-    let mut order = selection.order(frames.len());
-    let period = (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps));
-    let (mut sent, mut skipped) = (0u64, [0u64; posepipe_ipc::msg::SKIP_REASONS]);
-    let mut skip = |why: SkipReason| skipped[why as usize - 1] += 1;
-    let mut next = Instant::now();
-    node.run(|stopping| {
-        if stopping || selection.enough(sent) {
-            return Ok::<_, StageError>(Flow::Done);
-        }
-        let Some(i) = order.next() else {
-            return Ok(Flow::Done);
-        };
-        let mut h = match read_frame(sent, frames[i], &mut payload) {
-            Ok(h) => h,
-            Err(why) => {
-                skip(why);
-                return Ok(Flow::Busy);
-            }
-        };
-        if payload.len() != frame_len {
-            tracing::warn!(
-                "frame {i}: {}x{}, not the stream's size ({frame_len} bytes a frame); skipped",
-                h.width,
-                h.height
-            );
-            skip(SkipReason::NotStreamSize);
-            return Ok(Flow::Busy);
-        }
-        if let Some(p) = period {
-            let now = Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
-            }
-            next += p;
-        }
-        h.trace.mark(Point::Capture);
-        h.trace.mark(Point::SourceSent);
-        output.send(h, &payload)?;
-        sent += 1;
-        Ok(Flow::Busy)
-    })?;
+    node.run(&mut source)?;
+    let (sent, skipped) = (source.sent, source.skipped);
     let skipped_total: u64 = skipped.iter().sum();
     end.send(StreamEnd {
         frames_sent: sent,

@@ -20,7 +20,8 @@ use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
 use crate::record::ObjectRecord;
 use crate::refiner::refine_coarse;
 use crate::track::{
-    doubt, finish_tracked_coarse, sighting, tracked_job, waiting_result, Labels, Step, Tracker, Why,
+    finish_tracked_coarse, react, sighting, tracked_job, waiting_result, AfterLoss, Labels, Step,
+    Tracker, Why,
 };
 use crate::worker::{register, CoarseSettings};
 use crate::{Config, StageError};
@@ -107,11 +108,12 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                     let coarse = |jh: &JobHeader| {
                         let mut r = PoseResult::for_job(jh, 0);
                         r.trace.mark(Point::WorkerIn);
-                        let scene = register(views, settings, jh, &job.points, &mut r);
+                        let outcome = register(views, settings, jh, &job.points);
+                        let mut r = outcome.result(r);
                         r.trace.mark(Point::WorkerOut);
                         if cfg.refine.enabled {
                             r.trace.mark(Point::RefinerIn);
-                            if let Some(scene) = &scene {
+                            if let Some(scene) = &outcome.scene {
                                 refine_coarse(views, cfg, &mut r, &scene.fine);
                             }
                             r.trace.mark(Point::RefinerOut);
@@ -171,26 +173,23 @@ fn track_object(
             let (mut r, outcome) = follower.follow(&tracked_job(jh, &step), points);
             match outcome {
                 Ok(pose) => {
-                    tracker.record(track, seq, pose, view, false);
+                    react::followed(tracker, track, seq, pose, view);
                     r.trace.mark(Point::SinkIn);
                     return r;
                 }
-                Err(_) => {
-                    doubt(labels.as_deref_mut(), tracker.get(track));
-                    if !tracker.lose(track, seq) {
-                        let retry = tracker.get(track).and_then(|t| t.retry_seq).unwrap_or(seq);
-                        return waiting_result(jh, track, Tracked::Suspended, retry);
+                Err(_) => match react::lost(tracker, labels.as_deref_mut(), track, seq) {
+                    AfterLoss::Recover => (track, Why::Lost),
+                    AfterLoss::Suspended { retry_seq } => {
+                        return waiting_result(jh, track, Tracked::Suspended, retry_seq)
                     }
-                    (track, Why::Lost)
-                }
+                },
             }
         }
         Step::Coarse { track, why, .. } => (track, why),
         // The first coarse result is known at once here: only a track it ended could wait.
         Step::Awaiting { track } => (track, Why::New),
         Step::Deferred { track, retry_seq } => {
-            // Waiting, its label stays in doubt: a new one retries at once.
-            doubt(labels, tracker.get(track));
+            react::deferred(tracker, labels, track);
             return waiting_result(jh, track, Tracked::Deferred, retry_seq);
         }
     };
@@ -199,11 +198,8 @@ fn track_object(
         _ => None,
     };
     let mut r = coarse(&tracked_job(jh, &Step::Coarse { track, why, prior }));
-    if finish_tracked_coarse(&mut r) {
-        let pose = from_row_major(&r.camera_from_model);
-        tracker.record(track, seq, pose, r.view, true);
-    } else {
-        doubt(labels, tracker.fail(track, seq));
-    }
+    let found =
+        finish_tracked_coarse(&mut r).then(|| (from_row_major(&r.camera_from_model), r.view));
+    react::coarse(tracker, labels, track, seq, found);
     r
 }

@@ -11,7 +11,8 @@
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_ipc::{topics, Flow, Node};
+use posepipe_ipc::node::{Output, Received, SliceInput};
+use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{refine_view, Fine};
 use posepipe_registration::transform::{from_row_major, to_row_major};
@@ -138,64 +139,70 @@ pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, sc
     r.set_reason("");
 }
 
-pub fn run(cfg: &Config) -> Result<(), StageError> {
-    let node = Node::new(&cfg.run, "refiner")?;
-    let views = PreparedViews::load(&cfg.coarse.db)?;
-    let settings = CoarseSettings::of(cfg, &views)?;
-    let mut follower = Follower::new(&views, &settings.prepare, cfg);
-    let q = &cfg.queues;
-    let input = node.input(&topics::coarse(q.coarse))?;
-    let out = node.output(&topics::poses(q.poses))?;
-    let (follows, tracks) = if cfg.track.enabled {
-        (
-            Some(node.input(&topics::follow(q.follow))?),
-            Some(node.output(&topics::tracks())?),
-        )
-    } else {
-        (None, None)
-    };
-    node.run(|stopping| {
-        if stopping {
-            return Ok::<_, StageError>(Flow::Done);
+/// The refiner process: refines coarse results and follows tracked objects.
+struct Refiner<'a> {
+    cfg: &'a Config,
+    views: &'a PreparedViews,
+    follower: Follower<'a>,
+    coarse: SliceInput<PoseResult, f32>,
+    poses: Output<PoseResult>,
+    /// With tracking: the follow jobs in, the tracks' outcomes out.
+    tracking: Option<(SliceInput<JobHeader, f32>, Output<TrackUpdate>)>,
+    /// The two inputs take turns, so neither waits behind the other.
+    follow_turn: bool,
+}
+
+/// What happens to the refiner: a coarse result or a follow job arrives.
+enum Event {
+    Coarse(Received<PoseResult, f32>),
+    Follow(Received<JobHeader, f32>),
+}
+
+impl Refiner<'_> {
+    fn take_follow(&self) -> Result<Option<Event>, StageError> {
+        match &self.tracking {
+            Some((follows, _)) => Ok(follows.recv()?.map(Event::Follow)),
+            None => Ok(None),
         }
-        let mut busy = false;
-        if let (Some(follows), Some(tracks)) = (&follows, &tracks) {
-            if let Some(sample) = follows.recv()? {
-                let h = *sample.header();
-                let (r, outcome) = follower.follow(&h, sample.payload());
-                drop(sample);
-                let mut u = TrackUpdate {
-                    track_id: h.track_id,
-                    job_id: h.job_id,
-                    seq: h.seq,
-                    view: h.view,
-                    ..Default::default()
-                };
-                match outcome {
-                    Ok(pose) => {
-                        u.outcome = TrackOutcome::Followed as u32;
-                        u.camera_from_model = to_row_major(&pose);
-                        tracks.send(u)?;
-                        out.send(r)?;
-                    }
-                    // Its result comes from the coarse recovery the classifier asks for.
-                    Err(_) => {
-                        u.outcome = TrackOutcome::Lost as u32;
-                        tracks.send(u)?;
-                    }
-                }
-                busy = true;
+    }
+
+    fn on_follow(&mut self, sample: Received<JobHeader, f32>) -> Result<(), StageError> {
+        let Some((_, tracks)) = &self.tracking else {
+            return Ok(());
+        };
+        let h = *sample.header();
+        let (r, outcome) = self.follower.follow(&h, sample.payload());
+        drop(sample);
+        let mut u = TrackUpdate {
+            track_id: h.track_id,
+            job_id: h.job_id,
+            seq: h.seq,
+            view: h.view,
+            ..Default::default()
+        };
+        match outcome {
+            Ok(pose) => {
+                u.outcome = TrackOutcome::Followed as u32;
+                u.camera_from_model = to_row_major(&pose);
+                tracks.send(u)?;
+                self.poses.send(r)?;
+            }
+            // Its result comes from the coarse recovery the classifier asks for.
+            Err(_) => {
+                u.outcome = TrackOutcome::Lost as u32;
+                tracks.send(u)?;
             }
         }
-        let Some(sample) = input.recv()? else {
-            return Ok(if busy { Flow::Busy } else { Flow::Idle });
-        };
+        Ok(())
+    }
+
+    fn on_coarse(&mut self, sample: Received<PoseResult, f32>) -> Result<(), StageError> {
         let mut r = *sample.header();
         r.trace.mark(Point::RefinerIn);
-        refine_coarse(&views, cfg, &mut r, &fine_of(sample.payload()));
+        refine_coarse(self.views, self.cfg, &mut r, &fine_of(sample.payload()));
         drop(sample);
         r.trace.mark(Point::RefinerOut);
-        if let (Some(tracks), true) = (&tracks, r.track_id != 0) {
+        if let (Some((_, tracks)), true) = (&self.tracking, r.track_id != 0) {
             let found = finish_tracked_coarse(&mut r);
             tracks.send(TrackUpdate {
                 track_id: r.track_id,
@@ -210,9 +217,64 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
                 camera_from_model: r.camera_from_model,
             })?;
         }
-        out.send(r)?;
-        Ok(Flow::Busy)
-    })?;
+        self.poses.send(r)?;
+        Ok(())
+    }
+}
+
+impl Stage for Refiner<'_> {
+    type Event = Event;
+    type Error = StageError;
+
+    fn next_event(&mut self) -> Result<Option<Event>, StageError> {
+        let follow_first = self.follow_turn;
+        if follow_first {
+            if let Some(e) = self.take_follow()? {
+                self.follow_turn = false;
+                return Ok(Some(e));
+            }
+        }
+        if let Some(s) = self.coarse.recv()? {
+            self.follow_turn = true;
+            return Ok(Some(Event::Coarse(s)));
+        }
+        if follow_first {
+            return Ok(None);
+        }
+        self.take_follow()
+    }
+
+    fn handle(&mut self, event: Event) -> Result<(), StageError> {
+        match event {
+            Event::Coarse(s) => self.on_coarse(s),
+            Event::Follow(s) => self.on_follow(s),
+        }
+    }
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let node = Node::new(&cfg.run, "refiner")?;
+    let views = PreparedViews::load(&cfg.coarse.db)?;
+    let settings = CoarseSettings::of(cfg, &views)?;
+    let q = &cfg.queues;
+    let tracking = if cfg.track.enabled {
+        Some((
+            node.input(&topics::follow(q.follow))?,
+            node.output(&topics::tracks())?,
+        ))
+    } else {
+        None
+    };
+    let mut refiner = Refiner {
+        cfg,
+        views: &views,
+        follower: Follower::new(&views, &settings.prepare, cfg),
+        coarse: node.input(&topics::coarse(q.coarse))?,
+        poses: node.output(&topics::poses(q.poses))?,
+        tracking,
+        follow_turn: true,
+    };
+    node.run(&mut refiner)?;
     crate::report::write(cfg, &node, "refiner")
 }
 

@@ -28,9 +28,9 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use posepipe_ipc::msg::*;
-use posepipe_ipc::node::Output;
+use posepipe_ipc::node::{Input, Output, SliceInput};
 use posepipe_ipc::published::FrameResult;
-use posepipe_ipc::{clock, topics, Flow, Node};
+use posepipe_ipc::{clock, topics, Node, Stage};
 
 use crate::record::{FramesDropped, ObjectRecord, Summary};
 use crate::{Config, StageError};
@@ -290,6 +290,168 @@ impl Books {
     }
 }
 
+/// How often the sink prints its live line.
+const LIVE_PERIOD: Duration = Duration::from_secs(2);
+
+/// What the sink counts about the stream, beside its [`Books`] of objects.
+#[derive(Debug, Default)]
+struct Stream {
+    first_frame: Option<Instant>,
+    end: Option<StreamEnd>,
+    received: u64,
+    next_seq: u64,
+    dropped_at_classifier: u64,
+    dropped_detections: u64,
+    overflow: u64,
+    /// The stages that ran (`stage::*` bits, from the detections).
+    stages: u32,
+    empty_frames: BTreeMap<String, u64>,
+    interrupted: bool,
+}
+
+/// The sink process: books every detection and result, publishes complete frames.
+struct Sink {
+    books: Books,
+    stream: Stream,
+    detections: Input<Detections>,
+    /// Final results: the refiner's (`poses`) or the workers' (`coarse`, refinement off),
+    /// and the dispatcher's `failed`.
+    poses: Option<Input<PoseResult>>,
+    failed: Option<Input<PoseResult>>,
+    coarse: Option<SliceInput<PoseResult, f32>>,
+    end: Input<StreamEnd>,
+    window: u64,
+    last_msg: Instant,
+    last_live: Instant,
+}
+
+/// What happens to the sink: a message on one of its inputs, or its live line is due.
+enum Event {
+    Detections(Detections),
+    Result(PoseResult),
+    StreamEnd(StreamEnd),
+    Live,
+}
+
+impl Sink {
+    fn on_detections(&mut self, d: Detections) -> Result<(), StageError> {
+        let (books, st) = (&mut self.books, &mut self.stream);
+        st.first_frame.get_or_insert_with(Instant::now);
+        let mut tr = d.trace;
+        tr.mark(Point::SinkIn);
+        if d.seq < books.watermark {
+            books.late += 1;
+            return Ok(());
+        }
+        if !books.seen.insert(d.seq) {
+            books.duplicates += 1;
+            return Ok(());
+        }
+        st.received += 1;
+        st.stages = d.stages;
+        st.dropped_at_classifier += d.frames_dropped_before;
+        // A gap the classifier did not report was lost on the detections queue.
+        if d.seq >= st.next_seq {
+            let gap = d.seq - st.next_seq;
+            st.dropped_detections += gap.saturating_sub(d.frames_dropped_before);
+            st.next_seq = d.seq + 1;
+        }
+        st.overflow += d.overflow as u64;
+        if let Some(e) = EmptyFrame::from_u32(d.empty) {
+            *st.empty_frames.entry(e.name().to_string()).or_default() += 1;
+        }
+        books.open_frame(&d, &tr)?;
+        for det in d.objects() {
+            let dispatched = det.state == ObjectState::Dispatched as u32;
+            books.detection(ObjectRecord::detection(&d, det, &tr), dispatched)?;
+        }
+        books.close_below(d.seq.saturating_sub(self.window))
+    }
+
+    fn on_live(&mut self) {
+        let st = &self.stream;
+        let secs = st.first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        eprintln!(
+            "sink: {} frames ({:.1}/s), {} objects done, {} waiting",
+            st.received,
+            st.received as f64 / secs.max(1e-9),
+            self.books.written,
+            self.books.waiting.len()
+        );
+        self.last_live = Instant::now();
+    }
+
+    fn take(&mut self) -> Result<Option<Event>, StageError> {
+        if let Some(d) = self.detections.recv()? {
+            return Ok(Some(Event::Detections(d)));
+        }
+        for input in [&self.poses, &self.failed].into_iter().flatten() {
+            if let Some(r) = input.recv()? {
+                return Ok(Some(Event::Result(r)));
+            }
+        }
+        if let Some(c) = &self.coarse {
+            if let Some(s) = c.recv()? {
+                return Ok(Some(Event::Result(*s.header())));
+            }
+        }
+        Ok(self.end.recv()?.map(Event::StreamEnd))
+    }
+}
+
+impl Stage for Sink {
+    type Event = Event;
+    type Error = StageError;
+
+    fn next_event(&mut self) -> Result<Option<Event>, StageError> {
+        let event = self.take()?;
+        if event.is_some() {
+            self.last_msg = Instant::now();
+            return Ok(event);
+        }
+        Ok((self.last_live.elapsed() > LIVE_PERIOD).then_some(Event::Live))
+    }
+
+    fn handle(&mut self, event: Event) -> Result<(), StageError> {
+        match event {
+            Event::Detections(d) => self.on_detections(d),
+            Event::Result(r) => self.books.result(r),
+            Event::StreamEnd(e) => {
+                self.stream.end = Some(e);
+                Ok(())
+            }
+            Event::Live => {
+                self.on_live();
+                Ok(())
+            }
+        }
+    }
+
+    fn wake_at(&self) -> Option<Instant> {
+        let live = self.last_live + LIVE_PERIOD;
+        let drain = self.stream.end.map(|_| self.last_msg + DRAIN_TIMEOUT);
+        Some(drain.map_or(live, |d| d.min(live)))
+    }
+
+    /// The stream has ended and every frame and object is accounted for, or no message came
+    /// for [`DRAIN_TIMEOUT`] since.
+    fn finished(&self) -> bool {
+        let st = &self.stream;
+        let Some(e) = &st.end else {
+            return false;
+        };
+        let all_frames =
+            st.received + st.dropped_at_classifier + st.dropped_detections >= e.frames_sent;
+        let all_objects = self.books.waiting.is_empty() && self.books.early.is_empty();
+        (all_frames && all_objects) || self.last_msg.elapsed() > DRAIN_TIMEOUT
+    }
+
+    fn stop(&mut self) -> Result<(), StageError> {
+        self.stream.interrupted = true;
+        Ok(())
+    }
+}
+
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let out = &cfg.sink.out;
     std::fs::create_dir_all(out).map_err(|source| StageError::Io {
@@ -303,7 +465,6 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "sink")?;
     let q = &cfg.queues;
     let detections = node.input(&topics::detections(q.detections))?;
-    // Final results: the refiner's, or the workers' when refinement is off.
     let (poses, coarse, failed) = if !cfg.coarse.enabled {
         (None, None, None)
     } else if cfg.refine.enabled {
@@ -313,115 +474,51 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         let coarse = node.input(&topics::coarse(q.coarse))?;
         (None, Some(coarse), Some(node.input(&topics::failed())?))
     };
-    let end = node.input(&topics::stream_end())?;
-    let mut books = Books::new(out, node.output(&topics::results(q.results))?)?;
-
     let started = Instant::now();
-    let mut first_frame: Option<Instant> = None;
-    let (mut last_msg, mut last_live) = (Instant::now(), Instant::now());
-    let mut stream_end: Option<StreamEnd> = None;
-    let (mut received, mut next_seq) = (0u64, 0u64);
-    let (mut dropped_at_classifier, mut dropped_detections) = (0u64, 0u64);
-    let (mut overflow, mut stages) = (0u64, 0u32);
-    let window = cfg.sink.max_open_frames.max(1);
-    let mut interrupted = false;
-    let mut empty_frames: BTreeMap<String, u64> = BTreeMap::new();
-
-    node.run(|stopping| {
-        if stopping {
-            interrupted = true;
-            return Ok::<_, StageError>(Flow::Done);
-        }
-        let mut busy = false;
-        while let Some(d) = detections.recv()? {
-            busy = true;
-            first_frame.get_or_insert_with(Instant::now);
-            let mut tr = d.trace;
-            tr.mark(Point::SinkIn);
-            if d.seq < books.watermark {
-                books.late += 1;
-                continue;
-            }
-            if !books.seen.insert(d.seq) {
-                books.duplicates += 1;
-                continue;
-            }
-            received += 1;
-            stages = d.stages;
-            dropped_at_classifier += d.frames_dropped_before;
-            // A gap the classifier did not report was lost on the detections queue.
-            if d.seq >= next_seq {
-                let gap = d.seq - next_seq;
-                dropped_detections += gap.saturating_sub(d.frames_dropped_before);
-                next_seq = d.seq + 1;
-            }
-            overflow += d.overflow as u64;
-            if let Some(e) = EmptyFrame::from_u32(d.empty) {
-                *empty_frames.entry(e.name().to_string()).or_default() += 1;
-            }
-            books.open_frame(&d, &tr)?;
-            for det in d.objects() {
-                let dispatched = det.state == ObjectState::Dispatched as u32;
-                books.detection(ObjectRecord::detection(&d, det, &tr), dispatched)?;
-            }
-            books.close_below(d.seq.saturating_sub(window))?;
-        }
-        for input in [&poses, &failed].into_iter().flatten() {
-            while let Some(r) = input.recv()? {
-                busy = true;
-                books.result(r)?;
-            }
-        }
-        if let Some(c) = &coarse {
-            while let Some(s) = c.recv()? {
-                busy = true;
-                books.result(*s.header())?;
-            }
-        }
-        if let Some(e) = end.recv()? {
-            stream_end = Some(e);
-            busy = true;
-        }
-        if busy {
-            last_msg = Instant::now();
-        }
-        if last_live.elapsed() > Duration::from_secs(2) {
-            let secs = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
-            eprintln!(
-                "sink: {received} frames ({:.1}/s), {} objects done, {} waiting",
-                received as f64 / secs.max(1e-9),
-                books.written,
-                books.waiting.len()
-            );
-            last_live = Instant::now();
-        }
-        if let Some(e) = &stream_end {
-            let all_frames = received + dropped_at_classifier + dropped_detections >= e.frames_sent;
-            let all_objects = books.waiting.is_empty() && books.early.is_empty();
-            if (all_frames && all_objects) || last_msg.elapsed() > DRAIN_TIMEOUT {
-                return Ok(Flow::Done);
-            }
-        }
-        Ok(if busy { Flow::Busy } else { Flow::Idle })
-    })?;
+    let mut sink = Sink {
+        books: Books::new(out, node.output(&topics::results(q.results))?)?,
+        stream: Stream::default(),
+        detections,
+        poses,
+        failed,
+        coarse,
+        end: node.input(&topics::stream_end())?,
+        window: cfg.sink.max_open_frames.max(1),
+        last_msg: Instant::now(),
+        last_live: Instant::now(),
+    };
+    node.run(&mut sink)?;
+    let Sink {
+        mut books, stream, ..
+    } = sink;
     let waiting = std::mem::take(&mut books.waiting);
     books.write_lost(waiting, "no result reached the sink before it stopped")?;
     books.close()?;
-    let frames_sent = stream_end.map(|e| e.frames_sent);
-    let elapsed = first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
+    let mut summary = summarize(cfg, &books, &stream, started);
+    crate::report::add_refused(&mut summary, "sink", &node.refused());
+    write_file(
+        &out.join("summary.json"),
+        &serde_json::to_string_pretty(&summary).expect("json"),
+    )
+}
+
+/// The run's summary from the sink's books and its stream counts.
+fn summarize(cfg: &Config, books: &Books, st: &Stream, started: Instant) -> Summary {
+    let frames_sent = st.end.map(|e| e.frames_sent);
+    let elapsed = st.first_frame.map_or(0.0, |t| t.elapsed().as_secs_f64());
     let mut ran: Vec<String> = [
         (stage::CLASSIFY, "classify"),
         (stage::COARSE, "coarse"),
         (stage::REFINE, "refine"),
     ]
     .iter()
-    .filter(|(bit, _)| stages & bit != 0)
+    .filter(|(bit, _)| st.stages & bit != 0)
     .map(|(_, name)| name.to_string())
     .collect();
-    if stages & stage::CLASSIFY == 0 && received > 0 {
+    if st.stages & stage::CLASSIFY == 0 && st.received > 0 {
         ran.insert(0, "ground-truth instances (classifier disabled)".into());
     }
-    let skipped_by_reason = stream_end.map_or_else(BTreeMap::new, |e| {
+    let skipped_by_reason = st.end.map_or_else(BTreeMap::new, |e| {
         SkipReason::ALL
             .iter()
             .zip(e.skipped_by_reason)
@@ -429,22 +526,22 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
             .map(|(why, n)| (why.name().to_string(), n))
             .collect()
     });
-    let mut summary = Summary {
+    let accounted = st.received + st.dropped_at_classifier + st.dropped_detections;
+    Summary {
         run: cfg.run.clone(),
         stages_ran: ran,
         frames_sent,
-        frames_skipped_at_source: stream_end.map_or(0, |e| e.frames_skipped),
+        frames_skipped_at_source: st.end.map_or(0, |e| e.frames_skipped),
         frames_skipped_by_reason: skipped_by_reason,
-        frames_received: received,
+        frames_received: st.received,
         frames_dropped: FramesDropped {
-            classifier_input_queue: dropped_at_classifier,
-            detections_queue: dropped_detections,
-            unaccounted: frames_sent
-                .map(|s| s.saturating_sub(received + dropped_at_classifier + dropped_detections)),
+            classifier_input_queue: st.dropped_at_classifier,
+            detections_queue: st.dropped_detections,
+            unaccounted: frames_sent.map(|s| s.saturating_sub(accounted)),
         },
         objects: books.written,
-        frames_without_objects: empty_frames,
-        objects_over_message_limit: overflow,
+        frames_without_objects: st.empty_frames.clone(),
+        objects_over_message_limit: st.overflow,
         outcomes: books.outcomes.clone(),
         lost: books.lost,
         duplicates: books.duplicates,
@@ -452,16 +549,11 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         frames_closed_by_watermark: books.closed_by_watermark,
         refused_messages: BTreeMap::new(),
         results_without_detection: books.early.len() as u64 + books.results_without_detection,
-        interrupted,
+        interrupted: st.interrupted,
         elapsed_s: elapsed,
-        fps: received as f64 / elapsed.max(1e-9),
+        fps: st.received as f64 / elapsed.max(1e-9),
         wall_s: started.elapsed().as_secs_f64(),
-    };
-    crate::report::add_refused(&mut summary, "sink", &node.refused());
-    write_file(
-        &out.join("summary.json"),
-        &serde_json::to_string_pretty(&summary).expect("json"),
-    )
+    }
 }
 
 #[cfg(test)]

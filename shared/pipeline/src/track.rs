@@ -625,6 +625,63 @@ pub fn doubt(labels: Option<&mut Labels>, track: Option<&Track>) {
     }
 }
 
+/// What a followed track's loss leads to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AfterLoss {
+    /// Its points go to coarse registration now.
+    Recover,
+    /// Recoveries are spent for now: it waits, retried at `retry_seq`.
+    Suspended { retry_seq: u64 },
+}
+
+/// The tracks' reactions to each outcome, written once for the in-process runner and the
+/// classifier process (the tracks' owner there). A loss or a coarse miss doubts the box's
+/// stage-1 label.
+pub mod react {
+    use super::*;
+
+    /// Followed: the track moves to `camera_from_model`.
+    pub fn followed(
+        t: &mut Tracker,
+        track: u64,
+        seq: u64,
+        camera_from_model: Matrix4<f64>,
+        view: u32,
+    ) {
+        t.record(track, seq, camera_from_model, view, false);
+    }
+
+    /// Lost while followed.
+    pub fn lost(t: &mut Tracker, labels: Option<&mut Labels>, track: u64, seq: u64) -> AfterLoss {
+        doubt(labels, t.get(track));
+        if t.lose(track, seq) {
+            AfterLoss::Recover
+        } else {
+            let retry_seq = t.get(track).and_then(|t| t.retry_seq).unwrap_or(seq);
+            AfterLoss::Suspended { retry_seq }
+        }
+    }
+
+    /// Coarse registration answered for the track: its pose and view, or `None` (not found).
+    pub fn coarse(
+        t: &mut Tracker,
+        labels: Option<&mut Labels>,
+        track: u64,
+        seq: u64,
+        found: Option<(Matrix4<f64>, u32)>,
+    ) {
+        match found {
+            Some((pose, view)) => t.record(track, seq, pose, view, true),
+            None => doubt(labels, t.fail(track, seq)),
+        }
+    }
+
+    /// Deferred (waiting, its label stays in doubt: a new one retries at once).
+    pub fn deferred(t: &Tracker, labels: Option<&mut Labels>, track: u64) {
+        doubt(labels, t.get(track));
+    }
+}
+
 /// The config's tracker, and its stage-1 labels when tracking is on; `target` is the
 /// resolved target instance (target mode).
 pub fn of(cfg: &crate::Config, target: Option<u32>) -> (Tracker, Option<Labels>) {

@@ -15,7 +15,8 @@ use std::time::Duration;
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_ipc::{topics, Flow, Node};
+use posepipe_ipc::node::{Output, Received, SliceInput, SliceOutput};
+use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{
     choose_view, coarse_view, prepare, refine_view, PrepareParams, Prepared, RegisterError,
@@ -92,37 +93,99 @@ fn verified_score(view: &Prepared, scene: &Prepared, res: &ViewResult, p: f32, v
     p as f64 * refined.score * box_overlap(&view.fine.points, t, &scene.fine.points)
 }
 
-/// Stage 2 of one job: fills the result's status and pose fields, and returns the prepared
-/// scene crop (`None` when it could not be prepared). Where stage 1 was unsure or its
-/// instance did not register, its runners-up are registered too and the best explained
-/// instance replaces its answer (`obj_id`, `score`; [`crate::verify`]).
+/// The instance stage 2 registered for a job.
+#[derive(Debug, Clone)]
+pub struct Registered {
+    pub obj_id: u32,
+    /// Stage 1's probability of this instance.
+    pub probability: f32,
+    /// Index of the stored view kept.
+    pub view: usize,
+    pub result: ViewResult,
+}
+
+/// What stage 2 made of one job.
+#[derive(Debug, Clone)]
+pub enum Verdict {
+    Found(Registered),
+    /// No view registered, or the crop could not be prepared: the reason.
+    NotFound(String),
+    /// The job cannot be registered (an instance the database lacks, a registration error).
+    Failed(String),
+}
+
+/// Stage 2's outcome for one job: the verdict, the prepared scene crop (`None` when it could
+/// not be prepared) and the time each part took.
+pub struct CoarseOutcome {
+    pub verdict: Verdict,
+    pub scene: Option<Prepared>,
+    pub prepare_ns: u64,
+    pub coarse_ns: u64,
+}
+
+impl CoarseOutcome {
+    /// The job's result: `base` (the job's [`PoseResult::for_job`]) with the outcome's status,
+    /// instance, view and pose.
+    pub fn result(&self, mut r: PoseResult) -> PoseResult {
+        r.prepare_ns = self.prepare_ns;
+        r.coarse_ns = self.coarse_ns;
+        if let Some(scene) = &self.scene {
+            r.scene_keypoints = scene.keypoints.len() as u32;
+        }
+        match &self.verdict {
+            Verdict::Found(f) => {
+                (r.obj_id, r.score) = (f.obj_id, f.probability);
+                r.status = JobStatus::Found as u32;
+                r.view = f.view as u32;
+                let c = &f.result.coarse;
+                r.inliers = c.inliers as u32;
+                r.correspondences = c.correspondences as u32;
+                r.coarse_rmse = c.inlier_rmse as f32;
+                r.camera_from_model = to_row_major(&f.result.target_from_source);
+                let starts = c.starts();
+                for (slot, t) in r.candidates.iter_mut().zip(&starts) {
+                    *slot = to_row_major(t);
+                }
+                r.candidate_count = starts.len().min(MAX_CANDIDATES) as u32;
+            }
+            Verdict::NotFound(why) => {
+                r.status = JobStatus::NotFound as u32;
+                r.set_reason(why);
+            }
+            Verdict::Failed(why) => {
+                r.status = JobStatus::Failed as u32;
+                r.set_reason(why);
+            }
+        }
+        r
+    }
+}
+
+/// Stage 2 of one job. Where stage 1 was unsure or its instance did not register, its
+/// runners-up are registered too and the best explained instance replaces its answer
+/// ([`crate::verify`]).
 pub fn register(
     views: &PreparedViews,
     settings: &CoarseSettings,
     h: &JobHeader,
     points: &[f32],
-    r: &mut PoseResult,
-) -> Option<Prepared> {
+) -> CoarseOutcome {
+    let outcome = |verdict, scene, prepare_ns, coarse_ns| CoarseOutcome {
+        verdict,
+        scene,
+        prepare_ns,
+        coarse_ns,
+    };
     let t = now_ns();
     if !views.contains(h.obj_id) {
-        r.status = JobStatus::Failed as u32;
-        r.set_reason(&format!(
-            "instance {} is not in the model database",
-            h.obj_id
-        ));
-        return None;
+        let why = format!("instance {} is not in the model database", h.obj_id);
+        return outcome(Verdict::Failed(why), None, 0, 0);
     }
     let scene = match prepare(&cloud_of(points), &settings.prepare) {
         Ok(s) => s,
-        Err(e) => {
-            r.status = JobStatus::NotFound as u32;
-            r.set_reason(&e.to_string());
-            r.prepare_ns = now_ns() - t;
-            return None;
-        }
+        Err(e) => return outcome(Verdict::NotFound(e.to_string()), None, now_ns() - t, 0),
     };
-    r.prepare_ns = now_ns() - t;
-    r.scene_keypoints = scene.keypoints.len() as u32;
+    let prepare_ns = now_ns() - t;
     let t = now_ns();
     let coarse = |obj_id: u32| -> Result<Option<(usize, ViewResult)>, RegisterError> {
         match views.views(obj_id) {
@@ -139,49 +202,41 @@ pub fn register(
     let mut hypotheses = vec![((h.obj_id, h.score), primary)];
     hypotheses.extend(runners_up.into_iter().map(|(id, p)| ((id, p), coarse(id))));
     let scored = hypotheses.len() > 1;
-    let mut best: Option<(u32, f32, usize, ViewResult, f64)> = None;
-    for ((obj_id, p), found) in hypotheses {
-        let found = match found {
-            Ok(found) => found,
+    // The best hypothesis and its score.
+    let mut best: Option<(Registered, f64)> = None;
+    for ((obj_id, probability), found) in hypotheses {
+        let (view, result) = match found {
+            Ok(Some(found)) => found,
+            Ok(None) => continue,
             Err(e) => {
-                r.status = JobStatus::Failed as u32;
-                r.set_reason(&e.to_string());
-                r.coarse_ns = now_ns() - t;
-                return Some(scene);
+                let why = Verdict::Failed(e.to_string());
+                return outcome(why, Some(scene), prepare_ns, now_ns() - t);
             }
         };
-        let Some((i, res)) = found else { continue };
-        let score = match (&settings.verify, views.view(obj_id, i)) {
-            (Some(v), Some(view)) if scored => verified_score(view, &scene, &res, p, v),
+        let score = match (&settings.verify, views.view(obj_id, view)) {
+            (Some(v), Some(stored)) if scored => {
+                verified_score(stored, &scene, &result, probability, v)
+            }
             _ => 1.0,
         };
         // Ties keep the earlier hypothesis: stage 1's answer first.
-        if best.as_ref().is_none_or(|b| score > b.4) {
-            best = Some((obj_id, p, i, res, score));
+        if best.as_ref().is_none_or(|(_, b)| score > *b) {
+            let registered = Registered {
+                obj_id,
+                probability,
+                view,
+                result,
+            };
+            best = Some((registered, score));
         }
     }
-    r.coarse_ns = now_ns() - t;
-    match best {
-        Some((obj_id, p, i, res, _)) => {
-            (r.obj_id, r.score) = (obj_id, p);
-            r.status = JobStatus::Found as u32;
-            r.view = i as u32;
-            r.inliers = res.coarse.inliers as u32;
-            r.correspondences = res.coarse.correspondences as u32;
-            r.coarse_rmse = res.coarse.inlier_rmse as f32;
-            r.camera_from_model = to_row_major(&res.target_from_source);
-            let starts = res.coarse.starts();
-            for (slot, t) in r.candidates.iter_mut().zip(&starts) {
-                *slot = to_row_major(t);
-            }
-            r.candidate_count = starts.len().min(MAX_CANDIDATES) as u32;
-        }
+    let verdict = match best {
+        Some((registered, _)) => Verdict::Found(registered),
         None => {
-            r.status = JobStatus::NotFound as u32;
-            r.set_reason("no view reached the minimum of consistent correspondences");
+            Verdict::NotFound("no view reached the minimum of consistent correspondences".into())
         }
-    }
-    Some(scene)
+    };
+    outcome(verdict, Some(scene), prepare_ns, now_ns() - t)
 }
 
 /// What the heartbeat thread reports, written by the job loop.
@@ -226,46 +281,92 @@ fn heartbeat_thread(
     })
 }
 
+/// The worker process: registers each job it receives.
+struct Worker<'a> {
+    id: u32,
+    pid: u32,
+    views: &'a PreparedViews,
+    settings: CoarseSettings,
+    jobs: SliceInput<JobHeader, f32>,
+    out: SliceOutput<PoseResult, f32>,
+    done_out: Output<JobDone>,
+    live: Arc<Liveness>,
+    done: u64,
+}
+
+/// What happens to a worker: a job arrives.
+enum Event {
+    Job(Received<JobHeader, f32>),
+}
+
+impl Worker<'_> {
+    fn on_job(&mut self, sample: Received<JobHeader, f32>) -> Result<(), StageError> {
+        self.live.busy.store(1, Ordering::Relaxed);
+        let mut h = *sample.header();
+        h.trace.mark(Point::WorkerIn);
+        let outcome = register(self.views, &self.settings, &h, sample.payload());
+        drop(sample);
+        let mut r = outcome.result(PoseResult::for_job(&h, self.id));
+        r.trace = h.trace;
+        r.trace.mark(Point::WorkerOut);
+        let fine = outcome.scene.as_ref().map(|s| &s.fine.cloud);
+        let len = fine.map_or(0, |f| f.len() * FINE_STRIDE);
+        self.out
+            .send_with(r, len, |i| fine.map_or(0.0, |f| fine_float(f, i)), |_| {})?;
+        self.done_out.send(JobDone {
+            job_id: h.job_id,
+            worker: self.id,
+            pid: self.pid,
+        })?;
+        self.done += 1;
+        self.live.done.store(self.done, Ordering::Relaxed);
+        self.live.busy.store(0, Ordering::Relaxed);
+        Ok(())
+    }
+}
+
+impl Stage for Worker<'_> {
+    type Event = Event;
+    type Error = StageError;
+
+    fn next_event(&mut self) -> Result<Option<Event>, StageError> {
+        Ok(self.jobs.recv()?.map(Event::Job))
+    }
+
+    fn handle(&mut self, event: Event) -> Result<(), StageError> {
+        match event {
+            Event::Job(sample) => self.on_job(sample),
+        }
+    }
+
+    /// Says it is leaving (the next beat carries it), then finishes what is queued.
+    fn stop(&mut self) -> Result<(), StageError> {
+        self.live.leaving.store(true, Ordering::Relaxed);
+        while let Some(sample) = self.jobs.recv()? {
+            self.on_job(sample)?;
+        }
+        Ok(())
+    }
+}
+
 pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, &format!("worker {id}"))?;
     let views = PreparedViews::load(&cfg.coarse.db)?;
-    let settings = CoarseSettings::of(cfg, &views)?;
     let q = &cfg.queues;
-    let jobs = node.input(&topics::jobs(id, q.jobs))?;
-    let out = node.output(&topics::coarse(q.coarse))?;
-    let done_out = node.output(&topics::done())?;
-    let pid = std::process::id();
     let live = Arc::new(Liveness::default());
+    let mut worker = Worker {
+        id,
+        pid: std::process::id(),
+        settings: CoarseSettings::of(cfg, &views)?,
+        views: &views,
+        jobs: node.input(&topics::jobs(id, q.jobs))?,
+        out: node.output(&topics::coarse(q.coarse))?,
+        done_out: node.output(&topics::done())?,
+        live: live.clone(),
+        done: 0,
+    };
     let beats = heartbeat_thread(cfg.run.clone(), id, live.clone());
-    let mut done = 0u64;
-    let result = node.run(|stopping| {
-        if stopping && !live.leaving.load(Ordering::Relaxed) {
-            // Asked to stop: say so (the next beat carries it), then drain what is queued.
-            live.leaving.store(true, Ordering::Relaxed);
-        }
-        let Some(sample) = jobs.recv()? else {
-            return Ok::<_, StageError>(if stopping { Flow::Done } else { Flow::Idle });
-        };
-        live.busy.store(1, Ordering::Relaxed);
-        let mut h = *sample.header();
-        h.trace.mark(Point::WorkerIn);
-        let mut r = PoseResult::for_job(&h, id);
-        let scene = register(&views, &settings, &h, sample.payload(), &mut r);
-        r.trace = h.trace;
-        r.trace.mark(Point::WorkerOut);
-        let fine = scene.as_ref().map(|s| &s.fine.cloud);
-        let len = fine.map_or(0, |f| f.len() * FINE_STRIDE);
-        out.send_with(r, len, |i| fine.map_or(0.0, |f| fine_float(f, i)), |_| {})?;
-        done_out.send(JobDone {
-            job_id: h.job_id,
-            worker: id,
-            pid,
-        })?;
-        done += 1;
-        live.done.store(done, Ordering::Relaxed);
-        live.busy.store(0, Ordering::Relaxed);
-        Ok(Flow::Busy)
-    });
+    let result = node.run(&mut worker);
     live.leaving.store(true, Ordering::Relaxed);
     live.stop.store(true, Ordering::Relaxed);
     let beats = beats
@@ -274,7 +375,7 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     result?;
     beats?;
     crate::report::write(cfg, &node, &format!("worker {id}"))?;
-    tracing::info!("worker {id}: {done} jobs done, leaving");
+    tracing::info!("worker {id}: {} jobs done, leaving", worker.done);
     Ok(())
 }
 
@@ -357,8 +458,9 @@ mod tests {
         let (views, settings, points, truth) = setup();
         assert_eq!(settings.verify.as_ref().map(|v| v.below), Some(0.9));
         let h = job(7, 0.6, (4, 0.35));
-        let mut r = PoseResult::for_job(&h, 0);
-        assert!(register(&views, &settings, &h, &points, &mut r).is_some());
+        let outcome = register(&views, &settings, &h, &points);
+        assert!(outcome.scene.is_some());
+        let r = outcome.result(PoseResult::for_job(&h, 0));
         assert_eq!(
             (r.status, r.obj_id, r.score),
             (JobStatus::Found as u32, 4, 0.35)
@@ -373,13 +475,12 @@ mod tests {
         let (views, mut settings, points, _) = setup();
         let mut tracked = job(7, 0.6, (4, 0.35));
         tracked.tracking = Tracked::New as u32;
-        let mut r = PoseResult::for_job(&tracked, 0);
-        register(&views, &settings, &tracked, &points, &mut r);
+        let r =
+            register(&views, &settings, &tracked, &points).result(PoseResult::for_job(&tracked, 0));
         assert_eq!(r.obj_id, 7);
         settings.verify = None;
         let h = job(7, 0.6, (4, 0.35));
-        let mut r = PoseResult::for_job(&h, 0);
-        register(&views, &settings, &h, &points, &mut r);
+        let r = register(&views, &settings, &h, &points).result(PoseResult::for_job(&h, 0));
         assert_eq!(r.obj_id, 7);
     }
 }

@@ -5,8 +5,9 @@
 //! it ends at the run's end-of-run message or on Ctrl-C).
 
 use posepipe_ipc::msg::ObjectState;
+use posepipe_ipc::node::Input;
 use posepipe_ipc::published::{FrameResult, ResultStatus};
-use posepipe_ipc::{clock, topics, Flow, Node, Policy, Queue};
+use posepipe_ipc::{clock, topics, BusError, Node, Policy, Queue, Stage};
 
 fn status_name(status: u32) -> &'static str {
     match status {
@@ -48,6 +49,42 @@ fn print_frame(f: &FrameResult) {
     }
 }
 
+/// Prints every frame result until the run's end-of-run message.
+struct Printer {
+    input: Input<FrameResult>,
+    received: u64,
+    ended: bool,
+}
+
+impl Stage for Printer {
+    type Event = FrameResult;
+    type Error = BusError;
+
+    fn next_event(&mut self) -> Result<Option<FrameResult>, BusError> {
+        self.input.recv()
+    }
+
+    fn handle(&mut self, f: FrameResult) -> Result<(), BusError> {
+        if f.end_of_run == 1 {
+            // Frames arrive as they complete (not always in seq order); a subscriber that
+            // fell behind lost the oldest.
+            println!(
+                "end of run: {} frames published, {} received",
+                f.frames, self.received
+            );
+            self.ended = true;
+        } else {
+            self.received += 1;
+            print_frame(&f);
+        }
+        Ok(())
+    }
+
+    fn finished(&self) -> bool {
+        self.ended
+    }
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
     let run = args
@@ -60,27 +97,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // The queue must be the run's (`queues.results`, default 64 drop-oldest).
     let node = Node::new(&run, "results-subscriber")?;
     let input = node.input(&topics::results(Queue::new(depth, Policy::DropOldest)))?;
-    let mut received = 0u64;
-    node.run(|stopping| {
-        if stopping {
-            return Ok::<_, posepipe_ipc::BusError>(Flow::Done);
-        }
-        let mut busy = false;
-        while let Some(f) = input.recv()? {
-            busy = true;
-            if f.end_of_run == 1 {
-                // Frames arrive as they complete (not always in seq order); a subscriber
-                // that fell behind lost the oldest.
-                println!(
-                    "end of run: {} frames published, {received} received",
-                    f.frames
-                );
-                return Ok(Flow::Done);
-            }
-            received += 1;
-            print_frame(&f);
-        }
-        Ok(if busy { Flow::Busy } else { Flow::Idle })
+    node.run(&mut Printer {
+        input,
+        received: 0,
+        ended: false,
     })?;
     Ok(())
 }

@@ -64,8 +64,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             obj_id: job.obj_id,
             ..Default::default()
         };
-        let mut r = PoseResult::for_job(&jh, 0);
-        if let Some(prepared) = register(&views, &settings, &jh, &job.points, &mut r) {
+        let outcome = register(&views, &settings, &jh, &job.points);
+        let mut r = outcome.result(PoseResult::for_job(&jh, 0));
+        if let Some(prepared) = &outcome.scene {
             if r.status == JobStatus::Found as u32 {
                 refine(&views, &cfg.refine, &mut r, &prepared.fine);
             }
