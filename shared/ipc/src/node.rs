@@ -69,6 +69,8 @@ pub struct Topic<T> {
     pub queue: Queue,
     /// Reader slots ([`Slots::PIPELINE`] unless set).
     pub slots: Slots,
+    /// Its writers notify its readers' run loops (true unless [`Topic::quiet`]).
+    pub wakes: bool,
     _t: PhantomData<fn() -> T>,
 }
 
@@ -93,7 +95,16 @@ impl<T> Topic<T> {
             name: name.into(),
             queue,
             slots: Slots::PIPELINE,
+            wakes: true,
             _t: PhantomData,
+        }
+    }
+
+    /// The same topic without notifications: a message waits for its reader's next wake.
+    pub fn quiet(self) -> Topic<T> {
+        Topic {
+            wakes: false,
+            ..self
         }
     }
 
@@ -201,12 +212,13 @@ pub struct SliceOutput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySen
 }
 
 /// The notifier of a topic's event service: wakes the topic's readers after a message.
-struct Wake(Notifier<Ipc>);
+/// `None` on a quiet topic.
+struct Wake(Option<Notifier<Ipc>>);
 
 impl Wake {
     fn notify(&self, service: &str) {
         // A lost notification only delays the reader to its next tick (PROGRESS_PERIOD).
-        if let Err(e) = self.0.notify() {
+        if let Some(Err(e)) = self.0.as_ref().map(|n| n.notify()) {
             tracing::debug!("{service}: readers not notified ({e:?})");
         }
     }
@@ -360,7 +372,9 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
             .buffer_size(self.queue.depth.max(1))
             .create()
             .map_err(port_err(&service))?;
-        node.listen(&service, self.slots)?;
+        if self.wakes {
+            node.listen(&service, self.slots)?;
+        }
         Ok(Input {
             port,
             service,
@@ -376,7 +390,11 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
             .backpressure_strategy(self.queue.policy.backpressure())
             .create()
             .map_err(port_err(&service))?;
-        let wake = node.notifier(&service, self.slots)?;
+        let wake = if self.wakes {
+            node.notifier(&service, self.slots)?
+        } else {
+            Wake(None)
+        };
         Ok(Output {
             port,
             wake,
@@ -564,7 +582,7 @@ impl Node {
             .notifier_builder()
             .create()
             .map_err(port_err(service))?;
-        Ok(Wake(notifier))
+        Ok(Wake(Some(notifier)))
     }
 
     fn fixed<T: Debug + ZeroCopySend + 'static>(

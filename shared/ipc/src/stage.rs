@@ -74,6 +74,9 @@ where
     }
 }
 
+/// How often a stage busy with events checks for a stop request.
+const STOP_CHECK: Duration = Duration::from_millis(10);
+
 fn wait_err(node: &Node, e: impl std::fmt::Debug) -> BusError {
     BusError::Wait {
         name: node.process.clone(),
@@ -115,6 +118,7 @@ impl Node {
             }
         };
         self.ready();
+        let mut last_stop_check = Instant::now();
         loop {
             if stage.finished() {
                 return Ok(());
@@ -123,8 +127,13 @@ impl Node {
                 stage.handle(event)?;
                 handled += 1;
                 report(handled);
-                if !self.tick(Duration::ZERO) {
-                    return stage.stop();
+                // Between events, a stop is checked every STOP_CHECK (the check sleeps 0 s: a
+                // system call).
+                if last_stop_check.elapsed() >= STOP_CHECK {
+                    if !self.tick(Duration::ZERO) {
+                        return stage.stop();
+                    }
+                    last_stop_check = Instant::now();
                 }
                 continue;
             }

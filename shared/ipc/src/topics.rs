@@ -82,13 +82,16 @@ pub fn failed() -> Topic<PoseResult> {
     Topic::new("failed", CONTROL_QUEUE)
 }
 
+/// Quiet: they do not wake the classifier (20 wakes a second with two workers); it reads them
+/// at its next wake (a message, its dispatch period while it holds jobs, or the progress
+/// period), far inside the worker timeout.
 pub fn heartbeats() -> Topic<Heartbeat> {
-    Topic::new("heartbeats", HEARTBEAT_QUEUE)
+    Topic::new("heartbeats", HEARTBEAT_QUEUE).quiet()
 }
 
-/// Each stage's loop progress, stages -> the launcher's watchdog.
+/// Each stage's loop progress, stages -> the launcher's watchdog (quiet: the launcher polls).
 pub fn progress() -> Topic<Progress> {
-    Topic::new("progress", PROGRESS_QUEUE)
+    Topic::new("progress", PROGRESS_QUEUE).quiet()
 }
 
 pub fn stream_end() -> Topic<StreamEnd> {

@@ -297,8 +297,13 @@ impl Stage for ClassifierProcess<'_> {
     }
 
     fn handle(&mut self, event: Event) -> Result<(), StageError> {
-        // Any message may let the dispatcher assign (a frame's jobs, a freed worker).
-        self.dispatch_due = !matches!(event, Event::Dispatch);
+        // A message may let the dispatcher assign or give up (a frame's jobs, a freed or
+        // silent worker), when it holds jobs (the frame's are submitted in its handler).
+        self.dispatch_due = match event {
+            Event::Dispatch => false,
+            Event::Frame(_) => true,
+            _ => self.dispatcher.unfinished() > 0,
+        };
         match event {
             Event::Track(u) => self.on_track(u),
             Event::Done(d) => {

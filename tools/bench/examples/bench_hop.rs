@@ -3,8 +3,10 @@
 //! The reader busy-polls and takes the monotonic time at receipt; the writer stamps the time
 //! just before sending, so each sample is one-way latency. For iceoryx2 two spans:
 //! `send -> receive` (the frame already in shared memory, as the frame-source writes it) and
-//! `fill + send -> receive` (copying the frame into the loaned sample first). Also the cost of
-//! the per-frame trace (one CLOCK_MONOTONIC read per point).
+//! `fill + send -> receive` (copying the frame into the loaned sample first); and the hop to a
+//! reader that is a [`Stage`] asleep in `Node::run` between frames, as every stage process
+//! is, woken by the writer's notification. Also the cost of the per-frame trace (one
+//! CLOCK_MONOTONIC read per point).
 //!
 //!     cargo run --release -p posepipe-bench --example bench_hop [FRAMES]
 
@@ -15,7 +17,8 @@ use std::time::Duration;
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{FrameHeader, Point, Trace, POINTS};
-use posepipe_ipc::{topics, Node, Policy, Queue};
+use posepipe_ipc::node::{SliceInput, SliceOutput};
+use posepipe_ipc::{topics, BusError, Node, Policy, Queue, Stage};
 
 const W: u32 = 640;
 const H: u32 = 480;
@@ -44,6 +47,87 @@ fn child_iox(run: &str, n: usize) {
         }
     }
     println!("{}", serde_json_line(&lat, &lat_fill));
+}
+
+/// A reader asleep in the run loop between frames: the latency is the wake-up's too.
+struct Woken {
+    input: SliceInput<FrameHeader, u8>,
+    lat: Vec<f64>,
+    n: usize,
+}
+
+impl Stage for Woken {
+    type Event = f64;
+    type Error = BusError;
+    fn next_event(&mut self) -> Result<Option<f64>, BusError> {
+        Ok(self.input.recv()?.map(|s| {
+            let t = now_ns();
+            (t - s.header().trace.t_ns[Point::SourceSent as usize]) as f64 / 1e3
+        }))
+    }
+    fn handle(&mut self, us: f64) -> Result<(), BusError> {
+        self.lat.push(us);
+        Ok(())
+    }
+    fn finished(&self) -> bool {
+        self.lat.len() >= self.n
+    }
+}
+
+fn child_wake(run: &str, n: usize) {
+    let node = Node::new(run, "reader").unwrap();
+    let input = node
+        .input(&topics::frames(Queue::new(4, Policy::Block)))
+        .unwrap();
+    let mut stage = Woken {
+        input,
+        lat: Vec::with_capacity(n),
+        n,
+    };
+    // Node::run announces `ready` on stdout.
+    node.run(&mut stage).unwrap();
+    println!("{}", serde_json_line(&stage.lat, &[]));
+}
+
+/// Starts `mode`'s reader, sends it `n` frames one at a time, returns its two latency lists.
+fn iceoryx2_hops(mode: &str, n: usize, frame: &[u8]) -> (Vec<f64>, Vec<f64>) {
+    let exe = std::env::current_exe().unwrap();
+    let run = format!("hop{}{mode}", std::process::id());
+    let node = Node::new(&run, "writer").unwrap();
+    // The frame-source's port: a fixed segment sized for its frames.
+    let topic = topics::frames(Queue::new(4, Policy::Block)).fixed_len(LEN);
+    let output: SliceOutput<FrameHeader, u8> = node.output(&topic).unwrap();
+    let mut child = Command::new(&exe)
+        .args([mode, &run, &n.to_string()])
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    for seq in 0..n as u64 {
+        let t_fill = now_ns();
+        let mut h = FrameHeader {
+            seq,
+            width: W,
+            height: H,
+            intrinsics: [525.0, 525.0, 319.5, 239.5],
+            depth_scale_m: 0.001,
+            ..Default::default()
+        };
+        h.trace.t_ns[Point::Capture as usize] = t_fill;
+        output
+            .send_copy_with(h, frame, |h| {
+                h.trace.t_ns[Point::SourceSent as usize] = now_ns();
+            })
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(2)); // one frame at a time: latency, not queueing
+    }
+    line.clear();
+    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
+    child.wait().unwrap();
+    parse(line.trim())
 }
 
 fn child_uds(path: &str, n: usize) {
@@ -86,49 +170,16 @@ fn main() {
     match args.get(1).map(String::as_str) {
         Some("child-iox") => return child_iox(&args[2], args[3].parse().unwrap()),
         Some("child-uds") => return child_uds(&args[2], args[3].parse().unwrap()),
+        Some("child-wake") => return child_wake(&args[2], args[3].parse().unwrap()),
         _ => {}
     }
     let n: usize = args.get(1).map(|s| s.parse().unwrap()).unwrap_or(500);
     let exe = std::env::current_exe().unwrap();
     let frame: Vec<u8> = (0..LEN).map(|i| (i * 31 % 251) as u8).collect();
 
-    // iceoryx2
-    let run = format!("hop{}", std::process::id());
-    let node = Node::new(&run, "writer").unwrap();
-    // The frame-source's port: a fixed segment sized for its frames.
-    let topic = topics::frames(Queue::new(4, Policy::Block)).fixed_len(LEN);
-    let output = node.output(&topic).unwrap();
-    let mut child = Command::new(&exe)
-        .args(["child-iox", &run, &n.to_string()])
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut out = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    std::thread::sleep(Duration::from_millis(100));
-    for seq in 0..n as u64 {
-        let t_fill = now_ns();
-        let mut h = FrameHeader {
-            seq,
-            width: W,
-            height: H,
-            intrinsics: [525.0, 525.0, 319.5, 239.5],
-            depth_scale_m: 0.001,
-            ..Default::default()
-        };
-        h.trace.t_ns[Point::Capture as usize] = t_fill;
-        output
-            .send_copy_with(h, &frame, |h| {
-                h.trace.t_ns[Point::SourceSent as usize] = now_ns();
-            })
-            .unwrap();
-        std::thread::sleep(Duration::from_millis(2)); // one frame at a time: latency, not queueing
-    }
-    line.clear();
-    std::io::BufRead::read_line(&mut out, &mut line).unwrap();
-    child.wait().unwrap();
-    let (mut iox, mut iox_fill) = parse(line.trim());
+    // iceoryx2: a busy-polling reader, then a stage asleep in its run loop.
+    let (mut iox, mut iox_fill) = iceoryx2_hops("child-iox", n, &frame);
+    let (mut woken, _) = iceoryx2_hops("child-wake", n, &frame);
 
     // Unix domain socket: the same bytes, written and read in full.
     let path = std::env::temp_dir().join(format!("pp-hop-{}.sock", std::process::id()));
@@ -185,6 +236,7 @@ fn main() {
     };
     let (a, ap) = row("iceoryx2 send -> receive", &mut iox);
     let (b, bp) = row("iceoryx2 fill + send -> receive", &mut iox_fill);
+    row("iceoryx2 send -> a sleeping stage", &mut woken);
     let (c, cp) = row("unix socket write -> read", &mut uds);
     println!(
         "ratio socket / iceoryx2: median {:.0}x (p99 {:.0}x); with the fill {:.1}x (p99 {:.1}x)",
