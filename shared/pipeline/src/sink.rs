@@ -326,6 +326,8 @@ struct Sink {
 }
 
 /// What happens to the sink: a message on one of its inputs, or its live line is due.
+// One event at a time, moved once: boxing the messages would only add an allocation each.
+#[allow(clippy::large_enum_variant)]
 enum Event {
     Detections(Detections),
     Result(PoseResult),

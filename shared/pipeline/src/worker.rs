@@ -105,6 +105,8 @@ pub struct Registered {
 }
 
 /// What stage 2 made of one job.
+// One per job, moved once into its outcome: boxing `Found` would only add an allocation.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Verdict {
     Found(Registered),
