@@ -30,6 +30,23 @@ use serde::{Deserialize, Serialize};
 
 pub use plane::Plane;
 
+/// Intersection over union of two pixel boxes `[x, y, w, h]` (0 when both are empty), the one
+/// 2-D overlap the tracker, the labels and the detection metrics use.
+pub fn box_iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
+    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
+    let (x1, y1) = (
+        (a[0] + a[2]).min(b[0] + b[2]),
+        (a[1] + a[3]).min(b[1] + b[3]),
+    );
+    let inter = ((x1 - x0).max(0) as f64) * ((y1 - y0).max(0) as f64);
+    let union = (a[2] as f64 * a[3] as f64) + (b[2] as f64 * b[3] as f64) - inter;
+    if union > 0.0 {
+        inter / union
+    } else {
+        0.0
+    }
+}
+
 /// Proposal parameters; the defaults suit a table-top at 0.5 to 2 m seen by a Kinect-class
 /// camera.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -288,6 +305,14 @@ fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn box_iou_by_hand() {
+        assert_eq!(box_iou(&[0, 0, 10, 10], &[0, 0, 10, 10]), 1.0);
+        assert!((box_iou(&[0, 0, 10, 10], &[5, 0, 10, 10]) - 50.0 / 150.0).abs() < 1e-12);
+        assert_eq!(box_iou(&[0, 0, 10, 10], &[20, 20, 5, 5]), 0.0);
+        assert_eq!(box_iou(&[0, 0, 0, 0], &[0, 0, 0, 0]), 0.0);
+    }
 
     const K: Intrinsics = Intrinsics {
         fx: 525.0,

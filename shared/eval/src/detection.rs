@@ -10,6 +10,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use posepipe_datasets::bop::Dataset;
+use posepipe_detect::box_iou;
 use posepipe_ipc::msg::ObjectState;
 use posepipe_pipeline::record::ObjectRecord;
 use posepipe_registration::transform::to_row_major;
@@ -28,22 +29,6 @@ pub struct DetectionScores {
     pub matched: usize,
     /// Annotated objects that count.
     pub truth: usize,
-}
-
-/// IoU of two `[x, y, w, h]` boxes.
-pub fn box_iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
-    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
-    let (x1, y1) = (
-        (a[0] + a[2]).min(b[0] + b[2]),
-        (a[1] + a[3]).min(b[1] + b[3]),
-    );
-    let inter = ((x1 - x0).max(0) as f64) * ((y1 - y0).max(0) as f64);
-    let union = (a[2] as f64 * a[3] as f64) + (b[2] as f64 * b[3] as f64) - inter;
-    if union > 0.0 {
-        inter / union
-    } else {
-        0.0
-    }
 }
 
 /// The first `frames` frames of `split` in replay order are the run's; `records` are its
@@ -162,12 +147,4 @@ pub fn match_proposals(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn box_iou_by_hand() {
-        assert_eq!(box_iou(&[0, 0, 10, 10], &[0, 0, 10, 10]), 1.0);
-        assert!((box_iou(&[0, 0, 10, 10], &[5, 0, 10, 10]) - 50.0 / 150.0).abs() < 1e-12);
-        assert_eq!(box_iou(&[0, 0, 10, 10], &[20, 20, 5, 5]), 0.0);
-        assert_eq!(box_iou(&[0, 0, 0, 0], &[0, 0, 0, 0]), 0.0);
-    }
 }

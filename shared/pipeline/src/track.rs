@@ -38,9 +38,10 @@ use serde::{Deserialize, Serialize};
 
 use posepipe_registration::icp::RegistrationResult;
 
+use posepipe_detect::box_iou;
 pub use posepipe_ipc::msg::Tracked;
 use posepipe_ipc::msg::{Detection, JobHeader, JobStatus, PoseResult};
-use posepipe_registration::transform::to_row_major;
+use posepipe_registration::transform::{pose_error, to_row_major};
 
 use crate::crop::JOB_STRIDE;
 
@@ -109,7 +110,7 @@ impl Default for TrackParams {
 impl TrackParams {
     /// Why a tracked ICP result from `start` lost its object, or `None` when it holds.
     pub fn lost(&self, start: &Matrix4<f64>, r: &RegistrationResult) -> Option<String> {
-        let (dt, dr) = pose_change(start, &r.target_from_source);
+        let (dr, dt) = pose_error(start, &r.target_from_source);
         if r.fitness < self.min_fitness {
             Some(format!(
                 "track lost: ICP fitness {:.2} < {:.2}",
@@ -256,30 +257,8 @@ pub struct Tracker {
     next_id: u64,
 }
 
-fn iou(a: [i32; 4], b: [i32; 4]) -> f64 {
-    let (ax1, ay1, ax2, ay2) = (a[0], a[1], a[0] + a[2], a[1] + a[3]);
-    let (bx1, by1, bx2, by2) = (b[0], b[1], b[0] + b[2], b[1] + b[3]);
-    let w = (ax2.min(bx2) - ax1.max(bx1)).max(0) as f64;
-    let h = (ay2.min(by2) - ay1.max(by1)).max(0) as f64;
-    let inter = w * h;
-    let union = (a[2] * a[3] + b[2] * b[3]) as f64 - inter;
-    if union > 0.0 {
-        inter / union
-    } else {
-        0.0
-    }
-}
-
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-}
-
-/// Translation (m) and rotation (deg) between two poses.
-pub fn pose_change(a: &Matrix4<f64>, b: &Matrix4<f64>) -> (f64, f64) {
-    let t = (b.fixed_view::<3, 1>(0, 3) - a.fixed_view::<3, 1>(0, 3)).norm();
-    let r = a.fixed_view::<3, 3>(0, 0).transpose() * b.fixed_view::<3, 3>(0, 0);
-    let cos = ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
-    (t, cos.acos().to_degrees())
 }
 
 impl Tracker {
@@ -321,7 +300,7 @@ impl Tracker {
             .map(|i| {
                 (
                     i,
-                    iou(self.tracks[i].bbox, s.bbox),
+                    box_iou(&self.tracks[i].bbox, &s.bbox),
                     distance(self.tracks[i].centroid, s.centroid),
                 )
             })
@@ -425,7 +404,7 @@ impl Tracker {
             Some((at, pose)) => {
                 // A velocity only from a smooth step: a coarse pose that disagrees with the
                 // followed one (a symmetric turn, a recovery) is no camera motion.
-                let (dt, dr) = pose_change(&pose, &camera_from_model);
+                let (dr, dt) = pose_error(&pose, &camera_from_model);
                 let smooth = dt <= self.params.max_jump_m && dr <= self.params.max_jump_deg;
                 t.previous = (at + 1 == seq && smooth).then_some(pose);
                 t.pose = Some((seq, camera_from_model));
@@ -611,7 +590,7 @@ impl Labels {
                 .next();
         }
         candidates
-            .map(|(i, l)| (i, iou(l.bbox, bbox)))
+            .map(|(i, l)| (i, box_iou(&l.bbox, &bbox)))
             .filter(|&(_, o)| o >= self.params.match_iou)
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(i, _)| i)
@@ -804,7 +783,7 @@ mod tests {
     }
 
     fn close(a: &Matrix4<f64>, b: &Matrix4<f64>) -> bool {
-        let (dt, dr) = pose_change(a, b);
+        let (dr, dt) = pose_error(a, b);
         dt < 1e-9 && dr < 1e-6
     }
 

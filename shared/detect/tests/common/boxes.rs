@@ -35,21 +35,6 @@ pub fn uw_frames() -> Vec<(String, PathBuf, Vec<[i32; 4]>)> {
         .collect()
 }
 
-pub fn iou(a: &[i32; 4], b: &[i32; 4]) -> f64 {
-    let (x0, y0) = (a[0].max(b[0]), a[1].max(b[1]));
-    let (x1, y1) = (
-        (a[0] + a[2]).min(b[0] + b[2]),
-        (a[1] + a[3]).min(b[1] + b[3]),
-    );
-    let inter = ((x1 - x0).max(0) * (y1 - y0).max(0)) as f64;
-    let union = (a[2] * a[3] + b[2] * b[3]) as f64 - inter;
-    if union > 0.0 {
-        inter / union
-    } else {
-        0.0
-    }
-}
-
 /// Boxes of `truth` matched one to one by `found` at IoU >= 0.5 (greedy by IoU).
 pub fn matched(found: &[[i32; 4]], truth: &[[i32; 4]]) -> usize {
     let mut pairs: Vec<(f64, usize, usize)> = found
@@ -59,7 +44,7 @@ pub fn matched(found: &[[i32; 4]], truth: &[[i32; 4]]) -> usize {
             truth
                 .iter()
                 .enumerate()
-                .map(move |(j, t)| (iou(f, t), i, j))
+                .map(move |(j, t)| (posepipe_detect::box_iou(f, t), i, j))
         })
         .filter(|p| p.0 >= 0.5)
         .collect();
