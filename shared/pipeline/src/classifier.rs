@@ -148,7 +148,7 @@ impl ClassifierProcess<'_> {
         };
         for mut r in results {
             if r.track_id != 0 {
-                finish_tracked_coarse(&mut r);
+                r = finish_tracked_coarse(r).0;
                 self.tracker.end(r.track_id);
                 self.coarse_out.remove(&r.job_id);
             }

@@ -114,7 +114,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                         if cfg.refine.enabled {
                             r.trace.mark(Point::RefinerIn);
                             if let Some(scene) = &outcome.scene {
-                                refine_coarse(views, cfg, &mut r, &scene.fine);
+                                r = refine_coarse(views, cfg, &r, &scene.fine).result(r);
                             }
                             r.trace.mark(Point::RefinerOut);
                         }
@@ -197,9 +197,11 @@ fn track_object(
         Step::Coarse { prior, .. } => prior,
         _ => None,
     };
-    let mut r = coarse(&tracked_job(jh, &Step::Coarse { track, why, prior }));
-    let found =
-        finish_tracked_coarse(&mut r).then(|| (from_row_major(&r.camera_from_model), r.view));
+    let (r, found) = finish_tracked_coarse(coarse(&tracked_job(
+        jh,
+        &Step::Coarse { track, why, prior },
+    )));
+    let found = found.then(|| (from_row_major(&r.camera_from_model), r.view));
     react::coarse(tracker, labels, track, seq, found);
     r
 }

@@ -9,6 +9,7 @@
 //! owner, every track's outcome on `tracks`: followed (the pose), lost (the classifier then
 //! has it registered coarsely; the result comes from that), coarse found or not.
 
+use nalgebra::Matrix4;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_ipc::node::{Output, Received, SliceInput};
@@ -25,36 +26,85 @@ use crate::track::finish_tracked_coarse;
 use crate::worker::CoarseSettings;
 use crate::{Config, StageError};
 
-/// Stage 3 of one found result, in place: ICP from each of its candidates (or its pose) against
-/// `scene`, then the turns only colour tells apart ([`turns::search`]; a kept turn brings the
-/// view it was refined with, which becomes the result's `view`). The refined pose's score
-/// (fitness x colour agreement), or `None` when ICP failed (the coarse pose stays, with the
-/// reason).
+/// A pose stage 3 refined.
+#[derive(Debug, Clone, Copy)]
+pub struct IcpPose {
+    /// The stored view it was refined with (a kept turn brings its own).
+    pub view: u32,
+    pub camera_from_model: Matrix4<f64>,
+    pub fitness: f64,
+    pub inlier_rmse: f64,
+    /// Fitness x colour agreement.
+    pub score: f64,
+}
+
+/// What stage 3 made of one coarse result.
+#[derive(Debug, Clone, Default)]
+pub struct RefineOutcome {
+    /// ICP's pose from the coarse candidates, and the candidate it started from.
+    pub refined: Option<(IcpPose, u32)>,
+    /// Why there is no refined pose (the coarse pose stays).
+    pub failure: Option<String>,
+    /// A track's check kept the followed pose (found, `confirmed`).
+    pub confirmed: Option<IcpPose>,
+    pub icp_ns: u64,
+}
+
+impl RefineOutcome {
+    /// The refined result: `r` (the coarse result) with the outcome's pose, view and status.
+    pub fn result(&self, mut r: PoseResult) -> PoseResult {
+        let set = |r: &mut PoseResult, p: &IcpPose| {
+            r.refined = 1;
+            r.view = p.view;
+            r.icp_fitness = p.fitness as f32;
+            r.icp_rmse = p.inlier_rmse as f32;
+            r.camera_from_model = to_row_major(&p.camera_from_model);
+        };
+        if let Some(why) = &self.failure {
+            r.set_reason(why);
+        }
+        if let Some((p, start)) = &self.refined {
+            set(&mut r, p);
+            r.icp_start = *start;
+        }
+        if let Some(p) = &self.confirmed {
+            set(&mut r, p);
+            r.status = JobStatus::Found as u32;
+            r.tracking = Tracked::Confirmed as u32;
+            r.set_reason("");
+        }
+        r.icp_ns = self.icp_ns;
+        r
+    }
+}
+
+/// Stage 3 of one found result: ICP from each of its candidates (or its pose) against `scene`,
+/// then the turns only colour tells apart ([`turns::search`]; a kept turn brings the view it
+/// was refined with). The refined pose and its start, or why there is none (the coarse pose
+/// then stays).
 pub fn refine(
     views: &PreparedViews,
     stage: &RefineStage,
-    r: &mut PoseResult,
+    coarse: &PoseResult,
     scene: &Fine,
-) -> Option<f64> {
-    let t = now_ns();
-    let view_index = r.view as usize;
+) -> Result<(IcpPose, u32), String> {
+    let view_index = coarse.view as usize;
     let Some((all, view)) = views
-        .views(r.obj_id)
+        .views(coarse.obj_id)
         .and_then(|all| Some((all, all.get(view_index)?)))
     else {
-        r.set_reason(&format!(
+        return Err(format!(
             "refiner: view {} of instance {} is not in the model database",
-            r.view, r.obj_id
+            coarse.view, coarse.obj_id
         ));
-        return None;
     };
-    let mut starts: Vec<_> = r.candidates().iter().map(from_row_major).collect();
+    let mut starts: Vec<_> = coarse.candidates().iter().map(from_row_major).collect();
     if starts.is_empty() {
-        starts.push(from_row_major(&r.camera_from_model));
+        starts.push(from_row_major(&coarse.camera_from_model));
     }
     let icp = &stage.icp;
-    let refined =
-        refine_view(view, scene, &starts, icp).and_then(|refined| match views.surface(r.obj_id) {
+    let refined = refine_view(view, scene, &starts, icp).and_then(|refined| {
+        match views.surface(coarse.obj_id) {
             Some(surface) => {
                 turns::search(all, view_index, scene, refined, surface, icp, &stage.turns)
             }
@@ -62,34 +112,36 @@ pub fn refine(
                 refined,
                 view: view_index,
             }),
-        });
-    let score = match refined {
-        Ok(Turned { refined, view }) => {
-            r.refined = 1;
-            r.view = view as u32;
-            r.icp_start = refined.start as u32;
-            r.icp_fitness = refined.result.fitness as f32;
-            r.icp_rmse = refined.result.inlier_rmse as f32;
-            r.camera_from_model = to_row_major(&refined.result.target_from_source);
-            Some(refined.score)
         }
-        Err(e) => {
-            r.set_reason(&format!("refiner: {e}"));
-            None
-        }
-    };
-    r.icp_ns = now_ns() - t;
-    score
+    });
+    match refined {
+        Ok(Turned { refined, view }) => Ok((
+            IcpPose {
+                view: view as u32,
+                camera_from_model: refined.result.target_from_source,
+                fitness: refined.result.fitness,
+                inlier_rmse: refined.result.inlier_rmse,
+                score: refined.score,
+            },
+            refined.start as u32,
+        )),
+        Err(e) => Err(format!("refiner: {e}")),
+    }
 }
 
-/// Stage 3 of a coarse result, in place: [`refine`] when it found the object (a check without
-/// the turn search). A track's periodic check (`tracking = check`) also runs ICP from the track's prior (its prediction)
-/// with the same view (coarse's, or the followed one when coarse found nothing) and keeps
-/// that pose (`confirmed`) when it holds by the loss rule and coarse found nothing or scored
-/// at most `track.check_margin` higher: a coarse pose of a nearly symmetric object (a cap's
-/// brim on the table, a mug's hidden handle) that fits about as well is no reason to turn a
-/// track that was right, while a drifted track loses to a clearly better fit.
-pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, scene: &Fine) {
+/// Stage 3 of a coarse result: [`refine`] when it found the object (a check without the turn
+/// search). A track's periodic check (`tracking = check`) also runs ICP from the track's prior
+/// (its prediction) with the same view (coarse's, or the followed one when coarse found
+/// nothing) and keeps that pose (`confirmed`) when it holds by the loss rule and coarse found
+/// nothing or scored at most `track.check_margin` higher: a coarse pose of a nearly symmetric
+/// object (a cap's brim on the table, a mug's hidden handle) that fits about as well is no
+/// reason to turn a track that was right, while a drifted track loses to a clearly better fit.
+pub fn refine_coarse(
+    views: &PreparedViews,
+    cfg: &Config,
+    r: &PoseResult,
+    scene: &Fine,
+) -> RefineOutcome {
     let found = r.status == JobStatus::Found as u32;
     let check = r.tracking == Tracked::Check as u32;
     // A check looks for drift: the track's turn was chosen by colour when it began, and a turn
@@ -104,39 +156,48 @@ pub fn refine_coarse(views: &PreparedViews, cfg: &Config, r: &mut PoseResult, sc
     } else {
         &cfg.refine
     };
-    let coarse = if found {
-        refine(views, stage, r, scene)
-    } else {
-        None
-    };
-    if !check || scene.points.is_empty() {
-        return;
+    let mut out = RefineOutcome::default();
+    if found {
+        let t = now_ns();
+        match refine(views, stage, r, scene) {
+            Ok(refined) => out.refined = Some(refined),
+            Err(why) => out.failure = Some(why),
+        }
+        out.icp_ns = now_ns() - t;
     }
-    let view_index = if found { r.view } else { r.prior_view };
+    if !check || scene.points.is_empty() {
+        return out;
+    }
+    let view_index = match (found, &out.refined) {
+        (true, Some((p, _))) => p.view,
+        (true, None) => r.view,
+        (false, _) => r.prior_view,
+    };
     let Some(view) = views.view(r.obj_id, view_index as usize) else {
-        return;
+        return out;
     };
     let t = now_ns();
     let prior = from_row_major(&r.prior);
     let held = refine_view(view, scene, &[prior], &cfg.refine.icp);
-    r.icp_ns += now_ns() - t;
+    out.icp_ns += now_ns() - t;
     let Ok(held) = held else {
-        return;
+        return out;
     };
     if cfg.track.lost(&prior, &held.result).is_some() {
-        return;
+        return out;
     }
-    if coarse.is_some_and(|c| c > held.score * (1.0 + cfg.track.check_margin)) {
-        return;
+    let coarse_score = out.refined.map(|(p, _)| p.score);
+    if coarse_score.is_some_and(|c| c > held.score * (1.0 + cfg.track.check_margin)) {
+        return out;
     }
-    r.status = JobStatus::Found as u32;
-    r.tracking = Tracked::Confirmed as u32;
-    r.view = view_index;
-    r.refined = 1;
-    r.icp_fitness = held.result.fitness as f32;
-    r.icp_rmse = held.result.inlier_rmse as f32;
-    r.camera_from_model = to_row_major(&held.result.target_from_source);
-    r.set_reason("");
+    out.confirmed = Some(IcpPose {
+        view: view_index,
+        camera_from_model: held.result.target_from_source,
+        fitness: held.result.fitness,
+        inlier_rmse: held.result.inlier_rmse,
+        score: held.score,
+    });
+    out
 }
 
 /// The refiner process: refines coarse results and follows tracked objects.
@@ -199,11 +260,13 @@ impl Refiner<'_> {
     fn on_coarse(&mut self, sample: Received<PoseResult, f32>) -> Result<(), StageError> {
         let mut r = *sample.header();
         r.trace.mark(Point::RefinerIn);
-        refine_coarse(self.views, self.cfg, &mut r, &fine_of(sample.payload()));
+        let outcome = refine_coarse(self.views, self.cfg, &r, &fine_of(sample.payload()));
         drop(sample);
+        let mut r = outcome.result(r);
         r.trace.mark(Point::RefinerOut);
         if let (Some((_, tracks)), true) = (&self.tracking, r.track_id != 0) {
-            let found = finish_tracked_coarse(&mut r);
+            let found;
+            (r, found) = finish_tracked_coarse(r);
             tracks.send(TrackUpdate {
                 track_id: r.track_id,
                 job_id: r.job_id,
@@ -316,7 +379,7 @@ mod tests {
     }
 
     fn check(found: bool, coarse_pose: &Matrix4, prior: &Matrix4) -> PoseResult {
-        let mut r = PoseResult {
+        let r = PoseResult {
             obj_id: 4,
             status: if found {
                 JobStatus::Found
@@ -336,8 +399,7 @@ mod tests {
             },
             ..Default::default()
         };
-        refine_coarse(&views, &cfg, &mut r, &scene);
-        r
+        refine_coarse(&views, &cfg, &r, &scene).result(r)
     }
 
     fn error_m(r: &PoseResult, truth: &Matrix4) -> f64 {

@@ -738,9 +738,9 @@ pub fn waiting_result(jh: &JobHeader, track: u64, tracking: Tracked, retry_seq: 
     r
 }
 
-/// A tracked coarse result, in place: its report ([`coarse_outcome`]), and the reason of a
-/// loss coarse did not recover. True when it found the object.
-pub fn finish_tracked_coarse(r: &mut PoseResult) -> bool {
+/// A tracked coarse result with its report ([`coarse_outcome`]) and, for a loss coarse did not
+/// recover, the reason; and whether it found the object.
+pub fn finish_tracked_coarse(mut r: PoseResult) -> (PoseResult, bool) {
     let found = r.status == JobStatus::Found as u32;
     let requested = Tracked::from_u32(r.tracking).unwrap_or(Tracked::New);
     r.tracking = coarse_outcome(requested, found) as u32;
@@ -748,7 +748,7 @@ pub fn finish_tracked_coarse(r: &mut PoseResult) -> bool {
         let why = r.reason();
         r.set_reason(&format!("track lost; coarse did not recover it ({why})"));
     }
-    found
+    (r, found)
 }
 
 #[cfg(test)]

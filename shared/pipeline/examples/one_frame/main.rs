@@ -9,7 +9,7 @@ use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::classify::predict;
 use posepipe_pipeline::frame_source::{read_frame, Replay};
 use posepipe_pipeline::plan::{frame_objects, plan_frame, Cadence, Rules};
-use posepipe_pipeline::refiner::refine;
+use posepipe_pipeline::refiner::refine_coarse;
 use posepipe_pipeline::worker::{register, CoarseSettings};
 use posepipe_pipeline::Config;
 
@@ -67,9 +67,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let outcome = register(&views, &settings, &jh, &job.points);
         let mut r = outcome.result(PoseResult::for_job(&jh, 0));
         if let Some(prepared) = &outcome.scene {
-            if r.status == JobStatus::Found as u32 {
-                refine(&views, &cfg.refine, &mut r, &prepared.fine);
-            }
+            r = refine_coarse(&views, &cfg, &r, &prepared.fine).result(r);
         }
         let t = [3, 7, 11].map(|i| r.camera_from_model[i]);
         match JobStatus::from_u32(r.status) {
