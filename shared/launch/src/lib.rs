@@ -16,6 +16,7 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
+use posepipe_pipeline::topology::{Process, Topology};
 use posepipe_pipeline::Config;
 
 pub mod footprint;
@@ -196,11 +197,11 @@ fn start(
 }
 
 fn start_worker(config_path: &Path, id: u32) -> Result<Proc, LaunchError> {
-    let name = format!("worker {id}");
+    let p = Process::Worker(id);
     start(
         config_path,
-        &name,
-        "posepipe-worker",
+        &p.name(),
+        p.binary(),
         &["--id".into(), id.to_string()],
         Some(id),
     )
@@ -304,14 +305,11 @@ pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
 /// the launch would (missing inputs, too little shared memory).
 pub fn dry_run(config_path: &Path) -> Result<String, LaunchError> {
     let cfg = preflight(config_path)?;
-    let mut procs = vec!["sink".to_string()];
-    if cfg.coarse.enabled && cfg.refine.enabled {
-        procs.push("refiner".into());
-    }
-    if cfg.coarse.enabled {
-        procs.extend((0..cfg.coarse.workers).map(|i| format!("worker {i}")));
-    }
-    procs.extend(["classifier".to_string(), "frame-source".to_string()]);
+    let procs: Vec<String> = Topology::of(&cfg)
+        .processes()
+        .into_iter()
+        .map(Process::name)
+        .collect();
     let f = footprint::of(&cfg)?;
     let free = posepipe_ipc::bus::shm_free_bytes();
     let mut out = format!(
@@ -354,35 +352,12 @@ fn run_all(
     cfg: &Config,
     procs: &mut Vec<Proc>,
 ) -> Result<LaunchReport, LaunchError> {
-    procs.push(start(config_path, "sink", "posepipe-sink", &[], None)?);
-    if cfg.refine.enabled {
-        procs.push(start(
-            config_path,
-            "refiner",
-            "posepipe-refiner",
-            &[],
-            None,
-        )?);
+    for p in Topology::of(cfg).processes() {
+        procs.push(match p {
+            Process::Worker(id) => start_worker(config_path, id)?,
+            _ => start(config_path, &p.name(), p.binary(), &[], None)?,
+        });
     }
-    if cfg.coarse.enabled {
-        for id in 0..cfg.coarse.workers {
-            procs.push(start_worker(config_path, id)?);
-        }
-    }
-    procs.push(start(
-        config_path,
-        "classifier",
-        "posepipe-classifier",
-        &[],
-        None,
-    )?);
-    procs.push(start(
-        config_path,
-        "frame-source",
-        "posepipe-frame-source",
-        &[],
-        None,
-    )?);
     let mut restarts = 0;
     let report = |worker_restarts, interrupted| LaunchReport {
         sink_out: cfg.sink.out.clone(),

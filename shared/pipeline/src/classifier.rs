@@ -26,6 +26,7 @@ use posepipe_registration::transform::from_row_major;
 use crate::classify::load_classifier;
 use crate::dispatch::Dispatcher;
 use crate::plan::{classify_and_plan, Cadence, Rules};
+use crate::topology::Topology;
 use crate::track::{
     doubt, finish_tracked_coarse, react, sighting, tracked_job, waiting_result, AfterLoss, Labels,
     Step, Tracker, Why,
@@ -327,10 +328,10 @@ impl Stage for ClassifierProcess<'_> {
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "classifier")?;
     let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
-    let tracking = cfg.track.enabled && cfg.coarse.enabled;
+    let topology = Topology::of(cfg);
     let (tracker, labels) = crate::track::of(cfg, rules.target);
     let q = &cfg.queues;
-    let coarse = if cfg.coarse.enabled {
+    let coarse = if topology.coarse() {
         Some((
             node.input(&topics::heartbeats())?,
             node.input(&topics::done())?,
@@ -339,7 +340,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     } else {
         None
     };
-    let tracking = if tracking {
+    let tracking = if topology.tracking {
         Some((
             node.output(&topics::follow(q.follow))?,
             node.input(&topics::tracks())?,

@@ -17,6 +17,7 @@
 //! - [`report`]: each stage's own counts at exit (refused messages), folded into the summary.
 //! - [`track`]: follow objects frame to frame by ICP, coarse only when new, lost or due.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
+//! - [`topology`]: which processes a config runs and which services each opens.
 
 pub mod classifier;
 pub mod classify;
@@ -35,6 +36,7 @@ pub mod refiner;
 pub mod report;
 pub mod service;
 pub mod sink;
+pub mod topology;
 pub mod track;
 pub mod verify;
 pub mod worker;
@@ -74,13 +76,4 @@ pub enum StageError {
         path: std::path::PathBuf,
         source: std::io::Error,
     },
-}
-
-/// The `Detections::stages` bits of a config (refinement needs coarse registration).
-pub fn stage_bits(cfg: &Config) -> u32 {
-    use posepipe_ipc::msg::stage;
-    let on = |b: bool, bit: u32| if b { bit } else { 0 };
-    on(cfg.classifier.enabled, stage::CLASSIFY)
-        | on(cfg.coarse.enabled, stage::COARSE)
-        | on(cfg.coarse.enabled && cfg.refine.enabled, stage::REFINE)
 }

@@ -213,7 +213,7 @@ impl Rules {
             known: db.map(|db| db.objects.iter().map(|o| o.id).collect()),
             min_points: cfg.prepare.min_points,
             min_score: cfg.classifier.min_score,
-            stages: crate::stage_bits(cfg),
+            stages: crate::topology::Topology::of(cfg).stage_bits(),
             target,
             target_colours: db
                 .zip(target)

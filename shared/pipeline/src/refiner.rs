@@ -22,6 +22,7 @@ use posepipe_registration::turns::{self, TurnParams, Turned};
 use crate::config::RefineStage;
 use crate::crop::fine_of;
 use crate::follow::Follower;
+use crate::topology::Topology;
 use crate::track::finish_tracked_coarse;
 use crate::worker::CoarseSettings;
 use crate::{Config, StageError};
@@ -320,7 +321,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let views = PreparedViews::load(&cfg.coarse.db)?;
     let settings = CoarseSettings::of(cfg, &views)?;
     let q = &cfg.queues;
-    let tracking = if cfg.track.enabled {
+    let tracking = if Topology::of(cfg).tracking {
         Some((
             node.input(&topics::follow(q.follow))?,
             node.output(&topics::tracks())?,

@@ -33,6 +33,7 @@ use posepipe_ipc::published::FrameResult;
 use posepipe_ipc::{clock, topics, Node, Stage};
 
 use crate::record::{FramesDropped, ObjectRecord, Summary};
+use crate::topology::{Results, Topology};
 use crate::{Config, StageError};
 
 /// How long the sink waits without any message, once the stream has ended.
@@ -467,14 +468,16 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "sink")?;
     let q = &cfg.queues;
     let detections = node.input(&topics::detections(q.detections))?;
-    let (poses, coarse, failed) = if !cfg.coarse.enabled {
-        (None, None, None)
-    } else if cfg.refine.enabled {
-        let poses = node.input(&topics::poses(q.poses))?;
-        (Some(poses), None, Some(node.input(&topics::failed())?))
-    } else {
-        let coarse = node.input(&topics::coarse(q.coarse))?;
-        (None, Some(coarse), Some(node.input(&topics::failed())?))
+    let (poses, coarse, failed) = match Topology::of(cfg).results() {
+        Results::None => (None, None, None),
+        Results::Poses => {
+            let poses = node.input(&topics::poses(q.poses))?;
+            (Some(poses), None, Some(node.input(&topics::failed())?))
+        }
+        Results::Coarse => {
+            let coarse = node.input(&topics::coarse(q.coarse))?;
+            (None, Some(coarse), Some(node.input(&topics::failed())?))
+        }
     };
     let started = Instant::now();
     let mut sink = Sink {
