@@ -14,6 +14,10 @@ use serde::{Deserialize, Serialize};
 
 /// Most coarse candidate poses a result carries to stage 3.
 pub const MAX_CANDIDATES: usize = 8;
+/// Floats a point of a job's payload: x, y, z (m), colour `0xRRGGBB`.
+pub const JOB_STRIDE: usize = 4;
+/// Floats a point of a coarse result's payload: x, y, z, nx, ny, nz, colour.
+pub const COARSE_STRIDE: usize = 7;
 /// Stage 1's runners-up a job carries (`JobHeader::runners_up`).
 pub const RUNNERS_UP: usize = 2;
 

@@ -25,10 +25,7 @@ use crate::published::FrameResult;
 /// Bytes a frame sample starts with (a 640x480 RGB8 + depth u16 frame); a writer that knows
 /// its frames' size fixes it with `SliceTopic::fixed_len`.
 pub const FRAME_SLICE_LEN: usize = 640 * 480 * 5;
-/// Floats a point of a job's payload: x, y, z (m), colour `0xRRGGBB`.
-pub const JOB_STRIDE: usize = 4;
-/// Floats a point of a coarse result's payload: x, y, z, nx, ny, nz, colour.
-pub const COARSE_STRIDE: usize = 7;
+pub use crate::msg::{COARSE_STRIDE, JOB_STRIDE};
 
 /// Floats a job or coarse-result sample starts with; they grow by powers of two.
 pub const POINTS_SLICE_LEN: usize = 30_000;

@@ -7,7 +7,6 @@ use thiserror::Error;
 
 use crate::msg::*;
 use crate::published::FrameResult;
-use crate::topics::{COARSE_STRIDE, JOB_STRIDE};
 
 /// Why a received message was refused.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]

@@ -6,7 +6,7 @@ use posepipe_cloud::rgbd::RgbImage;
 use posepipe_ipc::msg::{FrameHeader, RUNNERS_UP};
 use posepipe_vision::{Classifier, PixelBox};
 
-use crate::plan::FrameObjects;
+use crate::objects::FrameObjects;
 use crate::track::{Labels, Recall};
 use crate::{Config, StageError};
 
@@ -178,7 +178,7 @@ pub fn predict_unlabelled(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::plan::FrameObject;
+    use crate::objects::FrameObject;
     use crate::track::TrackParams;
     use posepipe_ipc::msg::GtObject;
 

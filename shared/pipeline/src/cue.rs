@@ -7,7 +7,7 @@
 use posepipe_ipc::msg::FrameHeader;
 use posepipe_modeldb::ModelDb;
 
-use crate::plan::FrameObject;
+use crate::objects::FrameObject;
 
 /// Bins per chromaticity axis.
 const BINS: usize = 8;

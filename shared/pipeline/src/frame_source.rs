@@ -346,14 +346,6 @@ pub fn frame_len(replay: &Replay, cfg: &Config) -> usize {
         .unwrap_or(topics::FRAME_SLICE_LEN)
 }
 
-/// The frames topic of a run: fixed-size samples (cheaper to receive than growable ones).
-pub fn frames_topic(
-    cfg: &Config,
-    frame_len: usize,
-) -> posepipe_ipc::node::SliceTopic<FrameHeader, u8> {
-    topics::frames(cfg.queues.frames).fixed_len(frame_len)
-}
-
 /// The frame-source process: reads each frame ahead, sends it when its time comes.
 struct Source<'a> {
     frames: &'a [FrameRef<'a>],
@@ -462,7 +454,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         order: Box::new(selection.order(frames.len())),
         selection,
         frame_len,
-        output: node.output(&frames_topic(cfg, frame_len))?,
+        output: node.output(&crate::topology::frames_topic(cfg, frame_len))?,
         payload: Vec::new(),
         ready: None,
         period: (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps)),

@@ -7,6 +7,7 @@
 //!
 //! - [`config`]: the launch config (every stage parameter, documented defaults);
 //!   [`ranges`]: the range of each of its numeric keys, checked in one place.
+//! - [`objects`]: a frame's objects (annotated boxes or depth proposals).
 //! - [`plan`]: which frames a source sends and what happens to each object of a frame.
 //! - [`classify`]: stage 1 on a frame's boxes.
 //! - [`dispatch`]: the job dispatcher as a state machine (no transport).
@@ -29,6 +30,7 @@ pub mod follow;
 pub mod frame_source;
 pub mod inprocess;
 pub mod logging;
+pub mod objects;
 pub mod plan;
 pub mod ranges;
 pub mod record;

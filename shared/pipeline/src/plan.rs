@@ -1,6 +1,6 @@
 //! The decisions of the pipeline, made in one place for both ways it runs (the processes and
 //! [`crate::inprocess`]): which frames a source sends, which objects a frame has (the
-//! dataset's boxes, or proposals from depth: [`frame_objects`]), and what happens to each
+//! dataset's boxes, or proposals from depth: [`crate::objects`]), and what happens to each
 //! object once stage 1 has spoken.
 //!
 //! Per object, in this order (the first that applies):
@@ -19,94 +19,21 @@
 
 use std::collections::{HashMap, HashSet};
 
-use posepipe_cloud::rgbd::Intrinsics;
-use posepipe_detect::{propose, DepthFrame, Empty};
+use posepipe_detect::Empty;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{
-    Detection, Detections, EmptyFrame, FrameHeader, GtObject, JobHeader, ObjectState, Trace,
-    MAX_OBJECTS, RUNNERS_UP,
+    Detection, Detections, EmptyFrame, FrameHeader, JobHeader, ObjectState, Trace, MAX_OBJECTS,
+    RUNNERS_UP,
 };
 use posepipe_modeldb::ModelDb;
 
 use crate::classify::Prediction;
-use crate::config::{BoxSource, DetectorStage, Source};
+use crate::config::{DetectorStage, Source};
 use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
 use crate::cue::Chromaticity;
+use crate::objects::{frame_objects, FrameObjects};
 use crate::track::Labels;
 use crate::Config;
-
-/// An object of a frame: the box the stages use, a proposal's pixels, the annotation.
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct FrameObject {
-    /// `[x, y, w, h]` pixels.
-    pub bbox: [i32; 4],
-    /// A proposal's pixels (row-major indices); `None` for an annotated box (every pixel in it).
-    pub pixels: Option<Vec<u32>>,
-    /// The annotated object (empty for a proposal).
-    pub gt: GtObject,
-}
-
-/// A frame's objects, at most [`MAX_OBJECTS`].
-#[derive(Debug, Clone, PartialEq, Default)]
-pub struct FrameObjects {
-    pub objects: Vec<FrameObject>,
-    /// Objects beyond the message limit, not carried.
-    pub overflow: u32,
-    /// Why a depth frame gave no proposals.
-    pub empty: Option<Empty>,
-}
-
-/// The objects of a frame: the header's annotated boxes, or the proposals of `depth` (the
-/// frame's depth bytes, u16 LE).
-pub fn frame_objects(h: &FrameHeader, depth: &[u8], detector: &DetectorStage) -> FrameObjects {
-    match detector.kind {
-        BoxSource::Gt => FrameObjects {
-            objects: h
-                .objects()
-                .iter()
-                .map(|g| FrameObject {
-                    bbox: g.bbox,
-                    pixels: None,
-                    gt: *g,
-                })
-                .collect(),
-            overflow: h.overflow,
-            empty: None,
-        },
-        BoxSource::Depth => {
-            let d: Vec<u16> = depth
-                .chunks_exact(2)
-                .map(|b| u16::from_le_bytes([b[0], b[1]]))
-                .collect();
-            let [fx, fy, cx, cy] = h.intrinsics;
-            let det = propose(
-                &DepthFrame {
-                    width: h.width,
-                    height: h.height,
-                    depth: &d,
-                    depth_scale_m: h.depth_scale_m,
-                    intrinsics: Intrinsics { fx, fy, cx, cy },
-                },
-                &detector.depth,
-            );
-            let overflow = det.proposals.len().saturating_sub(MAX_OBJECTS) as u32;
-            FrameObjects {
-                objects: det
-                    .proposals
-                    .into_iter()
-                    .take(MAX_OBJECTS)
-                    .map(|p| FrameObject {
-                        bbox: p.bbox,
-                        pixels: detector.mask.then_some(p.pixels),
-                        gt: GtObject::default(),
-                    })
-                    .collect(),
-                overflow,
-                empty: det.empty,
-            }
-        }
-    }
-}
 
 /// Which frames of a split a source sends: `loops` passes (0: forever) in replay order
 /// (scenes ascending, images ascending), the first pass from `start_frame`, at most
@@ -448,6 +375,7 @@ pub fn plan_frame(
 mod tests {
     use super::*;
     use crate::classify::Answer;
+    use crate::objects::FrameObject;
     use posepipe_ipc::msg::GtObject;
 
     fn frame(seq: u64, n: usize) -> (FrameHeader, Vec<u8>) {

@@ -4,8 +4,6 @@
 //! The ranges keep each stage finite: a period the clock can hold, a turn list that fits in
 //! memory, a RANSAC that ends, a queue that passes something.
 
-use crate::config::Config;
-
 /// What a key may hold.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Range {
@@ -166,8 +164,9 @@ pub fn range_of(key: &str) -> Option<Range> {
         .map(|&(_, r)| r)
 }
 
-/// Every numeric value of `config` with its dotted key (an unset option has none).
-pub fn numeric_keys(config: &Config) -> Result<Vec<(String, f64)>, String> {
+/// Every numeric value of `config` (the launch config, as it serializes) with its dotted key
+/// (an unset option has none).
+pub fn numeric_keys(config: &impl serde::Serialize) -> Result<Vec<(String, f64)>, String> {
     let value = toml::Value::try_from(config)
         .map_err(|e| format!("a value cannot be written as TOML: {e}"))?;
     let mut out = Vec::new();
@@ -194,7 +193,7 @@ fn walk(v: &toml::Value, key: &str, out: &mut Vec<(String, f64)>) {
 }
 
 /// The first numeric key outside its range, as the message a user reads.
-pub fn check(config: &Config) -> Result<(), String> {
+pub fn check(config: &impl serde::Serialize) -> Result<(), String> {
     for (key, x) in numeric_keys(config)? {
         if let Some(r) = range_of(&key) {
             if !r.contains(x) {
@@ -217,6 +216,7 @@ fn number(x: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
     use rand::{Rng, SeedableRng};
 
     /// The default config with every optional section set, so every key appears.

@@ -2,7 +2,8 @@
 //! opens and how many write each. The stages open their ports from it, the launcher starts
 //! its processes from it, and the footprint sizes its shared memory from it.
 
-use posepipe_ipc::msg::stage;
+use posepipe_ipc::msg::{stage, FrameHeader};
+use posepipe_ipc::node::SliceTopic;
 use posepipe_ipc::topics;
 
 use crate::Config;
@@ -116,7 +117,7 @@ impl Topology {
         let q = &cfg.queues;
         let w = self.workers as u64;
         let (coarse, refiner, tracking) = (self.coarse(), self.refiner, self.tracking);
-        let frames = crate::frame_source::frames_topic(cfg, frame_len);
+        let frames = frames_topic(cfg, frame_len);
         let all = [
             ("frames", 1, frames.bytes_per_writer()),
             (
@@ -167,6 +168,11 @@ impl Topology {
             })
             .collect()
     }
+}
+
+/// The frames topic of a run: fixed-size samples (cheaper to receive than growable ones).
+pub fn frames_topic(cfg: &Config, frame_len: usize) -> SliceTopic<FrameHeader, u8> {
+    topics::frames(cfg.queues.frames).fixed_len(frame_len)
 }
 
 /// One service of a run.

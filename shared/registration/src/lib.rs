@@ -9,6 +9,8 @@
 //! - [`fpfh`]: Fast Point Feature Histograms (33 bins), for all points or a keypoint subset.
 //! - [`matching`]: nearest neighbours in feature space, mutual filter.
 //! - [`global`]: RANSAC and FGR on correspondences (the paper's stage 2).
+//! - [`parts`]: a cloud prepared for registration, colour agreement, ICP of a view from explicit
+//!   starts: what the composition and the turn search share.
 //! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call:
 //!   [`pipeline::register_views`]; stage 3 alone from explicit starts: [`pipeline::refine_view`]).
 //! - [`icp`]: point-to-point, point-to-plane and coloured ICP, and `evaluate_registration`;
@@ -30,6 +32,7 @@ pub mod matching;
 pub mod nearest;
 pub mod neighbors;
 pub mod normals;
+pub mod parts;
 pub mod pipeline;
 pub mod transform;
 pub mod turns;

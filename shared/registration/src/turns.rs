@@ -18,7 +18,7 @@ use crate::downsample::uniform_sampling;
 use crate::icp::{icp, IcpParams};
 use crate::nearest::Hint;
 use crate::neighbors::{NeighborIndex, Search};
-use crate::pipeline::{colors_agree, refine_view, Fine, Prepared, Refined, RegisterError};
+use crate::parts::{colors_agree, refine_view, Fine, Prepared, Refined, RegisterError};
 use crate::transform::{apply, rigid_inverse, rotate, Transform};
 
 /// Levenberg-Marquardt damping (at least) of ICP from a turn (see `IcpParams::damping`).
