@@ -331,7 +331,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let topology = Topology::of(cfg);
     let (tracker, labels) = crate::track::of(cfg, rules.target);
     let q = &cfg.queues;
-    let coarse = if topology.coarse() {
+    let coarse = if topology.coarse {
         Some((
             node.input(&topics::heartbeats())?,
             node.input(&topics::done())?,

@@ -56,7 +56,10 @@ pub enum Results {
 /// What runs, from a config.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Topology {
-    /// Coarse workers (0 without coarse registration).
+    /// Coarse registration runs (the dispatcher, `failed`, completions and heartbeats), on
+    /// this host's workers or, over the bridge, another's (then `workers` may be 0).
+    pub coarse: bool,
+    /// Coarse workers this host starts (0 without coarse registration).
     pub workers: u32,
     /// Stage 3 runs (it needs coarse registration).
     pub refiner: bool,
@@ -72,16 +75,12 @@ impl Topology {
         let coarse = cfg.coarse.enabled;
         let refiner = coarse && cfg.refine.enabled;
         Topology {
+            coarse,
             workers: if coarse { cfg.coarse.workers } else { 0 },
             refiner,
             tracking: refiner && cfg.track.enabled,
             classify: cfg.classifier.enabled,
         }
-    }
-
-    /// Coarse registration runs (the dispatcher, `failed`, completions and heartbeats).
-    pub fn coarse(&self) -> bool {
-        self.workers > 0
     }
 
     /// The processes in start order: every reader before its writers, the source last.
@@ -96,7 +95,7 @@ impl Topology {
     }
 
     pub fn results(&self) -> Results {
-        match (self.coarse(), self.refiner) {
+        match (self.coarse, self.refiner) {
             (false, _) => Results::None,
             (true, false) => Results::Coarse,
             (true, true) => Results::Poses,
@@ -107,7 +106,7 @@ impl Topology {
     pub fn stage_bits(&self) -> u32 {
         let on = |b: bool, bit: u32| if b { bit } else { 0 };
         on(self.classify, stage::CLASSIFY)
-            | on(self.coarse(), stage::COARSE)
+            | on(self.coarse, stage::COARSE)
             | on(self.refiner, stage::REFINE)
     }
 
@@ -116,7 +115,7 @@ impl Topology {
     pub fn services(&self, cfg: &Config, frame_len: usize) -> Vec<Service> {
         let q = &cfg.queues;
         let w = self.workers as u64;
-        let (coarse, refiner, tracking) = (self.coarse(), self.refiner, self.tracking);
+        let (coarse, refiner, tracking) = (self.coarse, self.refiner, self.tracking);
         let frames = frames_topic(cfg, frame_len);
         let all = [
             ("frames", 1, frames.bytes_per_writer()),
@@ -216,6 +215,17 @@ mod tests {
             ),
             (Some(2), Some(1), Some(6))
         );
+
+        // Workers on another host (the bridge): no local worker, coarse registration still on.
+        cfg.coarse.workers = 0;
+        let t = Topology::of(&cfg);
+        assert!(t.coarse && !t.processes().contains(&Process::Worker(0)));
+        assert_eq!(
+            (t.results(), t.stage_bits() & stage::COARSE),
+            (Results::Poses, stage::COARSE)
+        );
+        assert!(t.services(&cfg, 1000).iter().any(|s| s.name == "failed"));
+        cfg.coarse.workers = 2;
 
         cfg.refine.enabled = false;
         let t = Topology::of(&cfg);
