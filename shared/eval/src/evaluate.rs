@@ -30,12 +30,12 @@
 //!   registered object; FPS per stage is 1000 / its mean, `one_target` 1000 / the sum of the
 //!   means (the paper's figure for one target), `frames` frames over the run's wall time.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
 use nalgebra::Matrix4;
 use posepipe_cloud::rgbd::{self, Intrinsics};
-use posepipe_datasets::bop::{Dataset, ModelInfo};
+use posepipe_datasets::bop::{Dataset, ModelInfo, Scene};
 use posepipe_ipc::msg::Point;
 use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::crop::{box_points, pixel_points};
@@ -264,6 +264,183 @@ struct ModelData {
     symmetries: Vec<Matrix4<f64>>,
 }
 
+/// The dataset's truth the records are scored against, loaded once each on demand: models,
+/// scenes, and per frame its intrinsics and the scene points in each annotated box.
+struct Truth<'a> {
+    ds: &'a Dataset,
+    dataset: &'a Path,
+    split: &'a str,
+    info: BTreeMap<u32, ModelInfo>,
+    models: HashMap<u32, ModelData>,
+    scenes: HashMap<u32, Scene>,
+    frames: HashMap<(u32, u32), FrameTruth>,
+    /// Which truth each 3-D box test used (the visible mask, or every depth pixel).
+    box_rules: BTreeSet<&'static str>,
+}
+
+impl Truth<'_> {
+    fn load_model(&mut self, id: u32) -> Result<(), EvalError> {
+        if self.models.contains_key(&id) {
+            return Ok(());
+        }
+        let i = self.info.get(&id).cloned().ok_or_else(|| {
+            EvalError::Mismatch(format!(
+                "{}: object {id} is not in models_info.json",
+                self.dataset.display()
+            ))
+        })?;
+        let symmetries =
+            pose::symmetry_transforms(&i.symmetries_discrete, &i.symmetries_continuous);
+        let mesh = self.ds.load_model(id)?;
+        self.models.insert(
+            id,
+            ModelData {
+                vertices: mesh.vertices.points,
+                info: i,
+                symmetries,
+            },
+        );
+        Ok(())
+    }
+
+    /// The frame's truth, loaded on first use (the detection test needs the scene points in
+    /// each box).
+    fn load_frame(&mut self, scene_id: u32, im_id: u32) -> Result<(), EvalError> {
+        let key = (scene_id, im_id);
+        if self.frames.contains_key(&key) {
+            return Ok(());
+        }
+        if !self.scenes.contains_key(&scene_id) {
+            let s = self.ds.scene(self.split, scene_id)?;
+            self.scenes.insert(scene_id, s);
+        }
+        let scene = &self.scenes[&scene_id];
+        let frame = scene.frames.get(&im_id).ok_or_else(|| {
+            EvalError::Mismatch(format!(
+                "scene {scene_id} has no image {im_id} (do the results belong to this dataset?)"
+            ))
+        })?;
+        let mut payload = Vec::new();
+        let h = frame_message(0, scene, im_id, frame, &mut payload)?;
+        let mut boxes_pts = HashMap::new();
+        if let Some(h) = &h {
+            let depth = &payload[h.width as usize * h.height as usize * 3..];
+            // Carried objects are the annotations with a visible box, in order.
+            let annotated = frame
+                .objects
+                .iter()
+                .enumerate()
+                .filter(|(_, o)| o.bbox_visib.is_some())
+                .map(|(gt_index, _)| gt_index);
+            for ((i, g), gt_index) in h.objects().iter().enumerate().zip(annotated) {
+                let mask = scene.mask_visib_path(im_id, gt_index);
+                let xyz = match rgbd::load_rgb(&mask) {
+                    Ok(m) if (m.width, m.height) == (h.width, h.height) => {
+                        self.box_rules.insert("visible mask");
+                        pixel_points(h, depth, g.bbox, |i| m.data[i] != [0, 0, 0])
+                    }
+                    _ => {
+                        self.box_rules.insert("every depth pixel in the box");
+                        box_points(h, depth, g.bbox)
+                    }
+                };
+                boxes_pts.insert(
+                    i as u32,
+                    xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+                );
+            }
+        }
+        self.frames.insert(
+            key,
+            (frame.intrinsics, h.map_or(640, |h| h.width), boxes_pts),
+        );
+        Ok(())
+    }
+}
+
+/// What the metrics are summed from, one method per part of a record.
+#[derive(Default)]
+struct Tally {
+    classified: Vec<Classified>,
+    stage1: Count,
+    /// Records whose instance differs from stage 1's (registration kept a runner-up).
+    changed: usize,
+    classify_ms: Vec<f64>,
+    prepare_ms: Vec<f64>,
+    coarse_ms: Vec<f64>,
+    icp_ms: Vec<f64>,
+    object_ms: Vec<f64>,
+    latency_ms: Vec<f64>,
+    ratios: Vec<f64>,
+    feature_ratios: Vec<f64>,
+    rmses: Vec<f64>,
+    icp_rmses: Vec<f64>,
+    /// (inliers, true positive) of each registration with enough inliers.
+    detections: Vec<(f64, bool)>,
+    add_ok: usize,
+    adds_ok: usize,
+    mssd_rel: Vec<f64>,
+    mspd_rel: Vec<f64>,
+    re_deg: Vec<f64>,
+    te_mm: Vec<f64>,
+}
+
+impl Tally {
+    /// Stage 1's answer and its time (a frame's classify time shared by its objects).
+    fn classification(&mut self, rec: &ObjectRecord, objects_in_frame: usize) {
+        self.classified.push(Classified {
+            scene: rec.scene_id.to_string(),
+            truth: rec.gt_obj_id.to_string(),
+            predicted: (rec.obj_id != 0).then(|| rec.obj_id.to_string()),
+        });
+        self.changed += rec.stage1.is_some() as usize;
+        self.stage1
+            .add(rec.stage1.map_or(rec.obj_id, |s| s.0) == rec.gt_obj_id);
+        self.classify_ms
+            .push(rec.classify_ms / objects_in_frame.max(1) as f64);
+    }
+
+    /// Stage 2 and 3 times of a result that reached the sink, and its latency.
+    fn timings(&mut self, rec: &ObjectRecord, icp: bool) {
+        let Some(r) = rec.result.as_ref().filter(|r| r.status != Status::Lost) else {
+            return;
+        };
+        self.prepare_ms.push(r.prepare_ms);
+        self.coarse_ms.push(r.coarse_ms);
+        if icp {
+            self.icp_ms.push(r.icp_ms);
+        }
+        self.object_ms.push(r.prepare_ms + r.coarse_ms + r.icp_ms);
+        if let (Some(a), Some(b)) = (
+            rec.trace.get(Point::Capture.name()),
+            rec.trace.get(Point::SinkIn.name()),
+        ) {
+            self.latency_ms.push(b.saturating_sub(*a) as f64 / 1e6);
+        }
+    }
+
+    /// A found pose's registration figures (inlier ratios, RMSEs).
+    fn registration(&mut self, row: &ObjectEval, icp_rmse_m: Option<f64>) {
+        self.feature_ratios.extend(row.feature_inlier_ratio);
+        self.ratios.extend(row.inlier_ratio);
+        self.rmses.extend(row.coarse_rmse_m);
+        self.icp_rmses.extend(icp_rmse_m);
+    }
+
+    /// A pose of the right instance: its errors (relative to the model's diameter and to a
+    /// 640-pixel-wide image for BOP's recalls).
+    fn pose_errors(&mut self, row: &ObjectEval, width: u32) {
+        let d = row.diameter_m;
+        self.add_ok += row.add_ok as usize;
+        self.adds_ok += row.adds_ok as usize;
+        self.mssd_rel.extend(row.mssd_m.map(|m| m / d));
+        self.mspd_rel
+            .extend(row.mspd_px.map(|p| p * 640.0 / width as f64));
+        self.re_deg.extend(row.rotation_error_deg);
+        self.te_mm.extend(row.translation_error_mm);
+    }
+}
+
 /// Scores `records` of `split` of the BOP dataset at `dataset`, with the views of `views`.
 pub fn evaluate(
     records: &[ObjectRecord],
@@ -274,27 +451,22 @@ pub fn evaluate(
     opts: &Options,
 ) -> Result<Evaluation, EvalError> {
     let ds = Dataset::open(dataset)?;
-    let info = ds.models_info()?;
-    let mut models: HashMap<u32, ModelData> = HashMap::new();
-    let mut scenes = HashMap::new();
-    // (scene, image) -> its intrinsics, width and truth boxes' points, loaded on demand.
-    let mut frames: HashMap<(u32, u32), FrameTruth> = HashMap::new();
+    let mut truth = Truth {
+        ds: &ds,
+        dataset,
+        split,
+        info: ds.models_info()?,
+        models: HashMap::new(),
+        scenes: HashMap::new(),
+        frames: HashMap::new(),
+        box_rules: BTreeSet::new(),
+    };
     let per_frame: HashMap<u64, usize> = records.iter().fold(HashMap::new(), |mut m, r| {
         *m.entry(r.seq).or_default() += 1;
         m
     });
-    let mut classified = Vec::new();
-    let (mut stage1, mut changed) = (Count::default(), 0);
+    let mut tally = Tally::default();
     let mut out = Vec::new();
-    let mut detections = Vec::new();
-    let (mut classify_ms, mut prepare_ms, mut coarse_ms, mut icp_ms) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let (mut object_ms, mut latency_ms) = (Vec::new(), Vec::new());
-    let (mut ratios, mut feature_ratios) = (Vec::new(), Vec::new());
-    let (mut rmses, mut icp_rmses) = (Vec::new(), Vec::new());
-    let mut box_rules: std::collections::BTreeSet<&str> = Default::default();
-    let (mut add_ok, mut adds_ok, mut mssd_rel, mut mspd_rel) = (0, 0, Vec::new(), Vec::new());
-    let (mut re_deg, mut te_mm) = (Vec::new(), Vec::new());
     // Replay order, whatever order the sink heard results in: rows and sums are then the
     // same for every run of the same poses.
     let mut selected: Vec<&ObjectRecord> = records
@@ -303,195 +475,142 @@ pub fn evaluate(
         .collect();
     selected.sort_by_key(|r| (r.seq, r.scene_id, r.im_id, r.obj_index));
     for rec in selected {
-        classified.push(Classified {
-            scene: rec.scene_id.to_string(),
-            truth: rec.gt_obj_id.to_string(),
-            predicted: (rec.obj_id != 0).then(|| rec.obj_id.to_string()),
-        });
-        changed += rec.stage1.is_some() as usize;
-        stage1.add(rec.stage1.map_or(rec.obj_id, |s| s.0) == rec.gt_obj_id);
-        classify_ms.push(rec.classify_ms / per_frame[&rec.seq].max(1) as f64);
-        if !models.contains_key(&rec.gt_obj_id) {
-            let i = info.get(&rec.gt_obj_id).cloned().ok_or_else(|| {
-                EvalError::Mismatch(format!(
-                    "{}: object {} is not in models_info.json",
-                    dataset.display(),
-                    rec.gt_obj_id
-                ))
-            })?;
-            let symmetries =
-                pose::symmetry_transforms(&i.symmetries_discrete, &i.symmetries_continuous);
-            let mesh = ds.load_model(rec.gt_obj_id)?;
-            models.insert(
-                rec.gt_obj_id,
-                ModelData {
-                    vertices: mesh.vertices.points,
-                    info: i,
-                    symmetries,
-                },
-            );
-        }
-        let model = &models[&rec.gt_obj_id];
-        let correct = rec.obj_id == rec.gt_obj_id;
-        let mut row = ObjectEval {
-            scene_id: rec.scene_id,
-            im_id: rec.im_id,
-            obj_index: rec.obj_index,
-            gt_obj_id: rec.gt_obj_id,
-            predicted: rec.obj_id,
-            outcome: rec.outcome().to_string(),
-            view: None,
-            inliers: 0,
-            inlier_ratio: None,
-            feature_inlier_ratio: None,
-            coarse_rmse_m: None,
-            iou: None,
-            mir: None,
-            true_positive: false,
-            diameter_m: model.info.diameter_m,
-            add_m: None,
-            adds_m: None,
-            mssd_m: None,
-            mspd_px: None,
-            rotation_error_deg: None,
-            translation_error_mm: None,
-            add_ok: false,
-            adds_ok: false,
-            tracking: rec.result.as_ref().and_then(|r| r.tracking),
-            camera_from_model: None,
-            gt_camera_from_model: rec.gt_camera_from_model.clone(),
-        };
-        if let Some(r) = &rec.result {
-            if r.status != Status::Lost {
-                prepare_ms.push(r.prepare_ms);
-                coarse_ms.push(r.coarse_ms);
-                if run.icp {
-                    icp_ms.push(r.icp_ms);
-                }
-                object_ms.push(r.prepare_ms + r.coarse_ms + r.icp_ms);
-                if let (Some(a), Some(b)) = (
-                    rec.trace.get(Point::Capture.name()),
-                    rec.trace.get(Point::SinkIn.name()),
-                ) {
-                    latency_ms.push(b.saturating_sub(*a) as f64 / 1e6);
-                }
-            }
-        }
-        if let (Some(est), Some(truth), Some(r)) = (rec.found_pose(), rec.gt_pose(), &rec.result) {
-            row.view = Some(r.view);
-            row.inliers = r.inliers;
-            row.camera_from_model = Some(r.camera_from_model.clone());
-            let feature_ratio = r.inliers as f64 / r.correspondences.max(1) as f64;
-            row.feature_inlier_ratio = Some(feature_ratio);
-            feature_ratios.push(feature_ratio);
-            if r.scene_keypoints > 0 {
-                let ratio = r.inliers as f64 / r.scene_keypoints as f64;
-                row.inlier_ratio = Some(ratio);
-                ratios.push(ratio);
-            }
-            row.coarse_rmse_m = Some(r.coarse_rmse_m as f64);
-            rmses.push(r.coarse_rmse_m as f64);
-            if r.refined {
-                icp_rmses.push(r.icp_rmse_m as f64);
-            }
-            // The detection test needs the chosen view and the scene points in the box.
-            let key = (rec.scene_id, rec.im_id);
-            if !frames.contains_key(&key) {
-                let scene = match scenes.get(&rec.scene_id) {
-                    Some(s) => s,
-                    None => {
-                        let s = ds.scene(split, rec.scene_id)?;
-                        scenes.entry(rec.scene_id).or_insert(s)
-                    }
-                };
-                let frame = scene.frames.get(&rec.im_id).ok_or_else(|| {
-                    EvalError::Mismatch(format!(
-                        "scene {} has no image {} (do the results belong to this dataset?)",
-                        rec.scene_id, rec.im_id
-                    ))
-                })?;
-                let mut payload = Vec::new();
-                let h = frame_message(0, scene, rec.im_id, frame, &mut payload)?;
-                let mut boxes_pts = HashMap::new();
-                if let Some(h) = &h {
-                    let depth = &payload[h.width as usize * h.height as usize * 3..];
-                    // Carried objects are the annotations with a visible box, in order.
-                    let annotated = frame
-                        .objects
-                        .iter()
-                        .enumerate()
-                        .filter(|(_, o)| o.bbox_visib.is_some())
-                        .map(|(gt_index, _)| gt_index);
-                    for ((i, g), gt_index) in h.objects().iter().enumerate().zip(annotated) {
-                        let mask = scene.mask_visib_path(rec.im_id, gt_index);
-                        let xyz = match rgbd::load_rgb(&mask) {
-                            Ok(m) if (m.width, m.height) == (h.width, h.height) => {
-                                box_rules.insert("visible mask");
-                                pixel_points(h, depth, g.bbox, |i| m.data[i] != [0, 0, 0])
-                            }
-                            _ => {
-                                box_rules.insert("every depth pixel in the box");
-                                box_points(h, depth, g.bbox)
-                            }
-                        };
-                        boxes_pts.insert(
-                            i as u32,
-                            xyz.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
-                        );
-                    }
-                }
-                frames.insert(
-                    key,
-                    (frame.intrinsics, h.map_or(640, |h| h.width), boxes_pts),
-                );
-            }
-            let (k, width, box_pts) = &frames[&key];
-            let view_pts = views
-                .and_then(|v| v.view(rec.obj_id, r.view as usize))
-                .map(|v| {
-                    v.fine
-                        .points
-                        .iter()
-                        .map(|p| transform::apply(&est, p))
-                        .collect::<Vec<_>>()
-                });
-            if let (Some(truth_pts), Some(view_pts)) = (box_pts.get(&rec.obj_index), view_pts) {
-                if let (Some(tb), Some(eb)) = (
-                    boxes::robust_box(truth_pts, opts.box_quantile),
-                    boxes::robust_box(&view_pts, opts.box_quantile),
-                ) {
-                    row.iou = Some(boxes::iou(&eb, &tb));
-                    row.mir = Some(boxes::mir(&eb, &tb));
-                    row.true_positive = correct && boxes::is_true_positive(&eb, &tb);
-                }
-            }
-            if r.inliers >= opts.min_inliers {
-                detections.push((r.inliers as f64, row.true_positive));
-            }
-            if correct {
-                let v = &model.vertices;
-                let d = model.info.diameter_m;
-                let (a, s) = (add(v, &est, &truth), add_s(v, &est, &truth));
-                let symmetric = !model.symmetries.is_empty();
-                row.add_ok = (if symmetric { s } else { a }) < 0.1 * d;
-                row.adds_ok = s < 0.1 * d;
-                add_ok += row.add_ok as usize;
-                adds_ok += row.adds_ok as usize;
-                let m = pose::mssd(v, &est, &truth, &model.symmetries);
-                let p = pose::mspd(v, k, &est, &truth, &model.symmetries);
-                mssd_rel.push(m / d);
-                mspd_rel.push(p * 640.0 / *width as f64);
-                let re = pose::rotation_error_sym_rad(&est, &truth, &model.symmetries).to_degrees();
-                let te = pose::translation_error_m(&est, &truth) * 1000.0;
-                re_deg.push(re);
-                te_mm.push(te);
-                (row.add_m, row.adds_m, row.mssd_m, row.mspd_px) =
-                    (Some(a), Some(s), Some(m), Some(p));
-                (row.rotation_error_deg, row.translation_error_mm) = (Some(re), Some(te));
-            }
-        }
-        out.push(row);
+        tally.classification(rec, per_frame[&rec.seq]);
+        tally.timings(rec, run.icp);
+        out.push(score(rec, &mut truth, views, opts, &mut tally)?);
     }
+    Ok(Evaluation {
+        metrics: metrics(&truth, views, run, opts, tally, &out),
+        objects: out,
+    })
+}
+
+/// One record's row: the registration figures, the paper's 3-D box test and, for the right
+/// instance, the pose errors; its parts go into `tally`.
+fn score(
+    rec: &ObjectRecord,
+    truth: &mut Truth,
+    views: Option<&PreparedViews>,
+    opts: &Options,
+    tally: &mut Tally,
+) -> Result<ObjectEval, EvalError> {
+    truth.load_model(rec.gt_obj_id)?;
+    let correct = rec.obj_id == rec.gt_obj_id;
+    let mut row = ObjectEval {
+        scene_id: rec.scene_id,
+        im_id: rec.im_id,
+        obj_index: rec.obj_index,
+        gt_obj_id: rec.gt_obj_id,
+        predicted: rec.obj_id,
+        outcome: rec.outcome().to_string(),
+        view: None,
+        inliers: 0,
+        inlier_ratio: None,
+        feature_inlier_ratio: None,
+        coarse_rmse_m: None,
+        iou: None,
+        mir: None,
+        true_positive: false,
+        diameter_m: truth.models[&rec.gt_obj_id].info.diameter_m,
+        add_m: None,
+        adds_m: None,
+        mssd_m: None,
+        mspd_px: None,
+        rotation_error_deg: None,
+        translation_error_mm: None,
+        add_ok: false,
+        adds_ok: false,
+        tracking: rec.result.as_ref().and_then(|r| r.tracking),
+        camera_from_model: None,
+        gt_camera_from_model: rec.gt_camera_from_model.clone(),
+    };
+    let (Some(est), Some(gt), Some(r)) = (rec.found_pose(), rec.gt_pose(), &rec.result) else {
+        return Ok(row);
+    };
+    row.view = Some(r.view);
+    row.inliers = r.inliers;
+    row.camera_from_model = Some(r.camera_from_model.clone());
+    row.feature_inlier_ratio = Some(r.inliers as f64 / r.correspondences.max(1) as f64);
+    if r.scene_keypoints > 0 {
+        row.inlier_ratio = Some(r.inliers as f64 / r.scene_keypoints as f64);
+    }
+    row.coarse_rmse_m = Some(r.coarse_rmse_m as f64);
+    tally.registration(&row, r.refined.then_some(r.icp_rmse_m as f64));
+    truth.load_frame(rec.scene_id, rec.im_id)?;
+    let (k, width, box_pts) = &truth.frames[&(rec.scene_id, rec.im_id)];
+    let view_pts = views
+        .and_then(|v| v.view(rec.obj_id, r.view as usize))
+        .map(|v| {
+            v.fine
+                .points
+                .iter()
+                .map(|p| transform::apply(&est, p))
+                .collect::<Vec<_>>()
+        });
+    if let (Some(truth_pts), Some(view_pts)) = (box_pts.get(&rec.obj_index), view_pts) {
+        if let (Some(tb), Some(eb)) = (
+            boxes::robust_box(truth_pts, opts.box_quantile),
+            boxes::robust_box(&view_pts, opts.box_quantile),
+        ) {
+            row.iou = Some(boxes::iou(&eb, &tb));
+            row.mir = Some(boxes::mir(&eb, &tb));
+            row.true_positive = correct && boxes::is_true_positive(&eb, &tb);
+        }
+    }
+    if r.inliers >= opts.min_inliers {
+        tally.detections.push((r.inliers as f64, row.true_positive));
+    }
+    if correct {
+        let model = &truth.models[&rec.gt_obj_id];
+        let v = &model.vertices;
+        let d = model.info.diameter_m;
+        let (a, s) = (add(v, &est, &gt), add_s(v, &est, &gt));
+        let symmetric = !model.symmetries.is_empty();
+        row.add_ok = (if symmetric { s } else { a }) < 0.1 * d;
+        row.adds_ok = s < 0.1 * d;
+        let m = pose::mssd(v, &est, &gt, &model.symmetries);
+        let p = pose::mspd(v, k, &est, &gt, &model.symmetries);
+        let re = pose::rotation_error_sym_rad(&est, &gt, &model.symmetries).to_degrees();
+        let te = pose::translation_error_m(&est, &gt) * 1000.0;
+        (row.add_m, row.adds_m, row.mssd_m, row.mspd_px) = (Some(a), Some(s), Some(m), Some(p));
+        (row.rotation_error_deg, row.translation_error_mm) = (Some(re), Some(te));
+        tally.pose_errors(&row, *width);
+    }
+    Ok(row)
+}
+
+/// The run's metrics from its tally and rows.
+fn metrics(
+    truth: &Truth,
+    views: Option<&PreparedViews>,
+    run: RunInfo,
+    opts: &Options,
+    tally: Tally,
+    out: &[ObjectEval],
+) -> Metrics {
+    let (ds, dataset, box_rules) = (truth.ds, truth.dataset, &truth.box_rules);
+    let Tally {
+        classified,
+        stage1,
+        changed,
+        classify_ms,
+        prepare_ms,
+        coarse_ms,
+        icp_ms,
+        object_ms,
+        latency_ms,
+        ratios,
+        feature_ratios,
+        rmses,
+        icp_rmses,
+        detections,
+        add_ok,
+        adds_ok,
+        mut mssd_rel,
+        mut mspd_rel,
+        re_deg,
+        te_mm,
+    } = tally;
     let n = out.len();
     // Misses count with an infinite error in BOP's recalls.
     mssd_rel.resize(n, f64::INFINITY);
@@ -542,7 +661,7 @@ pub fn evaluate(
     if !has_poses {
         notes.push("no stage 2 ran: no detection or pose metrics".into());
     }
-    for rule in &box_rules {
+    for rule in box_rules {
         notes.push(format!("3-D box test truth: {rule}"));
     }
     if views.is_none() {
@@ -577,7 +696,7 @@ pub fn evaluate(
         }
     });
     let fps_end_to_end = (run.wall_s > 0.0).then(|| run.frames as f64 / run.wall_s);
-    let metrics = Metrics {
+    Metrics {
         dataset: dataset.display().to_string(),
         fps_end_to_end,
         tracking,
@@ -618,11 +737,7 @@ pub fn evaluate(
         detection_f1: None,
         stage_ms,
         notes,
-    };
-    Ok(Evaluation {
-        metrics,
-        objects: out,
-    })
+    }
 }
 
 /// BOP's ten thresholds `step, 2 step, ..., 10 step`.
