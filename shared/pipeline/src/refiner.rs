@@ -32,6 +32,8 @@ use crate::{Config, StageError};
 pub struct IcpPose {
     /// The stored view it was refined with (a kept turn brings its own).
     pub view: u32,
+    /// Which of the starts ICP reached it from.
+    pub start: u32,
     pub camera_from_model: Matrix4<f64>,
     pub fitness: f64,
     pub inlier_rmse: f64,
@@ -42,8 +44,8 @@ pub struct IcpPose {
 /// What stage 3 made of one coarse result.
 #[derive(Debug, Clone, Default)]
 pub struct RefineOutcome {
-    /// ICP's pose from the coarse candidates, and the candidate it started from.
-    pub refined: Option<(IcpPose, u32)>,
+    /// ICP's pose from the coarse candidates.
+    pub refined: Option<IcpPose>,
     /// Why there is no refined pose (the coarse pose stays).
     pub failure: Option<String>,
     /// A track's check kept the followed pose (found, `confirmed`).
@@ -64,9 +66,9 @@ impl RefineOutcome {
         if let Some(why) = &self.failure {
             r.set_reason(why);
         }
-        if let Some((p, start)) = &self.refined {
+        if let Some(p) = &self.refined {
             set(&mut r, p);
-            r.icp_start = *start;
+            r.icp_start = p.start;
         }
         if let Some(p) = &self.confirmed {
             set(&mut r, p);
@@ -88,7 +90,7 @@ pub fn refine(
     stage: &RefineStage,
     coarse: &PoseResult,
     scene: &Fine,
-) -> Result<(IcpPose, u32), String> {
+) -> Result<IcpPose, String> {
     let view_index = coarse.view as usize;
     let Some((all, view)) = views
         .views(coarse.obj_id)
@@ -116,16 +118,14 @@ pub fn refine(
         }
     });
     match refined {
-        Ok(Turned { refined, view }) => Ok((
-            IcpPose {
-                view: view as u32,
-                camera_from_model: refined.result.target_from_source,
-                fitness: refined.result.fitness,
-                inlier_rmse: refined.result.inlier_rmse,
-                score: refined.score,
-            },
-            refined.start as u32,
-        )),
+        Ok(Turned { refined, view }) => Ok(IcpPose {
+            view: view as u32,
+            start: refined.start as u32,
+            camera_from_model: refined.result.target_from_source,
+            fitness: refined.result.fitness,
+            inlier_rmse: refined.result.inlier_rmse,
+            score: refined.score,
+        }),
         Err(e) => Err(format!("refiner: {e}")),
     }
 }
@@ -170,7 +170,7 @@ pub fn refine_coarse(
         return out;
     }
     let view_index = match (found, &out.refined) {
-        (true, Some((p, _))) => p.view,
+        (true, Some(p)) => p.view,
         (true, None) => r.view,
         (false, _) => r.prior_view,
     };
@@ -187,12 +187,13 @@ pub fn refine_coarse(
     if cfg.track.lost(&prior, &held.result).is_some() {
         return out;
     }
-    let coarse_score = out.refined.map(|(p, _)| p.score);
+    let coarse_score = out.refined.map(|p| p.score);
     if coarse_score.is_some_and(|c| c > held.score * (1.0 + cfg.track.check_margin)) {
         return out;
     }
     out.confirmed = Some(IcpPose {
         view: view_index,
+        start: 0, // its one start, the prior
         camera_from_model: held.result.target_from_source,
         fitness: held.result.fitness,
         inlier_rmse: held.result.inlier_rmse,
