@@ -143,13 +143,28 @@ pub fn launch(config: &Path) -> Output {
 }
 
 pub fn launch_spawn(config: &Path) -> Child {
-    Command::new(bin("posepipe"))
-        .arg("launch")
-        .arg(config)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
+    launch_command(config).spawn().unwrap()
+}
+
+/// A launch of `config` whose run token is `token` (a test's own node can then join it:
+/// `Node::with_token`).
+pub fn launch_spawn_with_token(config: &Path, token: u64) -> Child {
+    launch_command(config)
+        .env(
+            posepipe_ipc::token::RUN_TOKEN_ENV,
+            posepipe_ipc::token::format(token),
+        )
         .spawn()
         .unwrap()
+}
+
+fn launch_command(config: &Path) -> Command {
+    let mut c = Command::new(bin("posepipe"));
+    c.arg("launch")
+        .arg(config)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped());
+    c
 }
 
 pub fn summary(run: &str) -> serde_json::Value {

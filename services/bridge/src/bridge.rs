@@ -14,9 +14,13 @@
 //! - The host side forwards the jobs of the remote worker ids it is given; the workers side
 //!   forwards those ids' jobs to its workers and everything its workers publish on `coarse`,
 //!   `done` and `heartbeats` back.
-//! - The workers side stamps each heartbeat with its host (`Heartbeat::remote_host`): the
-//!   dispatcher then judges a remote worker by its heartbeats alone (its pid is another
-//!   host's), and treats it as any other worker: least loaded first, timeouts, one retry.
+//! - The workers side stamps each heartbeat with its host (`Heartbeat::remote_host`), and the
+//!   host side makes sure it is not 0: the dispatcher then judges a remote worker by its
+//!   heartbeats alone (its pid is another host's), and treats it as any other worker: least
+//!   loaded first, timeouts, one retry. It takes remote heartbeats only for the ids of
+//!   `coarse.remote_workers`.
+//! - Every message the host side passes on carries its own run's token (the node API stamps
+//!   it), so what comes over the link meets the same checks as a local stage's messages.
 //! - Puts block rather than drop (Zenoh congestion control `Block`, reliable TCP), so the
 //!   bridge loses nothing while the link is up; if it breaks, the heartbeats stop and the
 //!   dispatcher retries the remote workers' jobs elsewhere, as for a dead worker.
@@ -87,6 +91,14 @@ pub fn open_session(p: &BridgeParams) -> Result<Session, StageError> {
     zenoh::open(c)
         .wait()
         .map_err(zerr("opening the zenoh session"))
+}
+
+/// What the host side puts in a forwarded heartbeat's `remote_host`: never 0 (a heartbeat
+/// over the link never passes for one of this host's workers, whose pids the dispatcher
+/// probes), and another value whenever the other side's does (a restarted remote bridge or
+/// worker host is a restart).
+fn remote_host(claimed: u64) -> u64 {
+    claimed.rotate_left(1) | 1
 }
 
 /// This host as a nonzero id for `Heartbeat::remote_host`: its name and this process.
@@ -219,9 +231,10 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     done.send(d)?;
                     busy = true;
                 }
-                while let Some(b) =
+                while let Some(mut b) =
                     link.take(&hb_in, "heartbeats", wire::decode_plain::<Heartbeat>)?
                 {
+                    b.remote_host = remote_host(b.remote_host);
                     heartbeats.send(b)?;
                     busy = true;
                 }

@@ -23,8 +23,9 @@ struct Args {
     config: std::path::PathBuf,
     #[arg(long, value_enum)]
     side: SideArg,
-    /// The remote workers' ids, comma-separated (their job queues `jobs/<id>`).
-    #[arg(long, value_delimiter = ',', required = true)]
+    /// The remote workers' ids, comma-separated (their job queues `jobs/<id>`); default the
+    /// config's `coarse.remote_workers`.
+    #[arg(long, value_delimiter = ',')]
     workers: Vec<u32>,
     /// Zenoh endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
     #[arg(long)]
@@ -36,14 +37,26 @@ struct Args {
 
 fn main() -> std::process::ExitCode {
     let args = Args::parse();
-    let params = BridgeParams {
-        side: match args.side {
-            SideArg::Host => Side::Host,
-            SideArg::Workers => Side::Workers,
-        },
-        workers: args.workers,
-        listen: args.listen,
-        connect: args.connect,
-    };
-    posepipe_pipeline::service::main(&args.config, |cfg| bridge::run(cfg, &params).map(|_| ()))
+    posepipe_pipeline::service::main(&args.config, |cfg| {
+        let workers = if args.workers.is_empty() {
+            cfg.coarse.remote_workers.clone()
+        } else {
+            args.workers.clone()
+        };
+        if workers.is_empty() {
+            return Err(posepipe_pipeline::StageError::Bridge(
+                "no remote workers: give --workers or the config's coarse.remote_workers".into(),
+            ));
+        }
+        let params = BridgeParams {
+            side: match args.side {
+                SideArg::Host => Side::Host,
+                SideArg::Workers => Side::Workers,
+            },
+            workers,
+            listen: args.listen.clone(),
+            connect: args.connect.clone(),
+        };
+        bridge::run(cfg, &params).map(|_| ())
+    })
 }

@@ -74,7 +74,13 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
         "[source]\n",
         &format!("[source]\nloops = {loops}\nfps = 4.0\n"),
     );
-    edit_config(&cfg, "[coarse]\n", "[coarse]\nworkers = 0\n");
+    edit_config(
+        &cfg,
+        "[coarse]\n",
+        "[coarse]\nworkers = 0\nremote_workers = [8, 9]\n",
+    );
+    // Host A's run token, for its launch and the bridge that joins it.
+    let token = posepipe_ipc::token::format(0x7e57_0000_0000_00a1);
     let (a, b) = (domain("a"), domain("b"));
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let bridge = bin("posepipe-bridge");
@@ -97,16 +103,20 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
     let mut w8 = spawn(&worker, &["--id", "8"], &cfg, &b);
     let mut w9 = spawn(&worker, &["--id", "9"], &cfg, &b);
     // Host A: its bridge connects; the run has no worker of its own.
-    let mut a_bridge = spawn(
-        bridge,
-        &["--side", "host", "--workers", "8,9", "--connect", &endpoint],
-        &cfg,
-        &a,
-    );
+    let mut a_bridge = Command::new(bridge)
+        .args(["--side", "host", "--connect", &endpoint, "--config"])
+        .arg(&cfg)
+        .env(posepipe_ipc::bus::ICEORYX2_CONFIG_ENV, &a)
+        .env(posepipe_ipc::token::RUN_TOKEN_ENV, &token)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
     let launch = Command::new(bin("posepipe"))
         .arg("launch")
         .arg(&cfg)
         .env(posepipe_ipc::bus::ICEORYX2_CONFIG_ENV, &a)
+        .env(posepipe_ipc::token::RUN_TOKEN_ENV, &token)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()

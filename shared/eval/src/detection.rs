@@ -143,8 +143,3 @@ pub fn match_proposals(
         },
     ))
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-}

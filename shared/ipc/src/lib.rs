@@ -11,6 +11,8 @@
 //! - [`topics`]: the services of a run and their message types.
 //! - [`bus`]: queue depths and policies, the transport's errors, stale shared-memory clean-up.
 //! - [`clock`]: the system-wide monotonic clock the traces use.
+//! - [`token`]: the run token every message between a run's stages carries; a message
+//!   without it is refused.
 //! - [`validate`]: what a received message must satisfy; the node API refuses, counts and
 //!   skips the rest.
 //! - [`wire`]: messages as bytes for a transport between hosts (the bridge).
@@ -21,6 +23,7 @@ pub mod msg;
 pub mod node;
 pub mod published;
 pub mod stage;
+pub mod token;
 pub mod topics;
 pub mod validate;
 pub mod wire;

@@ -105,6 +105,8 @@ pub struct GtObject {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 pub struct FrameHeader {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub seq: u64,
     pub scene_id: u32,
     pub im_id: u32,
@@ -254,6 +256,8 @@ impl EmptyFrame {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 pub struct Detections {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub seq: u64,
     pub scene_id: u32,
     pub im_id: u32,
@@ -286,6 +290,8 @@ impl Detections {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct JobHeader {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub job_id: u64,
     pub seq: u64,
     pub scene_id: u32,
@@ -356,6 +362,8 @@ impl Tracked {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 pub struct TrackUpdate {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub track_id: u64,
     /// The job it answers.
     pub job_id: u64,
@@ -418,6 +426,8 @@ impl JobStatus {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Pod, Zeroable)]
 pub struct PoseResult {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub job_id: u64,
     pub seq: u64,
     pub scene_id: u32,
@@ -469,6 +479,7 @@ pub struct PoseResult {
 impl Default for PoseResult {
     fn default() -> Self {
         PoseResult {
+            run_token: 0,
             job_id: 0,
             seq: 0,
             scene_id: 0,
@@ -546,6 +557,8 @@ impl PoseResult {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct Heartbeat {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub worker: u32,
     pub pid: u32,
     /// Jobs received and not finished.
@@ -564,6 +577,8 @@ pub struct Heartbeat {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct JobDone {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub job_id: u64,
     pub worker: u32,
     pub pid: u32,
@@ -574,6 +589,8 @@ pub struct JobDone {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 pub struct Progress {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     /// The process name (`classifier`, `worker 1`, ...), NUL-padded UTF-8.
     pub process: [u8; 32],
     pub pid: u32,
@@ -586,6 +603,7 @@ pub struct Progress {
 impl Progress {
     pub fn new(process: &str, busy_steps: u64) -> Progress {
         Progress {
+            run_token: 0,
             process: nul_padded(process),
             pid: std::process::id(),
             reserved: 0,
@@ -621,6 +639,8 @@ fn from_nul_padded(bytes: &[u8]) -> String {
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 pub struct StreamEnd {
+    /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
+    pub run_token: u64,
     pub frames_sent: u64,
     pub last_seq: u64,
     /// Frames the source could not read (a missing or unreadable image, colour and depth of

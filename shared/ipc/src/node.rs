@@ -187,6 +187,7 @@ pub struct Input<T: Debug + ZeroCopySend + Copy + 'static> {
     port: Subscriber<Ipc, T, ()>,
     service: String,
     refused: Rc<Refused>,
+    token: u64,
 }
 
 /// A writer of fixed-size messages, following its topic's queue policy.
@@ -194,6 +195,7 @@ pub struct Output<T: Debug + ZeroCopySend + Copy + 'static> {
     port: Publisher<Ipc, T, ()>,
     wake: Wake,
     service: String,
+    token: u64,
 }
 
 /// A reader of header + slice messages; a message whose header does not fit its slice (or
@@ -202,6 +204,7 @@ pub struct SliceInput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend
     port: Subscriber<Ipc, [E], H>,
     service: String,
     refused: Rc<Refused>,
+    token: u64,
 }
 
 /// A writer of header + slice messages, following its topic's queue policy.
@@ -209,6 +212,7 @@ pub struct SliceOutput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySen
     port: Publisher<Ipc, [E], H>,
     wake: Wake,
     service: String,
+    token: u64,
 }
 
 /// The notifier of a topic's event service: wakes the topic's readers after a message.
@@ -263,7 +267,7 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Input<T> {
                 return Ok(None);
             };
             let value = *s.payload();
-            match value.validate(0) {
+            match check(&value, self.token, 0) {
                 Ok(()) => return Ok(Some(value)),
                 Err(why) => self.refused.count(&self.service, &why),
             }
@@ -271,8 +275,18 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Input<T> {
     }
 }
 
-impl<T: Debug + ZeroCopySend + Copy + 'static> Output<T> {
-    pub fn send(&self, value: T) -> Result<(), BusError> {
+/// A received message's token (where it carries one), then its fields.
+fn check<M: Message>(m: &M, token: u64, payload_len: usize) -> Result<(), Invalid> {
+    if m.run_token().is_some_and(|t| t != token) {
+        return Err(Invalid::RunToken);
+    }
+    m.validate(payload_len)
+}
+
+impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Output<T> {
+    /// Sends `value`, stamped with this run's token.
+    pub fn send(&self, mut value: T) -> Result<(), BusError> {
+        value.set_run_token(self.token);
         self.port.send_copy(value).map_err(|e| BusError::Send {
             name: self.service.clone(),
             source: cause(e),
@@ -296,7 +310,7 @@ impl<H: Debug + ZeroCopySend + Message + 'static, E: Debug + ZeroCopySend + 'sta
             let Some(s) = sample else {
                 return Ok(None);
             };
-            match s.user_header().validate(s.payload().len()) {
+            match check(s.user_header(), self.token, s.payload().len()) {
                 Ok(()) => return Ok(Some(Received(s))),
                 Err(why) => self.refused.count(&self.service, &why),
             }
@@ -304,8 +318,10 @@ impl<H: Debug + ZeroCopySend + Message + 'static, E: Debug + ZeroCopySend + 'sta
     }
 }
 
-impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy + 'static>
-    SliceOutput<H, E>
+impl<
+        H: Debug + ZeroCopySend + Default + Message + 'static,
+        E: Debug + ZeroCopySend + Copy + 'static,
+    > SliceOutput<H, E>
 {
     fn send_err(&self, e: impl std::error::Error + Send + Sync + 'static) -> BusError {
         BusError::Send {
@@ -319,11 +335,12 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
         self.send_copy_with(header, payload, |_| {})
     }
 
-    /// Writes `header`, copies `payload` into shared memory, then lets `finish` touch the
-    /// header in place (to stamp a time after the copy) and sends.
+    /// Writes `header` (stamped with this run's token), copies `payload` into shared memory,
+    /// then lets `finish` touch the header in place (to stamp a time after the copy) and
+    /// sends.
     pub fn send_copy_with(
         &self,
-        header: H,
+        mut header: H,
         payload: &[E],
         finish: impl FnOnce(&mut H),
     ) -> Result<(), BusError> {
@@ -331,6 +348,7 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
             .port
             .loan_slice_uninit(payload.len())
             .map_err(|e| self.send_err(e))?;
+        header.set_run_token(self.token);
         *sample.user_header_mut() = header;
         let mut sample = sample.write_from_slice(payload);
         finish(sample.user_header_mut());
@@ -339,11 +357,12 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
         Ok(())
     }
 
-    /// Loans `len` elements of shared memory, writes `header`, fills the elements in place
-    /// with `fill(i)`, lets `finish` touch the header, and sends.
+    /// Loans `len` elements of shared memory, writes `header` (stamped with this run's
+    /// token), fills the elements in place with `fill(i)`, lets `finish` touch the header,
+    /// and sends.
     pub fn send_with(
         &self,
-        header: H,
+        mut header: H,
         len: usize,
         fill: impl FnMut(usize) -> E,
         finish: impl FnOnce(&mut H),
@@ -352,6 +371,7 @@ impl<H: Debug + ZeroCopySend + Default + 'static, E: Debug + ZeroCopySend + Copy
             .port
             .loan_slice_uninit(len)
             .map_err(|e| self.send_err(e))?;
+        header.set_run_token(self.token);
         *sample.user_header_mut() = header;
         let mut sample = sample.write_from_fn(fill);
         finish(sample.user_header_mut());
@@ -379,6 +399,7 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
             port,
             service,
             refused: node.refused.clone(),
+            token: node.token,
         })
     }
 
@@ -399,6 +420,7 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Channel for Topic<T> {
             port,
             wake,
             service,
+            token: node.token,
         })
     }
 }
@@ -423,6 +445,7 @@ where
             port,
             service,
             refused: node.refused.clone(),
+            token: node.token,
         })
     }
 
@@ -446,6 +469,7 @@ where
             port,
             wake,
             service,
+            token: node.token,
         })
     }
 }
@@ -455,6 +479,9 @@ pub struct Node {
     pub(crate) node: iceoryx2::node::Node<Ipc>,
     run: String,
     pub(crate) process: String,
+    /// The run's token ([`crate::token`]): stamped on every message sent, required of every
+    /// message received.
+    token: u64,
     refused: Rc<Refused>,
     /// One per input: what the run loop waits on.
     pub(crate) listeners: RefCell<Vec<Listener<Ipc>>>,
@@ -463,7 +490,14 @@ pub struct Node {
 }
 
 impl Node {
+    /// The node of `process` in run `run`, with the run token of its environment
+    /// ([`crate::token::from_env`]).
     pub fn new(run: &str, process: &str) -> Result<Node, BusError> {
+        Node::with_token(run, process, crate::token::from_env()?)
+    }
+
+    /// The node of `process` in run `run`, with the run token `token`.
+    pub fn with_token(run: &str, process: &str, token: u64) -> Result<Node, BusError> {
         let name = format!("{run}-{process}");
         let err = |source: crate::bus::Cause| BusError::Node {
             name: name.clone(),
@@ -479,6 +513,7 @@ impl Node {
             node,
             run: run.into(),
             process: process.into(),
+            token,
             refused: Rc::default(),
             listeners: RefCell::default(),
             woken_by_messages: Default::default(),
@@ -489,6 +524,12 @@ impl Node {
     /// deadline or the progress period).
     pub fn woken_by_messages(&self) -> u64 {
         self.woken_by_messages.get()
+    }
+
+    /// Counts a message the stage refused itself (a well-formed message its peers should not
+    /// have sent: [`Invalid::Unexpected`]) beside those its inputs refused.
+    pub fn refuse(&self, topic: &str, why: &Invalid) {
+        self.refused.count(&self.service_name(topic), why);
     }
 
     /// Messages this node's inputs refused so far, `"<topic>: <reason>"` -> count (the

@@ -36,6 +36,14 @@ pub enum Invalid {
     /// Fields that contradict each other.
     #[error("{0}")]
     Inconsistent(&'static str),
+    /// Not this run's token ([`crate::token`]): another run's message, or a program's that
+    /// is not part of the run.
+    #[error("not this run's token")]
+    RunToken,
+    /// Well-formed, but not what the reader expects of its peers (a worker it did not
+    /// launch, a completion of a job it did not give, a result nobody announced).
+    #[error("{0}")]
+    Unexpected(&'static str),
 }
 
 impl Invalid {
@@ -49,6 +57,8 @@ impl Invalid {
             Invalid::NotFinite { field, .. } => format!("not_finite:{field}"),
             Invalid::RepeatedIndex(_) => "repeated_index".into(),
             Invalid::Inconsistent(what) => format!("inconsistent:{what}"),
+            Invalid::RunToken => "run_token".into(),
+            Invalid::Unexpected(what) => format!("unexpected:{what}"),
         }
     }
 }
@@ -57,6 +67,26 @@ impl Invalid {
 /// without one).
 pub trait Message {
     fn validate(&self, payload_len: usize) -> Result<(), Invalid>;
+
+    /// The run token it carries ([`crate::token`]); `None` for a message to or from other
+    /// programs (the published results), which carries none.
+    fn run_token(&self) -> Option<u64> {
+        None
+    }
+
+    fn set_run_token(&mut self, _token: u64) {}
+}
+
+/// The token methods of a message between a run's stages (its field `run_token`).
+macro_rules! carries_run_token {
+    () => {
+        fn run_token(&self) -> Option<u64> {
+            Some(self.run_token)
+        }
+        fn set_run_token(&mut self, token: u64) {
+            self.run_token = token;
+        }
+    };
 }
 
 fn at_most(field: &'static str, value: u64, max: usize) -> Result<(), Invalid> {
@@ -128,6 +158,7 @@ fn distinct(indices: impl Iterator<Item = u32>) -> Result<(), Invalid> {
 }
 
 impl Message for FrameHeader {
+    carries_run_token!();
     fn validate(&self, payload_len: usize) -> Result<(), Invalid> {
         at_most("gt_count", self.gt_count as u64, MAX_OBJECTS)?;
         let expected = (self.width as u64)
@@ -162,6 +193,7 @@ impl Message for FrameHeader {
 }
 
 impl Message for Detections {
+    carries_run_token!();
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         at_most("count", self.count as u64, MAX_OBJECTS)?;
         if self.empty != 0 {
@@ -185,6 +217,7 @@ impl Message for Detections {
 }
 
 impl Message for JobHeader {
+    carries_run_token!();
     fn validate(&self, payload_len: usize) -> Result<(), Invalid> {
         stride(payload_len, JOB_STRIDE)?;
         if self.attempt == 0 {
@@ -208,6 +241,7 @@ fn tracking(value: u32) -> Result<(), Invalid> {
 }
 
 impl Message for TrackUpdate {
+    carries_run_token!();
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         let outcome = TrackOutcome::from_u32(self.outcome);
         known("outcome", self.outcome, outcome.is_some())?;
@@ -225,6 +259,7 @@ impl Message for TrackUpdate {
 }
 
 impl Message for PoseResult {
+    carries_run_token!();
     fn validate(&self, payload_len: usize) -> Result<(), Invalid> {
         stride(payload_len, COARSE_STRIDE)?;
         known(
@@ -252,6 +287,7 @@ impl Message for PoseResult {
 }
 
 impl Message for Heartbeat {
+    carries_run_token!();
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         known("leaving", self.leaving, self.leaving <= 1)?;
         if self.pid == 0 {
@@ -262,6 +298,7 @@ impl Message for Heartbeat {
 }
 
 impl Message for JobDone {
+    carries_run_token!();
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         if self.pid == 0 {
             return Err(Invalid::Inconsistent("pid 0"));
@@ -271,6 +308,7 @@ impl Message for JobDone {
 }
 
 impl Message for StreamEnd {
+    carries_run_token!();
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         if self.frames_sent > 0 && self.last_seq.checked_add(1) != Some(self.frames_sent) {
             return Err(Invalid::Inconsistent("last_seq + 1 is not frames_sent"));
@@ -287,6 +325,7 @@ impl Message for StreamEnd {
 }
 
 impl Message for Progress {
+    carries_run_token!();
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         if self.pid == 0 || self.process[0] == 0 {
             return Err(Invalid::Inconsistent("no process"));

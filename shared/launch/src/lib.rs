@@ -6,6 +6,8 @@
 //! work once its heartbeat arrives. Stale shared memory of crashed runs is removed first, and a
 //! run whose name is live already is refused. The stages form one process group and get
 //! SIGTERM when the launcher dies, however it dies (Linux's parent-death signal): no orphans.
+//! Each launch draws a run token and hands it to its stages ([`posepipe_ipc::token`]): they
+//! refuse every message without it.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -94,6 +96,22 @@ pub fn bin_dir() -> PathBuf {
 /// The stages' process group (its leader is the first stage started; 0 until then).
 static GROUP: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
 
+/// This launch's run token ([`posepipe_ipc::token`]), handed to every stage it starts.
+static RUN_TOKEN: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// The run token of a launch: the launcher's own `POSEPIPE_RUN_TOKEN` if set (so processes
+/// started by hand, a bridge, can be given it too), else a fresh random one.
+fn run_token() -> Result<u64, LaunchError> {
+    use posepipe_ipc::token;
+    if std::env::var_os(token::RUN_TOKEN_ENV).is_some() {
+        return Ok(token::from_env()?);
+    }
+    token::draw().map_err(|source| LaunchError::Spawn {
+        name: "the run token (/dev/urandom)".into(),
+        source,
+    })
+}
+
 fn spawn(
     config_path: &Path,
     name: &str,
@@ -111,6 +129,10 @@ fn spawn(
     cmd.arg("--config")
         .arg(config_path)
         .args(extra)
+        .env(
+            posepipe_ipc::token::RUN_TOKEN_ENV,
+            posepipe_ipc::token::format(RUN_TOKEN.load(Ordering::SeqCst)),
+        )
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit());
     // SAFETY: between fork and exec the closure only makes async-signal-safe calls (prctl,
@@ -262,6 +284,7 @@ pub fn check_shared_memory(f: &footprint::Footprint) -> Result<(), LaunchError> 
 /// Runs the pipeline of `config_path` to the end of its stream.
 pub fn launch(config_path: &Path) -> Result<LaunchReport, LaunchError> {
     let cfg = preflight(config_path)?;
+    RUN_TOKEN.store(run_token()?, Ordering::SeqCst);
     // SAFETY: the handler only stores to an atomic.
     unsafe {
         libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
@@ -364,7 +387,8 @@ fn run_all(
         worker_restarts,
         interrupted,
     };
-    let node = posepipe_ipc::Node::new(&cfg.run, "launcher")?;
+    let node =
+        posepipe_ipc::Node::with_token(&cfg.run, "launcher", RUN_TOKEN.load(Ordering::SeqCst))?;
     let progress = node.input(&posepipe_ipc::topics::progress())?;
     // A slow source paces everything: a stall is at least three of its frame periods.
     let period_ms = (cfg.source.fps > 0.0).then(|| 1000.0 / cfg.source.fps);

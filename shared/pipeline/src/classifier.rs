@@ -20,11 +20,12 @@ use std::time::{Duration, Instant};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_ipc::node::{Input, Output, Received, SliceInput, SliceOutput};
+use posepipe_ipc::validate::Invalid;
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::from_row_major;
 
 use crate::classify::load_classifier;
-use crate::dispatch::Dispatcher;
+use crate::dispatch::{Dispatcher, Members};
 use crate::plan::{classify_and_plan, Cadence, Rules};
 use crate::topology::Topology;
 use crate::track::{
@@ -38,8 +39,12 @@ use posepipe_vision::Classifier;
 const FOLLOW_IDS: u64 = 1 << 62;
 
 fn pid_alive(pid: u32) -> bool {
+    // A pid outside 1..=i32::MAX would name a process group (or every process) to kill(2).
+    let Ok(pid) = i32::try_from(pid) else {
+        return false;
+    };
     // SAFETY: kill with signal 0 only checks that the process exists.
-    pid != 0 && unsafe { libc::kill(pid as i32, 0) } == 0
+    pid > 0 && unsafe { libc::kill(pid, 0) } == 0
 }
 
 /// The config's model database for the plan's rules (`None` without coarse registration).
@@ -308,13 +313,18 @@ impl Stage for ClassifierProcess<'_> {
         match event {
             Event::Track(u) => self.on_track(u),
             Event::Done(d) => {
-                self.dispatcher.done(d.job_id);
+                if let Err(why) = self.dispatcher.done(d.job_id, d.worker) {
+                    self.node.refuse("done", &Invalid::Unexpected(why));
+                }
                 Ok(())
             }
-            Event::Heartbeat(b) => {
-                let gave_up = self.dispatcher.heartbeat(&b, now_ns());
-                self.give_up(gave_up)
-            }
+            Event::Heartbeat(b) => match self.dispatcher.heartbeat(&b, now_ns()) {
+                Ok(gave_up) => self.give_up(gave_up),
+                Err(why) => {
+                    self.node.refuse("heartbeats", &Invalid::Unexpected(why));
+                    Ok(())
+                }
+            },
             Event::Dispatch => self.on_dispatch(),
             Event::Frame(sample) => self.on_frame(sample),
         }
@@ -365,6 +375,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         coarse_out: HashSet::new(),
         job_outputs: HashMap::new(),
         dispatcher: Dispatcher::new(
+            Members {
+                local: topology.workers,
+                remote: cfg.coarse.remote_workers.iter().copied().collect(),
+            },
             cfg.supervise.worker_timeout_ms.saturating_mul(1_000_000),
             q.jobs.depth,
         ),

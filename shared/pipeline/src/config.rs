@@ -34,6 +34,10 @@
 //! workers = 2                  # local worker processes; 0: only workers of other hosts
 //!                              # (posepipe-bridge; with none heard, jobs fail after
 //!                              # supervise.worker_timeout_ms)
+//! remote_workers = []          # ids of other hosts' workers, whose heartbeats come through
+//!                              # posepipe-bridge (its --workers default); the dispatcher
+//!                              # refuses heartbeats of any id that is neither these nor a
+//!                              # local worker's (0..workers)
 //! method = "ransac"            # or "fgr"
 //! seed = 0                     # RANSAC's and FGR's random streams
 //! every_n_frames = 1           # cadence: one instance at most every N frames ...
@@ -267,6 +271,9 @@ pub struct CoarseStage {
     pub enabled: bool,
     pub db: PathBuf,
     pub workers: u32,
+    /// Worker ids served over the bridge (the dispatcher takes heartbeats of these and of
+    /// the local ids `0..workers`, and no others).
+    pub remote_workers: Vec<u32>,
     pub method: CoarseMethod,
     pub seed: u64,
     pub every_n_frames: u64,
@@ -384,6 +391,7 @@ impl Default for CoarseStage {
             enabled: true,
             db: "target/demo/models.ppdb".into(),
             workers: 2,
+            remote_workers: Vec::new(),
             method: CoarseMethod::Ransac,
             seed: 0,
             every_n_frames: 1,
@@ -499,6 +507,17 @@ impl Config {
             ));
         }
         crate::ranges::check(self)?;
+        let mut remote = self.coarse.remote_workers.clone();
+        remote.sort_unstable();
+        if let Some(w) = remote.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!("coarse.remote_workers lists worker {} twice", w[0]));
+        }
+        if let Some(id) = remote.iter().find(|&&id| id < self.coarse.workers) {
+            return Err(format!(
+                "coarse.remote_workers: {id} is a local worker's id (0..{}, coarse.workers)",
+                self.coarse.workers
+            ));
+        }
         if self.source.format != SourceFormat::Bop && self.source.camera.is_none() {
             return Err(
                 "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording"

@@ -3,6 +3,10 @@
 //! on its own; the classifier process feeds it from the bus.
 //!
 //! Rules:
+//! - Only the run's workers take part ([`Members`]): the ids the launcher starts and those a
+//!   bridge serves. A heartbeat of another id, or a local id claiming another host (or a
+//!   remote id claiming none, or a pid no process can have), is refused; so is a completion
+//!   of a job the dispatcher never gave that worker.
 //! - A worker joins with its first heartbeat and is live while its process exists and it was
 //!   heard from within `timeout` (a worker on another host, its heartbeats forwarded by
 //!   `posepipe-bridge`: while heard from within `timeout`). A worker that says it is leaving gets nothing more.
@@ -17,7 +21,7 @@
 //!   fail with that reason, and so does each new job while none is live: the run goes on and
 //!   ends, every object accounted.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
 
 use posepipe_ipc::msg::{Heartbeat, JobHeader, JobStatus, PoseResult};
 
@@ -37,6 +41,36 @@ struct Job {
     header: JobHeader,
     points: Vec<f32>,
     worker: Option<u32>,
+    /// Every worker it was sent to (one per attempt): whose completion retires it.
+    given: Vec<u32>,
+}
+
+/// The workers of a run: ids `0..local` on this host (the launcher starts them), and the
+/// ids a bridge serves from other hosts.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Members {
+    pub local: u32,
+    pub remote: BTreeSet<u32>,
+}
+
+impl Members {
+    /// Why `hb` is not a heartbeat of one of these workers, if it is not.
+    fn refuses(&self, hb: &Heartbeat) -> Option<&'static str> {
+        if hb.worker < self.local {
+            if hb.remote_host != 0 {
+                return Some("a local worker's id from another host");
+            }
+            // kill(2) takes an i32: a larger pid would name a process group.
+            if hb.pid > i32::MAX as u32 {
+                return Some("a pid no process has");
+            }
+            None
+        } else if self.remote.contains(&hb.worker) {
+            (hb.remote_host == 0).then_some("a remote worker's id from this host")
+        } else {
+            Some("a worker id this run does not have")
+        }
+    }
 }
 
 /// A job to send now.
@@ -47,6 +81,7 @@ pub struct Assignment {
 }
 
 pub struct Dispatcher {
+    members: Members,
     workers: BTreeMap<u32, Worker>,
     jobs: HashMap<u64, Job>,
     pending: VecDeque<u64>,
@@ -58,8 +93,9 @@ pub struct Dispatcher {
 }
 
 impl Dispatcher {
-    pub fn new(timeout_ns: u64, max_per_worker: usize) -> Dispatcher {
+    pub fn new(members: Members, timeout_ns: u64, max_per_worker: usize) -> Dispatcher {
         Dispatcher {
+            members,
             workers: BTreeMap::new(),
             jobs: HashMap::new(),
             pending: VecDeque::new(),
@@ -82,6 +118,7 @@ impl Dispatcher {
                 header,
                 points,
                 worker: None,
+                given: Vec::new(),
             },
         );
         self.pending.push_back(id);
@@ -89,8 +126,16 @@ impl Dispatcher {
     }
 
     /// A worker's heartbeat, heard at `now_ns`. Returns the jobs that failed because the
-    /// worker restarted under its id with their second attempt on it.
-    pub fn heartbeat(&mut self, hb: &Heartbeat, now_ns: u64) -> Vec<PoseResult> {
+    /// worker restarted under its id with their second attempt on it; refuses (with the
+    /// reason) a heartbeat that is not of one of the run's [`Members`].
+    pub fn heartbeat(
+        &mut self,
+        hb: &Heartbeat,
+        now_ns: u64,
+    ) -> Result<Vec<PoseResult>, &'static str> {
+        if let Some(why) = self.members.refuses(hb) {
+            return Err(why);
+        }
         let w = self.workers.entry(hb.worker).or_insert_with(|| {
             tracing::info!("worker {} (pid {}) joined", hb.worker, hb.pid);
             Worker {
@@ -121,16 +166,24 @@ impl Dispatcher {
         if !w.leaving {
             self.last_live_ns = Some(now_ns);
         }
-        failed
+        Ok(failed)
     }
 
-    /// A worker finished `job_id` (found, not found or failed: its result went forward).
-    pub fn done(&mut self, job_id: u64) {
-        if let Some(job) = self.jobs.remove(&job_id) {
-            if let Some(w) = job.worker.and_then(|w| self.workers.get_mut(&w)) {
-                w.outstanding.retain(|j| *j != job_id);
-            }
+    /// `worker` finished `job_id` (found, not found or failed: its result went forward).
+    /// Refused when the job is open and was never given to `worker`; a job finished or
+    /// failed already is left as it is.
+    pub fn done(&mut self, job_id: u64, worker: u32) -> Result<(), &'static str> {
+        let Some(job) = self.jobs.get(&job_id) else {
+            return Ok(());
+        };
+        if !job.given.contains(&worker) {
+            return Err("a completion of a job not given to that worker");
         }
+        let job = self.jobs.remove(&job_id).expect("present");
+        if let Some(w) = job.worker.and_then(|w| self.workers.get_mut(&w)) {
+            w.outstanding.retain(|j| *j != job_id);
+        }
+        Ok(())
     }
 
     /// Drops the workers that are gone at `now_ns` (`alive(pid)` tells whether a process of
@@ -195,6 +248,7 @@ impl Dispatcher {
             self.pending.pop_front();
             let job = self.jobs.get_mut(&job_id).expect("checked");
             job.worker = Some(wid);
+            job.given.push(wid);
             self.workers
                 .get_mut(&wid)
                 .expect("chosen")
@@ -259,6 +313,13 @@ mod tests {
 
     const S: u64 = 1_000_000_000;
 
+    fn members() -> Members {
+        Members {
+            local: 2,
+            remote: [7].into(),
+        }
+    }
+
     fn hb(worker: u32, pid: u32) -> Heartbeat {
         Heartbeat {
             worker,
@@ -279,11 +340,11 @@ mod tests {
 
     #[test]
     fn least_loaded_worker_with_room_gets_the_job() {
-        let mut d = Dispatcher::new(5 * S, 2);
+        let mut d = Dispatcher::new(members(), 5 * S, 2);
         assert_eq!(job(&mut d, 0), 1);
         assert!(d.next_assignment().is_none(), "no worker yet");
-        d.heartbeat(&hb(1, 11), 0);
-        d.heartbeat(&hb(0, 10), 0);
+        d.heartbeat(&hb(1, 11), 0).unwrap();
+        d.heartbeat(&hb(0, 10), 0).unwrap();
         for seq in 1..5 {
             job(&mut d, seq);
         }
@@ -293,7 +354,7 @@ mod tests {
         // Ties go to the lower id; each worker takes at most 2.
         assert_eq!(got, [(0, 1), (1, 2), (0, 3), (1, 4)]);
         assert_eq!(d.points(3), &[2.0; 3]);
-        d.done(3);
+        d.done(3, 0).unwrap();
         assert_eq!(
             d.next_assignment().map(|a| (a.worker, a.header.job_id)),
             Some((0, 5))
@@ -303,13 +364,13 @@ mod tests {
 
     #[test]
     fn a_silent_or_dead_worker_has_its_jobs_retried_once_then_failed() {
-        let mut d = Dispatcher::new(5 * S, 4);
-        d.heartbeat(&hb(0, 10), 0);
-        d.heartbeat(&hb(1, 11), 0);
+        let mut d = Dispatcher::new(members(), 5 * S, 4);
+        d.heartbeat(&hb(0, 10), 0).unwrap();
+        d.heartbeat(&hb(1, 11), 0).unwrap();
         let a = job(&mut d, 0);
         assert_eq!(d.next_assignment().unwrap().worker, 0);
         // Worker 0 goes silent; worker 1 keeps beating.
-        d.heartbeat(&hb(1, 11), 4 * S);
+        d.heartbeat(&hb(1, 11), 4 * S).unwrap();
         assert!(d.tick(6 * S, |_| true).is_empty());
         assert_eq!(d.workers(), 1);
         let retry = d.next_assignment().unwrap();
@@ -335,20 +396,23 @@ mod tests {
 
     #[test]
     fn a_restart_under_the_same_id_requeues_and_a_late_answer_wins() {
-        let mut d = Dispatcher::new(5 * S, 4);
-        d.heartbeat(&hb(0, 10), 0);
+        let mut d = Dispatcher::new(members(), 5 * S, 4);
+        d.heartbeat(&hb(0, 10), 0).unwrap();
         let a = job(&mut d, 0);
         d.next_assignment().unwrap();
-        assert!(d.heartbeat(&hb(0, 20), S).is_empty(), "first loss: retried");
+        assert!(
+            d.heartbeat(&hb(0, 20), S).unwrap().is_empty(),
+            "first loss: retried"
+        );
         // The old process's answer arrives after all: the queued retry is dropped.
-        d.done(a);
+        d.done(a, 0).unwrap();
         assert!(d.next_assignment().is_none());
         assert_eq!(d.unfinished(), 0);
     }
 
     #[test]
     fn with_no_live_worker_jobs_fail_after_the_timeout() {
-        let mut d = Dispatcher::new(5 * S, 4);
+        let mut d = Dispatcher::new(members(), 5 * S, 4);
         let a = job(&mut d, 0);
         assert!(d.tick(0, |_| true).is_empty());
         assert!(
@@ -363,7 +427,7 @@ mod tests {
             failed[0].reason()
         );
         // A worker that joins and dies: its job is retried, then fails for want of workers.
-        d.heartbeat(&hb(0, 10), 7 * S);
+        d.heartbeat(&hb(0, 10), 7 * S).unwrap();
         let b = job(&mut d, 1);
         d.next_assignment().unwrap();
         assert!(d.tick(8 * S, |pid| pid != 10).is_empty(), "retry queued");
@@ -374,10 +438,10 @@ mod tests {
 
     #[test]
     fn a_leaving_worker_gets_nothing_and_backlog_is_reported() {
-        let mut d = Dispatcher::new(5 * S, 1);
+        let mut d = Dispatcher::new(members(), 5 * S, 1);
         let mut leaving = hb(0, 10);
         leaving.leaving = 1;
-        d.heartbeat(&leaving, 0);
+        d.heartbeat(&leaving, 0).unwrap();
         for seq in 0..5 {
             job(&mut d, seq);
         }
@@ -387,12 +451,12 @@ mod tests {
 
     #[test]
     fn a_remote_worker_lives_by_its_heartbeats_and_a_new_host_is_a_restart() {
-        let mut d = Dispatcher::new(5 * S, 2);
+        let mut d = Dispatcher::new(members(), 5 * S, 2);
         let remote = |pid| Heartbeat {
             remote_host: 0xab,
             ..hb(7, pid)
         };
-        d.heartbeat(&remote(10), 0);
+        d.heartbeat(&remote(10), 0).unwrap();
         let id = job(&mut d, 0);
         assert_eq!(d.next_assignment().map(|a| a.worker), Some(7));
         // Its pid is another host's: no process check, only the timeout.
@@ -405,7 +469,8 @@ mod tests {
                 ..remote(10)
             },
             2 * S,
-        );
+        )
+        .unwrap();
         let again = d.next_assignment().unwrap();
         assert_eq!(
             (again.worker, again.header.job_id, again.header.attempt),
@@ -414,5 +479,35 @@ mod tests {
         // Silent past the timeout: gone, and the retried job fails with it.
         let failed = d.tick(8 * S, |_| true);
         assert_eq!(failed.len(), 1);
+    }
+
+    #[test]
+    fn only_the_runs_workers_join_and_only_their_own_jobs_are_retired() {
+        let mut d = Dispatcher::new(members(), 5 * S, 4);
+        let remote = |worker, host| Heartbeat {
+            remote_host: host,
+            ..hb(worker, 10)
+        };
+        for (forged, why) in [
+            (hb(5, 10), "a worker id this run does not have"),
+            (remote(0, 0xab), "a local worker's id from another host"),
+            (remote(7, 0), "a remote worker's id from this host"),
+            (hb(1, u32::MAX), "a pid no process has"),
+        ] {
+            assert_eq!(d.heartbeat(&forged, 0), Err(why));
+        }
+        assert_eq!(d.workers(), 0, "no forged worker joined");
+        d.heartbeat(&hb(0, 10), 0).unwrap();
+        d.heartbeat(&hb(1, 11), 0).unwrap();
+        let a = job(&mut d, 0);
+        assert_eq!(d.next_assignment().map(|a| a.worker), Some(0));
+        // Worker 1 never had job a: its completion does not retire it.
+        assert!(d.done(a, 1).is_err());
+        assert_eq!(d.unfinished(), 1);
+        d.done(a, 0).unwrap();
+        assert_eq!(d.unfinished(), 0);
+        // A completion of a job no longer open changes nothing.
+        assert_eq!(d.done(a, 1), Ok(()));
+        assert_eq!(d.done(999, 1), Ok(()));
     }
 }

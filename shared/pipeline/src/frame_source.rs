@@ -473,6 +473,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         frames_skipped: skipped_total,
         skipped_by_reason: skipped,
         t_ns: now_ns(),
+        ..Default::default()
     })?;
     crate::report::write(cfg, &node, "frame-source")?;
     tracing::info!("frame-source: {sent} frames sent, {skipped_total} skipped");

@@ -364,6 +364,9 @@ pub struct Summary {
     /// message was skipped and the stage went on.
     #[serde(default)]
     pub refused_messages: BTreeMap<String, u64>,
+    /// Results for no object the classifier announced as dispatched (a frame never
+    /// announced, an object not dispatched, or past the bound on results held for frames not
+    /// yet announced): counted, not written.
     pub results_without_detection: u64,
     pub interrupted: bool,
     /// First frame to the end, seconds.

@@ -280,6 +280,7 @@ impl Refiner<'_> {
                 } as u32,
                 view: r.view,
                 camera_from_model: r.camera_from_model,
+                ..Default::default()
             })?;
         }
         self.poses.send(r)?;

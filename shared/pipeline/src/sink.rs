@@ -19,7 +19,11 @@
 //!
 //! The state is bounded on an endless run: a frame more than `sink.max_open_frames` behind
 //! the newest one is closed (its missing objects written as `lost`, its result published), and
-//! a result for a closed frame is counted as late and not written.
+//! a result for a closed frame is counted as late and not written. A result is taken only for
+//! an object the classifier announced as dispatched, the first one for it: a result for a
+//! frame not yet announced waits, within `sink.max_open_frames` of the newest frame and up
+//! to that many frames' objects; any other is counted (`results_without_detection`) and
+//! dropped.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fs::File;
@@ -80,8 +84,12 @@ struct Books {
     bop: Out,
     /// The object's line, waiting for its result.
     waiting: BTreeMap<(u64, u32), ObjectRecord>,
+    /// Results whose frame's detections have not arrived (bounded: [`Books::may_hold`]).
     early: BTreeMap<(u64, u32), PoseResult>,
+    /// Dispatched objects that have their result.
     done: BTreeSet<(u64, u32)>,
+    /// `sink.max_open_frames`.
+    window: u64,
     /// Frames whose detections arrived (at or above the watermark).
     seen: BTreeSet<u64>,
     /// Frames below this seq are closed.
@@ -108,13 +116,14 @@ struct OpenFrame {
 
 impl Books {
     /// Empty books writing `results.jsonl` and `results_bop.csv` (its header) under `out`.
-    fn new(out: &Path, publisher: Output<FrameResult>) -> Result<Books, StageError> {
+    fn new(out: &Path, publisher: Output<FrameResult>, window: u64) -> Result<Books, StageError> {
         let mut books = Books {
             results: Out::create(out.join("results.jsonl"))?,
             bop: Out::create(out.join("results_bop.csv"))?,
             waiting: BTreeMap::new(),
             early: BTreeMap::new(),
             done: BTreeSet::new(),
+            window,
             seen: BTreeSet::new(),
             watermark: 0,
             outcomes: BTreeMap::new(),
@@ -220,7 +229,8 @@ impl Books {
     fn detection(&mut self, rec: ObjectRecord, dispatched: bool) -> Result<(), StageError> {
         let key = (rec.seq, rec.obj_index);
         if !dispatched {
-            self.done.insert(key);
+            // A result that came for it anyway answers no job.
+            self.results_without_detection += self.early.remove(&key).is_some() as u64;
             return self.finish(rec, None);
         }
         match self.early.remove(&key) {
@@ -244,10 +254,27 @@ impl Books {
         } else if let Some(rec) = self.waiting.remove(&key) {
             self.done.insert(key);
             self.finish(rec, Some(&r))?;
+        } else if self.seen.contains(&r.seq) || !self.may_hold(r.seq) {
+            // Its frame came without this object dispatched, or it is too far ahead.
+            self.results_without_detection += 1;
+        } else if self.early.contains_key(&key) {
+            self.duplicates += 1;
         } else {
             self.early.insert(key, r);
         }
         Ok(())
+    }
+
+    /// A result for frame `seq`, not announced yet, may wait for its detections: within
+    /// the window of the newest frame announced, and while the results waiting fit that
+    /// many frames' objects.
+    fn may_hold(&self, seq: u64) -> bool {
+        let newest = self
+            .seen
+            .last()
+            .map_or(self.watermark, |s| (*s).max(self.watermark));
+        seq <= newest.saturating_add(self.window)
+            && self.early.len() < self.window as usize * MAX_OBJECTS
     }
 
     /// Writes the still-waiting objects of `waiting` as lost, in order.
@@ -321,7 +348,6 @@ struct Sink {
     failed: Option<Input<PoseResult>>,
     coarse: Option<SliceInput<PoseResult, f32>>,
     end: Input<StreamEnd>,
-    window: u64,
     last_msg: Instant,
     last_live: Instant,
 }
@@ -368,7 +394,8 @@ impl Sink {
             let dispatched = det.state == ObjectState::Dispatched as u32;
             books.detection(ObjectRecord::detection(&d, det, &tr), dispatched)?;
         }
-        books.close_below(d.seq.saturating_sub(self.window))
+        let window = books.window;
+        books.close_below(d.seq.saturating_sub(window))
     }
 
     fn on_live(&mut self) {
@@ -445,8 +472,9 @@ impl Stage for Sink {
         };
         let all_frames =
             st.received + st.dropped_at_classifier + st.dropped_detections >= e.frames_sent;
-        let all_objects = self.books.waiting.is_empty() && self.books.early.is_empty();
-        (all_frames && all_objects) || self.last_msg.elapsed() > DRAIN_TIMEOUT
+        // With every frame in, a result still early answers no frame: it does not hold the
+        // run open.
+        (all_frames && self.books.waiting.is_empty()) || self.last_msg.elapsed() > DRAIN_TIMEOUT
     }
 
     fn stop(&mut self) -> Result<(), StageError> {
@@ -481,14 +509,17 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     };
     let started = Instant::now();
     let mut sink = Sink {
-        books: Books::new(out, node.output(&topics::results(q.results))?)?,
+        books: Books::new(
+            out,
+            node.output(&topics::results(q.results))?,
+            cfg.sink.max_open_frames.max(1),
+        )?,
         stream: Stream::default(),
         detections,
         poses,
         failed,
         coarse,
         end: node.input(&topics::stream_end())?,
-        window: cfg.sink.max_open_frames.max(1),
         last_msg: Instant::now(),
         last_live: Instant::now(),
     };
@@ -567,7 +598,7 @@ mod tests {
 
     fn books(dir: &Path, node: &Node) -> Books {
         let q = posepipe_ipc::Queue::new(4, posepipe_ipc::Policy::DropOldest);
-        Books::new(dir, node.output(&topics::results(q)).unwrap()).unwrap()
+        Books::new(dir, node.output(&topics::results(q)).unwrap(), 16).unwrap()
     }
 
     fn frame(seq: u64) -> Detections {
@@ -618,6 +649,62 @@ mod tests {
         let lines = std::fs::read_to_string(dir.join("results.jsonl")).unwrap();
         assert_eq!(lines.lines().count(), 10, "every object once");
         assert!(lines.contains("watermark"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn only_announced_objects_take_a_result_and_early_ones_are_bounded() {
+        let dir = std::env::temp_dir().join(format!("pp-sink-ann-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let node = Node::new(&format!("sinka{}", std::process::id()), "sink").unwrap();
+        let mut b = books(&dir, &node);
+        let result = |seq, obj_index, view| PoseResult {
+            seq,
+            obj_index,
+            view,
+            status: JobStatus::Found as u32,
+            ..Default::default()
+        };
+        // Frame 0: object 0 dispatched, object 1 not.
+        let mut d = frame(0);
+        d.count = 2;
+        (d.objects[1].obj_index, d.objects[1].state) = (1, ObjectState::NoPoints as u32);
+        b.seen.insert(0);
+        b.open_frame(&d, &d.trace).unwrap();
+        for det in d.objects() {
+            let rec = ObjectRecord::detection(&d, det, &d.trace);
+            b.detection(rec, det.state == ObjectState::Dispatched as u32)
+                .unwrap();
+        }
+        b.result(result(0, 1, 5)).unwrap(); // not dispatched
+        b.result(result(0, 2, 5)).unwrap(); // no such object
+        assert_eq!(b.results_without_detection, 2);
+        b.result(result(0, 0, 1)).unwrap();
+        b.result(result(0, 0, 2)).unwrap(); // a second copy never wins
+        assert_eq!(b.duplicates, 1);
+        // Results far ahead of any announced frame are not held; near ones are, up to the
+        // window's worth of objects.
+        b.result(result(1_000_000, 0, 1)).unwrap();
+        assert_eq!((b.early.len(), b.results_without_detection), (0, 3));
+        for i in 0..(16 * MAX_OBJECTS as u32 + 10) {
+            b.result(result(1 + (i as u64 % 16), i, 1)).unwrap();
+        }
+        assert_eq!(b.early.len(), 16 * MAX_OBJECTS);
+        // The first result of an early object is the one written.
+        let mut d = frame(1);
+        d.objects[0].obj_index = 0;
+        b.early.insert((1, 0), result(1, 0, 7));
+        b.seen.insert(1);
+        b.open_frame(&d, &d.trace).unwrap();
+        let rec = ObjectRecord::detection(&d, &d.objects[0], &d.trace);
+        b.detection(rec, true).unwrap();
+        let lines = std::fs::read_to_string(dir.join("results.jsonl")).unwrap();
+        let views: Vec<u64> = lines
+            .lines()
+            .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .filter_map(|v| v["view"].as_u64())
+            .collect();
+        assert_eq!(views, [1, 7], "{lines}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

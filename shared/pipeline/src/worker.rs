@@ -268,7 +268,7 @@ fn heartbeat_thread(
                 leaving: live.leaving.load(Ordering::Relaxed) as u32,
                 done: live.done.load(Ordering::Relaxed),
                 t_ns: now_ns(),
-                remote_host: 0,
+                ..Default::default()
             })
         };
         while !live.stop.load(Ordering::Relaxed) {
@@ -319,6 +319,7 @@ impl Worker<'_> {
             job_id: h.job_id,
             worker: self.id,
             pid: self.pid,
+            ..Default::default()
         })?;
         self.done += 1;
         self.live.done.store(self.done, Ordering::Relaxed);

@@ -3,6 +3,7 @@
 
 mod eval;
 mod examples;
+mod hostile;
 mod pipeline;
 mod recording;
 mod reliability;

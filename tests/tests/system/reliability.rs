@@ -165,11 +165,13 @@ fn malformed_messages_are_refused_counted_and_the_run_loses_nothing() {
     use posepipe_ipc::{topics, Node};
     let cfg = config("malformed", "");
     edit_config(&cfg, "[source]\n", "[source]\nloops = 4\nfps = 4.0\n");
-    let child = launch_spawn(&cfg);
+    // The injector holds the run's token: what it writes reaches each stage's checks.
+    let token = 0x5eed_0000_0000_0001;
+    let child = launch_spawn_with_token(&cfg, token);
     wait_for_results("malformed");
     // Another process on the same services, writing what no stage of ours would.
     let q = posepipe_pipeline::Config::load(&cfg).unwrap().queues;
-    let node = Node::new("malformed", "test-injector").unwrap();
+    let node = Node::with_token("malformed", "test-injector", token).unwrap();
     let frames = node.output(&topics::frames(q.frames)).unwrap();
     let good = FrameHeader {
         seq: 1_000_000,
