@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
-# Runs every cargo-fuzz target for SECONDS each (default 30) on its seed corpus, and fails
-# naming the target and the crash input if any target crashes. Not a test: a routine check
+# Runs every cargo-fuzz target for SECONDS each (default 60) on its seed corpus, under a
+# 1 GB RSS and single-allocation limit, and fails naming the target and the crash input if
+# any target crashes, aborts, or allocates past the limit. Not a test: a routine check
 # (a crash input becomes a regression test beside the parser it broke).
 #   scripts/fuzz_smoke.sh [SECONDS]
 set -euo pipefail
 cd "$(dirname "$0")/.."
-secs="${1:-30}"
+secs="${1:-60}"
 command -v cargo-fuzz >/dev/null || { echo "cargo-fuzz missing: cargo install cargo-fuzz" >&2; exit 2; }
 # cargo-fuzz needs nightly flags: the nightly toolchain if installed, else stable unlocked.
 if rustup toolchain list 2>/dev/null | grep -q '^nightly'; then
@@ -19,7 +20,7 @@ failed=()
 for t in $(fuzz list); do
   mkdir -p "fuzz/corpus/$t"
   echo "== $t: ${secs}s"
-  if ! fuzz run -O "$t" "corpus/$t" -- -max_total_time="$secs" -rss_limit_mb=2048 \
+  if ! fuzz run -O "$t" "corpus/$t" -- -max_total_time="$secs" -rss_limit_mb=1024 -malloc_limit_mb=1024 \
       -print_final_stats=1 2>"fuzz/$t.log"; then
     failed+=("$t")
     echo "   CRASH: $(grep -o 'artifacts/[^ ]*' "fuzz/$t.log" | tail -1) (log fuzz/$t.log)"

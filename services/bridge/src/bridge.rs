@@ -5,15 +5,16 @@
 //! host A (camera, classifier, refiner)          host B (workers)
 //! classifier --jobs/<id>--> bridge --Zenoh--> bridge --jobs/<id>--> worker <id>
 //! refiner <--coarse-- bridge <--Zenoh-- bridge <--coarse-- worker
-//! classifier <--done, heartbeats-- bridge <--Zenoh-- bridge <--done, heartbeats-- worker
+//! classifier <--heartbeats-- bridge <--Zenoh-- bridge <--heartbeats-- worker
 //! ```
 //!
 //! Rules:
 //! - The Zenoh key of a message is its iceoryx2 service name (`posepipe/<run>/<topic>`); the
 //!   bytes are [`posepipe_ipc::wire`]'s (both hosts little-endian).
 //! - The host side forwards the jobs of the remote worker ids it is given; the workers side
-//!   forwards those ids' jobs to its workers and everything its workers publish on `coarse`,
-//!   `done` and `heartbeats` back.
+//!   forwards those ids' jobs to its workers and everything its workers publish on `coarse`
+//!   and `heartbeats` back (a job's completion comes from the host's refiner, which takes
+//!   its result).
 //! - The workers side stamps each heartbeat with its host (`Heartbeat::remote_host`), and the
 //!   host side makes sure it is not 0: the dispatcher then judges a remote worker by its
 //!   heartbeats alone (its pid is another host's), and treats it as any other worker: least
@@ -29,7 +30,7 @@
 
 use std::collections::BTreeMap;
 
-use posepipe_ipc::msg::{Heartbeat, JobDone, JobHeader, PoseResult};
+use posepipe_ipc::msg::{Heartbeat, JobHeader, PoseResult};
 use posepipe_ipc::stage::Polling;
 use posepipe_ipc::{topics, wire, Node};
 use zenoh::handlers::FifoChannelHandler;
@@ -205,13 +206,8 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     link.publisher(&job_topic(id))?,
                 ));
             }
-            let (coarse_in, done_in, hb_in) = (
-                link.subscriber("coarse")?,
-                link.subscriber("done")?,
-                link.subscriber("heartbeats")?,
-            );
+            let (coarse_in, hb_in) = (link.subscriber("coarse")?, link.subscriber("heartbeats")?);
             let coarse = node.output(&topics::coarse(q.coarse))?;
-            let done = node.output(&topics::done())?;
             let heartbeats = node.output(&topics::heartbeats())?;
             let step = || {
                 let mut busy = false;
@@ -225,10 +221,6 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     link.take(&coarse_in, "coarse", wire::decode::<PoseResult, f32>)?
                 {
                     coarse.send(h, &points)?;
-                    busy = true;
-                }
-                while let Some(d) = link.take(&done_in, "done", wire::decode_plain::<JobDone>)? {
-                    done.send(d)?;
                     busy = true;
                 }
                 while let Some(mut b) =
@@ -255,13 +247,8 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                 ));
             }
             let coarse_in = node.input(&topics::coarse(q.coarse))?;
-            let done_in = node.input(&topics::done())?;
             let hb_in = node.input(&topics::heartbeats())?;
-            let (coarse, done, heartbeats) = (
-                link.publisher("coarse")?,
-                link.publisher("done")?,
-                link.publisher("heartbeats")?,
-            );
+            let (coarse, heartbeats) = (link.publisher("coarse")?, link.publisher("heartbeats")?);
             let host = host_id();
             let step = || {
                 let mut busy = false;
@@ -275,10 +262,6 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                 }
                 while let Some(s) = coarse_in.recv()? {
                     link.put(&coarse, "coarse", wire::encode(s.header(), s.payload()))?;
-                    busy = true;
-                }
-                while let Some(d) = done_in.recv()? {
-                    link.put(&done, "done", wire::encode(&d, &[] as &[u8]))?;
                     busy = true;
                 }
                 while let Some(mut b) = hb_in.recv()? {

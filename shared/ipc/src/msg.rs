@@ -5,8 +5,8 @@
 //! Flow: frame-source --[`FrameHeader`] + RGB8/depth bytes--> classifier --[`Detections`]-->
 //! sink; classifier --[`JobHeader`] + scene points--> one worker --[`PoseResult`] + prepared
 //! scene crop--> refiner --[`PoseResult`]--> sink. Workers announce themselves with
-//! [`Heartbeat`]s and report finished jobs with [`JobDone`]; the frame-source ends a run with
-//! [`StreamEnd`]. The services are listed in [`crate::topics`].
+//! [`Heartbeat`]s; the refiner reports each coarse result it took with a [`JobDone`]; the
+//! frame-source ends a run with [`StreamEnd`]. The services are listed in [`crate::topics`].
 
 use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
@@ -573,15 +573,32 @@ pub struct Heartbeat {
     pub remote_host: u64,
 }
 
-/// A worker finished a job (whatever its status): the dispatcher retires it.
+/// A job's coarse result (whatever its status) was taken by its reader, the refiner (or the
+/// sink, with refinement off): the dispatcher retires the job. The reader sends it, not the
+/// worker: a result still queued when its worker dies goes with the dead worker's shared
+/// memory, and its job, never reported done, is retried.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend, Pod, Zeroable)]
 pub struct JobDone {
     /// The run's token ([`crate::token`]): stamped by the node API on send, checked on receipt.
     pub run_token: u64,
     pub job_id: u64,
+    /// The worker whose result it was.
     pub worker: u32,
+    /// The process that took it.
     pub pid: u32,
+}
+
+impl JobDone {
+    /// The completion of the job whose result `r` this process took.
+    pub fn taken(r: &PoseResult) -> JobDone {
+        JobDone {
+            job_id: r.job_id,
+            worker: r.worker,
+            pid: std::process::id(),
+            ..Default::default()
+        }
+    }
 }
 
 /// A stage process's progress, published every [`crate::node::PROGRESS_PERIOD`] by its run

@@ -4,8 +4,8 @@
 //! ```text
 //! frame-source --frames--> classifier --detections--> sink
 //! classifier --jobs/<worker>--> worker --coarse--> refiner --poses--> sink
-//! worker --done--> classifier (job completions: the dispatcher's only input from workers
-//!                  besides heartbeats, so results flow forward only)
+//! refiner (the sink, refinement off) --done--> classifier (a coarse result was taken: the
+//!                  job is done; sent by the reader, so a result lost with its worker is retried)
 //! classifier --failed--> sink (jobs the dispatcher gave up on; sightings of tracks waiting for a retry)
 //! with tracking: classifier --follow--> refiner --tracks--> classifier (the tracks' owner
 //!                hears each track's newest pose: the one edge that flows backwards)
@@ -68,7 +68,7 @@ pub fn poses(q: Queue) -> Topic<PoseResult> {
     Topic::new("poses", q)
 }
 
-/// Job completions, workers -> dispatcher.
+/// Job completions: the coarse results' reader (refiner, or sink) -> dispatcher.
 pub fn done() -> Topic<JobDone> {
     Topic::new("done", CONTROL_QUEUE)
 }

@@ -74,9 +74,6 @@ struct Proc {
 
 static STOP: AtomicBool = AtomicBool::new(false);
 
-/// How long a dead worker stays down before it is started again.
-const RESTART_DELAY: Duration = Duration::from_secs(1);
-
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
 }
@@ -228,6 +225,24 @@ fn start_worker(config_path: &Path, id: u32) -> Result<Proc, LaunchError> {
         Some(id),
     )
 }
+
+/// Starts a worker that died again; one that dies while starting (killed again) is retried,
+/// up to [`RESTART_TRIES`] starts in a row.
+fn restart_worker(config_path: &Path, id: u32) -> Result<Proc, LaunchError> {
+    let mut tries = 1;
+    loop {
+        match start_worker(config_path, id) {
+            Err(e) if tries < RESTART_TRIES && !STOP.load(Ordering::SeqCst) => {
+                println!("launch: worker {id} did not start ({e}); starting it again");
+                tries += 1;
+            }
+            started => return started,
+        }
+    }
+}
+
+/// Starts in a row a dead worker gets before the run goes on without it.
+const RESTART_TRIES: u32 = 5;
 
 fn stop_all(procs: &mut [Proc], grace: Duration) {
     for p in procs.iter_mut() {
@@ -434,15 +449,21 @@ fn run_all(
                 break; // done sending; the sink decides when the run is over
             }
             if let (Some(id), true) = (procs[i].worker, cfg.supervise.restart_workers) {
+                // At once: results it sent that iceoryx2 removes with its shared memory were
+                // never reported done (their reader reports completions), so they are retried.
                 println!("launch: {name} exited ({status}); starting it again");
-                // iceoryx2 removes a dead process's shared memory, results it sent and no
-                // one has read yet included, when the next node is created: give the
-                // refiner time to take them first (their completions already reached the
-                // dispatcher, so they would not be retried).
-                std::thread::sleep(RESTART_DELAY);
-                procs[i] = start_worker(config_path, id)?;
-                watchdog.started(&name, Instant::now());
-                restarts += 1;
+                match restart_worker(config_path, id) {
+                    Ok(p) => {
+                        procs[i] = p;
+                        watchdog.started(&name, Instant::now());
+                        restarts += 1;
+                    }
+                    Err(e) => {
+                        println!("launch: {name} does not start ({e}); the run goes on without it");
+                        procs.remove(i);
+                        watchdog.exited(&name);
+                    }
+                }
                 break;
             }
             if procs[i].worker.is_some() {

@@ -353,6 +353,11 @@ pub struct Summary {
     pub lost: u64,
     /// Messages heard twice (must be 0).
     pub duplicates: u64,
+    /// Jobs answered twice, no message heard twice: both attempts of a retried job (its
+    /// first worker's result was on its way when the worker looked gone), or a worker's
+    /// result and the dispatcher giving the job up. The first answer is the record.
+    #[serde(default)]
+    pub second_answers: u64,
     /// Results for a frame the sink had already closed (past `sink.max_open_frames`):
     /// counted, not written.
     #[serde(default)]

@@ -208,6 +208,8 @@ struct Refiner<'a> {
     views: &'a PreparedViews,
     follower: Follower<'a>,
     coarse: SliceInput<PoseResult, f32>,
+    /// Each coarse result taken, to the dispatcher.
+    done: Output<JobDone>,
     poses: Output<PoseResult>,
     /// With tracking: the follow jobs in, the tracks' outcomes out.
     tracking: Option<(SliceInput<JobHeader, f32>, Output<TrackUpdate>)>,
@@ -262,6 +264,7 @@ impl Refiner<'_> {
     fn on_coarse(&mut self, sample: Received<PoseResult, f32>) -> Result<(), StageError> {
         let mut r = *sample.header();
         r.trace.mark(Point::RefinerIn);
+        self.done.send(JobDone::taken(&r))?;
         let outcome = refine_coarse(self.views, self.cfg, &r, &fine_of(sample.payload()));
         drop(sample);
         let mut r = outcome.result(r);
@@ -336,6 +339,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         views: &views,
         follower: Follower::new(&views, &settings.prepare, cfg),
         coarse: node.input(&topics::coarse(q.coarse))?,
+        done: node.output(&topics::done())?,
         poses: node.output(&topics::poses(q.poses))?,
         tracking,
         follow_turn: true,

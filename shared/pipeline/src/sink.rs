@@ -85,9 +85,9 @@ struct Books {
     /// The object's line, waiting for its result.
     waiting: BTreeMap<(u64, u32), ObjectRecord>,
     /// Results whose frame's detections have not arrived (bounded: [`Books::may_hold`]).
-    early: BTreeMap<(u64, u32), PoseResult>,
-    /// Dispatched objects that have their result.
-    done: BTreeSet<(u64, u32)>,
+    early: BTreeMap<(u64, u32), (PoseResult, Answer)>,
+    /// Dispatched objects that have their result, and the answer it was.
+    done: BTreeMap<(u64, u32), Answer>,
     /// `sink.max_open_frames`.
     window: u64,
     /// Frames whose detections arrived (at or above the watermark).
@@ -99,6 +99,7 @@ struct Books {
     written: u64,
     lost: u64,
     duplicates: u64,
+    second_answers: u64,
     late: u64,
     results_without_detection: u64,
     closed_by_watermark: u64,
@@ -106,6 +107,16 @@ struct Books {
     frames: BTreeMap<u64, OpenFrame>,
     publisher: Output<FrameResult>,
     published: u32,
+}
+
+/// Who answered a job: its attempt, and whether the dispatcher gave it up (`failed`) or a
+/// stage registered it. A job may be answered twice, and no message was heard twice: both
+/// attempts of a retried job (its first worker's result was on its way when the worker
+/// looked gone), or a worker's result and the dispatcher giving up on it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Answer {
+    attempt: u32,
+    given_up: bool,
 }
 
 /// A frame's result being filled in: the objects' slots, and which are still open.
@@ -122,7 +133,7 @@ impl Books {
             bop: Out::create(out.join("results_bop.csv"))?,
             waiting: BTreeMap::new(),
             early: BTreeMap::new(),
-            done: BTreeSet::new(),
+            done: BTreeMap::new(),
             window,
             seen: BTreeSet::new(),
             watermark: 0,
@@ -130,6 +141,7 @@ impl Books {
             written: 0,
             lost: 0,
             duplicates: 0,
+            second_answers: 0,
             late: 0,
             results_without_detection: 0,
             closed_by_watermark: 0,
@@ -234,8 +246,8 @@ impl Books {
             return self.finish(rec, None);
         }
         match self.early.remove(&key) {
-            Some(r) => {
-                self.done.insert(key);
+            Some((r, answer)) => {
+                self.done.insert(key, answer);
                 self.finish(rec, Some(&r))
             }
             None => {
@@ -245,22 +257,36 @@ impl Books {
         }
     }
 
-    fn result(&mut self, r: PoseResult) -> Result<(), StageError> {
+    /// A result; `given_up`: the dispatcher's (`failed`), not a stage's.
+    fn result(&mut self, r: PoseResult, given_up: bool) -> Result<(), StageError> {
+        let answer = Answer {
+            attempt: r.attempt,
+            given_up,
+        };
         let key = (r.seq, r.obj_index);
         if r.seq < self.watermark {
             self.late += 1;
-        } else if self.done.contains(&key) {
-            self.duplicates += 1;
+        } else if let Some(&first) = self.done.get(&key) {
+            // The first answer is the record.
+            if first == answer {
+                self.duplicates += 1;
+            } else {
+                self.second_answers += 1;
+            }
         } else if let Some(rec) = self.waiting.remove(&key) {
-            self.done.insert(key);
+            self.done.insert(key, answer);
             self.finish(rec, Some(&r))?;
+        } else if let Some((_, first)) = self.early.get(&key) {
+            if *first == answer {
+                self.duplicates += 1;
+            } else {
+                self.second_answers += 1;
+            }
         } else if self.seen.contains(&r.seq) || !self.may_hold(r.seq) {
             // Its frame came without this object dispatched, or it is too far ahead.
             self.results_without_detection += 1;
-        } else if self.early.contains_key(&key) {
-            self.duplicates += 1;
         } else {
-            self.early.insert(key, r);
+            self.early.insert(key, (r, answer));
         }
         Ok(())
     }
@@ -347,6 +373,8 @@ struct Sink {
     poses: Option<Input<PoseResult>>,
     failed: Option<Input<PoseResult>>,
     coarse: Option<SliceInput<PoseResult, f32>>,
+    /// With `coarse` (refinement off): each coarse result taken, to the dispatcher.
+    done: Option<Output<JobDone>>,
     end: Input<StreamEnd>,
     last_msg: Instant,
     last_live: Instant,
@@ -357,7 +385,8 @@ struct Sink {
 #[allow(clippy::large_enum_variant)]
 enum Event {
     Detections(Detections),
-    Result(PoseResult),
+    /// A result, and whether the dispatcher gave its job up.
+    Result(PoseResult, bool),
     StreamEnd(StreamEnd),
     Live,
 }
@@ -415,14 +444,16 @@ impl Sink {
         if let Some(d) = self.detections.recv()? {
             return Ok(Some(Event::Detections(d)));
         }
-        for input in [&self.poses, &self.failed].into_iter().flatten() {
-            if let Some(r) = input.recv()? {
-                return Ok(Some(Event::Result(r)));
-            }
+        if let Some(r) = self.poses.as_ref().map(Input::recv).transpose()?.flatten() {
+            return Ok(Some(Event::Result(r, false)));
         }
-        if let Some(c) = &self.coarse {
+        if let Some(r) = self.failed.as_ref().map(Input::recv).transpose()?.flatten() {
+            return Ok(Some(Event::Result(r, true)));
+        }
+        if let (Some(c), Some(done)) = (&self.coarse, &self.done) {
             if let Some(s) = c.recv()? {
-                return Ok(Some(Event::Result(*s.header())));
+                done.send(JobDone::taken(s.header()))?;
+                return Ok(Some(Event::Result(*s.header(), false)));
             }
         }
         Ok(self.end.recv()?.map(Event::StreamEnd))
@@ -445,7 +476,7 @@ impl Stage for Sink {
     fn handle(&mut self, event: Event) -> Result<(), StageError> {
         match event {
             Event::Detections(d) => self.on_detections(d),
-            Event::Result(r) => self.books.result(r),
+            Event::Result(r, given_up) => self.books.result(r, given_up),
             Event::StreamEnd(e) => {
                 self.stream.end = Some(e);
                 Ok(())
@@ -518,6 +549,10 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         detections,
         poses,
         failed,
+        done: match coarse {
+            Some(_) => Some(node.output(&topics::done())?),
+            None => None,
+        },
         coarse,
         end: node.input(&topics::stream_end())?,
         last_msg: Instant::now(),
@@ -581,6 +616,7 @@ fn summarize(cfg: &Config, books: &Books, st: &Stream, started: Instant) -> Summ
         outcomes: books.outcomes.clone(),
         lost: books.lost,
         duplicates: books.duplicates,
+        second_answers: books.second_answers,
         late_results: books.late,
         frames_closed_by_watermark: books.closed_by_watermark,
         refused_messages: BTreeMap::new(),
@@ -630,17 +666,17 @@ mod tests {
             status: JobStatus::Found as u32,
             ..Default::default()
         };
-        b.result(result(3)).unwrap();
-        b.result(result(12)).unwrap(); // ahead of its detections
+        b.result(result(3), false).unwrap();
+        b.result(result(12), false).unwrap(); // ahead of its detections
         b.close_below(6).unwrap();
         assert_eq!((b.lost, b.closed_by_watermark), (5, 5), "frames 0-2, 4, 5");
         assert_eq!(b.written, 6);
         assert_eq!(b.published, 6, "closed frames are published");
-        assert!(b.waiting.keys().all(|k| k.0 >= 6) && b.done.iter().all(|k| k.0 >= 6));
+        assert!(b.waiting.keys().all(|k| k.0 >= 6) && b.done.keys().all(|k| k.0 >= 6));
         assert!(b.seen.iter().all(|s| *s >= 6));
         // Late and early results: counted, not written; the state holds only open frames.
-        b.result(result(2)).unwrap();
-        b.result(result(3)).unwrap();
+        b.result(result(2), false).unwrap();
+        b.result(result(3), false).unwrap();
         assert_eq!((b.late, b.duplicates), (2, 0));
         assert_eq!(b.waiting.len(), 4);
         b.close_below(20).unwrap();
@@ -676,24 +712,33 @@ mod tests {
             b.detection(rec, det.state == ObjectState::Dispatched as u32)
                 .unwrap();
         }
-        b.result(result(0, 1, 5)).unwrap(); // not dispatched
-        b.result(result(0, 2, 5)).unwrap(); // no such object
+        b.result(result(0, 1, 5), false).unwrap(); // not dispatched
+        b.result(result(0, 2, 5), false).unwrap(); // no such object
         assert_eq!(b.results_without_detection, 2);
-        b.result(result(0, 0, 1)).unwrap();
-        b.result(result(0, 0, 2)).unwrap(); // a second copy never wins
+        b.result(result(0, 0, 1), false).unwrap();
+        b.result(result(0, 0, 2), false).unwrap(); // a second copy never wins
         assert_eq!(b.duplicates, 1);
+        // A retried job's other attempt, and the dispatcher giving up on it: second answers.
+        let retry = PoseResult {
+            attempt: 1,
+            ..result(0, 0, 3)
+        };
+        b.result(retry, false).unwrap();
+        b.result(result(0, 0, 3), true).unwrap();
+        assert_eq!((b.duplicates, b.second_answers), (1, 2));
         // Results far ahead of any announced frame are not held; near ones are, up to the
         // window's worth of objects.
-        b.result(result(1_000_000, 0, 1)).unwrap();
+        b.result(result(1_000_000, 0, 1), false).unwrap();
         assert_eq!((b.early.len(), b.results_without_detection), (0, 3));
         for i in 0..(16 * MAX_OBJECTS as u32 + 10) {
-            b.result(result(1 + (i as u64 % 16), i, 1)).unwrap();
+            b.result(result(1 + (i as u64 % 16), i, 1), false).unwrap();
         }
         assert_eq!(b.early.len(), 16 * MAX_OBJECTS);
         // The first result of an early object is the one written.
+        b.result(result(1, 0, 7), false).unwrap();
+        assert_eq!(b.duplicates, 2);
         let mut d = frame(1);
         d.objects[0].obj_index = 0;
-        b.early.insert((1, 0), result(1, 0, 7));
         b.seen.insert(1);
         b.open_frame(&d, &d.trace).unwrap();
         let rec = ObjectRecord::detection(&d, &d.objects[0], &d.trace);
@@ -704,7 +749,7 @@ mod tests {
             .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
             .filter_map(|v| v["view"].as_u64())
             .collect();
-        assert_eq!(views, [1, 7], "{lines}");
+        assert_eq!(views, [1, 1], "{lines}");
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

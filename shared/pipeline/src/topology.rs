@@ -131,7 +131,8 @@ impl Topology {
                 topics::jobs(0, q.jobs).bytes_per_writer(),
             ),
             ("coarse", w, topics::coarse(q.coarse).bytes_per_writer()),
-            ("done", w, topics::done().bytes_per_writer()),
+            // Written by the coarse results' reader: the refiner, or the sink.
+            ("done", coarse as u64, topics::done().bytes_per_writer()),
             ("heartbeats", w, topics::heartbeats().bytes_per_writer()),
             ("failed", coarse as u64, topics::failed().bytes_per_writer()),
             (

@@ -3,8 +3,9 @@
 //! stored view to it (RANSAC or FGR, 1 cm) and keeps the view with the most consistent
 //! correspondences (at least the method's `min_inliers`); where stage 1 was unsure, its
 //! runners-up too, keeping the instance that explains the box best ([`crate::verify`]). The
-//! result goes forward with the prepared crop, so stage 3 does not prepare it again; a
-//! completion goes to the dispatcher.
+//! result goes forward with the prepared crop, so stage 3 does not prepare it again (and its
+//! reader tells the dispatcher the job is done: a result lost with a killed worker is
+//! retried).
 //! A heartbeat every 100 ms, from a thread of its own (so a long job never makes a live worker
 //! look dead), says it is alive and how busy; on SIGTERM it announces it is leaving, finishes
 //! its queued jobs and exits.
@@ -15,7 +16,7 @@ use std::time::Duration;
 
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
-use posepipe_ipc::node::{Output, Received, SliceInput, SliceOutput};
+use posepipe_ipc::node::{Received, SliceInput, SliceOutput};
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{
@@ -286,12 +287,10 @@ fn heartbeat_thread(
 /// The worker process: registers each job it receives.
 struct Worker<'a> {
     id: u32,
-    pid: u32,
     views: &'a PreparedViews,
     settings: CoarseSettings,
     jobs: SliceInput<JobHeader, f32>,
     out: SliceOutput<PoseResult, f32>,
-    done_out: Output<JobDone>,
     live: Arc<Liveness>,
     done: u64,
 }
@@ -315,12 +314,8 @@ impl Worker<'_> {
         let len = fine.map_or(0, |f| f.len() * FINE_STRIDE);
         self.out
             .send_with(r, len, |i| fine.map_or(0.0, |f| fine_float(f, i)), |_| {})?;
-        self.done_out.send(JobDone {
-            job_id: h.job_id,
-            worker: self.id,
-            pid: self.pid,
-            ..Default::default()
-        })?;
+        // The completion comes from the result's reader (JobDone): a result lost with this
+        // process is retried.
         self.done += 1;
         self.live.done.store(self.done, Ordering::Relaxed);
         self.live.busy.store(0, Ordering::Relaxed);
@@ -359,12 +354,10 @@ pub fn run(cfg: &Config, id: u32) -> Result<(), StageError> {
     let live = Arc::new(Liveness::default());
     let mut worker = Worker {
         id,
-        pid: std::process::id(),
         settings: CoarseSettings::of(cfg, &views)?,
         views: &views,
         jobs: node.input(&topics::jobs(id, q.jobs))?,
         out: node.output(&topics::coarse(q.coarse))?,
-        done_out: node.output(&topics::done())?,
         live: live.clone(),
         done: 0,
     };

@@ -249,3 +249,65 @@ fn killing_a_worker_mid_run_loses_no_job_and_it_rejoins() {
         .filter(|l| l["state"] == "dispatched")
         .all(|l| l["status"].is_string()));
 }
+
+/// Pids of the running `posepipe-worker` processes of config `cfg`.
+fn worker_pids(cfg: &std::path::Path) -> Vec<String> {
+    let out = std::process::Command::new("pgrep")
+        .args([
+            "-f",
+            &format!("posepipe-worker --config {} ", cfg.display()),
+        ])
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout)
+        .split_whitespace()
+        .map(str::to_owned)
+        .collect()
+}
+
+#[test]
+fn fifty_worker_kills_in_one_run_lose_no_object() {
+    // Results still queued for the refiner when their worker dies go with its shared memory;
+    // their jobs were never reported done (the refiner reports what it takes), so they are
+    // retried: every object is accounted once, none lost.
+    let run = "kills";
+    let loops = 40;
+    let cfg = config(run, "[queues]\njobs = { depth = 2, policy = \"block\" }\n");
+    edit_config(
+        &cfg,
+        "[source]\n",
+        &format!("[source]\nloops = {loops}\nfps = 10.0\n"),
+    );
+    let mut child = launch_spawn(&cfg);
+    let results_file = fixture().dir.join(run).join("results.jsonl");
+    let deadline = std::time::Instant::now() + Duration::from_secs(120);
+    while std::fs::read_to_string(&results_file).map_or(0, |t| t.lines().count()) == 0 {
+        assert!(std::time::Instant::now() < deadline, "no results in 120 s");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut kills = 0;
+    while kills < 50 && child.try_wait().unwrap().is_none() {
+        // Each worker in turn, as soon as it is back.
+        if let Some(pid) = worker_pids(&cfg).get(kills % 2) {
+            let ok = std::process::Command::new("kill")
+                .args(["-9", pid])
+                .status()
+                .unwrap()
+                .success();
+            kills += ok as usize;
+        }
+        std::thread::sleep(Duration::from_millis(120));
+    }
+    let stdout = assert_success(&child.wait_with_output().unwrap());
+    assert_eq!(kills, 50, "the run ended after {kills} kills: {stdout}");
+    // A worker killed while it starts is started again by the launcher, not counted there.
+    assert!(!stdout.contains("does not start"), "{stdout}");
+    check_accounting(run, loops);
+    let s = summary(run);
+    assert_eq!(s["lost"], 0, "{s}");
+    let lines = results(run);
+    assert!(
+        lines.iter().filter(|l| l["status"] == "found").count() > lines.len() / 4,
+        "the run went on registering between kills: {s}"
+    );
+}
