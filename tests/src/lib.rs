@@ -158,6 +158,50 @@ pub fn launch_spawn_with_token(config: &Path, token: u64) -> Child {
         .unwrap()
 }
 
+/// Reads a spawned launch's stdout and stderr as they come (a test that waits on the run
+/// while its stages log must not let the pipes fill: the stages would block writing), and
+/// gives them, with the exit status, once it ends.
+pub struct Drained {
+    child: Child,
+    out: std::thread::JoinHandle<Vec<u8>>,
+    err: std::thread::JoinHandle<Vec<u8>>,
+}
+
+impl Drained {
+    pub fn new(mut child: Child) -> Drained {
+        fn read_all(
+            mut r: impl std::io::Read + Send + 'static,
+        ) -> std::thread::JoinHandle<Vec<u8>> {
+            std::thread::spawn(move || {
+                let mut buf = Vec::new();
+                let _ = r.read_to_end(&mut buf);
+                buf
+            })
+        }
+        let out = read_all(child.stdout.take().expect("piped stdout"));
+        let err = read_all(child.stderr.take().expect("piped stderr"));
+        Drained { child, out, err }
+    }
+
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The launch still runs.
+    pub fn running(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
+    pub fn wait(mut self) -> Output {
+        let status = self.child.wait().unwrap();
+        Output {
+            status,
+            stdout: self.out.join().unwrap(),
+            stderr: self.err.join().unwrap(),
+        }
+    }
+}
+
 fn launch_command(config: &Path) -> Command {
     let mut c = Command::new(bin("posepipe"));
     c.arg("launch")

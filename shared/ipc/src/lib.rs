@@ -6,6 +6,8 @@
 //!   topics, each with an event service that wakes its readers.
 //! - [`stage`]: a process as a [`Stage`] (a typed event enum, one method per event) and the
 //!   one loop that feeds it, asleep in a `WaitSet` between messages.
+//! - [`camera`]: the frames a camera driver publishes for a run, the one description of
+//!   their layout.
 //! - [`published`]: the per-frame results a run publishes for other programs, the one
 //!   description of their layout.
 //! - [`topics`]: the services of a run and their message types.
@@ -18,6 +20,7 @@
 //! - [`wire`]: messages as bytes for a transport between hosts (the bridge).
 
 pub mod bus;
+pub mod camera;
 pub mod clock;
 pub mod msg;
 pub mod node;

@@ -676,17 +676,22 @@ pub enum SkipReason {
     Unreadable = 1,
     /// Colour and depth have different sizes.
     SizesDiffer = 2,
-    /// The frame's size is not the stream's (samples are fixed at the first frame's size).
+    /// The frame's size is not the stream's (samples are fixed at the first frame's size,
+    /// or a camera's `source.frame_size`).
     NotStreamSize = 3,
+    /// A live camera's frame was replaced in the camera queue by a newer one before it was
+    /// taken (the newest frame wins).
+    CameraQueue = 4,
 }
 
-pub const SKIP_REASONS: usize = 3;
+pub const SKIP_REASONS: usize = 4;
 
 impl SkipReason {
     pub const ALL: [SkipReason; SKIP_REASONS] = [
         SkipReason::Unreadable,
         SkipReason::SizesDiffer,
         SkipReason::NotStreamSize,
+        SkipReason::CameraQueue,
     ];
 
     pub fn name(self) -> &'static str {
@@ -694,6 +699,7 @@ impl SkipReason {
             SkipReason::Unreadable => "unreadable",
             SkipReason::SizesDiffer => "colour_and_depth_sizes_differ",
             SkipReason::NotStreamSize => "not_the_stream_size",
+            SkipReason::CameraQueue => "replaced_in_camera_queue",
         }
     }
 }

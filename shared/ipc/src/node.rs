@@ -210,6 +210,7 @@ pub struct SliceInput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend
 /// A writer of header + slice messages, following its topic's queue policy.
 pub struct SliceOutput<H: Debug + ZeroCopySend + 'static, E: Debug + ZeroCopySend + 'static> {
     port: Publisher<Ipc, [E], H>,
+    factory: iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, [E], H>,
     wake: Wake,
     service: String,
     token: u64,
@@ -328,6 +329,12 @@ impl<
             name: self.service.clone(),
             source: cause(e),
         }
+    }
+
+    /// Readers connected to the service now (its subscribers).
+    pub fn readers(&self) -> usize {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        self.factory.dynamic_config().number_of_subscribers()
     }
 
     /// Sends `header` with a copy of `payload` (one copy, into shared memory).
@@ -467,6 +474,7 @@ where
         let wake = node.notifier(&service, self.slots)?;
         Ok(SliceOutput {
             port,
+            factory,
             wake,
             service,
             token: node.token,

@@ -12,9 +12,11 @@
 //! worker --heartbeats--> classifier;  frame-source --stream_end--> sink
 //! every stage --progress--> launcher (its watchdog)
 //! sink --results--> other programs (one FrameResult per frame: crate::published)
+//! a camera driver --camera--> frame-source (format "camera": crate::camera)
 //! ```
 
 use crate::bus::{Queue, CONTROL_QUEUE, HEARTBEAT_QUEUE, PROGRESS_QUEUE, STREAM_END_QUEUE};
+use crate::camera::CameraFrame;
 use crate::msg::{
     Detections, FrameHeader, Heartbeat, JobDone, JobHeader, PoseResult, Progress, StreamEnd,
     TrackUpdate,
@@ -93,6 +95,13 @@ pub fn progress() -> Topic<Progress> {
 
 pub fn stream_end() -> Topic<StreamEnd> {
     Topic::new("stream_end", STREAM_END_QUEUE)
+}
+
+/// A live camera's frames, another program -> frame-source: [`CameraFrame`] + colour then
+/// depth u16 LE bytes ([`crate::camera`] describes the layout). No run token: the
+/// publisher is not one of the run's stages; every frame is validated.
+pub fn camera(q: Queue) -> SliceTopic<CameraFrame, u8> {
+    SliceTopic::new("camera", q, FRAME_SLICE_LEN)
 }
 
 /// Every frame's result, sink -> other programs: the run's public output

@@ -3,7 +3,7 @@
 //! iceoryx2 keeps for its reader slots and queue ([`posepipe_ipc::bus::Slots`]). Printed by
 //! `posepipe launch --dry-run`; a launch refuses to start when `/dev/shm` has less free.
 
-use posepipe_pipeline::frame_source::{frame_len, Replay};
+use posepipe_pipeline::frame_source::stream_frame_len;
 use posepipe_pipeline::topology::Topology;
 use posepipe_pipeline::{Config, StageError};
 
@@ -42,7 +42,7 @@ impl Footprint {
 /// The footprint of `cfg` (reads the first frame of its source for the frame size): its
 /// topology's services, each with its writers.
 pub fn of(cfg: &Config) -> Result<Footprint, StageError> {
-    let frame_bytes = frame_len(&Replay::open(cfg)?, cfg);
+    let frame_bytes = stream_frame_len(cfg)?;
     let rows = Topology::of(cfg)
         .services(cfg, frame_bytes)
         .into_iter()

@@ -73,9 +73,16 @@ struct Proc {
 }
 
 static STOP: AtomicBool = AtomicBool::new(false);
+/// Stop requests heard (a second one stops at once, without draining).
+static STOPS: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+
+/// After a stop request, how long the other stages get to finish the frames the stopped
+/// frame-source sent before they are stopped too.
+const DRAIN_LIMIT: Duration = Duration::from_secs(10);
 
 extern "C" fn on_signal(_: libc::c_int) {
     STOP.store(true, Ordering::SeqCst);
+    STOPS.fetch_add(1, Ordering::SeqCst);
 }
 
 /// The folder holding the service binaries: `$POSEPIPE_BIN_DIR`, else the launcher's own.
@@ -413,10 +420,28 @@ fn run_all(
     for p in procs.iter() {
         watchdog.started(&p.name, Instant::now());
     }
+    // A stop request stops the frame-source first: the stages finish the frames it sent, the
+    // sink accounts for them and ends the run; past DRAIN_LIMIT (or on a second request) the
+    // rest are stopped as they are.
+    let mut drain_until: Option<Instant> = None;
     loop {
         if STOP.load(Ordering::SeqCst) {
-            println!("launch: interrupted, stopping");
-            return Ok(report(restarts, true));
+            let at_once =
+                STOPS.load(Ordering::SeqCst) > 1 || drain_until.is_some_and(|t| Instant::now() > t);
+            let source = procs.iter().find(|p| p.name == "frame-source");
+            if at_once || source.is_none() && drain_until.is_none() {
+                println!("launch: interrupted, stopping");
+                return Ok(report(restarts, true));
+            }
+            if let (Some(p), None) = (source, drain_until) {
+                println!(
+                    "launch: interrupted: stopping the frame-source; the others finish its frames (at most {} s; again to stop at once)",
+                    DRAIN_LIMIT.as_secs()
+                );
+                // SAFETY: sending SIGTERM to our own child.
+                unsafe { libc::kill(p.child.id() as i32, libc::SIGTERM) };
+                drain_until = Some(Instant::now() + DRAIN_LIMIT);
+            }
         }
         if cfg.supervise.stall_ms > 0 {
             while let Some(p) = progress.recv()? {
@@ -434,7 +459,7 @@ fn run_all(
             if name == "sink" {
                 procs.remove(i);
                 return if status.success() {
-                    Ok(report(restarts, false))
+                    Ok(report(restarts, drain_until.is_some()))
                 } else {
                     Err(LaunchError::Failed {
                         name,

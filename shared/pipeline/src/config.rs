@@ -12,6 +12,10 @@
 //!                              # paired by name), with
 //!                              # camera = { fx = 525.0, fy = 525.0, cx = 319.5, cy = 239.5,
 //!                              #            depth_scale_m = 0.0002 }
+//!                              # or "camera": live frames another program publishes on
+//!                              # posepipe/<run>/camera (posepipe_ipc::camera; intrinsics
+//!                              # from each frame); the run ends on SIGTERM or max_frames
+//! frame_size = [640, 480]      # format "camera": the camera's frames (others are skipped)
 //! dataset = "target/demo/synth"
 //! split = "test"               # the BOP split
 //! fps = 0.0                    # 0: as fast as the consumers take frames
@@ -118,6 +122,8 @@
 //! detections = { depth = 64, policy = "block" }
 //! results = { depth = 64, policy = "drop-oldest" }  # published frames, for other programs:
 //!                              # a slow subscriber loses the oldest, never stalls the run
+//! camera = { depth = 2, policy = "drop-oldest" }    # format "camera": frames not taken in
+//!                              # time are replaced by newer ones (never "block")
 //! [track]                      # see pipeline::track (owner: the classifier; needs the refiner)
 //! enabled = false              # follow each object by ICP from its last pose; coarse only for
 //!                              # a new object, on loss, and every check_every_n_frames
@@ -192,8 +198,11 @@ pub struct Source {
     pub dataset: PathBuf,
     /// The BOP split to replay.
     pub split: String,
-    /// The camera of a recording (`tum`, `rgbd-folder`); a BOP dataset carries its own.
+    /// The camera of a recording (`tum`, `rgbd-folder`); a BOP dataset carries its own, and
+    /// a live camera's frames theirs.
     pub camera: Option<Camera>,
+    /// A live camera's frame size, `[width, height]` pixels (format `camera`).
+    pub frame_size: [u32; 2],
     pub fps: f64,
     pub loops: u32,
     pub start_frame: usize,
@@ -211,6 +220,9 @@ pub enum SourceFormat {
     Tum,
     /// A folder with `rgb/` and `depth/` PNGs paired by file name, in name order.
     RgbdFolder,
+    /// Live frames another program publishes on `posepipe/<run>/camera`
+    /// (`posepipe_ipc::camera`).
+    Camera,
 }
 
 /// A recording's pinhole camera: pixels, and metres per depth unit (TUM: 0.0002; 1 mm: 0.001).
@@ -317,6 +329,8 @@ pub struct Queues {
     pub follow: Queue,
     pub detections: Queue,
     pub results: Queue,
+    /// A live camera's frames, camera -> frame-source (drop-oldest: the newest frame wins).
+    pub camera: Queue,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -356,6 +370,7 @@ impl Default for Source {
             dataset: "target/demo/synth".into(),
             split: "test".into(),
             camera: None,
+            frame_size: [640, 480],
             fps: 0.0,
             loops: 1,
             start_frame: 0,
@@ -444,6 +459,7 @@ impl Default for Queues {
             follow: Queue::new(8, Policy::Block),
             detections: Queue::new(64, Policy::Block),
             results: Queue::new(64, Policy::DropOldest),
+            camera: Queue::new(2, Policy::DropOldest),
         }
     }
 }
@@ -518,7 +534,24 @@ impl Config {
                 self.coarse.workers
             ));
         }
-        if self.source.format != SourceFormat::Bop && self.source.camera.is_none() {
+        let live = self.source.format == SourceFormat::Camera;
+        if live {
+            let [w, h] = self.source.frame_size;
+            let max = posepipe_ipc::camera::MAX_SIDE;
+            if !(1..=max).contains(&w) || !(1..=max).contains(&h) {
+                return Err(format!(
+                    "source.frame_size sides must be in [1, {max}], got [{w}, {h}]"
+                ));
+            }
+            if self.queues.camera.policy != posepipe_ipc::Policy::DropOldest {
+                return Err(
+                    "queues.camera.policy must be \"drop-oldest\": a camera does not wait".into(),
+                );
+            }
+        }
+        if !matches!(self.source.format, SourceFormat::Bop | SourceFormat::Camera)
+            && self.source.camera.is_none()
+        {
             return Err(
                 "source.camera = { fx, fy, cx, cy, depth_scale_m } is needed for a recording"
                     .into(),

@@ -2,7 +2,7 @@
 //! without annotations (TUM RGB-D lists or a folder of colour/depth PNG pairs, with the
 //! config's camera) as frames (RGB8 + depth u16 in one zero-copy sample and the intrinsics), at
 //! a set rate or as fast as the classifier takes them, frames chosen by [`FrameSelection`];
-//! ends with a [`StreamEnd`]. A frame that cannot be read (a missing or unreadable image,
+//! ends with a [`StreamEnd`]. A live camera (`format = "camera"`) is [`crate::camera_source`]. A frame that cannot be read (a missing or unreadable image,
 //! colour and depth of different sizes) is skipped with a warning and counted, and the run goes
 //! on.
 
@@ -12,7 +12,9 @@ use std::time::{Duration, Instant};
 use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::{Dataset, Frame, Scene};
 use posepipe_ipc::clock::now_ns;
-use posepipe_ipc::msg::{FrameHeader, GtObject, Point, SkipReason, StreamEnd, MAX_OBJECTS};
+use posepipe_ipc::msg::{
+    FrameHeader, GtObject, Point, SkipReason, StreamEnd, MAX_OBJECTS, SKIP_REASONS,
+};
 use posepipe_ipc::node::SliceOutput;
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::to_row_major;
@@ -65,6 +67,9 @@ impl Replay {
             }
             SourceFormat::Tum => Ok(Replay::Pairs(tum_pairs(&src.dataset)?, camera()?)),
             SourceFormat::RgbdFolder => Ok(Replay::Pairs(folder_pairs(&src.dataset)?, camera()?)),
+            SourceFormat::Camera => Err(StageError::Recording(
+                "source.format = \"camera\" is a live camera, not a recording to replay: run it with `posepipe launch`".into(),
+            )),
         }
     }
 
@@ -127,9 +132,21 @@ fn tum_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf)>, StageError> {
     Ok(out)
 }
 
-/// TUM's association: each colour image with the unused depth image nearest in time, within
-/// 20 ms, closest pairs first; in colour order.
 fn tum_pairs(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>, StageError> {
+    Ok(tum_association(dir)?
+        .into_iter()
+        .map(|(_, rgb, depth)| (rgb, depth))
+        .collect())
+}
+
+/// The colour timestamps (seconds) of a TUM recording's pairs, in the replay's order.
+pub fn tum_times(dir: &Path) -> Result<Vec<f64>, StageError> {
+    Ok(tum_association(dir)?.into_iter().map(|(t, ..)| t).collect())
+}
+
+/// TUM's association: each colour image with the unused depth image nearest in time, within
+/// 20 ms, closest pairs first; in colour order, with the colour image's time.
+fn tum_association(dir: &Path) -> Result<Vec<(f64, PathBuf, PathBuf)>, StageError> {
     let (rgb, depth) = (tum_list(dir, "rgb.txt")?, tum_list(dir, "depth.txt")?);
     let mut cand: Vec<(f64, usize, usize)> = Vec::new();
     for (i, (tr, _)) in rgb.iter().enumerate() {
@@ -152,7 +169,7 @@ fn tum_pairs(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>, StageError> {
     pairs.sort();
     Ok(pairs
         .into_iter()
-        .map(|(i, j)| (rgb[i].1.clone(), depth[j].1.clone()))
+        .map(|(i, j)| (rgb[i].0, rgb[i].1.clone(), depth[j].1.clone()))
         .collect())
 }
 
@@ -359,7 +376,7 @@ struct Source<'a> {
     period: Option<Duration>,
     next: Instant,
     sent: u64,
-    skipped: [u64; posepipe_ipc::msg::SKIP_REASONS],
+    skipped: [u64; SKIP_REASONS],
     at_end: bool,
 }
 
@@ -443,8 +460,21 @@ impl Stage for Source<'_> {
     }
 }
 
-pub fn run(cfg: &Config) -> Result<(), StageError> {
-    let node = Node::new(&cfg.run, "frame-source")?;
+/// Bytes of the stream's frame samples: a live camera's `source.frame_size`, else the
+/// replay's ([`frame_len`]).
+pub fn stream_frame_len(cfg: &Config) -> Result<usize, StageError> {
+    if cfg.source.format == SourceFormat::Camera {
+        return Ok(crate::camera_source::frame_len(cfg));
+    }
+    Ok(frame_len(&Replay::open(cfg)?, cfg))
+}
+
+/// What a source did: frames sent, frames skipped by reason, and its frames writer, kept
+/// open until the readers have taken the last frames (its samples go with it).
+pub type Sent = (u64, [u64; SKIP_REASONS], SliceOutput<FrameHeader, u8>);
+
+/// Replays the config's frames.
+fn replay(cfg: &Config, node: &Node) -> Result<Sent, StageError> {
     let replay = Replay::open(cfg)?;
     let frames = replay.frames();
     let selection = FrameSelection::of(&cfg.source);
@@ -460,12 +490,20 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         period: (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps)),
         next: Instant::now(),
         sent: 0,
-        skipped: [0; posepipe_ipc::msg::SKIP_REASONS],
+        skipped: [0; SKIP_REASONS],
         at_end: false,
     };
-    let end = node.output(&topics::stream_end())?;
     node.run(&mut source)?;
-    let (sent, skipped) = (source.sent, source.skipped);
+    Ok((source.sent, source.skipped, source.output))
+}
+
+pub fn run(cfg: &Config) -> Result<(), StageError> {
+    let node = Node::new(&cfg.run, "frame-source")?;
+    let end = node.output(&topics::stream_end())?;
+    let (sent, skipped, frames) = match cfg.source.format {
+        SourceFormat::Camera => crate::camera_source::run(cfg, &node)?,
+        _ => replay(cfg, &node)?,
+    };
     let skipped_total: u64 = skipped.iter().sum();
     end.send(StreamEnd {
         frames_sent: sent,
@@ -477,7 +515,9 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     })?;
     crate::report::write(cfg, &node, "frame-source")?;
     tracing::info!("frame-source: {sent} frames sent, {skipped_total} skipped");
-    // Keep the node up briefly so subscribers can take the last samples.
+    // A sample lives in its writer's shared memory: keep the frames writer and the node up
+    // briefly so the readers can take the last ones.
     node.tick(Duration::from_millis(200));
+    drop(frames);
     Ok(())
 }

@@ -12,7 +12,8 @@
 //! - [`classify`]: stage 1 on a frame's boxes.
 //! - [`dispatch`]: the job dispatcher as a state machine (no transport).
 //! - [`crop`]: scene points of a box, and the prepared crop as a message payload.
-//! - [`worker`] (stage 2), [`refiner`] (stage 3), [`frame_source`], [`classifier`],
+//! - [`worker`] (stage 2), [`refiner`] (stage 3), [`frame_source`] (and [`camera_source`],
+//!   a live camera), [`classifier`],
 //!   [`sink`]: each stage's function and its process.
 //! - [`record`]: the sink's `results.jsonl` line and `summary.json`, typed.
 //! - [`report`]: each stage's own counts at exit (refused messages), folded into the summary.
@@ -20,6 +21,7 @@
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
 //! - [`topology`]: which processes a config runs and which services each opens.
 
+pub mod camera_source;
 pub mod classifier;
 pub mod classify;
 pub mod config;

@@ -1,4 +1,4 @@
-//! The pipeline's example runs and says what its README promises.
+//! The examples run and say what their READMEs promise.
 
 use std::process::Command;
 
@@ -24,4 +24,48 @@ fn one_frame_reports_every_object_and_finds_poses() {
     assert_eq!(lines.len(), first, "{text}");
     let found = lines.iter().filter(|l| l.contains(": found, view")).count();
     assert!(found * 2 >= first, "most visible objects are found: {text}");
+}
+
+#[test]
+fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
+    use std::time::{Duration, Instant};
+    let run = "cam-example";
+    // No annotated boxes on a camera's frames (detector "gt"): every frame has no objects,
+    // and the run accounts for each.
+    let cfg = config(run, "");
+    edit_config(&cfg, "[source]\n", "[source]\nformat = \"camera\"\n");
+    let mut child = Drained::new(launch_spawn(&cfg));
+    let deadline = Instant::now() + Duration::from_secs(120);
+    // The frame-source subscribes before it says ready; the sink is up before it.
+    while !posepipe_ipc::bus::live_nodes(run)
+        .iter()
+        .any(|n| n.ends_with("-frame-source"))
+    {
+        assert!(Instant::now() < deadline, "the run never came up");
+        if !child.running() {
+            panic!("the launch ended: {:?}", child.wait());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    let exe = bin_dir().join("examples/publish_camera");
+    let out = Command::new(&exe)
+        .args([run, "45", "30"])
+        .output()
+        .unwrap_or_else(|e| panic!("{}: {e}", exe.display()));
+    let said = assert_success(&out);
+    assert!(said.contains("published 45 frames"), "{said}");
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    let status = child.wait().status;
+    assert_eq!(status.code(), Some(130), "{status:?}");
+    let s = summary(run);
+    let sent = s["frames_sent"].as_u64().unwrap();
+    let replaced = s["frames_skipped_by_reason"]["replaced_in_camera_queue"]
+        .as_u64()
+        .unwrap_or(0);
+    assert_eq!(sent + replaced, 45, "{s}");
+    assert_eq!(s["lost"], 0, "{s}");
 }

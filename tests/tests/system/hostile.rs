@@ -43,7 +43,7 @@ fn forged_messages_reach_no_record_and_take_no_workers_place() {
         &format!("[source]\nloops = {loops}\nfps = 4.0\n"),
     );
     let token = 0x0bad_cafe_0000_0042;
-    let mut child = launch_spawn_with_token(&cfg, token);
+    let mut child = Drained::new(launch_spawn_with_token(&cfg, token));
     let q = posepipe_pipeline::Config::load(&cfg).unwrap().queues;
     // Open once the run's services exist (the sink creates them first).
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
@@ -68,7 +68,7 @@ fn forged_messages_reach_no_record_and_take_no_workers_place() {
     let me = std::process::id();
     let frames = expected_objects().len() as u64 * loops;
     let mut far = 1_000_000;
-    while child.try_wait().unwrap().is_none() {
+    while child.running() {
         // Without the token: a pose for every object of every frame, worker 0's heartbeat,
         // completions of every job id the run will use.
         for seq in 0..frames {
@@ -108,7 +108,7 @@ fn forged_messages_reach_no_record_and_take_no_workers_place() {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    let out = child.wait_with_output().unwrap();
+    let out = child.wait();
     let stdout = assert_success(&out);
     let s = summary(run);
     let refused = &s["refused_messages"];

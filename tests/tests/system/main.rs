@@ -1,6 +1,7 @@
 //! The cross-process tests, one binary: the fixture (a generated dataset, its database and
 //! classifier) is built once for all of them, and tests that share no run name run in parallel.
 
+mod camera;
 mod eval;
 mod examples;
 mod hostile;

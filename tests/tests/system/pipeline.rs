@@ -278,7 +278,8 @@ fn fifty_worker_kills_in_one_run_lose_no_object() {
         "[source]\n",
         &format!("[source]\nloops = {loops}\nfps = 10.0\n"),
     );
-    let mut child = launch_spawn(&cfg);
+    // Fifty deaths make the stages log a lot: the launch's output is read as it comes.
+    let mut child = Drained::new(launch_spawn(&cfg));
     let results_file = fixture().dir.join(run).join("results.jsonl");
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
     while std::fs::read_to_string(&results_file).map_or(0, |t| t.lines().count()) == 0 {
@@ -286,7 +287,7 @@ fn fifty_worker_kills_in_one_run_lose_no_object() {
         std::thread::sleep(Duration::from_millis(20));
     }
     let mut kills = 0;
-    while kills < 50 && child.try_wait().unwrap().is_none() {
+    while kills < 50 && child.running() {
         // Each worker in turn, as soon as it is back.
         if let Some(pid) = worker_pids(&cfg).get(kills % 2) {
             let ok = std::process::Command::new("kill")
@@ -298,7 +299,7 @@ fn fifty_worker_kills_in_one_run_lose_no_object() {
         }
         std::thread::sleep(Duration::from_millis(120));
     }
-    let stdout = assert_success(&child.wait_with_output().unwrap());
+    let stdout = assert_success(&child.wait());
     assert_eq!(kills, 50, "the run ended after {kills} kills: {stdout}");
     // A worker killed while it starts is started again by the launcher, not counted there.
     assert!(!stdout.contains("does not start"), "{stdout}");

@@ -116,8 +116,12 @@ fn sigterm_to_the_launcher_stops_every_stage_and_keeps_the_summary() {
         pids.iter().all(|p| !running(*p)),
         "a stage outlived its launcher"
     );
+    // The frame-source stopped first and the others finished its frames: every frame it
+    // sent is accounted, no object lost.
     let s = summary("sigterm");
     assert!(s["frames_received"].as_u64().unwrap() > 0, "{s}");
+    assert_eq!(s["frames_received"], s["frames_sent"], "{s}");
+    assert_eq!(s["lost"], 0, "{s}");
 }
 
 #[test]
@@ -345,12 +349,13 @@ fn an_over_full_frame_a_corrupt_depth_image_and_a_mismatched_pair_are_counted() 
 
 #[test]
 fn a_job_longer_than_the_worker_timeout_is_not_mistaken_for_a_dead_worker() {
-    // RANSAC without early exit: each job takes well over the 300 ms timeout (60k draws:
-    // about 0.85 s on a 2 GHz core; 20k took 0.28 s on one, too close to prove anything),
-    // while the worker's heartbeat thread keeps beating every 100 ms.
+    // RANSAC without early exit: each job takes well over the 600 ms timeout (600k draws:
+    // 1.25-1.9 s on this 2-core VM; 60k took 0.15-0.22 s, too close to prove
+    // anything), while the worker's heartbeat thread keeps beating every 100 ms. The timeout
+    // leaves room for heartbeats read late on a machine busy with the other tests.
     let cfg = config(
         "long-jobs",
-        "[coarse.ransac]\nconfidence = 1.0\nmax_iterations = 60000\n[supervise]\nworker_timeout_ms = 300\n",
+        "[coarse.ransac]\nconfidence = 1.0\nmax_iterations = 600000\n[supervise]\nworker_timeout_ms = 600\n",
     );
     edit_config(&cfg, "[source]\n", "[source]\nmax_frames = 1\n");
     let out = launch(&cfg);
@@ -363,7 +368,7 @@ fn a_job_longer_than_the_worker_timeout_is_not_mistaken_for_a_dead_worker() {
         .filter_map(|l| l["coarse_ms"].as_f64())
         .fold(0.0, f64::max);
     assert!(
-        longest > 300.0,
+        longest > 600.0,
         "no job outlasted the timeout ({longest} ms): the test proves nothing"
     );
     for l in &lines {

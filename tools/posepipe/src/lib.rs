@@ -10,6 +10,7 @@ pub mod eval;
 mod info;
 mod launch;
 mod register;
+mod replay;
 mod synth;
 
 use std::process::ExitCode;
@@ -43,6 +44,9 @@ enum Command {
     Classify(classify::ClassifyArgs),
     /// Start the stages as processes over iceoryx2 from one config, supervise, report.
     Launch(launch::LaunchArgs),
+    /// Play a recording into a run as a live camera would: posepipe/<run>/camera, at a rate
+    /// or at the recording's own timestamps (the run's source has format = "camera").
+    Replay(replay::Args),
     /// Per-stage and per-hop latency (p50/p95/p99/max) of a finished run's traces.
     Profile(launch::ProfileArgs),
     /// Generate the seeded synthetic BOP dataset (objects, train views, cluttered test scenes).
@@ -75,6 +79,7 @@ pub fn main() -> ExitCode {
         Command::Classify(args) => classify::classify(args),
         Command::Launch(args) => launch::launch(args),
         Command::Profile(args) => launch::profile(args),
+        Command::Replay(args) => replay::run(args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,221 @@
+//! The frame-source of a live camera (`[source] format = "camera"`): takes the frames another
+//! program publishes on `posepipe/<run>/camera` ([`posepipe_ipc::camera`]) and sends each on
+//! to the classifier as a pipeline frame, with the camera's intrinsics and depth scale and
+//! its capture time on the trace clock.
+//!
+//! It never waits for the camera and the camera never waits for it: the camera queue keeps
+//! the newest frames (drop-oldest), and a frame overwritten before it was taken shows as a gap
+//! in the camera's `seq`, counted (`replaced_in_camera_queue`). A frame that fails its check
+//! (size, intrinsics, depth not registered to colour) is refused and counted by the node API;
+//! one of another size than `source.frame_size` is skipped and counted. The run has no end of
+//! its own: it stops on SIGTERM (Ctrl-C to the launcher) or after `source.max_frames`, and
+//! says in its [`StreamEnd`] how many frames it sent and skipped.
+//!
+//! Each frame is copied once, from the camera's sample into the frames sample (BGR swapped
+//! to RGB in the same pass); the classifier then reads it in place.
+
+use std::time::{Duration, Instant};
+
+use posepipe_ipc::camera::{CameraFrame, CaptureClock, ColorFormat};
+use posepipe_ipc::clock::now_ns;
+use posepipe_ipc::msg::{FrameHeader, Point, SkipReason, SKIP_REASONS};
+use posepipe_ipc::node::{Received, SliceInput, SliceOutput};
+use posepipe_ipc::{topics, Node, Stage};
+
+use crate::plan::FrameSelection;
+use crate::{Config, StageError};
+
+/// How often the source looks for a frame from a publisher that does not notify the camera
+/// service's event service (the run's own publishers do, and wake it at once).
+const CAMERA_POLL: Duration = Duration::from_millis(2);
+
+/// Bytes of a pipeline frame of the config's camera frame size.
+pub fn frame_len(cfg: &Config) -> usize {
+    let [w, h] = cfg.source.frame_size;
+    w as usize * h as usize * 5
+}
+
+/// The capture time of `c` on the trace clock (monotonic ns), given the time it was taken.
+fn capture_on_trace_clock(c: &CameraFrame, taken_ns: u64) -> u64 {
+    match CaptureClock::from_u32(c.clock) {
+        Some(CaptureClock::Monotonic) => c.capture_ns.min(taken_ns),
+        Some(CaptureClock::Realtime) => {
+            let real_now = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64);
+            taken_ns.saturating_sub(real_now.saturating_sub(c.capture_ns))
+        }
+        Some(CaptureClock::Device) | None => taken_ns,
+    }
+}
+
+/// The pipeline frame header of camera frame `c`, sent as frame `seq`.
+fn frame_header(seq: u64, c: &CameraFrame, taken_ns: u64) -> FrameHeader {
+    let mut h = FrameHeader {
+        seq,
+        scene_id: 0,
+        // The camera's own counter (its low 32 bits) names the frame in the records.
+        im_id: c.seq as u32,
+        width: c.width,
+        height: c.height,
+        intrinsics: c.intrinsics,
+        depth_scale_m: c.depth_scale_m,
+        ..Default::default()
+    };
+    h.trace.t_ns[Point::Capture as usize] = capture_on_trace_clock(c, taken_ns);
+    h
+}
+
+/// Byte `i` of the RGB8 frame whose camera payload `bgr` has its first `colour` bytes in
+/// BGR order (the depth bytes after them as they are).
+fn rgb_byte_of_bgr(bgr: &[u8], colour: usize, i: usize) -> u8 {
+    if i < colour {
+        // Channel i % 3 of pixel i / 3 is at the other end of the pixel's triple.
+        bgr[i - i % 3 + 2 - i % 3]
+    } else {
+        bgr[i]
+    }
+}
+
+struct CameraSource<'a> {
+    node: &'a Node,
+    input: SliceInput<CameraFrame, u8>,
+    output: SliceOutput<FrameHeader, u8>,
+    frame_len: usize,
+    selection: FrameSelection,
+    sent: u64,
+    skipped: [u64; SKIP_REASONS],
+    /// The camera `seq` expected next (None before the first frame).
+    next_camera_seq: Option<u64>,
+    /// Frames the node refused on the camera input, when last looked at.
+    refused_before: u64,
+}
+
+enum Event {
+    Frame(Received<CameraFrame, u8>),
+}
+
+impl CameraSource<'_> {
+    fn on_frame(&mut self, sample: Received<CameraFrame, u8>) -> Result<(), StageError> {
+        let taken_ns = now_ns();
+        let c = *sample.header();
+        // A gap in the camera's counter is frames replaced in its queue before they were
+        // taken, less those the node refused (counted there).
+        let refused = self.node.refused_on("camera");
+        if let Some(next) = self.next_camera_seq {
+            let gap = c.seq.saturating_sub(next);
+            let replaced = gap.saturating_sub(refused - self.refused_before);
+            self.skipped[SkipReason::CameraQueue as usize - 1] += replaced;
+        }
+        (self.next_camera_seq, self.refused_before) = (Some(c.seq.saturating_add(1)), refused);
+        let payload = sample.payload();
+        if payload.len() != self.frame_len {
+            tracing::warn!(
+                "camera frame {}: {}x{}, not source.frame_size; skipped",
+                c.seq,
+                c.width,
+                c.height
+            );
+            self.skipped[SkipReason::NotStreamSize as usize - 1] += 1;
+            return Ok(());
+        }
+        let h = frame_header(self.sent, &c, taken_ns);
+        let sent = |h: &mut FrameHeader| h.trace.mark(Point::SourceSent);
+        match ColorFormat::from_u32(c.color_format) {
+            Some(ColorFormat::Bgr8) => {
+                let colour = c.width as usize * c.height as usize * 3;
+                let byte = |i| rgb_byte_of_bgr(payload, colour, i);
+                self.output.send_with(h, payload.len(), byte, sent)?
+            }
+            _ => self.output.send_copy_with(h, payload, sent)?,
+        }
+        self.sent += 1;
+        Ok(())
+    }
+}
+
+impl Stage for CameraSource<'_> {
+    type Event = Event;
+    type Error = StageError;
+
+    fn next_event(&mut self) -> Result<Option<Event>, StageError> {
+        Ok(self.input.recv()?.map(Event::Frame))
+    }
+
+    fn handle(&mut self, event: Event) -> Result<(), StageError> {
+        match event {
+            Event::Frame(s) => self.on_frame(s),
+        }
+    }
+
+    fn wake_at(&self) -> Option<Instant> {
+        Some(Instant::now() + CAMERA_POLL)
+    }
+
+    fn finished(&self) -> bool {
+        self.selection.enough(self.sent)
+    }
+}
+
+/// Runs the live source until SIGTERM or `source.max_frames`.
+pub fn run(cfg: &Config, node: &Node) -> Result<crate::frame_source::Sent, StageError> {
+    let frame_len = frame_len(cfg);
+    let mut source = CameraSource {
+        node,
+        input: node.input(&topics::camera(cfg.queues.camera))?,
+        output: node.output(&crate::topology::frames_topic(cfg, frame_len))?,
+        frame_len,
+        selection: FrameSelection::of(&cfg.source),
+        sent: 0,
+        skipped: [0; SKIP_REASONS],
+        next_camera_seq: None,
+        refused_before: 0,
+    };
+    node.run(&mut source)?;
+    Ok((source.sent, source.skipped, source.output))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bgr_colour_comes_out_rgb_and_depth_untouched() {
+        // Two pixels (B, G, R) then their depth bytes.
+        let bgr = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10];
+        let out: Vec<u8> = (0..bgr.len())
+            .map(|i| rgb_byte_of_bgr(&bgr, 6, i))
+            .collect();
+        assert_eq!(out, [3, 2, 1, 6, 5, 4, 7, 8, 9, 10]);
+    }
+
+    #[test]
+    fn capture_times_come_onto_the_trace_clock() {
+        let c = |clock: CaptureClock, capture_ns| CameraFrame {
+            clock: clock as u32,
+            capture_ns,
+            ..Default::default()
+        };
+        let now = now_ns();
+        assert_eq!(
+            capture_on_trace_clock(&c(CaptureClock::Monotonic, now - 5), now),
+            now - 5
+        );
+        // A capture time in the future is clamped to when the frame was taken.
+        assert_eq!(
+            capture_on_trace_clock(&c(CaptureClock::Monotonic, now + 5), now),
+            now
+        );
+        assert_eq!(
+            capture_on_trace_clock(&c(CaptureClock::Device, 7), now),
+            now
+        );
+        let real = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap()
+            .as_nanos() as u64;
+        let t = capture_on_trace_clock(&c(CaptureClock::Realtime, real - 30_000_000), now);
+        // 30 ms before now, within the time the two clock reads took.
+        assert!((now - t).abs_diff(30_000_000) < 5_000_000, "{}", now - t);
+    }
+}
