@@ -26,10 +26,10 @@ fn one_frame_reports_every_object_and_finds_poses() {
     assert!(found * 2 >= first, "most visible objects are found: {text}");
 }
 
-#[test]
-fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
+/// Runs `publisher` (it publishes 45 frames) into a live camera run and checks every frame
+/// is accounted.
+fn camera_run_accounts_for(run: &str, mut publisher: Command) {
     use std::time::{Duration, Instant};
-    let run = "cam-example";
     // No annotated boxes on a camera's frames (detector "gt"): every frame has no objects,
     // and the run accounts for each.
     let cfg = config(run, "");
@@ -48,11 +48,7 @@ fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_millis(500));
-    let exe = bin_dir().join("examples/publish_camera");
-    let out = Command::new(&exe)
-        .args([run, "45", "30"])
-        .output()
-        .unwrap_or_else(|e| panic!("{}: {e}", exe.display()));
+    let out = publisher.output().unwrap();
     let said = assert_success(&out);
     assert!(said.contains("published 45 frames"), "{said}");
     Command::new("kill")
@@ -67,5 +63,37 @@ fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
         .as_u64()
         .unwrap_or(0);
     assert_eq!(sent + replaced, 45, "{s}");
+    assert_eq!(s["frames_received"], sent, "{s}");
     assert_eq!(s["lost"], 0, "{s}");
+    assert!(
+        s["refused_messages"]
+            .as_object()
+            .is_none_or(|m| m.is_empty()),
+        "{s}"
+    );
+}
+
+#[test]
+fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
+    let run = "cam-example";
+    let mut rust = Command::new(bin_dir().join("examples/publish_camera"));
+    rust.args([run, "45", "30"]);
+    camera_run_accounts_for(run, rust);
+}
+
+#[test]
+fn the_python_publisher_feeds_a_live_run_and_every_frame_is_accounted() {
+    let run = "cam-python";
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = root.join(".posepipe/venv/bin/python");
+    assert!(
+        python.exists(),
+        "{} missing: run deploy/setup.sh",
+        python.display()
+    );
+    let mut py = Command::new(python);
+    py.arg(root.join("tools/camera/publish.py"))
+        .arg(run)
+        .args(["--frames", "45", "--rate", "30", "--bgr"]);
+    camera_run_accounts_for(run, py);
 }
