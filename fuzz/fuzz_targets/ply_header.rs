@@ -5,24 +5,9 @@
 use libfuzzer_sys::arbitrary::{self, Arbitrary};
 use libfuzzer_sys::fuzz_target;
 
-#[derive(Debug, Arbitrary)]
-enum Num {
-    Zero,
-    Small(u8),
-    Huge(u64),
-    Word(u32),
-}
-
-impl Num {
-    fn text(&self) -> String {
-        match self {
-            Num::Zero => "0".into(),
-            Num::Small(v) => v.to_string(),
-            Num::Huge(v) => v.to_string(),
-            Num::Word(v) => v.to_string(),
-        }
-    }
-}
+#[path = "common/num.rs"]
+mod num;
+use num::Num;
 
 #[derive(Debug, Arbitrary)]
 enum Property {

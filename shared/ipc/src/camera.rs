@@ -39,8 +39,6 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::validate::{Invalid, Message};
-
 /// The user header's iceoryx2 type name.
 pub const TYPE_NAME: &str = "posepipe_CameraFrame_v1";
 pub const CAMERA_FRAME_SIZE: usize = 64;
@@ -106,75 +104,10 @@ impl CameraFrame {
     }
 }
 
-impl Message for CameraFrame {
-    fn validate(&self, payload_len: usize) -> Result<(), Invalid> {
-        for (field, side) in [("width", self.width), ("height", self.height)] {
-            if side == 0 || side > MAX_SIDE {
-                return Err(Invalid::OverLimit {
-                    field,
-                    value: side as u64,
-                    max: MAX_SIDE as u64,
-                });
-            }
-        }
-        let expected = self.payload_len().expect("sides bounded above");
-        if expected != payload_len {
-            return Err(Invalid::PayloadLength {
-                expected: expected as u64,
-                got: payload_len as u64,
-            });
-        }
-        let known = |field, value: u32, ok: bool| {
-            if ok {
-                Ok(())
-            } else {
-                Err(Invalid::Unknown {
-                    field,
-                    value: value as u64,
-                })
-            }
-        };
-        known(
-            "clock",
-            self.clock,
-            CaptureClock::from_u32(self.clock).is_some(),
-        )?;
-        known(
-            "color_format",
-            self.color_format,
-            ColorFormat::from_u32(self.color_format).is_some(),
-        )?;
-        let positive = |field, v: f32| {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(Invalid::NotFinite {
-                    field,
-                    positive: true,
-                })
-            }
-        };
-        positive("fx", self.intrinsics[0])?;
-        positive("fy", self.intrinsics[1])?;
-        if !(self.intrinsics[2].is_finite() && self.intrinsics[3].is_finite()) {
-            return Err(Invalid::NotFinite {
-                field: "cx, cy",
-                positive: false,
-            });
-        }
-        positive("depth_scale_m", self.depth_scale_m)?;
-        if self.depth_aligned != 1 {
-            return Err(Invalid::Inconsistent(
-                "depth not registered to colour (depth_aligned != 1)",
-            ));
-        }
-        Ok(())
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::validate::Message;
     use std::mem::{align_of, offset_of, size_of};
 
     #[test]
@@ -209,7 +142,7 @@ mod tests {
             h.validate(len).unwrap_err().key()
         };
         assert_eq!(bad(|_| {}, 39), "payload_length");
-        assert_eq!(bad(|h| h.width = 0, 0), "over_limit:width");
+        assert_eq!(bad(|h| h.width = 0, 0), "inconsistent:an empty image");
         assert_eq!(bad(|h| h.height = u32::MAX, 40), "over_limit:height");
         assert_eq!(bad(|h| h.clock = 9, 40), "unknown:clock");
         assert_eq!(bad(|h| h.color_format = 0, 40), "unknown:color_format");

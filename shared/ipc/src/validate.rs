@@ -5,6 +5,7 @@
 
 use thiserror::Error;
 
+use crate::camera::{CameraFrame, CaptureClock, ColorFormat, MAX_SIDE};
 use crate::msg::*;
 use crate::published::FrameResult;
 
@@ -329,6 +330,41 @@ impl Message for Progress {
     fn validate(&self, _: usize) -> Result<(), Invalid> {
         if self.pid == 0 || self.process[0] == 0 {
             return Err(Invalid::Inconsistent("no process"));
+        }
+        Ok(())
+    }
+}
+
+impl Message for CameraFrame {
+    fn validate(&self, payload_len: usize) -> Result<(), Invalid> {
+        for (field, side) in [("width", self.width), ("height", self.height)] {
+            if side == 0 {
+                return Err(Invalid::Inconsistent("an empty image"));
+            }
+            at_most(field, side as u64, MAX_SIDE as usize)?;
+        }
+        let expected = self.payload_len().expect("sides bounded above");
+        if expected != payload_len {
+            return Err(Invalid::PayloadLength {
+                expected: expected as u64,
+                got: payload_len as u64,
+            });
+        }
+        let clock = CaptureClock::from_u32(self.clock);
+        known("clock", self.clock, clock.is_some())?;
+        let format = ColorFormat::from_u32(self.color_format);
+        known("color_format", self.color_format, format.is_some())?;
+        positive("fx", self.intrinsics[0])?;
+        positive("fy", self.intrinsics[1])?;
+        finite(
+            "cx, cy",
+            &[self.intrinsics[2] as f64, self.intrinsics[3] as f64],
+        )?;
+        positive("depth_scale_m", self.depth_scale_m)?;
+        if self.depth_aligned != 1 {
+            return Err(Invalid::Inconsistent(
+                "depth not registered to colour (depth_aligned != 1)",
+            ));
         }
         Ok(())
     }
