@@ -211,6 +211,28 @@ fn launch_command(config: &Path) -> Command {
     c
 }
 
+/// Waits until the run's sink has written a result line (every stage is up).
+pub fn wait_for_results(run: &str) {
+    let file = fixture().dir.join(run).join("results.jsonl");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while std::fs::read_to_string(&file).map_or(0, |t| t.lines().count()) == 0 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no results within 120 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
+/// A camera run's frames from its summary: sent on, and replaced in the camera queue.
+pub fn camera_frames(s: &serde_json::Value) -> (u64, u64) {
+    let sent = s["frames_sent"].as_u64().unwrap();
+    let replaced = s["frames_skipped_by_reason"]["replaced_in_camera_queue"]
+        .as_u64()
+        .unwrap_or(0);
+    (sent, replaced)
+}
+
 pub fn summary(run: &str) -> serde_json::Value {
     let path = fixture().dir.join(run).join("summary.json");
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()

@@ -54,10 +54,7 @@ fn a_recording_replayed_as_a_camera_is_accounted_frame_by_frame() {
     let out = child.wait();
     assert_eq!(out.status.code(), Some(130), "{out:?}");
     let s = summary(run);
-    let sent = s["frames_sent"].as_u64().unwrap();
-    let replaced = s["frames_skipped_by_reason"]["replaced_in_camera_queue"]
-        .as_u64()
-        .unwrap_or(0);
+    let (sent, replaced) = camera_frames(&s);
     assert_eq!(sent + replaced, published, "{s}");
     assert!(sent > 0, "{s}");
     let dropped = s["frames_dropped"]["classifier_input_queue"]

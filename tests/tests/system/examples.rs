@@ -58,10 +58,7 @@ fn camera_run_accounts_for(run: &str, mut publisher: Command) {
     let status = child.wait().status;
     assert_eq!(status.code(), Some(130), "{status:?}");
     let s = summary(run);
-    let sent = s["frames_sent"].as_u64().unwrap();
-    let replaced = s["frames_skipped_by_reason"]["replaced_in_camera_queue"]
-        .as_u64()
-        .unwrap_or(0);
+    let (sent, replaced) = camera_frames(&s);
     assert_eq!(sent + replaced, 45, "{s}");
     assert_eq!(s["frames_received"], sent, "{s}");
     assert_eq!(s["lost"], 0, "{s}");

@@ -280,12 +280,7 @@ fn fifty_worker_kills_in_one_run_lose_no_object() {
     );
     // Fifty deaths make the stages log a lot: the launch's output is read as it comes.
     let mut child = Drained::new(launch_spawn(&cfg));
-    let results_file = fixture().dir.join(run).join("results.jsonl");
-    let deadline = std::time::Instant::now() + Duration::from_secs(120);
-    while std::fs::read_to_string(&results_file).map_or(0, |t| t.lines().count()) == 0 {
-        assert!(std::time::Instant::now() < deadline, "no results in 120 s");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for_results(run);
     let mut kills = 0;
     while kills < 50 && child.running() {
         // Each worker in turn, as soon as it is back.

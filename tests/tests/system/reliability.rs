@@ -9,16 +9,6 @@ use std::time::{Duration, Instant};
 
 use posepipe_system_tests::*;
 
-/// Waits until the run's sink has written a result line (every stage is up).
-fn wait_for_results(run: &str) {
-    let file = fixture().dir.join(run).join("results.jsonl");
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while std::fs::read_to_string(&file).map_or(0, |t| t.lines().count()) == 0 {
-        assert!(Instant::now() < deadline, "no results within 120 s");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 /// Pids of the stage processes started with `cfg`.
 fn stage_pids(cfg: &Path) -> Vec<u32> {
     let out = Command::new("pgrep")
