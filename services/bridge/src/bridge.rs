@@ -22,9 +22,14 @@
 //!   `coarse.remote_workers`.
 //! - Every message the host side passes on carries its own run's token (the node API stamps
 //!   it), so what comes over the link meets the same checks as a local stage's messages.
+//! - The link is set up by [`crate::session`]: loopback unless TLS (or `--insecure`), mutual
+//!   TLS with a CA, Zenoh's own config file, no discovery, messages bounded.
 //! - Puts block rather than drop (Zenoh congestion control `Block`, reliable TCP), so the
 //!   bridge loses nothing while the link is up; if it breaks, the heartbeats stop and the
-//!   dispatcher retries the remote workers' jobs elsewhere, as for a dead worker.
+//!   dispatcher retries the remote workers' jobs elsewhere, as for a dead worker. A put or
+//!   a send that fails is counted and logged, and the bridge goes on.
+//! - What the bridge holds is bounded: each Zenoh subscriber queues at most its topic's
+//!   queue depth (then the link waits), each message at most [`max_message_bytes`].
 //! - Bytes that are no message of the key's type are refused, counted by topic and reason,
 //!   logged, and skipped; the receiving stage validates the rest as for any message.
 
@@ -33,13 +38,15 @@ use std::collections::BTreeMap;
 use posepipe_ipc::msg::{Heartbeat, JobHeader, PoseResult};
 use posepipe_ipc::stage::Polling;
 use posepipe_ipc::{topics, wire, Node};
-use zenoh::handlers::FifoChannelHandler;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
 use posepipe_pipeline::{Config, StageError};
+
+use crate::session::{self, LinkParams};
 
 /// How often the bridge polls its Zenoh subscribers when idle (Zenoh does not wake the
 /// iceoryx2 `WaitSet`; the iceoryx2 side does).
@@ -60,36 +67,44 @@ pub struct BridgeParams {
     pub side: Side,
     /// The remote workers' ids (their job queues `jobs/<id>`).
     pub workers: Vec<u32>,
-    /// Zenoh endpoints to listen on (`tcp/0.0.0.0:7447`) and to connect to.
-    pub listen: Vec<String>,
-    pub connect: Vec<String>,
+    pub link: LinkParams,
 }
 
-/// What a bridge forwarded, by topic (`"<topic> in|out"`), and refused.
+/// What a bridge forwarded, by topic (`"<topic> in|out"`), refused (by topic and reason),
+/// and failed to pass on (by topic and error).
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Counts {
     pub forwarded: BTreeMap<String, u64>,
     pub refused: BTreeMap<String, u64>,
+    pub failed: BTreeMap<String, u64>,
+}
+
+/// The largest message of the run, in bytes: a job or coarse result of a whole frame's
+/// points (`source.frame_size`), the larger header and stride.
+pub fn max_message_bytes(cfg: &Config) -> usize {
+    let [w, h] = cfg.source.frame_size;
+    let header = size_of::<PoseResult>().max(size_of::<JobHeader>());
+    let stride = posepipe_ipc::msg::COARSE_STRIDE.max(posepipe_ipc::msg::JOB_STRIDE);
+    header + w as usize * h as usize * stride * size_of::<f32>()
 }
 
 fn zerr(what: &str) -> impl Fn(zenoh::Error) -> StageError + '_ {
     move |e| StageError::Bridge(format!("{what}: {e}"))
 }
 
-/// A Zenoh session in peer mode on `listen` / `connect` only (no multicast scouting: which
-/// hosts a run talks to is configured, not discovered).
-pub fn open_session(p: &BridgeParams) -> Result<Session, StageError> {
-    let mut c = zenoh::Config::default();
-    let list = |v: &[String]| serde_json::to_string(v).expect("strings serialize");
-    let set = |c: &mut zenoh::Config, key: &str, value: String| {
-        c.insert_json5(key, &value)
-            .map_err(|e| StageError::Bridge(format!("zenoh config {key} = {value}: {e}")))
-    };
-    set(&mut c, "mode", "\"peer\"".into())?;
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(&mut c, "listen/endpoints", list(&p.listen))?;
-    set(&mut c, "connect/endpoints", list(&p.connect))?;
-    zenoh::open(c)
+/// The link's Zenoh session (see [`crate::session`] for its rules); logs its endpoints and
+/// any warning.
+pub fn open_session(p: &LinkParams, max_message_bytes: usize) -> Result<Session, StageError> {
+    let built = session::build(p, max_message_bytes)?;
+    for w in &built.warnings {
+        tracing::warn!("bridge: {w}");
+    }
+    tracing::info!(
+        "bridge: listening on {:?}, connecting to {:?}, messages up to {max_message_bytes} bytes",
+        built.listen,
+        built.connect
+    );
+    zenoh::open(built.config)
         .wait()
         .map_err(zerr("opening the zenoh session"))
 }
@@ -117,6 +132,7 @@ struct Link<'a> {
     session: &'a Session,
     node: &'a Node,
     counts: Counts,
+    max_bytes: usize,
 }
 
 impl Link<'_> {
@@ -128,24 +144,41 @@ impl Link<'_> {
             .map_err(zerr("declaring a zenoh publisher"))
     }
 
+    /// A subscriber that queues at most `depth` messages (then the link waits).
     fn subscriber(
         &self,
         topic: &str,
+        depth: usize,
     ) -> Result<Subscriber<FifoChannelHandler<Sample>>, StageError> {
         self.session
             .declare_subscriber(self.node.service_name(topic))
+            .with(FifoChannel::new(depth.max(1)))
             .wait()
             .map_err(zerr("declaring a zenoh subscriber"))
     }
 
-    fn put(&mut self, p: &Publisher<'_>, topic: &str, bytes: Vec<u8>) -> Result<(), StageError> {
-        p.put(bytes).wait().map_err(zerr("zenoh put"))?;
-        *self
-            .counts
-            .forwarded
-            .entry(format!("{topic} out"))
-            .or_default() += 1;
-        Ok(())
+    /// Puts `bytes` on the link; a failure is counted and logged, not fatal.
+    fn put(&mut self, p: &Publisher<'_>, topic: &str, bytes: Vec<u8>) {
+        let (map, key) = match p.put(bytes).wait() {
+            Ok(()) => (&mut self.counts.forwarded, format!("{topic} out")),
+            Err(e) => {
+                tracing::warn!("bridge: a `{topic}` message not sent over the link: {e}");
+                (&mut self.counts.failed, format!("{topic} out: {e}"))
+            }
+        };
+        *map.entry(key).or_default() += 1;
+    }
+
+    /// Counts a message from the link that this host's bus did not take (`sent` failed).
+    fn passed_on(&mut self, topic: &str, sent: Result<(), posepipe_ipc::BusError>) {
+        if let Err(e) = sent {
+            tracing::warn!("bridge: a `{topic}` message from the link not passed on: {e}");
+            *self
+                .counts
+                .failed
+                .entry(format!("{topic} in: {e}"))
+                .or_default() += 1;
+        }
     }
 
     /// The next message on `sub`, decoded; bad bytes are refused and skipped.
@@ -159,7 +192,21 @@ impl Link<'_> {
             let Some(sample) = sub.try_recv().map_err(zerr("zenoh receive"))? else {
                 return Ok(None);
             };
-            match decode(&sample.payload().to_bytes()) {
+            let bytes = sample.payload().to_bytes();
+            if bytes.len() > self.max_bytes {
+                tracing::warn!(
+                    "bridge: refused a `{topic}` message of {} bytes (the run's largest is {})",
+                    bytes.len(),
+                    self.max_bytes
+                );
+                *self
+                    .counts
+                    .refused
+                    .entry(format!("{topic}: too large"))
+                    .or_default() += 1;
+                continue;
+            }
+            match decode(&bytes) {
                 Ok(m) => {
                     *self
                         .counts
@@ -188,13 +235,17 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
         Side::Workers => "workers",
     };
     let node = Node::new(&cfg.run, &format!("bridge {side}"))?;
-    let session = open_session(p)?;
+    let max_bytes = max_message_bytes(cfg);
+    let session = open_session(&p.link, max_bytes)?;
     let q = &cfg.queues;
     let mut link = Link {
         session: &session,
         node: &node,
         counts: Counts::default(),
+        max_bytes,
     };
+    // Heartbeats are small and few (one per worker every 100 ms or so).
+    let heartbeat_depth = 16 * p.workers.len().max(1);
     let job_topic = |id: u32| format!("jobs/{id}");
     match p.side {
         Side::Host => {
@@ -206,28 +257,29 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     link.publisher(&job_topic(id))?,
                 ));
             }
-            let (coarse_in, hb_in) = (link.subscriber("coarse")?, link.subscriber("heartbeats")?);
+            let coarse_in = link.subscriber("coarse", q.coarse.depth)?;
+            let hb_in = link.subscriber("heartbeats", heartbeat_depth)?;
             let coarse = node.output(&topics::coarse(q.coarse))?;
             let heartbeats = node.output(&topics::heartbeats())?;
             let step = || {
                 let mut busy = false;
                 for (topic, input, out) in &jobs {
                     while let Some(s) = input.recv()? {
-                        link.put(out, topic, wire::encode(s.header(), s.payload()))?;
+                        link.put(out, topic, wire::encode(s.header(), s.payload()));
                         busy = true;
                     }
                 }
                 while let Some((h, points)) =
                     link.take(&coarse_in, "coarse", wire::decode::<PoseResult, f32>)?
                 {
-                    coarse.send(h, &points)?;
+                    link.passed_on("coarse", coarse.send(h, &points));
                     busy = true;
                 }
                 while let Some(mut b) =
                     link.take(&hb_in, "heartbeats", wire::decode_plain::<Heartbeat>)?
                 {
                     b.remote_host = remote_host(b.remote_host);
-                    heartbeats.send(b)?;
+                    link.passed_on("heartbeats", heartbeats.send(b));
                     busy = true;
                 }
                 Ok::<_, StageError>(busy)
@@ -242,7 +294,7 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
             for &id in &p.workers {
                 jobs.push((
                     job_topic(id),
-                    link.subscriber(&job_topic(id))?,
+                    link.subscriber(&job_topic(id), q.jobs.depth)?,
                     node.output(&topics::jobs(id, q.jobs))?,
                 ));
             }
@@ -256,17 +308,17 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     while let Some((h, points)) =
                         link.take(sub, topic, wire::decode::<JobHeader, f32>)?
                     {
-                        out.send(h, &points)?;
+                        link.passed_on(topic, out.send(h, &points));
                         busy = true;
                     }
                 }
                 while let Some(s) = coarse_in.recv()? {
-                    link.put(&coarse, "coarse", wire::encode(s.header(), s.payload()))?;
+                    link.put(&coarse, "coarse", wire::encode(s.header(), s.payload()));
                     busy = true;
                 }
                 while let Some(mut b) = hb_in.recv()? {
                     b.remote_host = host;
-                    link.put(&heartbeats, "heartbeats", wire::encode(&b, &[] as &[u8]))?;
+                    link.put(&heartbeats, "heartbeats", wire::encode(&b, &[] as &[u8]));
                     busy = true;
                 }
                 Ok::<_, StageError>(busy)
@@ -277,8 +329,14 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
             })?;
         }
     }
-    for (k, n) in &link.counts.forwarded {
-        tracing::info!("bridge {side}: {k}: {n} messages");
+    for (what, counts) in [
+        ("", &link.counts.forwarded),
+        ("refused ", &link.counts.refused),
+        ("failed ", &link.counts.failed),
+    ] {
+        for (k, n) in counts {
+            tracing::info!("bridge {side}: {what}{k}: {n} messages");
+        }
     }
     posepipe_pipeline::report::write(cfg, &node, &format!("bridge {side}"))?;
     Ok(link.counts)

@@ -2,10 +2,11 @@
 //! the camera's host `--side host`, on the workers' host `--side workers`, both given the
 //! remote worker ids and the same launch config.
 
-use clap::{Parser, ValueEnum};
-mod bridge;
+use std::path::PathBuf;
 
-use bridge::{BridgeParams, Side};
+use clap::{Parser, ValueEnum};
+use posepipe_bridge::bridge::{self, BridgeParams, Side};
+use posepipe_bridge::session::{LinkParams, Tls};
 
 #[derive(Clone, Copy, ValueEnum)]
 enum SideArg {
@@ -27,12 +28,31 @@ struct Args {
     /// config's `coarse.remote_workers`.
     #[arg(long, value_delimiter = ',')]
     workers: Vec<u32>,
-    /// Zenoh endpoints to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    /// Zenoh endpoints to listen on, e.g. `tls/0.0.0.0:7447` (repeatable). Default: the
+    /// `--zenoh-config` file's, else `tcp/127.0.0.1:7447` when connecting nowhere, else none.
     #[arg(long)]
     listen: Vec<String>,
-    /// Zenoh endpoints to connect to, e.g. `tcp/192.168.1.20:7447` (repeatable).
+    /// Zenoh endpoints to connect to, e.g. `tls/192.168.1.20:7447` (repeatable).
     #[arg(long)]
     connect: Vec<String>,
+    /// Zenoh's own config file (JSON5: access control, user/password authentication, ...),
+    /// read first; the other flags override it.
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
+    /// The CA certificate (PEM) that signed the peers' certificates: with --tls-cert, mutual
+    /// TLS (each side takes only peers the CA signed).
+    #[arg(long, value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
+    /// This bridge's certificate (PEM), for listening and connecting.
+    #[arg(long, value_name = "FILE", requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// This bridge's private key (PEM: PKCS#8, RSA or EC).
+    #[arg(long, value_name = "FILE", requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Allow plain TCP/UDP on non-loopback addresses (no encryption, no authentication:
+    /// anyone who reaches the port can read and inject jobs and poses). Logged as a warning.
+    #[arg(long)]
+    insecure: bool,
 }
 
 fn main() -> std::process::ExitCode {
@@ -54,8 +74,17 @@ fn main() -> std::process::ExitCode {
                 SideArg::Workers => Side::Workers,
             },
             workers,
-            listen: args.listen.clone(),
-            connect: args.connect.clone(),
+            link: LinkParams {
+                listen: args.listen.clone(),
+                connect: args.connect.clone(),
+                zenoh_config: args.zenoh_config.clone(),
+                tls: Tls {
+                    ca: args.tls_ca.clone(),
+                    cert: args.tls_cert.clone(),
+                    key: args.tls_key.clone(),
+                },
+                insecure: args.insecure,
+            },
         };
         bridge::run(cfg, &params).map(|_| ())
     })

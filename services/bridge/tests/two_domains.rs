@@ -1,7 +1,9 @@
 //! Two hosts on one machine: two isolated iceoryx2 domains (distinct config roots and file
-//! prefixes), bridged by Zenoh over localhost. Domain A runs the pipeline with no local
-//! worker; domain B runs workers 8 and 9. Worker 8 is killed once it has answered a job: every
-//! object of every frame is still accounted, once, and the jobs were done on the other host.
+//! prefixes), bridged by Zenoh over mutual TLS on localhost with certificates made here.
+//! Domain A runs the pipeline with no local worker; domain B runs workers 8 and 9. Worker 8
+//! is killed once it has answered a job: every object of every frame is still accounted,
+//! once, and the jobs were done on the other host. A peer whose certificate another CA
+//! signed is refused, and nothing but the two bridges' messages crossed the link.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -32,6 +34,118 @@ fn spawn(binary: &Path, args: &[&str], cfg: &Path, domain: &Path) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap()
+}
+
+/// A CA and the certificates it signs, as PEM files in a folder of their own.
+struct Pki {
+    dir: tempfile::TempDir,
+    issuer: rcgen::Issuer<'static, rcgen::KeyPair>,
+}
+
+impl Pki {
+    fn new(name: &str) -> Pki {
+        let dir = tempfile::tempdir().unwrap();
+        let mut params = rcgen::CertificateParams::new(Vec::<String>::new()).unwrap();
+        params.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+        params.distinguished_name.push(
+            rcgen::DnType::CommonName,
+            format!("posepipe test CA {name}"),
+        );
+        params.key_usages = vec![
+            rcgen::KeyUsagePurpose::KeyCertSign,
+            rcgen::KeyUsagePurpose::DigitalSignature,
+        ];
+        let key = rcgen::KeyPair::generate().unwrap();
+        let cert = params.self_signed(&key).unwrap();
+        std::fs::write(dir.path().join("ca.pem"), cert.pem()).unwrap();
+        Pki {
+            dir,
+            issuer: rcgen::Issuer::new(params, key),
+        }
+    }
+
+    fn ca(&self) -> PathBuf {
+        self.dir.path().join("ca.pem")
+    }
+
+    /// A certificate for this machine (`127.0.0.1`, `localhost`) and its key.
+    fn leaf(&self, name: &str) -> (PathBuf, PathBuf) {
+        let mut params =
+            rcgen::CertificateParams::new(vec!["127.0.0.1".into(), "localhost".into()]).unwrap();
+        params
+            .distinguished_name
+            .push(rcgen::DnType::CommonName, name);
+        params.extended_key_usages = vec![
+            rcgen::ExtendedKeyUsagePurpose::ServerAuth,
+            rcgen::ExtendedKeyUsagePurpose::ClientAuth,
+        ];
+        let key = rcgen::KeyPair::generate().unwrap();
+        let cert = params.signed_by(&key, &self.issuer).unwrap();
+        let (c, k) = (
+            self.dir.path().join(format!("{name}.pem")),
+            self.dir.path().join(format!("{name}.key")),
+        );
+        std::fs::write(&c, cert.pem()).unwrap();
+        std::fs::write(&k, key.serialize_pem()).unwrap();
+        (c, k)
+    }
+
+    /// The bridge's TLS flags with this CA and `name`'s certificate.
+    fn flags(&self, name: &str) -> Vec<String> {
+        let (c, k) = self.leaf(name);
+        [("--tls-ca", self.ca()), ("--tls-cert", c), ("--tls-key", k)]
+            .into_iter()
+            .flat_map(|(f, p)| [f.to_string(), p.display().to_string()])
+            .collect()
+    }
+}
+
+/// A Zenoh peer that joins `endpoint` trusting `ca` and showing `cert`: the session, or
+/// Zenoh's error once it gave up (3 s).
+fn join(
+    endpoint: &str,
+    ca: &Path,
+    (cert, key): &(PathBuf, PathBuf),
+) -> zenoh::Result<zenoh::Session> {
+    use zenoh::Wait;
+    let mut c = zenoh::Config::default();
+    let tls = "transport/link/tls";
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("scouting/multicast/enabled", "false".into()),
+        ("listen/endpoints", "[]".into()),
+        ("connect/endpoints", format!("[\"{endpoint}\"]")),
+        ("connect/timeout_ms", "3000".into()),
+        ("connect/exit_on_failure", "true".into()),
+        (&format!("{tls}/enable_mtls"), "true".into()),
+        (
+            &format!("{tls}/root_ca_certificate"),
+            format!("{:?}", ca.display().to_string()),
+        ),
+        (
+            &format!("{tls}/connect_certificate"),
+            format!("{:?}", cert.display().to_string()),
+        ),
+        (
+            &format!("{tls}/connect_private_key"),
+            format!("{:?}", key.display().to_string()),
+        ),
+    ] {
+        c.insert_json5(k, &v).unwrap();
+    }
+    zenoh::open(c).wait()
+}
+
+/// `bridge <side>: <topic> <in|out>: N messages` lines of a bridge's log, by topic and way.
+fn forwarded(log: &str) -> std::collections::BTreeMap<String, u64> {
+    log.lines()
+        .filter_map(|l| {
+            let (_, rest) = l.split_once("bridge ")?;
+            let (_, rest) = rest.split_once(": ")?;
+            let (what, n) = rest.rsplit_once(": ")?;
+            Some((what.to_string(), n.strip_suffix(" messages")?.parse().ok()?))
+        })
+        .collect()
 }
 
 /// A free localhost TCP port for Zenoh.
@@ -82,29 +196,30 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
     // Host A's run token, for its launch and the bridge that joins it.
     let token = posepipe_ipc::token::format(0x7e57_0000_0000_00a1);
     let (a, b) = (domain("a"), domain("b"));
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let pki = Pki::new("run");
     let bridge = bin("posepipe-bridge");
     let bridge = bridge.as_path();
     let worker = bin("posepipe-worker");
     // Host B: its bridge listens, its two workers join through it.
-    let mut b_bridge = spawn(
-        bridge,
-        &[
-            "--side",
-            "workers",
-            "--workers",
-            "8,9",
-            "--listen",
-            &endpoint,
-        ],
-        &cfg,
-        &b,
-    );
+    let b_flags = pki.flags("b");
+    let mut b_args = vec![
+        "--side",
+        "workers",
+        "--workers",
+        "8,9",
+        "--listen",
+        &endpoint,
+    ];
+    b_args.extend(b_flags.iter().map(String::as_str));
+    let mut b_bridge = spawn(bridge, &b_args, &cfg, &b);
     let mut w8 = spawn(&worker, &["--id", "8"], &cfg, &b);
     let mut w9 = spawn(&worker, &["--id", "9"], &cfg, &b);
     // Host A: its bridge connects; the run has no worker of its own.
     let mut a_bridge = Command::new(bridge)
-        .args(["--side", "host", "--connect", &endpoint, "--config"])
+        .args(["--side", "host", "--connect", &endpoint])
+        .args(pki.flags("a"))
+        .arg("--config")
         .arg(&cfg)
         .env(posepipe_ipc::bus::ICEORYX2_CONFIG_ENV, &a)
         .env(posepipe_ipc::token::RUN_TOKEN_ENV, &token)
@@ -122,6 +237,10 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
         .spawn()
         .unwrap();
     let answered = wait_for(run, |l| l["worker"] == 8);
+    // A peer the run's CA signed gets in; one another CA signed does not, whatever it trusts.
+    let rogue = Pki::new("rogue");
+    let refused = join(&endpoint, &pki.ca(), &rogue.leaf("rogue")).err();
+    let admitted = join(&endpoint, &pki.ca(), &pki.leaf("probe")).map(drop);
     w8.kill().unwrap();
     w8.wait().unwrap();
     let out = launch.wait_with_output().unwrap();
@@ -133,6 +252,11 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
         .map(|p| String::from_utf8_lossy(&p.wait_with_output().unwrap().stderr).into_owned())
         .collect();
     let stdout = assert_success(&out);
+    assert!(
+        refused.is_some(),
+        "a peer with another CA's certificate joined"
+    );
+    assert!(admitted.is_ok(), "{admitted:?}: {}", logs[2]);
     assert!(
         answered,
         "worker 8 never answered over the bridge: {logs:?}\n{stdout}"
@@ -167,10 +291,52 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
         registered.iter().filter(|l| l["status"] == "found").count() * 2 > registered.len(),
         "most found: {s}"
     );
-    // The bridges logged what they forwarded.
+    // The bridges logged what they forwarded: what came in on one side the other sent (a
+    // heartbeat may be on its way when both stop), nothing was refused or failed.
+    let (host, workers) = (forwarded(&logs[1]), forwarded(&logs[2]));
+    assert!(host.contains_key("jobs/9 out"), "{logs:?}");
+    let way = |k: &str| {
+        k.replace(" in", " \0")
+            .replace(" out", " in")
+            .replace(" \0", " out")
+    };
+    for (side, other) in [(&host, &workers), (&workers, &host)] {
+        for (k, n) in side.iter().filter(|(k, _)| k.ends_with(" in")) {
+            assert!(
+                other.get(&way(k)).is_some_and(|sent| n <= sent),
+                "{k}: {logs:?}"
+            );
+        }
+        assert!(
+            !side
+                .keys()
+                .any(|k| k.starts_with("refused") || k.starts_with("failed")),
+            "{logs:?}"
+        );
+    }
+}
+
+#[test]
+fn an_open_port_needs_tls() {
+    let cfg = config("open_port", "");
+    let out = Command::new(bin("posepipe-bridge"))
+        .args([
+            "--side",
+            "workers",
+            "--workers",
+            "8",
+            "--listen",
+            "tcp/0.0.0.0:7447",
+            "--config",
+        ])
+        .arg(&cfg)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
     assert!(
-        logs[1].contains("jobs/9 out") && logs[2].contains("jobs/9 in"),
-        "{logs:?}"
+        err.contains("tcp/0.0.0.0:7447") && err.contains("refused") && err.contains("tls/"),
+        "{err}"
     );
 }
 
