@@ -157,9 +157,82 @@ pub enum BusError {
 }
 
 /// Environment variable naming an iceoryx2 config file (TOML) for every process of a run;
-/// unset, iceoryx2's defaults. posepipe never searches the working directory or the user's
-/// folders for one, so what a run uses does not depend on where it was started.
+/// unset, [`per_user_root`] and the prefix `pp<uid>_` on iceoryx2's other defaults. posepipe
+/// never searches the working directory or the user's folders for one, so what a run uses
+/// does not depend on where it was started.
 pub const ICEORYX2_CONFIG_ENV: &str = "POSEPIPE_ICEORYX2_CONFIG";
+
+/// iceoryx2's registry folder for this user when no config is named: `$XDG_RUNTIME_DIR/posepipe/`
+/// if that variable is set (an absolute path), else `posepipe-<uid>/` in the temporary folder
+/// (`$TMPDIR` if absolute, else `/tmp`), created private (0700). An existing one must be a folder (not a link) of this
+/// user that no one else can enter: iceoryx2's default, one folder in /tmp for every user,
+/// let another user see, block or spoof a run's services. The Python examples compute the
+/// same folder.
+pub fn per_user_root() -> Result<std::path::PathBuf, String> {
+    let var = |name| {
+        std::env::var_os(name)
+            .map(std::path::PathBuf::from)
+            .filter(|p| p.is_absolute())
+    };
+    private_folder(
+        var("XDG_RUNTIME_DIR"),
+        var("TMPDIR").unwrap_or_else(|| "/tmp".into()),
+        unsafe { libc::geteuid() },
+    )
+}
+
+/// [`per_user_root`] for a runtime folder, a temporary folder and a uid.
+fn private_folder(
+    runtime: Option<std::path::PathBuf>,
+    temp: std::path::PathBuf,
+    uid: u32,
+) -> Result<std::path::PathBuf, String> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt};
+    let dir = match runtime {
+        Some(d) => d.join("posepipe"),
+        None => temp.join(format!("posepipe-{uid}")),
+    };
+    let name = dir.display();
+    match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+        Err(e) => return Err(format!("{name}: cannot create iceoryx2's folder: {e}")),
+    }
+    let meta = std::fs::symlink_metadata(&dir).map_err(|e| format!("{name}: {e}"))?;
+    let why = if !meta.file_type().is_dir() {
+        Some("not a folder".to_string())
+    } else if meta.uid() != uid {
+        Some(format!("owned by uid {}, not {uid}", meta.uid()))
+    } else if meta.mode() & 0o077 != 0 {
+        Some(format!(
+            "mode {:o}: others can enter it",
+            meta.mode() & 0o777
+        ))
+    } else {
+        None
+    };
+    match why {
+        Some(why) => Err(format!(
+            "{name}: {why}; remove it, or name a config with {ICEORYX2_CONFIG_ENV}"
+        )),
+        None => Ok(dir),
+    }
+}
+
+/// iceoryx2's defaults with this user's own folder ([`per_user_root`]) and file prefix.
+fn per_user_config() -> Result<Config, String> {
+    let root = per_user_root()?;
+    let mut text = root.into_os_string().into_encoded_bytes();
+    text.push(b'/');
+    let mut config = Config::default();
+    let path =
+        Path::new(&text).map_err(|e| format!("{}: {e:?}", String::from_utf8_lossy(&text)))?;
+    config.global.set_root_path(&path);
+    let prefix = format!("pp{}_", unsafe { libc::geteuid() });
+    config.global.prefix =
+        FileName::new(prefix.as_bytes()).map_err(|e| format!("prefix {prefix}: {e:?}"))?;
+    Ok(config)
+}
 
 /// The iceoryx2 config of this process (see [`ICEORYX2_CONFIG_ENV`]); the first call also
 /// sets iceoryx2's log level: `IOX2_LOG_LEVEL` if set, else warnings and errors only.
@@ -168,7 +241,7 @@ pub fn iceoryx2_config() -> Result<&'static Config, BusError> {
     let loaded = CONFIG.get_or_init(|| {
         set_log_level_from_env_or(LogLevel::Warn);
         let Some(path) = std::env::var_os(ICEORYX2_CONFIG_ENV) else {
-            return Ok(Config::default());
+            return per_user_config();
         };
         let text = path.to_string_lossy().into_owned();
         let file = iceoryx2::prelude::FilePath::new(text.as_bytes())
@@ -230,4 +303,46 @@ pub fn live_nodes(run: &str) -> Vec<String> {
     });
     out.sort();
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn the_per_user_folder_is_made_private_and_must_stay_so() {
+        let tmp = tempfile::tempdir().unwrap();
+        let uid = unsafe { libc::geteuid() };
+        let made = private_folder(None, tmp.path().into(), uid).unwrap();
+        assert_eq!(made, tmp.path().join(format!("posepipe-{uid}")));
+        let mode = std::fs::metadata(&made).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o700);
+        // Again: the same folder, taken as it is.
+        assert_eq!(private_folder(None, tmp.path().into(), uid).unwrap(), made);
+        // The runtime folder wins when there is one.
+        let runtime = tmp.path().join("run");
+        std::fs::create_dir(&runtime).unwrap();
+        let r = private_folder(Some(runtime.clone()), tmp.path().into(), uid).unwrap();
+        assert_eq!(r, runtime.join("posepipe"));
+        // Opened up, planted as a link or as a file, or someone else's: refused, named.
+        std::fs::set_permissions(&made, std::fs::Permissions::from_mode(0o755)).unwrap();
+        let e = private_folder(None, tmp.path().into(), uid).unwrap_err();
+        assert!(
+            e.contains("mode 755") && e.contains(ICEORYX2_CONFIG_ENV),
+            "{e}"
+        );
+        let e = private_folder(None, tmp.path().into(), uid + 1).unwrap_err();
+        assert!(
+            e.contains(&format!("posepipe-{}", uid + 1)) && e.contains("owned by uid"),
+            "{e}"
+        );
+        std::os::unix::fs::symlink(&made, tmp.path().join(format!("posepipe-{}", uid + 2)))
+            .unwrap();
+        let e = private_folder(None, tmp.path().into(), uid + 2).unwrap_err();
+        assert!(e.contains("not a folder"), "{e}");
+        std::fs::write(tmp.path().join(format!("posepipe-{}", uid + 3)), "").unwrap();
+        let e = private_folder(None, tmp.path().into(), uid + 3).unwrap_err();
+        assert!(e.contains("not a folder"), "{e}");
+    }
 }

@@ -12,6 +12,7 @@ import argparse
 import ctypes
 import json
 import os
+import stat
 import sys
 import time
 
@@ -108,6 +109,34 @@ def frame_json(f: FrameResult) -> dict:
     }
 
 
+def iceoryx2_config():
+    """The iceoryx2 config posepipe's processes use (posepipe_ipc::bus::iceoryx2_config):
+    $POSEPIPE_ICEORYX2_CONFIG, else iceoryx2's defaults with this user's own private folder
+    ($XDG_RUNTIME_DIR/posepipe, else $TMPDIR or /tmp, posepipe-<uid>) and prefix pp<uid>_."""
+    path = os.environ.get("POSEPIPE_ICEORYX2_CONFIG")
+    if path:
+        return iox2.config.from_file(iox2.FilePath.new(path))
+    uid = os.geteuid()
+    absolute = lambda name: os.environ.get(name) if os.path.isabs(os.environ.get(name, "")) else None
+    runtime = absolute("XDG_RUNTIME_DIR")
+    if runtime:
+        root = os.path.join(runtime, "posepipe")
+    else:
+        root = os.path.join(absolute("TMPDIR") or "/tmp", f"posepipe-{uid}")
+    try:
+        os.mkdir(root, 0o700)
+    except FileExistsError:
+        pass
+    st = os.lstat(root)
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != uid or st.st_mode & 0o077:
+        raise SystemExit(f"{root}: not a private folder of this user; remove it, or name a "
+                         "config with POSEPIPE_ICEORYX2_CONFIG")
+    config = iox2.config.default()
+    config.global_cfg.root_path = iox2.Path.new(root + "/")
+    config.global_cfg.prefix = iox2.FileName.new(f"pp{uid}_")
+    return config
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", help="the run's name (`run` in the launch config)")
@@ -117,11 +146,7 @@ def main() -> int:
     args = ap.parse_args()
 
     iox2.set_log_level_from_env_or(iox2.LogLevel.Warn)
-    # The iceoryx2 config posepipe's processes use: $POSEPIPE_ICEORYX2_CONFIG, else the
-    # defaults (no search for a config file).
-    path = os.environ.get("POSEPIPE_ICEORYX2_CONFIG")
-    config = iox2.config.from_file(iox2.FilePath.new(path)) if path else iox2.config.default()
-    node = iox2.NodeBuilder.new().config(config).create(iox2.ServiceType.Ipc)
+    node = iox2.NodeBuilder.new().config(iceoryx2_config()).create(iox2.ServiceType.Ipc)
     # Created with the run's own settings (published.rs), so the subscriber may start first
     # and see the run's first frame; if the run is up already this opens its service.
     service = (
