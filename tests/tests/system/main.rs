@@ -2,6 +2,7 @@
 //! classifier) is built once for all of them, and tests that share no run name run in parallel.
 
 mod camera;
+mod crafted_files;
 mod eval;
 mod examples;
 mod hostile;
