@@ -9,13 +9,15 @@ head -c 20000 "$data/open3d-fixtures/icp_target.pcd" > fuzz/corpus/pcd/icp_targe
 cargo run -q --release -p posepipe-cli -- demo --out target/fuzz-seed >/dev/null
 shopt -s nullglob
 for f in target/fuzz-seed/synth/models/*.ply; do head -c 4000 "$f" > "fuzz/corpus/ply/$(basename "$f").head"; done
-tail -c +220 "$data/pcl/milk.pcd" | head -c 4000 > fuzz/corpus/lzf/milk_block
+# (dd, not tail | head: under pipefail the pipe's writer dies of SIGPIPE.)
+bytes() { dd if="$1" iflag=skip_bytes,count_bytes skip="$2" count="$3" status=none; }
+bytes "$data/pcl/milk.pcd" 219 4000 > fuzz/corpus/lzf/milk_block
 cp "$data"/uw/rgbd-cropped-dataset/apple/apple_1/apple_1_1_1_depthcrop.png fuzz/corpus/depth_png/
 mkdir -p fuzz/corpus/{mat5,modeldb}
 cp "$data/uw/rgbd-scenes/table/table_1.mat" fuzz/corpus/mat5/
 cargo run -q --release -p posepipe-cli -- build-db --dataset "$data/uw/rgbd-cropped-dataset" \
   --format uw-object --views 1 --out fuzz/corpus/modeldb/uw.ppdb >/dev/null
-tail -c +33 fuzz/corpus/modeldb/uw.ppdb | head -c 4000 > fuzz/corpus/modeldb/uw_payload_head
+bytes fuzz/corpus/modeldb/uw.ppdb 32 4000 > fuzz/corpus/modeldb/uw_payload_head
 mkdir -p fuzz/corpus/{bop_json,launch_config,classifier_file,color_image,messages}
 # BOP JSON: the demo's files of one scene, joined by 0xFF as the target splits them.
 s=target/fuzz-seed/synth

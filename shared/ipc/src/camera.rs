@@ -60,6 +60,14 @@ impl CaptureClock {
             .into_iter()
             .find(|c| *c as u32 == v)
     }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Monotonic => "monotonic",
+            Self::Realtime => "realtime",
+            Self::Device => "device",
+        }
+    }
 }
 
 /// The byte order of the colour image.
@@ -75,6 +83,13 @@ impl ColorFormat {
         [Self::Rgb8, Self::Bgr8]
             .into_iter()
             .find(|c| *c as u32 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Rgb8 => "rgb8",
+            Self::Bgr8 => "bgr8",
+        }
     }
 }
 

@@ -2,7 +2,9 @@
 //! publishes (`posepipe/<run>/results`, read like any other subscriber would): frames and
 //! registered objects per second, p50/p99 of each stage and of capture -> published, and the
 //! frames the subscriber missed (it reads the drop-oldest queue like everyone else, so a
-//! stalled terminal never slows the run).
+//! stalled terminal never slows the run). With a live camera it also reads the camera's
+//! service (headers only, a second subscriber of its drop-oldest queue) for the rate the
+//! camera publishes at, beside the pipeline's.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -27,6 +29,9 @@ pub struct Window {
     coarse_ms: Vec<f64>,
     icp_ms: Vec<f64>,
     latency_ms: Vec<f64>,
+    /// Frames the camera published in the window (its `seq` advance), and the last `seq`.
+    camera: Option<u64>,
+    camera_last_seq: Option<u64>,
 }
 
 fn ms(ns: u64) -> f64 {
@@ -44,6 +49,13 @@ fn percentile(v: &mut [f64], p: f64) -> Option<f64> {
 }
 
 impl Window {
+    /// A camera frame's `seq` (read off the camera's service).
+    pub fn add_camera(&mut self, seq: u64) {
+        let advance = self.camera_last_seq.map_or(1, |l| seq.saturating_sub(l));
+        *self.camera.get_or_insert(0) += advance;
+        self.camera_last_seq = Some(self.camera_last_seq.map_or(seq, |l| l.max(seq)));
+    }
+
     pub fn add(&mut self, f: &FrameResult) {
         self.frames += 1;
         if let Some(next) = self.next_seq {
@@ -81,6 +93,9 @@ impl Window {
             rate(self.objects),
             rate(self.found)
         );
+        if let Some(n) = self.camera {
+            s += &format!(" | camera {:5.1} frames/s", rate(n));
+        }
         for (name, v) in [
             ("classify", &mut self.classify_ms),
             ("prepare", &mut self.prepare_ms),
@@ -96,9 +111,11 @@ impl Window {
         if self.gaps > 0 {
             s += &format!(" | {} frames missed or out of order", self.gaps);
         }
-        let next_seq = self.next_seq;
+        let (next_seq, camera_last_seq) = (self.next_seq, self.camera_last_seq);
         *self = Window {
             next_seq,
+            camera: camera_last_seq.map(|_| 0),
+            camera_last_seq,
             ..Default::default()
         };
         s
@@ -106,22 +123,31 @@ impl Window {
 }
 
 /// Prints a [`Window::line`] every `every` until `stop` is set or the run's end-of-run
-/// message arrives. `queue` is the run's `queues.results`.
+/// message arrives. `queue` is the run's `queues.results`; `camera` its `queues.camera`
+/// when its source is a live camera.
 pub fn watch(
     run: &str,
     queue: Queue,
+    camera: Option<Queue>,
     every: Duration,
     stop: &AtomicBool,
     mut print: impl FnMut(&str),
 ) -> Result<(), BusError> {
     let node = Node::new(run, "stats")?;
     let input = node.input(&topics::results(queue))?;
+    let camera = camera.map(|q| node.input(&topics::camera(q))).transpose()?;
     let started = Instant::now();
     let mut window = Window::default();
     let mut last = Instant::now();
     let mut first_ns = None;
     while !stop.load(Ordering::Relaxed) {
         let mut idle = true;
+        if let Some(camera) = &camera {
+            while let Some(s) = camera.recv()? {
+                idle = false;
+                window.add_camera(s.header().seq);
+            }
+        }
         while let Some(f) = input.recv()? {
             idle = false;
             if f.end_of_run == 1 {
@@ -203,5 +229,25 @@ mod tests {
             line.contains("  1.0 frames/s") && !line.contains("missed"),
             "{line}"
         );
+        assert!(!line.contains("camera"), "no camera, no column: {line}");
+    }
+
+    #[test]
+    fn the_camera_rate_counts_what_it_published_taken_or_not() {
+        let mut w = Window::default();
+        // The camera published 0..60 in two seconds; this reader saw every other frame.
+        for seq in (0..60).step_by(2) {
+            w.add_camera(seq);
+        }
+        let line = w.line(2.0, 2.0);
+        assert!(line.contains("camera  29.5 frames/s"), "{line}");
+        for seq in 60..90 {
+            w.add_camera(seq);
+        }
+        let line = w.line(3.0, 1.0);
+        // 59 (never seen) and 60..90.
+        assert!(line.contains("camera  31.0 frames/s"), "{line}");
+        // A quiet camera reads 0, its column stays.
+        assert!(w.line(4.0, 1.0).contains("camera   0.0 frames/s"));
     }
 }

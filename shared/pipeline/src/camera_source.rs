@@ -9,7 +9,9 @@
 //! (size, intrinsics, depth not registered to colour) is refused and counted by the node API;
 //! one of another size than `source.frame_size` is skipped and counted. The run has no end of
 //! its own: it stops on SIGTERM (Ctrl-C to the launcher) or after `source.max_frames`, and
-//! says in its [`StreamEnd`] how many frames it sent and skipped.
+//! says in its [`StreamEnd`] how many frames it sent and skipped. What it saw of the camera
+//! (its settings, frames per setting, its rate) goes into the run's summary (`camera`,
+//! through its stage report).
 //!
 //! Each frame is copied once, from the camera's sample into the frames sample (BGR swapped
 //! to RGB in the same pass); the classifier then reads it in place.
@@ -23,6 +25,7 @@ use posepipe_ipc::node::{Received, SliceInput, SliceOutput};
 use posepipe_ipc::{topics, Node, Stage};
 
 use crate::plan::FrameSelection;
+use crate::record::{CameraSeen, CameraSettings};
 use crate::{Config, StageError};
 
 /// How often the source looks for a frame from a publisher that does not notify the camera
@@ -89,6 +92,55 @@ struct CameraSource<'a> {
     next_camera_seq: Option<u64>,
     /// Frames the node refused on the camera input, when last looked at.
     refused_before: u64,
+    seen: Seen,
+}
+
+/// What the source saw of the camera, as it goes.
+#[derive(Default)]
+struct Seen {
+    report: CameraSeen,
+    /// The first frame's `seq` and `capture_ns`, on the camera's own clock.
+    first: Option<(u64, u64)>,
+}
+
+impl Seen {
+    fn add(&mut self, c: &CameraFrame) {
+        let r = &mut self.report;
+        r.frames_taken += 1;
+        let settings = CameraSettings {
+            width: c.width,
+            height: c.height,
+            intrinsics: c.intrinsics,
+            depth_scale_m: c.depth_scale_m,
+            color: ColorFormat::from_u32(c.color_format)
+                .map_or("unknown", ColorFormat::name)
+                .into(),
+            clock: CaptureClock::from_u32(c.clock)
+                .map_or("unknown", CaptureClock::name)
+                .into(),
+            frames: 0,
+        };
+        let same = |s: &CameraSettings| {
+            CameraSettings {
+                frames: 0,
+                ..s.clone()
+            } == settings
+        };
+        let kept = r.settings.len();
+        match r.settings.iter_mut().find(|s| same(s)) {
+            Some(s) => s.frames += 1,
+            None if kept < CameraSeen::MAX_SETTINGS => r.settings.push(CameraSettings {
+                frames: 1,
+                ..settings
+            }),
+            None => r.settings_not_kept += 1,
+        }
+        let (seq0, t0) = *self.first.get_or_insert((c.seq, c.capture_ns));
+        let span_s = c.capture_ns.saturating_sub(t0) as f64 / 1e9;
+        if c.seq > seq0 && span_s > 0.0 {
+            r.published_hz = Some((c.seq - seq0) as f64 / span_s);
+        }
+    }
 }
 
 enum Event {
@@ -108,6 +160,7 @@ impl CameraSource<'_> {
             self.skipped[SkipReason::CameraQueue as usize - 1] += replaced;
         }
         (self.next_camera_seq, self.refused_before) = (Some(c.seq.saturating_add(1)), refused);
+        self.seen.add(&c);
         let payload = sample.payload();
         if payload.len() != self.frame_len {
             tracing::warn!(
@@ -157,8 +210,12 @@ impl Stage for CameraSource<'_> {
     }
 }
 
-/// Runs the live source until SIGTERM or `source.max_frames`.
-pub fn run(cfg: &Config, node: &Node) -> Result<crate::frame_source::Sent, StageError> {
+/// Runs the live source until SIGTERM or `source.max_frames`; what it sent, and what it saw
+/// of the camera.
+pub fn run(
+    cfg: &Config,
+    node: &Node,
+) -> Result<(crate::frame_source::Sent, CameraSeen), StageError> {
     let frame_len = frame_len(cfg);
     let mut source = CameraSource {
         node,
@@ -170,9 +227,13 @@ pub fn run(cfg: &Config, node: &Node) -> Result<crate::frame_source::Sent, Stage
         skipped: [0; SKIP_REASONS],
         next_camera_seq: None,
         refused_before: 0,
+        seen: Seen::default(),
     };
     node.run(&mut source)?;
-    Ok((source.sent, source.skipped, source.output))
+    Ok((
+        (source.sent, source.skipped, source.output),
+        source.seen.report,
+    ))
 }
 
 #[cfg(test)]
@@ -187,6 +248,44 @@ mod tests {
             .map(|i| rgb_byte_of_bgr(&bgr, 6, i))
             .collect();
         assert_eq!(out, [3, 2, 1, 6, 5, 4, 7, 8, 9, 10]);
+    }
+
+    #[test]
+    fn the_camera_seen_counts_frames_by_setting_and_its_rate() {
+        let mut seen = Seen::default();
+        let frame = |seq: u64, fx: f32| CameraFrame {
+            seq,
+            // 30 Hz on the camera's clock.
+            capture_ns: 5_000_000_000 + seq * 33_333_333,
+            clock: CaptureClock::Device as u32,
+            color_format: ColorFormat::Bgr8 as u32,
+            width: 640,
+            height: 480,
+            intrinsics: [fx, fx, 319.5, 239.5],
+            depth_scale_m: 0.001,
+            ..Default::default()
+        };
+        // Frames 0..10 taken with every other one replaced, then a new mode.
+        for seq in (0..10).step_by(2) {
+            seen.add(&frame(seq, 600.0));
+        }
+        seen.add(&frame(10, 610.0));
+        let r = &seen.report;
+        assert_eq!(r.frames_taken, 6);
+        assert_eq!(r.settings.len(), 2);
+        assert_eq!((r.settings[0].frames, r.settings[1].frames), (5, 1));
+        assert_eq!(r.settings[0].intrinsics, [600.0, 600.0, 319.5, 239.5]);
+        assert_eq!(
+            (r.settings[0].color.as_str(), r.settings[0].clock.as_str()),
+            ("bgr8", "device")
+        );
+        let hz = r.published_hz.unwrap();
+        assert!((hz - 30.0).abs() < 0.01, "{hz}");
+        for i in 0..20 {
+            seen.add(&frame(11 + i, 700.0 + i as f32));
+        }
+        assert_eq!(seen.report.settings.len(), CameraSeen::MAX_SETTINGS);
+        assert_eq!(seen.report.settings_not_kept, 14);
     }
 
     #[test]

@@ -500,9 +500,12 @@ fn replay(cfg: &Config, node: &Node) -> Result<Sent, StageError> {
 pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "frame-source")?;
     let end = node.output(&topics::stream_end())?;
-    let (sent, skipped, frames) = match cfg.source.format {
-        SourceFormat::Camera => crate::camera_source::run(cfg, &node)?,
-        _ => replay(cfg, &node)?,
+    let ((sent, skipped, frames), camera) = match cfg.source.format {
+        SourceFormat::Camera => {
+            let (sent, seen) = crate::camera_source::run(cfg, &node)?;
+            (sent, Some(seen))
+        }
+        _ => (replay(cfg, &node)?, None),
     };
     let skipped_total: u64 = skipped.iter().sum();
     end.send(StreamEnd {
@@ -513,7 +516,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         t_ns: now_ns(),
         ..Default::default()
     })?;
-    crate::report::write(cfg, &node, "frame-source")?;
+    crate::report::write_with_camera(cfg, &node, "frame-source", camera)?;
     tracing::info!("frame-source: {sent} frames sent, {skipped_total} skipped");
     // A sample lives in its writer's shared memory: keep the frames writer and the node up
     // briefly so the readers can take the last ones.

@@ -16,7 +16,9 @@
 //!   a live camera), [`classifier`],
 //!   [`sink`]: each stage's function and its process.
 //! - [`record`]: the sink's `results.jsonl` line and `summary.json`, typed.
-//! - [`report`]: each stage's own counts at exit (refused messages), folded into the summary.
+//! - [`report`]: each stage's own counts at exit (refused messages; what a camera source saw
+//!   of its camera), folded into the summary.
+//! - [`latency`]: p50/p99 of a run that may never end, in bounded memory.
 //! - [`track`]: follow objects frame to frame by ICP, coarse only when new, lost or due.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
 //! - [`topology`]: which processes a config runs and which services each opens.
@@ -31,6 +33,7 @@ pub mod dispatch;
 pub mod follow;
 pub mod frame_source;
 pub mod inprocess;
+pub mod latency;
 pub mod logging;
 pub mod objects;
 pub mod plan;

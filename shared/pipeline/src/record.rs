@@ -378,6 +378,50 @@ pub struct Summary {
     pub elapsed_s: f64,
     pub fps: f64,
     pub wall_s: f64,
+    /// From each frame's capture (a camera's own timestamp, on the trace clock) to its
+    /// result published on `posepipe/<run>/results`, over the frames published.
+    #[serde(default)]
+    pub capture_to_result: Option<crate::latency::Percentiles>,
+    /// What a camera source saw of its camera (`source.format = "camera"`).
+    #[serde(default)]
+    pub camera: Option<CameraSeen>,
+}
+
+/// What a camera source saw of its camera: the frames it took, the camera's settings and its
+/// rate.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CameraSeen {
+    /// Frames taken from the camera service (sent on, or skipped).
+    pub frames_taken: u64,
+    /// The camera's settings as they came, each with the frames that had them, in the order
+    /// first seen (a camera that changes mode shows more than one), at most
+    /// [`CameraSeen::MAX_SETTINGS`]; `settings_not_kept` counts frames of further ones.
+    pub settings: Vec<CameraSettings>,
+    #[serde(default)]
+    pub settings_not_kept: u64,
+    /// Frames the camera published per second of its own capture clock (taken or replaced
+    /// in the queue: its `seq` span over its `capture_ns` span); `None` before two frames.
+    pub published_hz: Option<f64>,
+}
+
+/// One camera mode: its frame size, pinhole intrinsics (pixels), depth scale (metres a
+/// unit), colour order and capture clock.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct CameraSettings {
+    pub width: u32,
+    pub height: u32,
+    /// fx, fy, cx, cy.
+    pub intrinsics: [f32; 4],
+    pub depth_scale_m: f32,
+    /// `rgb8` or `bgr8`.
+    pub color: String,
+    /// `monotonic`, `realtime` or `device`.
+    pub clock: String,
+    pub frames: u64,
+}
+
+impl CameraSeen {
+    pub const MAX_SETTINGS: usize = 8;
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

@@ -1,7 +1,8 @@
 //! Each stage process's own counts, written when it exits as
 //! `<sink.out>/stages/<process>-<pid>.json`: the messages its inputs refused
-//! ([`posepipe_ipc::validate`]). The launcher folds them into the sink's `summary.json`
-//! (`refused_messages`) once every stage has stopped, since the sink finishes first.
+//! ([`posepipe_ipc::validate`]), and what a camera source saw of its camera. The launcher
+//! folds them into the sink's `summary.json` (`refused_messages`, `camera`) once every stage
+//! has stopped, since the sink finishes first.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -9,7 +10,7 @@ use std::path::Path;
 use posepipe_ipc::Node;
 use serde::{Deserialize, Serialize};
 
-use crate::record::{ReadError, Summary};
+use crate::record::{CameraSeen, ReadError, Summary};
 use crate::{Config, StageError};
 
 /// One process's report.
@@ -18,12 +19,25 @@ pub struct StageReport {
     pub process: String,
     /// `"<topic>: <reason>"` -> messages refused.
     pub refused_messages: BTreeMap<String, u64>,
+    /// A camera source's view of its camera.
+    #[serde(default)]
+    pub camera: Option<CameraSeen>,
 }
 
 /// Writes this process's report (nothing when it refused nothing).
 pub fn write(cfg: &Config, node: &Node, process: &str) -> Result<(), StageError> {
+    write_with_camera(cfg, node, process, None)
+}
+
+/// [`write`], with what a camera source saw of its camera.
+pub fn write_with_camera(
+    cfg: &Config,
+    node: &Node,
+    process: &str,
+    camera: Option<CameraSeen>,
+) -> Result<(), StageError> {
     let refused = node.refused();
-    if refused.is_empty() {
+    if refused.is_empty() && camera.is_none() {
         return Ok(());
     }
     let dir = cfg.sink.out.join("stages");
@@ -40,6 +54,7 @@ pub fn write(cfg: &Config, node: &Node, process: &str) -> Result<(), StageError>
     let report = StageReport {
         process: process.into(),
         refused_messages: refused,
+        camera,
     };
     let text = serde_json::to_string_pretty(&report).expect("reports serialize");
     std::fs::write(&file, text).map_err(io(&file))
@@ -78,6 +93,9 @@ pub fn fold_into_summary(out: &Path) -> Result<Summary, ReadError> {
                 source,
             })?;
         add_refused(&mut summary, &report.process, &report.refused_messages);
+        if report.camera.is_some() {
+            summary.camera = report.camera;
+        }
         std::fs::remove_file(&file).map_err(io(&file))?;
     }
     let _ = std::fs::remove_dir(&dir);

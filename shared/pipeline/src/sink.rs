@@ -107,6 +107,8 @@ struct Books {
     frames: BTreeMap<u64, OpenFrame>,
     publisher: Output<FrameResult>,
     published: u32,
+    /// Capture to published, per frame.
+    capture_to_result: crate::latency::Histogram,
 }
 
 /// Who answered a job: its attempt, and whether the dispatcher gave it up (`failed`) or a
@@ -148,6 +150,7 @@ impl Books {
             frames: BTreeMap::new(),
             publisher,
             published: 0,
+            capture_to_result: Default::default(),
         };
         books.bop.line("scene_id,im_id,obj_id,score,R,t,time")?;
         Ok(books)
@@ -217,6 +220,10 @@ impl Books {
     fn publish(&mut self, mut result: FrameResult) -> Result<(), StageError> {
         result.frames = self.published;
         result.published_ns = clock::now_ns();
+        if result.capture_ns > 0 && result.published_ns >= result.capture_ns {
+            self.capture_to_result
+                .add(result.published_ns - result.capture_ns);
+        }
         self.publisher.send(result)?;
         self.published += 1;
         Ok(())
@@ -625,6 +632,8 @@ fn summarize(cfg: &Config, books: &Books, st: &Stream, started: Instant) -> Summ
         elapsed_s: elapsed,
         fps: st.received as f64 / elapsed.max(1e-9),
         wall_s: started.elapsed().as_secs_f64(),
+        capture_to_result: books.capture_to_result.percentiles(),
+        camera: None,
     }
 }
 

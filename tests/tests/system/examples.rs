@@ -26,9 +26,15 @@ fn one_frame_reports_every_object_and_finds_poses() {
     assert!(found * 2 >= first, "most visible objects are found: {text}");
 }
 
-/// Runs `publisher` (it publishes 45 frames) into a live camera run and checks every frame
-/// is accounted.
-fn camera_run_accounts_for(run: &str, mut publisher: Command) {
+/// Runs `publisher` (it publishes `frames` frames) into a live camera run, checks every frame
+/// is accounted and the camera was seen as `camera` (fx, fy, cx, cy, depth scale; the
+/// frames taken in one setting); returns the summary.
+fn camera_run_accounts_for(
+    run: &str,
+    mut publisher: Command,
+    frames: u64,
+    camera: [f64; 5],
+) -> serde_json::Value {
     use std::time::{Duration, Instant};
     // No annotated boxes on a camera's frames (detector "gt"): every frame has no objects,
     // and the run accounts for each.
@@ -50,7 +56,10 @@ fn camera_run_accounts_for(run: &str, mut publisher: Command) {
     std::thread::sleep(Duration::from_millis(500));
     let out = publisher.output().unwrap();
     let said = assert_success(&out);
-    assert!(said.contains("published 45 frames"), "{said}");
+    assert!(
+        said.contains(&format!("published {frames} frames")),
+        "{said}"
+    );
     Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
@@ -59,7 +68,7 @@ fn camera_run_accounts_for(run: &str, mut publisher: Command) {
     assert_eq!(status.code(), Some(130), "{status:?}");
     let s = summary(run);
     let (sent, replaced) = camera_frames(&s);
-    assert_eq!(sent + replaced, 45, "{s}");
+    assert_eq!(sent + replaced, frames, "{s}");
     assert_eq!(s["frames_received"], sent, "{s}");
     assert_eq!(s["lost"], 0, "{s}");
     assert!(
@@ -68,6 +77,44 @@ fn camera_run_accounts_for(run: &str, mut publisher: Command) {
             .is_none_or(|m| m.is_empty()),
         "{s}"
     );
+    // What the run saw of the camera: one setting, every frame it took, as published.
+    let seen = &s["camera"];
+    assert_eq!(seen["frames_taken"], sent, "{s}");
+    assert_eq!(seen["settings"].as_array().map(Vec::len), Some(1), "{s}");
+    let setting = &seen["settings"][0];
+    assert_eq!(setting["frames"], sent, "{s}");
+    let got: Vec<f64> = setting["intrinsics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain([&setting["depth_scale_m"]])
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for (g, want) in got.iter().zip(camera) {
+        assert!((g / want - 1.0).abs() < 1e-6, "{got:?} vs {camera:?}: {s}");
+    }
+    assert!(
+        seen["published_hz"].as_f64().is_some_and(|hz| hz > 5.0),
+        "{s}"
+    );
+    // Capture to result over every frame the sink published.
+    assert_eq!(s["capture_to_result"]["n"], sent, "{s}");
+    s
+}
+
+/// This checkout's Python (deploy/setup.sh's venv).
+fn python() -> Command {
+    let python = root().join(".posepipe/venv/bin/python");
+    assert!(
+        python.exists(),
+        "{} missing: run deploy/setup.sh",
+        python.display()
+    );
+    Command::new(python)
+}
+
+fn root() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 #[test]
@@ -75,22 +122,47 @@ fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
     let run = "cam-example";
     let mut rust = Command::new(bin_dir().join("examples/publish_camera"));
     rust.args([run, "45", "30"]);
-    camera_run_accounts_for(run, rust);
+    camera_run_accounts_for(run, rust, 45, [525.0, 525.0, 319.5, 239.5, 0.001]);
 }
 
 #[test]
 fn the_python_publisher_feeds_a_live_run_and_every_frame_is_accounted() {
     let run = "cam-python";
-    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let python = root.join(".posepipe/venv/bin/python");
-    assert!(
-        python.exists(),
-        "{} missing: run deploy/setup.sh",
-        python.display()
-    );
-    let mut py = Command::new(python);
-    py.arg(root.join("tools/camera/publish.py"))
+    let mut py = python();
+    py.arg(root().join("tools/camera/publish.py"))
         .arg(run)
         .args(["--frames", "45", "--rate", "30", "--bgr"]);
-    camera_run_accounts_for(run, py);
+    let s = camera_run_accounts_for(run, py, 45, [525.0, 525.0, 319.5, 239.5, 0.001]);
+    assert_eq!(s["camera"]["settings"][0]["color"], "bgr8", "{s}");
+}
+
+#[test]
+fn a_realsense_recording_played_into_a_live_run_keeps_its_intrinsics_and_depth_scale() {
+    // A recording made without a camera (librealsense's software device and recorder), then
+    // played by realsense.py at its own 30 Hz as the camera would.
+    let run = "cam-realsense";
+    let dir = tempfile::tempdir().unwrap();
+    let recording = dir.path().join("synthetic.db3");
+    let camera = [600.0, 601.0, 320.5, 240.5, 0.00025];
+    let out = python()
+        .arg(root().join("tools/camera/realsense_record.py"))
+        .arg(&recording)
+        .args(["--frames", "30", "--camera", "600,601,320.5,240.5,0.00025"])
+        .output()
+        .unwrap();
+    assert_success(&out);
+    let mut py = python();
+    py.arg(root().join("tools/camera/realsense.py"))
+        .args(["--run", run, "--bag"])
+        .arg(&recording);
+    let s = camera_run_accounts_for(run, py, 30, camera);
+    let setting = &s["camera"]["settings"][0];
+    assert_eq!(
+        (setting["width"].as_u64(), setting["height"].as_u64()),
+        (Some(640), Some(480)),
+        "{s}"
+    );
+    assert_eq!(setting["color"], "rgb8", "{s}");
+    // Played back: stamped when published, on this host's monotonic clock.
+    assert_eq!(setting["clock"], "monotonic", "{s}");
 }

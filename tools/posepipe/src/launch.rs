@@ -59,8 +59,11 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
             scope.spawn(move || {
                 let every = std::time::Duration::from_secs(1);
                 let print = |line: &str| eprintln!("{line}");
+                let camera = (cfg.source.format == posepipe_pipeline::config::SourceFormat::Camera)
+                    .then_some(cfg.queues.camera);
+                let (run, results) = (&cfg.run, cfg.queues.results);
                 if let Err(e) =
-                    posepipe_launch::stats::watch(&cfg.run, cfg.queues.results, every, stop, print)
+                    posepipe_launch::stats::watch(run, results, camera, every, stop, print)
                 {
                     eprintln!("stats: {e}");
                 }
