@@ -12,9 +12,25 @@
 //!    the plane's inliers in plane coordinates, grown by `extent_margin_m`).
 //! 3. **Clusters.** Connected components of object pixels on the image grid (4-neighbours),
 //!    two neighbours joined when their depths differ by less than `continuity_m` (plus
-//!    `continuity_rel` of the depth: Kinect noise grows with range). Components are kept with
-//!    at least `min_points` points and a metric size (largest side of their 3-D box) between
-//!    `min_size_m` and `max_size_m`.
+//!    `continuity_rel` of the depth: Kinect noise grows with range).
+//! 4. **Fragments joined.** Missing depth (a can's specular side, a dark label) splits one
+//!    object into pieces, and so does a surface seen at a grazing angle (a flat box's top
+//!    face parts from its front face: neighbouring pixels there differ in depth as at an
+//!    occluding edge). Two components are one object when either their 3-D boxes are within
+//!    `merge_gap_m` (pieces of one surface), they overlap in the image (by at least
+//!    `merge_overlap` of the smaller box) and together are at most `merge_growth` times the
+//!    larger's size (the diagonal of the 3-D box: two objects at right angles share a
+//!    largest side); or the upper one in the image is a top face of the lower: within
+//!    `top_face_gap_m` of it in 3-D, sitting on it (columns shared by half the narrower, rows
+//!    touching), level (its heights above the plane within `top_face_m` of each other) and
+//!    as high as the lower one's top (within `top_face_m`). An object beside, behind or in
+//!    front of another fails these.
+//! 5. **Resting on the surface.** An object stands on the plane: its lowest points (the 5th
+//!    percentile of heights) within `support_m` of it, unless its bottom edge is hidden by a
+//!    nearer object point just below it in the image (an object behind another). A piece of
+//!    furniture, a window sill or shelf above the table's level is not an object on it.
+//! 6. Components are kept with at least `min_points` points and a metric size (largest side
+//!    of their 3-D box) between `min_size_m` and `max_size_m`.
 //!
 //! Each [`Proposal`] has its 2-D box, its pixel mask and its points. A frame without valid
 //! depth, without a plane or with nothing on it gives no proposals and says why
@@ -75,6 +91,19 @@ pub struct DetectParams {
     /// Smallest and largest side of a proposal's 3-D box (metres).
     pub min_size_m: f64,
     pub max_size_m: f64,
+    /// Fragments: the overlap of their 2-D boxes (of the smaller's area), ...
+    pub merge_overlap: f64,
+    /// ... the largest gap between their 3-D boxes (metres), ...
+    pub merge_gap_m: f64,
+    /// ... and how much larger than the larger fragment the whole may be (3-D box diagonal).
+    pub merge_growth: f64,
+    /// A top face seen at a grazing angle: level, and as high as its object, within this
+    /// (metres), ...
+    pub top_face_m: f64,
+    /// ... and this near it (the gap between their 3-D boxes, metres).
+    pub top_face_gap_m: f64,
+    /// An object's lowest points lie within this height of the plane (metres).
+    pub support_m: f64,
     pub seed: u64,
 }
 
@@ -85,7 +114,7 @@ impl Default for DetectParams {
             plane_iterations: 200,
             plane_distance_m: 0.01,
             max_tilt_deg: 60.0,
-            margin_m: 0.01,
+            margin_m: 0.006,
             max_height_m: 0.5,
             extent_margin_m: 0.02,
             continuity_m: 0.01,
@@ -93,6 +122,12 @@ impl Default for DetectParams {
             min_points: 300,
             min_size_m: 0.03,
             max_size_m: 0.5,
+            merge_overlap: 0.25,
+            merge_gap_m: 0.01,
+            merge_growth: 1.25,
+            top_face_m: 0.02,
+            top_face_gap_m: 0.03,
+            support_m: 0.04,
             seed: 0,
         }
     }
@@ -201,41 +236,35 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
             groups.entry(*l).or_default().push(i as u32);
         }
     }
-    let mut proposals: Vec<Proposal> = groups
+    // Pieces too small to matter alone or as a fragment are left out before the pairwise
+    // merge (a frame has thousands of specks).
+    let mut parts: Vec<Part> = groups
         .into_values()
-        .filter(|px| px.len() >= p.min_points)
-        .filter_map(|pixels| {
-            let points: Vec<[f32; 3]> = pixels
+        .filter(|px| px.len() >= p.min_points / 8)
+        .map(|pixels| Part::new(pixels, &above, w, &plane))
+        .collect();
+    // Ascending first pixel: the merge order, and so its outcome, never depends on hashing.
+    parts.sort_by_key(|part| part.pixels[0]);
+    let parts = merge_fragments(parts, p);
+    let mut proposals: Vec<Proposal> = parts
+        .into_iter()
+        .filter(|part| part.pixels.len() >= p.min_points)
+        .filter(|part| part.size_m() >= p.min_size_m && part.size_m() <= p.max_size_m)
+        .filter(|part| supported(part, &plane, &above, &labels, w, h, p))
+        .map(|part| {
+            let size_m = part.size_m();
+            let mut pixels = part.pixels;
+            pixels.sort_unstable();
+            let points = pixels
                 .iter()
                 .map(|&i| above[i as usize].expect("labelled pixels are object points"))
                 .collect();
-            let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
-            for q in &points {
-                for k in 0..3 {
-                    lo[k] = lo[k].min(q[k]);
-                    hi[k] = hi[k].max(q[k]);
-                }
-            }
-            let size_m = (0..3).map(|k| (hi[k] - lo[k]) as f64).fold(0.0, f64::max);
-            if size_m < p.min_size_m || size_m > p.max_size_m {
-                return None;
-            }
-            let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-            for &i in &pixels {
-                let (x, y) = (i as usize % w, i as usize / w);
-                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
-            }
-            Some(Proposal {
-                bbox: [
-                    x0 as i32,
-                    y0 as i32,
-                    (x1 - x0 + 1) as i32,
-                    (y1 - y0 + 1) as i32,
-                ],
+            Proposal {
+                bbox: part.bbox,
                 pixels,
                 points,
                 size_m,
-            })
+            }
         })
         .collect();
     // Largest first; ties by position, so the order never depends on hashing.
@@ -253,6 +282,209 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
         proposals,
         empty: None,
     }
+}
+
+/// A component on its way to a proposal.
+struct Part {
+    pixels: Vec<u32>,
+    /// 3-D box corners (metres).
+    lo: [f32; 3],
+    hi: [f32; 3],
+    /// `[x, y, w, h]` pixels.
+    bbox: [i32; 4],
+    /// 5th and 95th percentile of its heights above the plane (metres).
+    low_m: f64,
+    high_m: f64,
+}
+
+impl Part {
+    fn new(pixels: Vec<u32>, above: &[Option<[f32; 3]>], w: usize, plane: &Plane) -> Part {
+        let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+        let mut heights = Vec::with_capacity(pixels.len());
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for &i in &pixels {
+            let q = above[i as usize].expect("labelled pixels are object points");
+            for k in 0..3 {
+                lo[k] = lo[k].min(q[k]);
+                hi[k] = hi[k].max(q[k]);
+            }
+            heights.push(plane.distance(&q));
+            let (x, y) = (i as usize % w, i as usize / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+        }
+        let n = heights.len();
+        let low_m = *heights.select_nth_unstable_by(n / 20, f64::total_cmp).1;
+        let high_m = *heights
+            .select_nth_unstable_by((n * 19 / 20).min(n - 1), f64::total_cmp)
+            .1;
+        Part {
+            pixels,
+            lo,
+            hi,
+            bbox: [
+                x0 as i32,
+                y0 as i32,
+                (x1 - x0 + 1) as i32,
+                (y1 - y0 + 1) as i32,
+            ],
+            low_m,
+            high_m,
+        }
+    }
+
+    /// Largest side of the 3-D box (metres).
+    fn size_m(&self) -> f64 {
+        (0..3)
+            .map(|k| (self.hi[k] - self.lo[k]) as f64)
+            .fold(0.0, f64::max)
+    }
+
+    /// Diagonal of the 3-D box (metres).
+    fn diagonal_m(&self) -> f64 {
+        (0..3)
+            .map(|k| ((self.hi[k] - self.lo[k]) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// Largest side and diagonal of the 3-D box of both.
+    fn union_m(&self, o: &Part) -> (f64, f64) {
+        let sides = (0..3).map(|k| (self.hi[k].max(o.hi[k]) - self.lo[k].min(o.lo[k])) as f64);
+        let (max, sq) = sides.fold((0.0, 0.0), |(m, s), d| (f64::max(m, d), s + d * d));
+        (max, sq.sqrt())
+    }
+
+    /// The gap between the 3-D boxes (metres; 0 when they overlap).
+    fn gap_m(&self, o: &Part) -> f64 {
+        (0..3)
+            .map(|k| {
+                let g = (o.lo[k] - self.hi[k]).max(self.lo[k] - o.hi[k]).max(0.0) as f64;
+                g * g
+            })
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// Whether one 2-D box sits on the other: they share columns over half the narrower
+    /// one's width, and their rows touch (within 2 pixels).
+    fn stacked(&self, o: &Part) -> bool {
+        let [a, b] = [self.bbox, o.bbox];
+        let shared = ((a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0])).max(0);
+        let row_gap = (a[1].max(b[1]) - (a[1] + a[3]).min(b[1] + b[3])).max(0);
+        shared * 2 >= a[2].min(b[2]) && row_gap <= 2
+    }
+
+    /// Area of the 2-D boxes' intersection over the smaller box's.
+    fn overlap(&self, o: &Part) -> f64 {
+        let [a, b] = [self.bbox, o.bbox];
+        let iw = ((a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0])).max(0) as f64;
+        let ih = ((a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1])).max(0) as f64;
+        let smaller = (a[2] as f64 * a[3] as f64).min(b[2] as f64 * b[3] as f64);
+        if smaller > 0.0 {
+            iw * ih / smaller
+        } else {
+            0.0
+        }
+    }
+
+    fn absorb(&mut self, o: Part) {
+        for k in 0..3 {
+            self.lo[k] = self.lo[k].min(o.lo[k]);
+            self.hi[k] = self.hi[k].max(o.hi[k]);
+        }
+        let (x0, y0) = (self.bbox[0].min(o.bbox[0]), self.bbox[1].min(o.bbox[1]));
+        let x1 = (self.bbox[0] + self.bbox[2]).max(o.bbox[0] + o.bbox[2]);
+        let y1 = (self.bbox[1] + self.bbox[3]).max(o.bbox[1] + o.bbox[3]);
+        self.bbox = [x0, y0, x1 - x0, y1 - y0];
+        // Percentiles of the whole without a pass over its points: close enough for the
+        // next merge and the support test (which looks at the points again).
+        self.low_m = self.low_m.min(o.low_m);
+        self.high_m = self.high_m.max(o.high_m);
+        self.pixels.extend(o.pixels);
+    }
+}
+
+/// Joins the fragments of one object (see the crate docs, step 4) until no pair qualifies.
+fn merge_fragments(mut parts: Vec<Part>, p: &DetectParams) -> Vec<Part> {
+    let top_face_of = |top: &Part, body: &Part| {
+        top.gap_m(body) <= p.top_face_gap_m
+            && top.bbox[1] < body.bbox[1]
+            && top.stacked(body)
+            && top.high_m - top.low_m <= p.top_face_m
+            && (top.high_m - body.high_m).abs() <= p.top_face_m
+    };
+    let one_object = |a: &Part, b: &Part| {
+        let (side, diagonal) = a.union_m(b);
+        let fragments = a.gap_m(b) <= p.merge_gap_m
+            && a.overlap(b) >= p.merge_overlap
+            && diagonal <= p.merge_growth * a.diagonal_m().max(b.diagonal_m());
+        side <= p.max_size_m && (fragments || top_face_of(a, b) || top_face_of(b, a))
+    };
+    let mut merged = true;
+    while merged {
+        merged = false;
+        'pairs: for i in 0..parts.len() {
+            for j in i + 1..parts.len() {
+                if one_object(&parts[i], &parts[j]) {
+                    let b = parts.swap_remove(j);
+                    parts[i].absorb(b);
+                    merged = true;
+                    break 'pairs;
+                }
+            }
+        }
+    }
+    parts
+}
+
+/// Whether `part` rests on the plane (see the crate docs, step 5): its 5th-percentile height
+/// within `support_m`, or a third of its bottom edge's columns hidden by a nearer object
+/// point within 4 pixels below.
+fn supported(
+    part: &Part,
+    plane: &Plane,
+    above: &[Option<[f32; 3]>],
+    labels: &[u32],
+    w: usize,
+    h: usize,
+    p: &DetectParams,
+) -> bool {
+    let mut heights: Vec<f64> = part
+        .pixels
+        .iter()
+        .filter_map(|&i| above[i as usize])
+        .map(|q| plane.distance(&q))
+        .collect();
+    let k = heights.len() / 20;
+    if *heights.select_nth_unstable_by(k, f64::total_cmp).1 <= p.support_m {
+        return true;
+    }
+    let own: std::collections::HashSet<u32> =
+        part.pixels.iter().map(|&i| labels[i as usize]).collect();
+    let (x0, cols) = (part.bbox[0] as usize, part.bbox[2] as usize);
+    // Per column: the lowest pixel in the image and its depth.
+    let mut bottom: Vec<Option<(usize, f32)>> = vec![None; cols];
+    for &i in &part.pixels {
+        let (x, y) = (i as usize % w, i as usize / w);
+        let z = above[i as usize].map_or(0.0, |q| q[2]);
+        let slot = &mut bottom[x - x0];
+        if slot.is_none_or(|(by, _)| y > by) {
+            *slot = Some((y, z));
+        }
+    }
+    let hidden = bottom
+        .iter()
+        .enumerate()
+        .filter_map(|(c, b)| b.map(|(y, z)| (x0 + c, y, z)))
+        .filter(|&(x, y, z)| {
+            let step = p.continuity_m + p.continuity_rel * z as f64;
+            (y + 1..(y + 5).min(h)).any(|r| {
+                let j = r * w + x;
+                !own.contains(&labels[j]) && above[j].is_some_and(|q| ((z - q[2]) as f64) > step)
+            })
+        })
+        .count();
+    hidden * 3 > cols
 }
 
 /// Connected components of the object pixels (label per pixel, `u32::MAX` for none): union
@@ -395,7 +627,7 @@ mod tests {
         );
         for p in &det.proposals {
             // Every point lies on a box, and the box's projection matches the 2-D box.
-            assert!(p.points.iter().all(|q| q[1] < 0.3 - 0.009));
+            assert!(p.points.iter().all(|q| q[1] < 0.3 - 0.005));
             assert!(p.size_m > 0.09 && p.size_m < 0.16, "{}", p.size_m);
             assert_eq!(p.pixels.len(), p.points.len());
         }
@@ -406,6 +638,83 @@ mod tests {
         assert!((x - left).abs() <= 3 && w > 40, "{:?}", near.bbox);
         // Seeded: the same frame gives the same proposals.
         assert_eq!(det, propose(&frame(&depth), &DetectParams::default()));
+    }
+
+    fn boxes_of(det: &Detection) -> Vec<[i32; 4]> {
+        det.proposals.iter().map(|p| p.bbox).collect()
+    }
+
+    #[test]
+    fn an_object_split_by_missing_depth_is_one_proposal() {
+        // A box crossed by a slanted band without depth (a specular highlight): two pieces
+        // whose boxes overlap, one object.
+        let mut depth = render(Some(0.3), None, &[([-0.1, 0.1, 1.0], [0.0, 0.3, 1.1])]);
+        for v in 0..480 {
+            let u0 = 270 + (v as i32 - 290) / 3;
+            for u in u0..u0 + 4 {
+                if (0..640).contains(&u) {
+                    depth[v * 640 + u as usize] = 0;
+                }
+            }
+        }
+        let det = propose(&frame(&depth), &DetectParams::default());
+        let found = boxes_of(&det);
+        assert_eq!(found.len(), 1, "{found:?}");
+        // The whole front face: x from -0.1 to 0 m at 1 m (columns 267 to 319).
+        let [x, _, w, _] = found[0];
+        assert!(x <= 268 && x + w >= 318, "{found:?}");
+        // Without the merge the pieces stay apart.
+        let apart = DetectParams {
+            merge_overlap: 2.0,
+            ..Default::default()
+        };
+        assert_eq!(propose(&frame(&depth), &apart).proposals.len(), 2);
+    }
+
+    #[test]
+    fn only_objects_resting_on_the_surface_are_proposed() {
+        // A box on the table, one floating 15 cm above it (a shelf's contents), and one on the
+        // table behind a taller box in front of it, which hides its bottom.
+        let boxes = [
+            ([-0.3, 0.2, 1.0], [-0.2, 0.3, 1.1]),
+            ([0.1, 0.05, 1.2], [0.2, 0.15, 1.3]),
+            ([-0.05, 0.1, 1.0], [0.05, 0.3, 1.05]),
+            ([-0.05, 0.0, 1.3], [0.05, 0.3, 1.4]),
+        ];
+        let depth = render(Some(0.3), None, &boxes);
+        let det = propose(&frame(&depth), &DetectParams::default());
+        let found = boxes_of(&det);
+        let column = |x: f64, z: f64| (x / z * 525.0 + 319.5).round() as i32;
+        let has = |x0: f64, z: f64| found.iter().any(|b| (b[0] - column(x0, z)).abs() <= 3);
+        assert!(has(-0.3, 1.0), "on the table: {found:?}");
+        assert!(!has(0.1, 1.2), "floating: {found:?}");
+        assert!(has(-0.05, 1.0), "in front: {found:?}");
+        // The one behind shows above the front box only, its bottom hidden: kept.
+        assert_eq!(found.len(), 3, "{found:?}");
+    }
+
+    #[test]
+    fn a_top_face_joins_its_object_but_an_object_behind_does_not() {
+        let plane = Plane::horizontal(0.3);
+        // Heights above the plane from y (OpenCV: +y down; the table at y = 0.3).
+        let part = |bbox: [i32; 4], lo: [f32; 3], hi: [f32; 3]| Part {
+            pixels: vec![0],
+            lo,
+            hi,
+            bbox,
+            low_m: plane.distance(&[0.0, hi[1], 1.0]),
+            high_m: plane.distance(&[0.0, lo[1], 1.0]),
+        };
+        let p = DetectParams::default();
+        // A flat box's front face (5 cm high) and its top face seen at a grazing angle: the
+        // top face level at the front face's top, 2 cm behind it.
+        let front = part([100, 220, 80, 25], [0.0, 0.25, 1.2], [0.16, 0.3, 1.21]);
+        let top = part([100, 210, 80, 10], [0.0, 0.245, 1.23], [0.16, 0.255, 1.4]);
+        assert_eq!(merge_fragments(vec![front, top], &p).len(), 1);
+        // A tall thin object just behind the same front face: not level, not merged.
+        let front = part([100, 220, 80, 25], [0.0, 0.25, 1.2], [0.16, 0.3, 1.21]);
+        let tall = part([130, 120, 20, 100], [0.05, 0.12, 1.22], [0.08, 0.3, 1.25]);
+        assert_eq!(merge_fragments(vec![front, tall], &p).len(), 2);
     }
 
     #[test]

@@ -50,6 +50,20 @@ impl Plane {
         a >= u0 - margin_m && a <= u1 + margin_m && b >= v0 - margin_m && b <= v1 + margin_m
     }
 
+    /// A level table `y_m` below the camera (OpenCV: +y down), for tests.
+    #[cfg(test)]
+    pub(crate) fn horizontal(y_m: f64) -> Plane {
+        Plane {
+            normal: [0.0, -1.0, 0.0],
+            offset: y_m,
+            inliers: 0,
+            centre: [0.0, y_m, 1.0],
+            u: [1.0, 0.0, 0.0],
+            v: [0.0, 0.0, 1.0],
+            extent: [-10.0, 10.0, -10.0, 10.0],
+        }
+    }
+
     /// Angle (degrees) between the normal and the camera's up axis (-y).
     pub fn tilt_deg(&self) -> f64 {
         (-self.normal[1]).clamp(-1.0, 1.0).acos().to_degrees()

@@ -10,7 +10,7 @@ use boxes::{matched, uw_frames};
 
 #[test]
 fn most_uw_table_objects_are_proposed() {
-    let (mut hits, mut truths) = (0, 0);
+    let (mut hits, mut truths, mut proposals) = (0, 0, 0);
     for (_, path, truth) in uw_frames() {
         let depth = rgbd::load_depth_png(&path).unwrap();
         let det = propose(
@@ -26,10 +26,17 @@ fn most_uw_table_objects_are_proposed() {
         let found: Vec<[i32; 4]> = det.proposals.iter().map(|p| p.bbox).collect();
         hits += matched(&found, &truth);
         truths += truth.len();
+        proposals += found.len();
     }
     assert!(truths >= 20, "{truths} labelled boxes");
-    let recall = hits as f64 / truths as f64;
-    assert!(recall >= 0.75, "recall {recall} ({hits}/{truths})");
+    let (recall, precision) = (hits as f64 / truths as f64, hits as f64 / proposals as f64);
+    // Measured: 22 of 25 at 0.54 precision (the unlabelled proposals are mostly real things
+    // on the table: a robot arm's parts, cables; off-table and floating parts are dropped).
+    assert!(recall >= 0.8, "recall {recall} ({hits}/{truths})");
+    assert!(
+        precision >= 0.5,
+        "precision {precision} ({hits}/{proposals})"
+    );
 }
 
 #[test]
@@ -77,7 +84,7 @@ fn generated_table_tops_are_found_whole() {
     }
     let (recall, precision) = (hits as f64 / truths as f64, hits as f64 / proposals as f64);
     assert!(
-        recall >= 0.85 && precision >= 0.75,
+        recall >= 0.9 && precision >= 0.85,
         "recall {recall}, precision {precision}"
     );
 }

@@ -63,7 +63,7 @@
 //! plane_iterations = 200
 //! plane_distance_m = 0.01
 //! max_tilt_deg = 60.0
-//! margin_m = 0.01
+//! margin_m = 0.006
 //! max_height_m = 0.5
 //! extent_margin_m = 0.02
 //! continuity_m = 0.01
@@ -71,6 +71,13 @@
 //! min_points = 300
 //! min_size_m = 0.03
 //! max_size_m = 0.5
+//! merge_overlap = 0.25          # fragments of one object: their boxes overlap this much,
+//! merge_gap_m = 0.01            # ... their 3-D boxes this near,
+//! merge_growth = 1.25           # ... together at most this much larger (3-D diagonal)
+//! top_face_m = 0.02             # a top face seen at a grazing angle: level, as high as its
+//! top_face_gap_m = 0.03         # object, this near it
+//! support_m = 0.04              # an object's lowest points this near the surface (unless a
+//!                               # nearer object hides its bottom)
 //! seed = 0
 //! [prepare]                    # scene crops; left out: as the database's views were prepared
 //! # voxel_m = 0.01              # keypoint spacing (the fine cloud uses half)
