@@ -31,6 +31,9 @@
 //!    furniture, a window sill or shelf above the table's level is not an object on it.
 //! 6. Components are kept with at least `min_points` points and a metric size (largest side
 //!    of their 3-D box) between `min_size_m` and `max_size_m`.
+//! 7. **Down to the surface.** Below each kept object's bottom edge, the pixels between
+//!    `margin_m` and 2 mm above the plane that continue it in depth are its lowest
+//!    millimetres: they join its points and its box (an annotated box reaches the table).
 //!
 //! Each [`Proposal`] has its 2-D box, its pixel mask and its points. A frame without valid
 //! depth, without a plane or with nothing on it gives no proposals and says why
@@ -251,13 +254,14 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
         .filter(|part| part.pixels.len() >= p.min_points)
         .filter(|part| part.size_m() >= p.min_size_m && part.size_m() <= p.max_size_m)
         .filter(|part| supported(part, &plane, &above, &labels, w, h, p))
-        .map(|part| {
+        .map(|mut part| {
             let size_m = part.size_m();
+            down_to_surface(&mut part, f, &plane, &labels, p);
             let mut pixels = part.pixels;
             pixels.sort_unstable();
             let points = pixels
                 .iter()
-                .map(|&i| above[i as usize].expect("labelled pixels are object points"))
+                .map(|&i| point(f, i as usize).expect("a proposal's pixels have depth"))
                 .collect();
             Proposal {
                 bbox: part.bbox,
@@ -487,6 +491,62 @@ fn supported(
     hidden * 3 > cols
 }
 
+/// Rows below an object's bottom edge searched for the rest of it, down to the surface.
+const RIM_ROWS: usize = 12;
+
+/// Adds to `part` the pixels under its bottom edge, column by column, that lead down to the
+/// surface (between `margin_m` and 2 mm above it, depth-continuous, no other object's): the
+/// object's lowest millimetres, which the margin left out of its points and its box.
+fn down_to_surface(
+    part: &mut Part,
+    f: &DepthFrame,
+    plane: &Plane,
+    labels: &[u32],
+    p: &DetectParams,
+) {
+    let (w, h) = (f.width as usize, f.height as usize);
+    let (x0, cols) = (part.bbox[0] as usize, part.bbox[2] as usize);
+    let mut bottom: Vec<Option<usize>> = vec![None; cols];
+    for &i in &part.pixels {
+        let (x, y) = (i as usize % w, i as usize / w);
+        let slot = &mut bottom[x - x0];
+        if slot.is_none_or(|by| y > by) {
+            *slot = Some(y);
+        }
+    }
+    let mut added = Vec::new();
+    for (c, y) in bottom.iter().enumerate() {
+        let Some(y) = *y else { continue };
+        let x = x0 + c;
+        let Some(mut last) = point(f, y * w + x) else {
+            continue;
+        };
+        for r in y + 1..(y + 1 + RIM_ROWS).min(h) {
+            let j = r * w + x;
+            let Some(q) = point(f, j) else { break };
+            let d = plane.distance(&q);
+            let step = p.continuity_m + p.continuity_rel * q[2] as f64;
+            if labels[j] != u32::MAX
+                || d > p.margin_m
+                || d < 0.002
+                || ((q[2] - last[2]).abs() as f64) > step
+            {
+                break;
+            }
+            added.push(j as u32);
+            last = q;
+        }
+    }
+    for &j in &added {
+        let (x, y) = ((j as usize % w) as i32, (j as usize / w) as i32);
+        let [bx, by, bw, bh] = part.bbox;
+        let (x1, y1) = ((bx + bw).max(x + 1), (by + bh).max(y + 1));
+        let (nx, ny) = (bx.min(x), by.min(y));
+        part.bbox = [nx, ny, x1 - nx, y1 - ny];
+    }
+    part.pixels.extend(added);
+}
+
 /// Connected components of the object pixels (label per pixel, `u32::MAX` for none): union
 /// of 4-neighbours whose depths agree within the continuity threshold.
 fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) -> Vec<u32> {
@@ -626,16 +686,27 @@ mod tests {
             det.proposals.iter().map(|p| p.bbox).collect::<Vec<_>>()
         );
         for p in &det.proposals {
-            // Every point lies on a box, and the box's projection matches the 2-D box.
-            assert!(p.points.iter().all(|q| q[1] < 0.3 - 0.005));
+            // Every point lies on a box (down to 2 mm above the table), and the box's
+            // projection matches the 2-D box.
+            assert!(p.points.iter().all(|q| q[1] < 0.3 - 0.0015));
             assert!(p.size_m > 0.09 && p.size_m < 0.16, "{}", p.size_m);
             assert_eq!(p.pixels.len(), p.points.len());
         }
         // The near box starts at its front left edge (x = -0.2 m at z = 1 m).
         let near = det.proposals.iter().find(|p| p.points[0][0] < 0.0).unwrap();
-        let [x, _, w, _] = near.bbox;
+        let [x, y, w, h] = near.bbox;
         let left = (-0.2f64 / 1.0 * 525.0 + 319.5).round() as i32;
         assert!((x - left).abs() <= 3 && w > 40, "{:?}", near.bbox);
+        // ... and reaches down to where it stands on the table (y = 0.3 m at z = 1 m), not
+        // only to the margin above it.
+        let contact = (0.3f64 / 1.0 * 525.0 + 239.5).round() as i32;
+        // It ends at 2 mm above the table, row 395; the margin alone would stop it at 6 mm,
+        // row 393.
+        assert!(
+            (y + h - 1 - contact).abs() <= 2,
+            "{:?} vs row {contact}",
+            near.bbox
+        );
         // Seeded: the same frame gives the same proposals.
         assert_eq!(det, propose(&frame(&depth), &DetectParams::default()));
     }
