@@ -23,12 +23,16 @@ service are not seen. Needs numpy and iceoryx2 0.10.0 from PyPI (deploy/setup.sh
 import argparse
 import ctypes
 import os
-import stat
 import sys
 import time
 
 import numpy as np
 import iceoryx2 as iox2
+
+# shared/ipc/python: the iceoryx2 config rule of posepipe's processes, in one place.
+here = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(here, "..", "..", "shared", "ipc", "python"))
+from posepipe_iceoryx2 import iceoryx2_config  # noqa: E402
 
 CLOCK_MONOTONIC, CLOCK_REALTIME, CLOCK_DEVICE = 1, 2, 3
 RGB8, BGR8 = 1, 2
@@ -56,34 +60,6 @@ class CameraFrame(ctypes.Structure):
 
 # The size camera.rs documents; a mismatch means this file and the layout disagree.
 assert ctypes.sizeof(CameraFrame) == 64
-
-
-def iceoryx2_config():
-    """The iceoryx2 config posepipe's processes use (posepipe_ipc::bus::iceoryx2_config):
-    $POSEPIPE_ICEORYX2_CONFIG, else iceoryx2's defaults with this user's own private folder
-    ($XDG_RUNTIME_DIR/posepipe, else $TMPDIR or /tmp, posepipe-<uid>) and prefix pp<uid>_."""
-    path = os.environ.get("POSEPIPE_ICEORYX2_CONFIG")
-    if path:
-        return iox2.config.from_file(iox2.FilePath.new(path))
-    uid = os.geteuid()
-    absolute = lambda name: os.environ.get(name) if os.path.isabs(os.environ.get(name, "")) else None
-    runtime = absolute("XDG_RUNTIME_DIR")
-    if runtime:
-        root = os.path.join(runtime, "posepipe")
-    else:
-        root = os.path.join(absolute("TMPDIR") or "/tmp", f"posepipe-{uid}")
-    try:
-        os.mkdir(root, 0o700)
-    except FileExistsError:
-        pass
-    st = os.lstat(root)
-    if not stat.S_ISDIR(st.st_mode) or st.st_uid != uid or st.st_mode & 0o077:
-        raise SystemExit(f"{root}: not a private folder of this user; remove it, or name a "
-                         "config with POSEPIPE_ICEORYX2_CONFIG")
-    config = iox2.config.default()
-    config.global_cfg.root_path = iox2.Path.new(root + "/")
-    config.global_cfg.prefix = iox2.FileName.new(f"pp{uid}_")
-    return config
 
 
 class CameraPublisher:

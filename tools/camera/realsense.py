@@ -87,6 +87,9 @@ def main() -> int:
         return 1
     align = rs.align(rs.stream.color)
     cam, published, incomplete, warned = None, 0, 0, False
+    # librealsense drops frames this script did not take in time (a gap in the colour
+    # stream's frame numbers): counted, since the run never sees them.
+    next_number, dropped = None, 0
     try:
         while args.frames == 0 or published < args.frames:
             ok, frames = pipeline.try_wait_for_frames(2000 if played else 5000)
@@ -113,6 +116,10 @@ def main() -> int:
                 warned = True
             if cam is None:
                 cam = CameraPublisher(args.run, k.width, k.height)
+            number = colour.get_frame_number()
+            if next_number is not None and number > next_number:
+                dropped += number - next_number
+            next_number = number + 1
             capture_ns, clock = capture(colour, played)
             cam.publish(np.asanyarray(colour.get_data()), np.asanyarray(depth.get_data()),
                         k.fx, k.fy, k.ppx, k.ppy, depth_scale, bgr=fmt == rs.format.bgr8,
@@ -125,8 +132,8 @@ def main() -> int:
     if cam is not None:
         time.sleep(0.5)  # a sample lives in the publisher's memory until the run has taken it
     print(f"published {published} frames on posepipe/{args.run}/camera"
-          f" ({incomplete} without both depth and colour), depth scale {depth_scale:.6g} m",
-          flush=True)
+          f" ({incomplete} without both depth and colour, {dropped} dropped by librealsense"
+          f" before they were taken), depth scale {depth_scale:.6g} m", flush=True)
     return 0
 
 

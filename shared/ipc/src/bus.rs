@@ -166,8 +166,8 @@ pub const ICEORYX2_CONFIG_ENV: &str = "POSEPIPE_ICEORYX2_CONFIG";
 /// if that variable is set (an absolute path), else `posepipe-<uid>/` in the temporary folder
 /// (`$TMPDIR` if absolute, else `/tmp`), created private (0700). An existing one must be a folder (not a link) of this
 /// user that no one else can enter: iceoryx2's default, one folder in /tmp for every user,
-/// let another user see, block or spoof a run's services. The Python examples compute the
-/// same folder.
+/// let another user see, block or spoof a run's services. Python programs take the same
+/// rule from `shared/ipc/python/posepipe_iceoryx2.py`.
 pub fn per_user_root() -> Result<std::path::PathBuf, String> {
     let var = |name| {
         std::env::var_os(name)

@@ -261,7 +261,7 @@ fn png_header(w: u32, h: u32) -> Vec<u8> {
         let mut c = (data.len() as u32).to_be_bytes().to_vec();
         c.extend_from_slice(ty);
         c.extend_from_slice(data);
-        let crc = crc32(&c[4..]);
+        let crc = crc32fast::hash(&c[4..]);
         c.extend(crc.to_be_bytes());
         c
     };
@@ -275,17 +275,6 @@ fn png_header(w: u32, h: u32) -> Vec<u8> {
     ));
     png.extend(chunk(b"IEND", &[]));
     png
-}
-
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc ^= b as u32;
-        for _ in 0..8 {
-            crc = (crc >> 1) ^ (0xedb8_8320 & (crc & 1).wrapping_neg());
-        }
-    }
-    !crc
 }
 
 /// `posepipe eval` of `dataset` with `db`, refused with `said` in its error.

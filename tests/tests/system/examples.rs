@@ -139,7 +139,9 @@ fn the_python_publisher_feeds_a_live_run_and_every_frame_is_accounted() {
 #[test]
 fn a_realsense_recording_played_into_a_live_run_keeps_its_intrinsics_and_depth_scale() {
     // A recording made without a camera (librealsense's software device and recorder), then
-    // played by realsense.py at its own 30 Hz as the camera would.
+    // played by realsense.py as fast as it publishes (at the recording's own 30 Hz,
+    // librealsense drops the frames a loaded machine does not take in time, before the run
+    // could see them: realsense.py counts those, the run cannot).
     let run = "cam-realsense";
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("synthetic.db3");
@@ -153,7 +155,7 @@ fn a_realsense_recording_played_into_a_live_run_keeps_its_intrinsics_and_depth_s
     assert_success(&out);
     let mut py = python();
     py.arg(root().join("tools/camera/realsense.py"))
-        .args(["--run", run, "--bag"])
+        .args(["--run", run, "--no-realtime", "--bag"])
         .arg(&recording);
     let s = camera_run_accounts_for(run, py, 30, camera);
     let setting = &s["camera"]["settings"][0];
