@@ -31,6 +31,47 @@ pub struct DetectionScores {
     pub truth: usize,
 }
 
+impl DetectionScores {
+    /// The scores of `matched` of `proposals` against `truth` boxes.
+    pub fn of(matched: usize, proposals: usize, truth: usize) -> DetectionScores {
+        let ratio = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
+        let (precision, recall) = (ratio(matched, proposals), ratio(matched, truth));
+        let f1 = if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        };
+        DetectionScores {
+            precision,
+            recall,
+            f1,
+            proposals,
+            matched,
+            truth,
+        }
+    }
+}
+
+/// One frame's matching: `proposals` (boxes, best score first) each take the free `truth` box
+/// they overlap most at IoU >= 0.5 (ties to the earlier truth box). Per truth box, the index
+/// of the proposal that took it.
+pub fn owners(proposals: &[[i32; 4]], truth: &[[i32; 4]]) -> Vec<Option<usize>> {
+    let mut owner = vec![None; truth.len()];
+    for (i, p) in proposals.iter().enumerate() {
+        let best = truth
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| owner[*j].is_none())
+            .map(|(j, t)| (j, box_iou(p, t)))
+            .filter(|(_, iou)| *iou >= 0.5)
+            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)));
+        if let Some((j, _)) = best {
+            owner[j] = Some(i);
+        }
+    }
+    owner
+}
+
 /// The first `frames` frames of `split` in replay order are the run's; `records` are its
 /// proposals. Returns one record per annotated visible object and the detection scores.
 pub fn match_proposals(
@@ -68,23 +109,22 @@ pub fn match_proposals(
             let (classify_ms, boxes_classified) = props
                 .first()
                 .map_or((0.0, 0), |r| (r.classify_ms, r.boxes_classified));
-            let mut owner: Vec<Option<&ObjectRecord>> = vec![None; annotated.len()];
-            for p in props {
-                let best = annotated
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| owner[*j].is_none())
-                    .map(|(j, o)| (j, box_iou(&p.bbox, &o.bbox_visib.expect("filtered"))))
-                    .filter(|(_, iou)| *iou >= 0.5)
-                    .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)));
-                match best {
-                    Some((j, _)) => {
-                        owner[j] = Some(p);
-                        counted_props += (annotated[j].visib_fract as f32 >= min_visib) as usize;
-                    }
-                    None => counted_props += 1,
-                }
-            }
+            let boxes: Vec<[i32; 4]> = props.iter().map(|p| p.bbox).collect();
+            let truth_boxes: Vec<[i32; 4]> = annotated
+                .iter()
+                .map(|o| o.bbox_visib.expect("filtered"))
+                .collect();
+            let owner: Vec<Option<&ObjectRecord>> = owners(&boxes, &truth_boxes)
+                .into_iter()
+                .map(|i| i.map(|i| props[i]))
+                .collect();
+            // A proposal on an object too little visible to count neither counts nor misses.
+            let on_ignored = owner
+                .iter()
+                .zip(&annotated)
+                .filter(|(p, o)| p.is_some() && (o.visib_fract as f32) < min_visib)
+                .count();
+            counted_props += props.len() - on_ignored;
             for (j, o) in annotated.iter().enumerate() {
                 let counts = o.visib_fract as f32 >= min_visib;
                 truth += counts as usize;
@@ -124,22 +164,5 @@ pub fn match_proposals(
             seq += 1;
         }
     }
-    let ratio = |a: usize, b: usize| if b > 0 { a as f64 / b as f64 } else { 0.0 };
-    let (precision, recall) = (ratio(matched, counted_props), ratio(matched, truth));
-    let f1 = if precision + recall > 0.0 {
-        2.0 * precision * recall / (precision + recall)
-    } else {
-        0.0
-    };
-    Ok((
-        out,
-        DetectionScores {
-            precision,
-            recall,
-            f1,
-            proposals: counted_props,
-            matched,
-            truth,
-        },
-    ))
+    Ok((out, DetectionScores::of(matched, counted_props, truth)))
 }

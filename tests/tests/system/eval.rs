@@ -215,6 +215,61 @@ fn uw_scenes_scores_stage_one_per_instance_and_says_there_are_no_poses() {
     assert!(printed.contains("no ground-truth poses"), "{printed}");
     let rows = std::fs::read_to_string(dir.join("eval/objects.jsonl")).unwrap();
     assert_eq!(rows.lines().count(), 8);
+    // The same frame with boxes from the depth image: detection against the annotated boxes,
+    // stage 1 on the matched ones.
+    let printed = assert_success(
+        &Command::new(bin("posepipe"))
+            .args([
+                "eval",
+                "--format",
+                "uw-scenes",
+                "--frames",
+                "52-125",
+                "--boxes",
+                "detected",
+            ])
+            .arg("--dataset")
+            .arg(&table)
+            .arg("--classifier")
+            .arg(dir.join("uw.json"))
+            .arg("--out")
+            .arg(dir.join("eval-detected"))
+            .output()
+            .unwrap(),
+    );
+    let d = json(&dir.join("eval-detected/metrics.json"));
+    assert_eq!(
+        (d["objects"].as_u64(), d["run"]["boxes"].as_str()),
+        (Some(8), Some("detected")),
+        "{d}"
+    );
+    let (precision, recall) = (
+        d["detection_precision"].as_f64().unwrap(),
+        d["detection_recall"].as_f64().unwrap(),
+    );
+    // Measured: 7 of the 8 boxes found among 12 proposals (the rest are real unlabelled things).
+    assert!(recall >= 0.75 && precision >= 0.5, "{d}");
+    let matched = (recall * 8.0).round() as u64;
+    assert_eq!(
+        d["classification"]["overall"]["total"], matched,
+        "accuracy over the matched: {d}"
+    );
+    assert!(d["accuracy"].as_f64().unwrap() >= 0.75, "{d}");
+    assert!(
+        printed.contains("matched to the annotated boxes"),
+        "{printed}"
+    );
+    // One row per annotated box (its proposal or none), one per unmatched proposal.
+    let rows: Vec<Value> = std::fs::read_to_string(dir.join("eval-detected/objects.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(rows.iter().filter(|r| !r["truth"].is_null()).count(), 8);
+    assert_eq!(
+        rows.iter().filter(|r| r["truth"].is_null()).count() as f64,
+        (matched as f64 / precision).round() - matched as f64
+    );
 }
 
 /// (seq, object) -> (state, status, pose) of a results.jsonl: what the records decided.

@@ -274,8 +274,7 @@ fn eval_refuses_flags_uw_scenes_data_cannot_use() {
         dir.path().to_str().unwrap(),
         "--format",
         "uw-scenes",
-        "--boxes",
-        "detected",
+        "--box-pixels",
         "--track",
         "--out",
         dir.path().join("out").to_str().unwrap(),
@@ -283,7 +282,7 @@ fn eval_refuses_flags_uw_scenes_data_cannot_use() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(
-        err.contains("--boxes detected, --track not supported"),
+        err.contains("--track, --box-pixels not supported"),
         "{err}"
     );
 }

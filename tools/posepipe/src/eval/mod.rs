@@ -20,7 +20,7 @@ use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::Dataset;
 use posepipe_datasets::crops::{self, Format, Selection};
 use posepipe_eval::classification::{Accuracy, Classified};
-use posepipe_eval::detection::match_proposals;
+use posepipe_eval::detection::{match_proposals, owners, DetectionScores};
 use posepipe_eval::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
 use posepipe_eval::stats::Stats;
 use posepipe_modeldb::PreparedViews;
@@ -518,7 +518,6 @@ fn draw_overlays(
 fn unsupported_on_uw_scenes(args: &Args) -> Vec<&'static str> {
     let d = posepipe_pipeline::Config::default();
     [
-        ("--boxes detected", args.boxes == Boxes::Detected),
         ("--db", args.db.is_some()),
         ("--processes", args.processes),
         ("--results", args.results.is_some()),
@@ -544,11 +543,27 @@ fn unsupported_on_uw_scenes(args: &Args) -> Vec<&'static str> {
     .collect()
 }
 
+/// Depth proposals of a UW RGB-D Scenes frame (`<frame>_depth.png` beside its colour image).
+fn detected_boxes(rgb: &Path) -> anyhow::Result<Vec<[i32; 4]>> {
+    let stem = rgb.file_stem().unwrap_or_default().to_string_lossy();
+    let path = rgb.with_file_name(format!("{stem}_depth.png"));
+    let depth = rgbd::load_depth_png(&path)?;
+    let frame = posepipe_detect::DepthFrame {
+        width: depth.width,
+        height: depth.height,
+        depth: &depth.data,
+        depth_scale_m: 0.001,
+        intrinsics: rgbd::Intrinsics::UW_KINECT,
+    };
+    let det = posepipe_detect::propose(&frame, &Default::default());
+    Ok(det.proposals.iter().map(|p| p.bbox).collect())
+}
+
 fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
     let unsupported = unsupported_on_uw_scenes(args);
     if !unsupported.is_empty() {
         bail!(
-            "{}: UW RGB-D Scenes data has no poses, so eval scores stage 1 on its annotated boxes only; {} not supported there",
+            "{}: UW RGB-D Scenes data has no poses, so eval scores stage 1 (and with --boxes detected the detection) only; {} not supported there",
             args.dataset.display(),
             unsupported.join(", ")
         );
@@ -578,44 +593,86 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
         );
     }
     let mut clf = Classifier::load(model, args.threads)?;
+    let detect = args.boxes == Boxes::Detected;
     let started = Instant::now();
     let (mut items, mut rows, mut per_box_ms) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut matched, mut proposals, mut truths) = (0, 0, 0);
     for img in &listing.images {
         let rgb = rgbd::load_color(&img.rgb)?;
-        let boxes: Vec<PixelBox> = img
-            .boxes
+        let boxes: Vec<[i32; 4]> = if detect {
+            detected_boxes(&img.rgb)?
+        } else {
+            img.boxes
+                .iter()
+                .map(|b| {
+                    b.xywh
+                        .unwrap_or([0, 0, rgb.width as i32, rgb.height as i32])
+                })
+                .collect()
+        };
+        let pixel_boxes: Vec<PixelBox> = boxes
             .iter()
-            .map(|b| match b.xywh {
-                Some([x, y, w, h]) => PixelBox::new(x as i64, y as i64, w as i64, h as i64),
-                None => PixelBox::new(0, 0, rgb.width as i64, rgb.height as i64),
-            })
+            .map(|&[x, y, w, h]| PixelBox::new(x as i64, y as i64, w as i64, h as i64))
             .collect();
         let t = Instant::now();
-        let preds = clf.classify(&rgb, &boxes)?;
-        if !boxes.is_empty() {
-            per_box_ms.push(t.elapsed().as_secs_f64() * 1e3 / boxes.len() as f64);
-        }
-        for (b, p) in img.boxes.iter().zip(preds) {
-            let (predicted, score, error) = match p {
+        let preds: Vec<(Option<String>, f64, Option<String>)> = clf
+            .classify(&rgb, &pixel_boxes)?
+            .into_iter()
+            .map(|p| match p {
                 Ok(p) => {
                     let (c, s) = p.best();
                     (Some(clf.label(c).to_string()), s, None)
                 }
                 Err(e) => (None, 0.0, Some(e.to_string())),
-            };
+            })
+            .collect();
+        if !boxes.is_empty() {
+            per_box_ms.push(t.elapsed().as_secs_f64() * 1e3 / boxes.len() as f64);
+        }
+        // Which box answers for each annotated one: itself, or the proposal matched to it
+        // (proposals by stage-1 score, best first).
+        let answer: Vec<Option<usize>> = if detect {
+            let mut order: Vec<usize> = (0..boxes.len()).collect();
+            order.sort_by(|&a, &b| preds[b].1.total_cmp(&preds[a].1).then(a.cmp(&b)));
+            let sorted: Vec<[i32; 4]> = order.iter().map(|&i| boxes[i]).collect();
+            let truth: Vec<[i32; 4]> = img.boxes.iter().map(|b| b.xywh.unwrap_or([0; 4])).collect();
+            let owner = owners(&sorted, &truth);
+            proposals += boxes.len();
+            truths += truth.len();
+            matched += owner.iter().flatten().count();
+            for (k, &i) in order.iter().enumerate() {
+                if !owner.contains(&Some(k)) {
+                    let (predicted, score, error) = &preds[i];
+                    rows.push(serde_json::json!({
+                        "scene": img.group, "frame": img.frame, "box": boxes[i], "truth": null,
+                        "predicted": predicted, "score": score, "error": error,
+                    }));
+                }
+            }
+            owner.into_iter().map(|o| o.map(|k| order[k])).collect()
+        } else {
+            (0..boxes.len()).map(Some).collect()
+        };
+        for (b, a) in img.boxes.iter().zip(answer) {
+            let (predicted, score, error) = a.map_or((None, 0.0, None), |i| preds[i].clone());
             rows.push(serde_json::json!({
-                "scene": img.group, "frame": img.frame, "box": b.xywh, "truth": b.label,
-                "predicted": predicted, "score": score, "error": error,
+                "scene": img.group, "frame": img.frame, "truth_box": b.xywh, "truth": b.label,
+                "box": a.map(|i| boxes[i]), "predicted": predicted, "score": score, "error": error,
             }));
-            items.push(Classified {
-                scene: img.group.clone(),
-                truth: b.label.clone(),
-                predicted,
-            });
+            // With detected boxes, accuracy is over the annotated boxes a proposal matched.
+            if a.is_some() {
+                items.push(Classified {
+                    scene: img.group.clone(),
+                    truth: b.label.clone(),
+                    predicted,
+                });
+            }
         }
     }
     let wall_s = started.elapsed().as_secs_f64();
     let classification = Accuracy::of(&items);
+    let labelled: usize = listing.images.iter().map(|i| i.boxes.len()).sum();
+    let detection = detect.then(|| DetectionScores::of(matched, proposals, truths));
     let mut stage_ms = BTreeMap::new();
     if let Some(s) = Stats::of(&per_box_ms) {
         stage_ms.insert("classify".to_string(), s);
@@ -634,14 +691,14 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
             method: "none".into(),
             icp: false,
             icp_method: String::new(),
-            boxes: "gt".into(),
+            boxes: if detect { "detected" } else { "gt" }.into(),
             classifier: true,
             frames: listing.images.len(),
             wall_s,
             tracked: false,
             target: None,
         },
-        objects: items.len(),
+        objects: labelled,
         accuracy: classification.overall.accuracy,
         classification,
         stage1_accuracy: None,
@@ -665,15 +722,18 @@ fn uw_scenes(args: &Args) -> anyhow::Result<(Metrics, bool)> {
         tracking: None,
         target: None,
         fps,
-        detection_precision: None,
-        detection_recall: None,
-        detection_f1: None,
+        detection_precision: detection.as_ref().map(|d| d.precision),
+        detection_recall: detection.as_ref().map(|d| d.recall),
+        detection_f1: detection.as_ref().map(|d| d.f1),
         stage_ms,
         notes: vec![
-            "UW RGB-D Scenes has no ground-truth poses: only stage 1 (instance classification) is scored; no detection, inlier or pose metrics".into(),
+            if detect {
+                "UW RGB-D Scenes has no ground-truth poses: detection and stage 1 are scored. Boxes from the depth image (posepipe-detect, the UW Kinect's intrinsics, 1 mm depth units), matched to the annotated boxes at IoU >= 0.5 one to one by stage-1 score; accuracy over the matched ones".into()
+            } else {
+                "UW RGB-D Scenes has no ground-truth poses: only stage 1 (instance classification) is scored; no detection, inlier or pose metrics".into()
+            },
             format!(
-                "{} labelled boxes in {} frames; {} labelled frames without an image on disk were skipped",
-                items.len(),
+                "{labelled} labelled boxes in {} frames; {} labelled frames without an image on disk were skipped",
                 listing.images.len(),
                 listing.missing.len()
             ),
