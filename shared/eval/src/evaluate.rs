@@ -616,7 +616,14 @@ fn metrics(
     mssd_rel.resize(n, f64::INFINITY);
     mspd_rel.resize(n, f64::INFINITY);
     let accuracy = Accuracy::of(&classified);
-    let curve = pr_curve(&detections, n, opts.min_inliers as f64);
+    // A tracked pose comes from ICP following the object, not from a coarse registration's
+    // inliers: a curve over the minimum inlier count says nothing of it.
+    let curve = if run.tracked {
+        Vec::new()
+    } else {
+        pr_curve(&detections, n, opts.min_inliers as f64)
+    };
+    let scores_curve = !run.tracked;
     let mean = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
     let has_poses = run.frames > 0 && out.iter().any(|o| o.outcome != "classified_only");
     let frac = |k: usize| (n > 0 && has_poses).then(|| k as f64 / n as f64);
@@ -667,6 +674,9 @@ fn metrics(
     if views.is_none() {
         notes.push("no model database given: no 3-D box test (IoU/MIR, AUC)".into());
     }
+    if run.tracked {
+        notes.push("tracked run: the 3-D box test counts true positives (IoU/MIR) but gives no precision-recall curve over the minimum inlier count, no AUC and no AP: a tracked pose comes from ICP following the object, with no coarse inlier count".into());
+    }
     let tracking = run.tracked.then(|| {
         let events: Vec<Tracked> = out.iter().filter_map(|o| o.tracking).collect();
         let count = |of: &[Tracked]| events.iter().filter(|e| of.contains(e)).count();
@@ -716,8 +726,8 @@ fn metrics(
             .collect(),
         found: out.iter().filter(|o| o.outcome == "found").count(),
         true_positives: out.iter().filter(|o| o.true_positive).count(),
-        auc: (has_poses && views.is_some()).then(|| auc(&curve)),
-        ap: (has_poses && views.is_some()).then(|| average_precision(&curve)),
+        auc: (scores_curve && has_poses && views.is_some()).then(|| auc(&curve)),
+        ap: (scores_curve && has_poses && views.is_some()).then(|| average_precision(&curve)),
         pr_curve: curve,
         inlier_ratio: mean(&ratios),
         feature_inlier_ratio: mean(&feature_ratios),

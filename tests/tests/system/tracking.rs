@@ -68,6 +68,21 @@ fn tracking_calls_coarse_rarely_and_keeps_add_s() {
         adds(&per_frame)
     );
     assert!(tracked["fps_end_to_end"].as_f64().unwrap() > 0.0);
+    // The box test's curve over the inlier count means nothing for a tracked pose: the
+    // untracked run has it, the tracked one says why it has not.
+    assert!(per_frame["auc"].as_f64().is_some(), "{per_frame}");
+    assert!(
+        tracked["auc"].is_null() && tracked["ap"].is_null(),
+        "{tracked}"
+    );
+    assert_eq!(
+        tracked["pr_curve"].as_array().map(Vec::len),
+        Some(0),
+        "{tracked}"
+    );
+    assert!(tracked["true_positives"].as_u64().is_some(), "{tracked}");
+    let notes = tracked["notes"].to_string();
+    assert!(notes.contains("tracked run: the 3-D box test"), "{notes}");
 }
 
 #[test]

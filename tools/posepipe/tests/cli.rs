@@ -281,10 +281,7 @@ fn eval_refuses_flags_uw_scenes_data_cannot_use() {
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
-    assert!(
-        err.contains("--track, --box-pixels not supported"),
-        "{err}"
-    );
+    assert!(err.contains("--track, --box-pixels not supported"), "{err}");
 }
 
 #[test]

@@ -366,14 +366,17 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
     }
     write_lines(&args.out.join("objects.jsonl"), &objects)?;
     let mut plots = Vec::new();
-    let curve = vec![(metrics.run.method.clone(), metrics.pr_curve.clone())];
-    match plots::pr_curves(
-        &args.out.join("pr_curve.png"),
-        "Precision-recall over the minimum inlier count",
-        &curve,
-    ) {
-        Ok(()) => plots.push("pr_curve.png".to_string()),
-        Err(e) => metrics.notes.push(format!("no PR plot: {e:#}")),
+    // A tracked run has no curve (its note says why).
+    if !metrics.pr_curve.is_empty() {
+        let curve = vec![(metrics.run.method.clone(), metrics.pr_curve.clone())];
+        match plots::pr_curves(
+            &args.out.join("pr_curve.png"),
+            "Precision-recall over the minimum inlier count",
+            &curve,
+        ) {
+            Ok(()) => plots.push("pr_curve.png".to_string()),
+            Err(e) => metrics.notes.push(format!("no PR plot: {e:#}")),
+        }
     }
     stage_plot(args, &mut metrics, &mut plots);
     error_plot(args, &objects, &mut metrics, &mut plots);
