@@ -28,8 +28,9 @@
 //!   bridge loses nothing while the link is up; if it breaks, the heartbeats stop and the
 //!   dispatcher retries the remote workers' jobs elsewhere, as for a dead worker. A put or
 //!   a send that fails is counted and logged, and the bridge goes on.
-//! - What the bridge holds is bounded: each Zenoh subscriber queues at most its topic's
-//!   queue depth (then the link waits), each message at most [`max_message_bytes`].
+//! - What the bridge holds is bounded: each Zenoh subscriber queues at most Zenoh's default
+//!   256 messages (then the link waits; a queue as short as the topic's let one slow topic
+//!   stall the others'), each message at most [`max_message_bytes`].
 //! - Bytes that are no message of the key's type are refused, counted by topic and reason,
 //!   logged, and skipped; the receiving stage validates the rest as for any message.
 
@@ -38,7 +39,7 @@ use std::collections::BTreeMap;
 use posepipe_ipc::msg::{Heartbeat, JobHeader, PoseResult};
 use posepipe_ipc::stage::Polling;
 use posepipe_ipc::{topics, wire, Node};
-use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
@@ -144,15 +145,13 @@ impl Link<'_> {
             .map_err(zerr("declaring a zenoh publisher"))
     }
 
-    /// A subscriber that queues at most `depth` messages (then the link waits).
+    /// A subscriber on Zenoh's default bounded channel.
     fn subscriber(
         &self,
         topic: &str,
-        depth: usize,
     ) -> Result<Subscriber<FifoChannelHandler<Sample>>, StageError> {
         self.session
             .declare_subscriber(self.node.service_name(topic))
-            .with(FifoChannel::new(depth.max(1)))
             .wait()
             .map_err(zerr("declaring a zenoh subscriber"))
     }
@@ -244,8 +243,6 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
         counts: Counts::default(),
         max_bytes,
     };
-    // Heartbeats are small and few (one per worker every 100 ms or so).
-    let heartbeat_depth = 16 * p.workers.len().max(1);
     let job_topic = |id: u32| format!("jobs/{id}");
     match p.side {
         Side::Host => {
@@ -257,8 +254,8 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
                     link.publisher(&job_topic(id))?,
                 ));
             }
-            let coarse_in = link.subscriber("coarse", q.coarse.depth)?;
-            let hb_in = link.subscriber("heartbeats", heartbeat_depth)?;
+            let coarse_in = link.subscriber("coarse")?;
+            let hb_in = link.subscriber("heartbeats")?;
             let coarse = node.output(&topics::coarse(q.coarse))?;
             let heartbeats = node.output(&topics::heartbeats())?;
             let step = || {
@@ -294,7 +291,7 @@ pub fn run(cfg: &Config, p: &BridgeParams) -> Result<Counts, StageError> {
             for &id in &p.workers {
                 jobs.push((
                     job_topic(id),
-                    link.subscriber(&job_topic(id), q.jobs.depth)?,
+                    link.subscriber(&job_topic(id))?,
                     node.output(&topics::jobs(id, q.jobs))?,
                 ));
             }

@@ -2,8 +2,9 @@
 //! prefixes), bridged by Zenoh over mutual TLS on localhost with certificates made here.
 //! Domain A runs the pipeline with no local worker; domain B runs workers 8 and 9. Worker 8
 //! is killed once it has answered a job: every object of every frame is still accounted,
-//! once, and the jobs were done on the other host. A peer whose certificate another CA
-//! signed is refused, and nothing but the two bridges' messages crossed the link.
+//! once, and the jobs were done on the other host. Before the run, a peer whose certificate
+//! another CA signed is refused (one the run's CA signed joins); nothing but the two bridges'
+//! messages crossed the link.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -227,6 +228,22 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    // Before the run: a peer the run's CA signed gets in; one another CA signed does not,
+    // whatever it trusts (retried while host B's listener comes up).
+    let rogue = Pki::new("rogue");
+    let (rogue_leaf, probe_leaf) = (rogue.leaf("rogue"), pki.leaf("probe"));
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let admitted = loop {
+        match join(&endpoint, &pki.ca(), &probe_leaf) {
+            Ok(session) => {
+                drop(session);
+                break Ok(());
+            }
+            Err(e) if Instant::now() > deadline => break Err(e),
+            Err(_) => {}
+        }
+    };
+    let refused = join(&endpoint, &pki.ca(), &rogue_leaf).err();
     let launch = Command::new(bin("posepipe"))
         .arg("launch")
         .arg(&cfg)
@@ -237,10 +254,6 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
         .spawn()
         .unwrap();
     let answered = wait_for(run, |l| l["worker"] == 8);
-    // A peer the run's CA signed gets in; one another CA signed does not, whatever it trusts.
-    let rogue = Pki::new("rogue");
-    let refused = join(&endpoint, &pki.ca(), &rogue.leaf("rogue")).err();
-    let admitted = join(&endpoint, &pki.ca(), &pki.leaf("probe")).map(drop);
     w8.kill().unwrap();
     w8.wait().unwrap();
     let out = launch.wait_with_output().unwrap();
