@@ -233,6 +233,17 @@ pub fn camera_frames(s: &serde_json::Value) -> (u64, u64) {
     (sent, replaced)
 }
 
+/// A summary with no object lost and no message refused.
+pub fn assert_none_lost_or_refused(s: &serde_json::Value) {
+    assert_eq!(s["lost"], 0, "{s}");
+    assert!(
+        s["refused_messages"]
+            .as_object()
+            .is_none_or(|m| m.is_empty()),
+        "{s}"
+    );
+}
+
 pub fn summary(run: &str) -> serde_json::Value {
     let path = fixture().dir.join(run).join("summary.json");
     serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()

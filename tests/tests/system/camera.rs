@@ -65,13 +65,7 @@ fn a_recording_replayed_as_a_camera_is_accounted_frame_by_frame() {
         sent,
         "{s}"
     );
-    assert_eq!(s["lost"], 0, "{s}");
-    assert!(
-        s["refused_messages"]
-            .as_object()
-            .is_none_or(|m| m.is_empty()),
-        "{s}"
-    );
+    assert_none_lost_or_refused(&s);
     // The proposals found objects in the camera's frames and the stages registered them.
     let lines = results(run);
     assert!(

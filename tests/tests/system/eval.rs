@@ -171,24 +171,23 @@ fn uw_scenes_scores_stage_one_per_instance_and_says_there_are_no_poses() {
             .output()
             .unwrap(),
     );
-    let printed = assert_success(
-        &Command::new(bin("posepipe"))
-            .args([
-                "eval",
-                "--format",
-                "uw-scenes",
-                "--frames",
-                "52-125",
-                "--dataset",
-            ])
-            .arg(&table)
-            .arg("--classifier")
-            .arg(dir.join("uw.json"))
-            .arg("--out")
-            .arg(dir.join("eval"))
-            .output()
-            .unwrap(),
-    );
+    // `posepipe eval` of the later frames with `extra` arguments into `dir/out`.
+    let uw_eval = |extra: &[&str], out: &str| {
+        assert_success(
+            &Command::new(bin("posepipe"))
+                .args(["eval", "--format", "uw-scenes", "--frames", "52-125"])
+                .args(extra)
+                .arg("--dataset")
+                .arg(&table)
+                .arg("--classifier")
+                .arg(dir.join("uw.json"))
+                .arg("--out")
+                .arg(dir.join(out))
+                .output()
+                .unwrap(),
+        )
+    };
+    let printed = uw_eval(&[], "eval");
     let m = json(&dir.join("eval/metrics.json"));
     // Frame 110 holds one box of each of the 8 instances of table_1.
     assert_eq!(m["objects"], 8, "{m}");
@@ -217,26 +216,7 @@ fn uw_scenes_scores_stage_one_per_instance_and_says_there_are_no_poses() {
     assert_eq!(rows.lines().count(), 8);
     // The same frame with boxes from the depth image: detection against the annotated boxes,
     // stage 1 on the matched ones.
-    let printed = assert_success(
-        &Command::new(bin("posepipe"))
-            .args([
-                "eval",
-                "--format",
-                "uw-scenes",
-                "--frames",
-                "52-125",
-                "--boxes",
-                "detected",
-            ])
-            .arg("--dataset")
-            .arg(&table)
-            .arg("--classifier")
-            .arg(dir.join("uw.json"))
-            .arg("--out")
-            .arg(dir.join("eval-detected"))
-            .output()
-            .unwrap(),
-    );
+    let printed = uw_eval(&["--boxes", "detected"], "eval-detected");
     let d = json(&dir.join("eval-detected/metrics.json"));
     assert_eq!(
         (d["objects"].as_u64(), d["run"]["boxes"].as_str()),

@@ -70,13 +70,7 @@ fn camera_run_accounts_for(
     let (sent, replaced) = camera_frames(&s);
     assert_eq!(sent + replaced, frames, "{s}");
     assert_eq!(s["frames_received"], sent, "{s}");
-    assert_eq!(s["lost"], 0, "{s}");
-    assert!(
-        s["refused_messages"]
-            .as_object()
-            .is_none_or(|m| m.is_empty()),
-        "{s}"
-    );
+    assert_none_lost_or_refused(&s);
     // What the run saw of the camera: one setting, every frame it took, as published.
     let seen = &s["camera"];
     assert_eq!(seen["frames_taken"], sent, "{s}");
