@@ -123,20 +123,32 @@ fn make_view(
     object: u32,
     label: String,
 ) -> Result<View, BuildError> {
+    view(cloud_model, camera_from_model, &params.prepare).map_err(|source| BuildError::Prepare {
+        object,
+        view: label,
+        source,
+    })
+}
+
+/// One stored view from its points in the model frame (with colours where there are), seen
+/// by a camera at `camera_from_model`: prepared with its normals facing that camera.
+pub fn view(
+    cloud_model: &PointCloud,
+    camera_from_model: Matrix4<f64>,
+    prepare_params: &PrepareParams,
+) -> Result<View, PrepareError> {
     let model_from_camera = camera_from_model
         .try_inverse()
         .unwrap_or_else(Matrix4::identity);
     let eye = model_from_camera.fixed_view::<3, 1>(0, 3);
     let prep = PrepareParams {
         viewpoint: [eye[0] as f32, eye[1] as f32, eye[2] as f32],
-        ..params.prepare.clone()
+        ..prepare_params.clone()
     };
-    let p = prepare(cloud_model, &prep).map_err(|source| BuildError::Prepare {
-        object,
-        view: label,
-        source,
-    })?;
-    Ok(View::from_prepared(camera_from_model, p))
+    Ok(View::from_prepared(
+        camera_from_model,
+        prepare(cloud_model, &prep)?,
+    ))
 }
 
 /// From a BOP split: per object the `views` best-spread annotated images (visible fraction at

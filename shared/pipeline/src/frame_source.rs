@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use posepipe_cloud::rgbd;
 use posepipe_datasets::bop::{Dataset, Frame, Scene};
+use posepipe_datasets::recording;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::{
     FrameHeader, GtObject, Point, SkipReason, StreamEnd, MAX_OBJECTS, SKIP_REASONS,
@@ -65,8 +66,10 @@ impl Replay {
                     .collect::<Result<Vec<_>, _>>()?;
                 Ok(Replay::Bop(scenes))
             }
-            SourceFormat::Tum => Ok(Replay::Pairs(tum_pairs(&src.dataset)?, camera()?)),
-            SourceFormat::RgbdFolder => Ok(Replay::Pairs(folder_pairs(&src.dataset)?, camera()?)),
+            SourceFormat::Tum => Ok(Replay::Pairs(recording::tum_pairs(&src.dataset)?, camera()?)),
+            SourceFormat::RgbdFolder => {
+                Ok(Replay::Pairs(recording::folder_pairs(&src.dataset)?, camera()?))
+            }
             SourceFormat::Camera => Err(StageError::Recording(
                 "source.format = \"camera\" is a live camera, not a recording to replay: run it with `posepipe launch`".into(),
             )),
@@ -98,109 +101,6 @@ impl Replay {
                 .collect(),
         }
     }
-}
-
-fn list_error(path: &Path, reason: String) -> StageError {
-    StageError::Recording(format!("{}: {reason}", path.display()))
-}
-
-/// A TUM list (`timestamp path` lines, `#` comments) as (seconds, path beside the list).
-fn tum_list(dir: &Path, name: &str) -> Result<Vec<(f64, PathBuf)>, StageError> {
-    let path = dir.join(name);
-    let text = std::fs::read_to_string(&path).map_err(|source| StageError::Io {
-        path: path.clone(),
-        source,
-    })?;
-    let mut out = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        let mut parts = line.split_whitespace();
-        let (Some(t), Some(file)) = (parts.next(), parts.next()) else {
-            return Err(list_error(
-                &path,
-                format!("line {}: expected `timestamp file`", i + 1),
-            ));
-        };
-        let t: f64 = t
-            .parse()
-            .map_err(|_| list_error(&path, format!("line {}: `{t}` is not a timestamp", i + 1)))?;
-        out.push((t, dir.join(file)));
-    }
-    Ok(out)
-}
-
-fn tum_pairs(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>, StageError> {
-    Ok(tum_association(dir)?
-        .into_iter()
-        .map(|(_, rgb, depth)| (rgb, depth))
-        .collect())
-}
-
-/// The colour timestamps (seconds) of a TUM recording's pairs, in the replay's order.
-pub fn tum_times(dir: &Path) -> Result<Vec<f64>, StageError> {
-    Ok(tum_association(dir)?.into_iter().map(|(t, ..)| t).collect())
-}
-
-/// TUM's association: each colour image with the unused depth image nearest in time, within
-/// 20 ms, closest pairs first; in colour order, with the colour image's time.
-fn tum_association(dir: &Path) -> Result<Vec<(f64, PathBuf, PathBuf)>, StageError> {
-    let (rgb, depth) = (tum_list(dir, "rgb.txt")?, tum_list(dir, "depth.txt")?);
-    let mut cand: Vec<(f64, usize, usize)> = Vec::new();
-    for (i, (tr, _)) in rgb.iter().enumerate() {
-        for (j, (td, _)) in depth.iter().enumerate() {
-            let dt = (tr - td).abs();
-            if dt <= 0.02 {
-                cand.push((dt, i, j));
-            }
-        }
-    }
-    cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let (mut used_r, mut used_d) = (vec![false; rgb.len()], vec![false; depth.len()]);
-    let mut pairs = Vec::new();
-    for (_, i, j) in cand {
-        if !used_r[i] && !used_d[j] {
-            (used_r[i], used_d[j]) = (true, true);
-            pairs.push((i, j));
-        }
-    }
-    pairs.sort();
-    Ok(pairs
-        .into_iter()
-        .map(|(i, j)| (rgb[i].0, rgb[i].1.clone(), depth[j].1.clone()))
-        .collect())
-}
-
-/// `rgb/` and `depth/` PNGs with the same file name, in name order (an image without its
-/// partner is left out with a warning).
-fn folder_pairs(dir: &Path) -> Result<Vec<(PathBuf, PathBuf)>, StageError> {
-    let names = |sub: &str| -> Result<Vec<String>, StageError> {
-        let path = dir.join(sub);
-        let mut v: Vec<String> = std::fs::read_dir(&path)
-            .map_err(|source| StageError::Io {
-                path: path.clone(),
-                source,
-            })?
-            .flatten()
-            .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.to_ascii_lowercase().ends_with(".png"))
-            .collect();
-        v.sort();
-        Ok(v)
-    };
-    let (rgb, depth) = (names("rgb")?, names("depth")?);
-    let depth_set: std::collections::HashSet<&String> = depth.iter().collect();
-    let mut pairs = Vec::new();
-    for n in &rgb {
-        if depth_set.contains(n) {
-            pairs.push((dir.join("rgb").join(n), dir.join("depth").join(n)));
-        } else {
-            tracing::warn!("{}: no depth/{n}; left out", dir.display());
-        }
-    }
-    Ok(pairs)
 }
 
 /// A recording's pair as a frame message (no annotations; `im_id` is the pair's index).

@@ -78,6 +78,8 @@ pub enum StageError {
     /// A recording's lists or folders cannot be read as frames.
     #[error("{0}")]
     Recording(String),
+    #[error(transparent)]
+    RecordingFiles(#[from] posepipe_datasets::recording::RecordingError),
     #[error("{path}: {source}")]
     Io {
         path: std::path::PathBuf,

@@ -262,10 +262,13 @@ pub fn color_agreement(view: &Prepared, scene: &Fine, t: &Transform, max_d: f64)
         .with_min_len(512)
         .filter(|(p, c)| {
             let q = crate::transform::apply(t, p);
-            index.nearest(&q).is_some_and(|n| {
-                let s = &sc[n.index as usize];
-                n.dist2 < max_d2 && colors_agree(c, s)
-            })
+            // Bounded: a point far from the scene (a turn being screened) ends its search early.
+            index
+                .nearest_within(&q, max_d2, &mut Default::default())
+                .is_some_and(|n| {
+                    let s = &sc[n.index as usize];
+                    n.dist2 < max_d2 && colors_agree(c, s)
+                })
         })
         .count();
     Some(agree as f64 / view.fine.len() as f64)

@@ -15,6 +15,14 @@ use crate::preprocess::{BoxError, PixelBox};
 pub const FORMAT: &str = "posepipe-classifier";
 pub const VERSION: u32 = 1;
 
+/// Where a classifier file keeps the features it was trained on (`cls.json`: the prefix
+/// `cls.features`, so `cls.features.json` and `cls.features.f32`, as
+/// [`crate::features::FeatureSet::save`] writes them): enrolling or forgetting an object retrains it
+/// without recomputing the other objects' features.
+pub fn features_prefix(classifier: &Path) -> PathBuf {
+    classifier.with_extension("features")
+}
+
 /// Which backbone made the features, as given at training time.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BackboneRef {

@@ -128,6 +128,44 @@ impl FeatureSet {
         (pick(true), pick(false))
     }
 
+    /// Appends `other`'s rows; both must come from one backbone (same name and dimension).
+    pub fn extend(&mut self, other: &FeatureSet) -> Result<(), String> {
+        let name = |s: &FeatureSet| s.backbone.as_ref().map(|b| b.name.clone());
+        if self.is_empty() {
+            self.backbone = other.backbone.clone();
+            self.dim = other.dim;
+        } else if !other.is_empty() && (self.dim != other.dim || name(self) != name(other)) {
+            return Err(format!(
+                "features of {:?} (dimension {}) cannot join features of {:?} (dimension {})",
+                name(other),
+                other.dim,
+                name(self),
+                self.dim
+            ));
+        }
+        self.rows.extend_from_slice(&other.rows);
+        self.labels.extend(other.labels.iter().cloned());
+        self.groups.extend(other.groups.iter().cloned());
+        self.frames.extend(other.frames.iter().copied());
+        Ok(())
+    }
+
+    /// The rows of every label but `label`.
+    pub fn without_label(&self, label: &str) -> FeatureSet {
+        let mut s = FeatureSet {
+            backbone: self.backbone.clone(),
+            dim: self.dim,
+            ..Default::default()
+        };
+        for i in (0..self.len()).filter(|&i| self.labels[i] != label) {
+            s.rows.extend_from_slice(self.row(i));
+            s.labels.push(self.labels[i].clone());
+            s.groups.push(self.groups[i].clone());
+            s.frames.push(self.frames[i]);
+        }
+        s
+    }
+
     fn paths(prefix: &Path) -> (PathBuf, PathBuf) {
         let p = prefix.as_os_str().to_owned();
         let mut json = p.clone();

@@ -193,7 +193,14 @@ pub fn train(args: TrainArgs) -> anyhow::Result<ExitCode> {
         report_acc("test", &FeatureSet::load(prefix)?);
     }
     model.save(&args.out)?;
-    println!("wrote {}", args.out.display());
+    // Kept beside it, so `posepipe enroll` and `forget` retrain without recomputing them.
+    let kept = posepipe_vision::classifier::features_prefix(&args.out);
+    train_set.save(&kept)?;
+    println!(
+        "wrote {} (its features: {}.json/.f32)",
+        args.out.display(),
+        kept.display()
+    );
     Ok(ExitCode::SUCCESS)
 }
 

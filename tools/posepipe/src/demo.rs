@@ -104,6 +104,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     );
     let total = Instant::now();
     let mut runs = Vec::new();
+    let mut annotated = Vec::new();
     // The paper's protocol (ground-truth boxes) with both coarse methods, then RANSAC on the
     // boxes found in depth, as a user without annotations would run it.
     for (method, boxes, name) in [
@@ -134,6 +135,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             out.display()
         );
         print!("{}", eval::report::console(&ev.metrics));
+        if name == "ransac" {
+            annotated = ev.objects;
+        }
         runs.push((name, ev.metrics));
     }
     println!("\nRANSAC vs FGR (the paper's table; per object, stages 2 + 3), and RANSAC on detected boxes:");
@@ -179,6 +183,8 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         Ok(()) => println!("wrote {}", plot.display()),
         Err(e) => println!("no plot: {e:#}"),
     }
+    let annotated_recall = runs[0].1.add_recall.unwrap_or(f64::NAN);
+    enrolled_object(&args, &data, &db, &clf_path, &annotated, annotated_recall)?;
     tracked_sequence(&args, &db_path, &clf_path)?;
     println!("evaluations took {:.1} s", total.elapsed().as_secs_f64());
     Ok(if runs.iter().all(|(_, m)| m.objects > 0) {
@@ -282,6 +288,81 @@ fn tracked_sequence(
             losses,
             m.fps_end_to_end.unwrap_or(f64::NAN)
         );
+    }
+    Ok(())
+}
+
+/// One object enrolled from its train images alone (`posepipe enroll`: no poses, no masks;
+/// the first frame's pose only expresses it in the dataset's model frame for scoring), in
+/// place of its annotated views, and the RANSAC run's pose recall for it beside the annotated
+/// database's.
+fn enrolled_object(
+    args: &Args,
+    data: &std::path::Path,
+    db: &posepipe_modeldb::ModelDb,
+    clf: &std::path::Path,
+    annotated: &[posepipe_eval::evaluate::ObjectEval],
+    annotated_recall: f64,
+) -> anyhow::Result<()> {
+    // The object the test scenes show most often (ties: the lowest id).
+    let mut seen = std::collections::BTreeMap::<u32, usize>::new();
+    for o in annotated {
+        *seen.entry(o.gt_obj_id).or_default() += 1;
+    }
+    let Some((&id, _)) = seen.iter().max_by(|a, b| a.1.cmp(b.1).then(b.0.cmp(a.0))) else {
+        return Ok(());
+    };
+    let t = Instant::now();
+    let (frames, align) = crate::enroll::bop_frames(data, "train", id, true)?;
+    let enrolled = posepipe_enroll::enroll(
+        &frames,
+        &posepipe_enroll::EnrollParams {
+            camera0_from_model: align,
+            prepare: db.prepare.clone(),
+            seed: args.seed,
+            ..Default::default()
+        },
+    )?;
+    let secs = t.elapsed().as_secs_f64();
+    let mut with_enrolled = db.clone();
+    let object = with_enrolled
+        .objects
+        .iter_mut()
+        .find(|o| o.id == id)
+        .context("the object is in the database")?;
+    let name = object.name.clone();
+    object.views = enrolled.views;
+    let path = args.out.join("enrolled.ppdb");
+    format::save(&path, &with_enrolled)?;
+    let out = args.out.join("eval").join("enrolled");
+    let ev = eval::bop(&eval::Args {
+        out: out.clone(),
+        ..eval_args(data, &path, clf, args.seed)
+    })?;
+    let recall = |rows: &[posepipe_eval::evaluate::ObjectEval]| {
+        let mine: Vec<_> = rows.iter().filter(|o| o.gt_obj_id == id).collect();
+        let ok = mine.iter().filter(|o| o.add_ok).count();
+        (ok, mine.len())
+    };
+    let (a_ok, a_n) = recall(annotated);
+    let (e_ok, e_n) = recall(&ev.objects);
+    let r = &enrolled.report;
+    println!(
+        "\nEnrolled from its {} train images without annotations ({}): `{name}` (id {id}), {} of {} frames registered, loop residuals up to {:.2} deg {:.1} mm, in {secs:.1} s",
+        frames.len(),
+        out.display(),
+        r.frames.iter().filter(|f| f.node.is_some()).count(),
+        r.frames.len(),
+        r.max_loop_residual_deg,
+        r.max_loop_residual_m * 1e3,
+    );
+    println!(
+        "  ADD(-S) of `{name}`: enrolled views {e_ok}/{e_n}, annotated views {a_ok}/{a_n}; all objects {:.1}% (annotated {:.1}%)",
+        100.0 * ev.metrics.add_recall.unwrap_or(f64::NAN),
+        100.0 * annotated_recall,
+    );
+    for w in &r.warnings {
+        println!("  warning: {w}");
     }
     Ok(())
 }

@@ -6,6 +6,7 @@ mod args;
 mod build_db;
 mod classify;
 mod demo;
+mod enroll;
 pub mod eval;
 mod info;
 mod launch;
@@ -36,6 +37,11 @@ enum Command {
     Register(register::Args),
     /// Build the model database (stored views with keypoints and FPFH) from a dataset.
     BuildDb(build_db::Args),
+    /// Teach it your object: its database views and classifier crops from an RGB-D recording
+    /// alone (no poses, no masks, no CAD model), added to a database and classifier.
+    Enroll(enroll::Args),
+    /// Remove an object from a database and its classifier.
+    Forget(enroll::ForgetArgs),
     /// Stage 1: ImageNet CNN features of every labelled box of a dataset, saved for reuse.
     Features(classify::FeaturesArgs),
     /// Stage 1: train the logistic-regression classifier on CNN features of labelled boxes.
@@ -74,6 +80,8 @@ pub fn main() -> ExitCode {
         Command::Register(args) => register::run(args),
         Command::Synth(args) => synth::run(args),
         Command::BuildDb(args) => build_db::run(args),
+        Command::Enroll(args) => enroll::run(args),
+        Command::Forget(args) => enroll::forget(args),
         Command::Features(args) => classify::features(args),
         Command::TrainClassifier(args) => classify::train(args),
         Command::Classify(args) => classify::classify(args),

@@ -12,16 +12,12 @@ use std::process::ExitCode;
 use posepipe_ipc::camera::{CameraFrame, CaptureClock, ColorFormat};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::{topics, Node};
-use posepipe_pipeline::config::{Camera, SourceFormat};
-use posepipe_pipeline::frame_source::{read_frame, tum_times, Replay};
-use posepipe_pipeline::Config;
+use posepipe_pipeline::config::SourceFormat;
 
-#[derive(Clone, Copy, clap::ValueEnum)]
-pub enum Format {
-    Tum,
-    RgbdFolder,
-    Bop,
-}
+use crate::args::{camera_arg, detect, Format};
+use posepipe_datasets::recording::tum_times;
+use posepipe_pipeline::frame_source::{read_frame, Replay};
+use posepipe_pipeline::Config;
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -59,21 +55,6 @@ pub struct Args {
     pub wait_for_run_s: f64,
 }
 
-fn detect(dir: &std::path::Path) -> anyhow::Result<Format> {
-    if dir.join("rgb.txt").is_file() && dir.join("depth.txt").is_file() {
-        Ok(Format::Tum)
-    } else if dir.join("rgb").is_dir() && dir.join("depth").is_dir() {
-        Ok(Format::RgbdFolder)
-    } else if dir.join("camera.json").is_file() {
-        Ok(Format::Bop)
-    } else {
-        bail!(
-            "{}: no rgb.txt and depth.txt (TUM), rgb/ and depth/ (a folder of pairs) or camera.json (BOP); give --format",
-            dir.display()
-        )
-    }
-}
-
 /// The config whose source is the recording (so the frame-source's readers play it).
 fn source_config(args: &Args, format: Format) -> anyhow::Result<Config> {
     let mut cfg = Config::default();
@@ -84,24 +65,7 @@ fn source_config(args: &Args, format: Format) -> anyhow::Result<Config> {
         Format::RgbdFolder => SourceFormat::RgbdFolder,
         Format::Bop => SourceFormat::Bop,
     };
-    cfg.source.camera = match (format, &args.camera) {
-        (Format::Bop, Some(_)) => bail!("--camera: a BOP dataset carries its own camera"),
-        (Format::Bop, None) => None,
-        (_, None) => {
-            bail!("--camera fx,fy,cx,cy,depth_scale_m is needed for a TUM or rgb/depth recording")
-        }
-        (_, Some(v)) if v.len() != 5 => bail!(
-            "--camera takes 5 numbers, fx,fy,cx,cy,depth_scale_m; got {}",
-            v.len()
-        ),
-        (_, Some(v)) => Some(Camera {
-            fx: v[0],
-            fy: v[1],
-            cx: v[2],
-            cy: v[3],
-            depth_scale_m: v[4],
-        }),
-    };
+    cfg.source.camera = camera_arg(format, args.camera.as_deref())?;
     cfg.source.loops = args.loops;
     cfg.check()
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.recording.display()))?;

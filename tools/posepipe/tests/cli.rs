@@ -629,3 +629,230 @@ mod plots {
         std::fs::remove_dir_all(&dir).ok();
     }
 }
+
+/// Poses of one object in a BOP scene's `scene_gt.json`: image id -> camera_from_model
+/// (row-major, metres).
+fn scene_poses(path: &std::path::Path, obj: u64) -> std::collections::BTreeMap<u64, [f64; 16]> {
+    let gt: serde_json::Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+    gt.as_object()
+        .unwrap()
+        .iter()
+        .map(|(im, list)| {
+            let o = list
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|o| o["obj_id"].as_u64() == Some(obj))
+                .unwrap();
+            let r: Vec<f64> = o["cam_R_m2c"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            let t: Vec<f64> = o["cam_t_m2c"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap() / 1e3)
+                .collect();
+            let mut m = [0.0; 16];
+            for row in 0..3 {
+                m[row * 4..row * 4 + 3].copy_from_slice(&r[row * 3..row * 3 + 3]);
+                m[row * 4 + 3] = t[row];
+            }
+            m[15] = 1.0;
+            (im.parse().unwrap(), m)
+        })
+        .collect()
+}
+
+/// Rotation (degrees) and translation (metres) between two row-major poses.
+fn pose_gap(a: &[f64; 16], b: &[f64; 16]) -> (f64, f64) {
+    let ra = nalgebra::Matrix3::from_fn(|r, c| a[r * 4 + c]);
+    let rb = nalgebra::Matrix3::from_fn(|r, c| b[r * 4 + c]);
+    let cos = (((ra.transpose() * rb).trace() - 1.0) / 2.0).clamp(-1.0, 1.0);
+    let dt = (0..3)
+        .map(|k| (a[k * 4 + 3] - b[k * 4 + 3]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    (cos.acos().to_degrees(), dt)
+}
+
+#[test]
+fn enroll_recovers_the_camera_motion_reads_no_other_pose_and_forget_undoes_it() {
+    if !models_installed() {
+        return;
+    }
+    let guard = tempfile::Builder::new()
+        .prefix("pp-cli-enroll-")
+        .tempdir()
+        .unwrap();
+    let dir = guard.path().to_owned();
+    let data = dir.join("data");
+    let s = |p: &std::path::Path| p.to_str().unwrap().to_owned();
+    let run = |args: &[&str]| {
+        let out = posepipe(args);
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        (out.status.code(), text)
+    };
+    let (code, text) = run(&[
+        "synth",
+        "--out",
+        &s(&data),
+        "--train-views",
+        "36",
+        "--test-scenes",
+        "1",
+        "--frames-per-scene",
+        "1",
+    ]);
+    assert_eq!(code, Some(0), "{text}");
+    let (db, clf) = (dir.join("mine.ppdb"), dir.join("mine.json"));
+    let enroll = |object: &str, name: &str, db: &std::path::Path, report: &std::path::Path| {
+        run(&[
+            "enroll",
+            "--dataset",
+            &s(&data),
+            "--object",
+            object,
+            "--name",
+            name,
+            "--db",
+            &s(db),
+            "--classifier",
+            &s(&clf),
+            "--views",
+            "6",
+            "--max-frames",
+            "24",
+            "--gt-align",
+            "--report",
+            &s(report),
+        ])
+    };
+    // A soda can: its shape repeats about its axis, only its print fixes the turn.
+    let (code, text) = enroll("4", "my-can", &db, &dir.join("report-a"));
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("`my-can` (id 4)"), "{text}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("report-a/report.json")).unwrap()).unwrap();
+    assert!(dir.join("report-a/model.png").is_file());
+    // Every registered frame's camera motion against the annotation it never read.
+    let gt = scene_poses(&data.join("train/000004/scene_gt.json"), 4);
+    let frames = report["report"]["frames"].as_array().unwrap();
+    let mut registered = 0;
+    for f in frames {
+        let Some(pose) = f["camera_from_model"].as_array() else {
+            continue;
+        };
+        let pose: Vec<f64> = pose.iter().map(|v| v.as_f64().unwrap()).collect();
+        let im: u64 = f["label"]
+            .as_str()
+            .unwrap()
+            .rsplit(' ')
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        let (deg, m) = pose_gap(pose.as_slice().try_into().unwrap(), &gt[&im]);
+        assert!(
+            deg < 5.0 && m < 0.01,
+            "image {im}: {deg:.1} deg {:.1} mm\n{text}",
+            m * 1e3
+        );
+        registered += 1;
+    }
+    assert!(
+        registered >= 20,
+        "{registered} of {} frames registered\n{text}",
+        frames.len()
+    );
+    assert_eq!(report["report"]["views"].as_array().unwrap().len(), 6);
+
+    // Every other frame's annotated pose scrambled: the same database.
+    let gt_path = data.join("train/000004/scene_gt.json");
+    let original = std::fs::read(&gt_path).unwrap();
+    let mut scrambled: serde_json::Value = serde_json::from_slice(&original).unwrap();
+    for (im, list) in scrambled.as_object_mut().unwrap() {
+        if im != "0" {
+            for o in list.as_array_mut().unwrap() {
+                o["cam_R_m2c"] = serde_json::json!([0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 0.0, 0.0]);
+                o["cam_t_m2c"] = serde_json::json!([123.0, -45.0, 2000.0]);
+            }
+        }
+    }
+    std::fs::write(&gt_path, serde_json::to_vec(&scrambled).unwrap()).unwrap();
+    let other_db = dir.join("scrambled.ppdb");
+    let (code, text) = run(&[
+        "enroll",
+        "--dataset",
+        &s(&data),
+        "--object",
+        "4",
+        "--name",
+        "my-can",
+        "--db",
+        &s(&other_db),
+        "--views",
+        "6",
+        "--max-frames",
+        "24",
+        "--gt-align",
+        "--report",
+        &s(&dir.join("report-b")),
+    ]);
+    assert_eq!(code, Some(0), "{text}");
+    std::fs::write(&gt_path, &original).unwrap();
+    assert!(
+        std::fs::read(&db).unwrap() == std::fs::read(&other_db).unwrap(),
+        "enrolling read an annotated pose other than the first frame's"
+    );
+
+    // A second object joins the database and the classifier; the first's features are kept.
+    let (code, text) = enroll("6", "my-mug", &db, &dir.join("report-c"));
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("2 classes"), "{text}");
+    let model: serde_json::Value = serde_json::from_slice(&std::fs::read(&clf).unwrap()).unwrap();
+    assert_eq!(model["labels"], serde_json::json!(["4", "6"]));
+    // The same name again is refused before any work.
+    let (code, text) = enroll("3", "my-mug", &db, &dir.join("report-d"));
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("already has object 6 `my-mug`"), "{text}");
+
+    // Forget: out of the database and the classifier; an unknown name is named.
+    let (code, text) = run(&[
+        "forget",
+        "--db",
+        &s(&db),
+        "--name",
+        "my-can",
+        "--classifier",
+        &s(&clf),
+    ]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("has 1 objects"), "{text}");
+    let model: serde_json::Value = serde_json::from_slice(&std::fs::read(&clf).unwrap()).unwrap();
+    assert_eq!(model["labels"], serde_json::json!(["6"]));
+    let (code, text) = run(&["forget", "--db", &s(&db), "--name", "nothing"]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(
+        text.contains("no object named `nothing` (it has: my-mug)"),
+        "{text}"
+    );
+    let (code, text) = run(&[
+        "forget",
+        "--db",
+        &s(&db),
+        "--name",
+        "my-mug",
+        "--classifier",
+        &s(&clf),
+    ]);
+    assert_eq!(code, Some(1), "{text}");
+    assert!(text.contains("its only class"), "{text}");
+}
