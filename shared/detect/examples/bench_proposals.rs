@@ -55,13 +55,7 @@ fn main() {
     let mut tally: std::collections::BTreeMap<String, [usize; 3]> = Default::default();
     for (k, (name, path, intrinsics, scale, truth)) in frames.iter().enumerate() {
         let depth = rgbd::load_depth_png(path).unwrap();
-        let frame = DepthFrame {
-            width: depth.width,
-            height: depth.height,
-            depth: &depth.data,
-            depth_scale_m: *scale,
-            intrinsics: *intrinsics,
-        };
+        let frame = DepthFrame::of(&depth, *scale, *intrinsics);
         let det = propose(&frame, &params);
         let mut ms: Vec<f64> = (0..7)
             .map(|_| {

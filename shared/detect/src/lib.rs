@@ -147,6 +147,23 @@ pub struct DepthFrame<'a> {
     pub intrinsics: Intrinsics,
 }
 
+impl<'a> DepthFrame<'a> {
+    /// A loaded depth image with its scale and camera.
+    pub fn of(
+        depth: &'a posepipe_cloud::rgbd::DepthImage,
+        depth_scale_m: f32,
+        intrinsics: Intrinsics,
+    ) -> DepthFrame<'a> {
+        DepthFrame {
+            width: depth.width,
+            height: depth.height,
+            depth: &depth.data,
+            depth_scale_m,
+            intrinsics,
+        }
+    }
+}
+
 /// One object proposal.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Proposal {

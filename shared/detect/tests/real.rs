@@ -14,13 +14,7 @@ fn most_uw_table_objects_are_proposed() {
     for (_, path, truth) in uw_frames() {
         let depth = rgbd::load_depth_png(&path).unwrap();
         let det = propose(
-            &DepthFrame {
-                width: depth.width,
-                height: depth.height,
-                depth: &depth.data,
-                depth_scale_m: 0.001,
-                intrinsics: Intrinsics::UW_KINECT,
-            },
+            &DepthFrame::of(&depth, 0.001, Intrinsics::UW_KINECT),
             &DetectParams::default(),
         );
         let found: Vec<[i32; 4]> = det.proposals.iter().map(|p| p.bbox).collect();
@@ -61,13 +55,7 @@ fn generated_table_tops_are_found_whole() {
         for (im, f) in &scene.frames {
             let depth = rgbd::load_depth_png(scene.depth_path(*im)).unwrap();
             let det = propose(
-                &DepthFrame {
-                    width: depth.width,
-                    height: depth.height,
-                    depth: &depth.data,
-                    depth_scale_m: f.depth_scale_m,
-                    intrinsics: f.intrinsics,
-                },
+                &DepthFrame::of(&depth, f.depth_scale_m, f.intrinsics),
                 &DetectParams::default(),
             );
             let truth: Vec<[i32; 4]> = f

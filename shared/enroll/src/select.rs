@@ -63,13 +63,7 @@ pub fn objects(
         .map(|f| {
             let (rgb, depth) = load(f)?;
             let d = propose(
-                &DepthFrame {
-                    width: depth.width,
-                    height: depth.height,
-                    depth: &depth.data,
-                    depth_scale_m: f.depth_scale_m,
-                    intrinsics: f.intrinsics,
-                },
+                &DepthFrame::of(&depth, f.depth_scale_m, f.intrinsics),
                 detect,
             );
             match (d.plane, d.empty) {

@@ -551,13 +551,7 @@ fn detected_boxes(rgb: &Path) -> anyhow::Result<Vec<[i32; 4]>> {
     let stem = rgb.file_stem().unwrap_or_default().to_string_lossy();
     let path = rgb.with_file_name(format!("{stem}_depth.png"));
     let depth = rgbd::load_depth_png(&path)?;
-    let frame = posepipe_detect::DepthFrame {
-        width: depth.width,
-        height: depth.height,
-        depth: &depth.data,
-        depth_scale_m: 0.001,
-        intrinsics: rgbd::Intrinsics::UW_KINECT,
-    };
+    let frame = posepipe_detect::DepthFrame::of(&depth, 0.001, rgbd::Intrinsics::UW_KINECT);
     let det = posepipe_detect::propose(&frame, &Default::default());
     Ok(det.proposals.iter().map(|p| p.bbox).collect())
 }
