@@ -32,7 +32,8 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use nalgebra::Vector3;
-use posepipe_cloud::rgbd::{self, Intrinsics};
+use posepipe_cloud::rgbd::Intrinsics;
+use posepipe_cloud::synthetic::concat;
 use posepipe_cloud::PointCloud;
 use posepipe_detect::DetectParams;
 use posepipe_modeldb::build::spread;
@@ -774,24 +775,6 @@ pub fn enroll(frames: &[Frame], p: &EnrollParams) -> Result<Enrolled, EnrollErro
     })
 }
 
-fn concat(clouds: &[PointCloud]) -> PointCloud {
-    let mut out = PointCloud::from_points(
-        clouds
-            .iter()
-            .flat_map(|c| c.points.iter().copied())
-            .collect(),
-    );
-    if clouds.iter().all(|c| c.colors.is_some()) {
-        out.colors = Some(
-            clouds
-                .iter()
-                .flat_map(|c| c.colors.iter().flatten().copied())
-                .collect(),
-        );
-    }
-    out
-}
-
 fn mean(points: &[[f32; 3]]) -> [f64; 3] {
     let mut s = [0.0; 3];
     for p in points {
@@ -887,19 +870,6 @@ fn warnings(
         ));
     }
     w
-}
-
-/// Reads the colour and depth of a frame, named in the error.
-pub(crate) fn load(f: &Frame) -> Result<(rgbd::RgbImage, rgbd::DepthImage), String> {
-    let rgb = rgbd::load_color(&f.rgb).map_err(|e| e.to_string())?;
-    let depth = rgbd::load_depth_png(&f.depth).map_err(|e| e.to_string())?;
-    if (rgb.width, rgb.height) != (depth.width, depth.height) {
-        return Err(format!(
-            "{}: colour {}x{} but depth {}x{}",
-            f.label, rgb.width, rgb.height, depth.width, depth.height
-        ));
-    }
-    Ok((rgb, depth))
 }
 
 #[cfg(test)]

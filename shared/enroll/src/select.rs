@@ -8,7 +8,9 @@ use posepipe_cloud::PointCloud;
 use posepipe_detect::{box_iou, propose, DepthFrame, DetectParams, Proposal};
 use rayon::prelude::*;
 
-use crate::{load, EnrollError, Frame};
+use posepipe_cloud::rgbd;
+
+use crate::{EnrollError, Frame};
 
 /// A later frame's object is at most this much larger or smaller than the first's (3-D size):
 /// a turning object's box changes with its side, a neighbouring object's rarely this little.
@@ -172,6 +174,19 @@ fn surroundings(
     let mut out = PointCloud::from_points(pts);
     out.colors = Some(cols);
     out
+}
+
+/// Reads the colour and depth of a frame, named in the error.
+fn load(f: &Frame) -> Result<(rgbd::RgbImage, rgbd::DepthImage), String> {
+    let rgb = rgbd::load_color(&f.rgb).map_err(|e| e.to_string())?;
+    let depth = rgbd::load_depth_png(&f.depth).map_err(|e| e.to_string())?;
+    if (rgb.width, rgb.height) != (depth.width, depth.height) {
+        return Err(format!(
+            "{}: colour {}x{} but depth {}x{}",
+            f.label, rgb.width, rgb.height, depth.width, depth.height
+        ));
+    }
+    Ok((rgb, depth))
 }
 
 /// The proposal whose box centre is nearest `to`, among those within [`SIZE_RATIO`] of
