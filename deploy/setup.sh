@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Installs what posepipe needs beyond cargo into a project-local folder, idempotently:
-#   .posepipe/venv      Python venv: numpy, onnx, onnxruntime, iceoryx2, pyrealsense2
+#   .posepipe/venv      Python venv: numpy, onnx, onnxruntime, iceoryx2, pyrealsense2, rerun-sdk
 #                       (deploy/requirements.txt)
 #   libusb-1.0          the system library pyrealsense2 loads: apt-get when run as root and
 #                       missing, else the command to run is printed

@@ -2,7 +2,8 @@
 # The README's test command. Every phase shares one build, the release profile that the
 # README's `cargo build --release` makes, so after that build only the test harnesses compile:
 #   setup         deploy/setup.sh                   (models, ONNX Runtime; instant when done)
-#   build         cargo build --release             (a no-op after the README's build)
+#   build         cargo build --release --features posepipe-cli/rerun
+#                                                   (a no-op after the README's build)
 #   test-build    cargo test --release --no-run     the test harnesses, on the same build
 #   test          cargo test --release              every unit, integration and doc test,
 #                                                   the Zenoh bridge's two-domain test included
@@ -60,7 +61,11 @@ summary() {
 }
 
 phase setup ./deploy/setup.sh
-phase build cargo build --release
-phase test-build cargo test --release --no-run
-phase test cargo test --release -- "$@"
+# The README's build, Rerun included; the tests add posepipe-viewer's own (a member outside the
+# default ones, so a build without the feature never compiles it).
+features=(--features posepipe-cli/rerun)
+tested=(--workspace --exclude posepipe-bench "${features[@]}")
+phase build cargo build --release "${features[@]}"
+phase test-build cargo test --release "${tested[@]}" --no-run
+phase test cargo test --release "${tested[@]}" -- "$@"
 summary

@@ -358,6 +358,20 @@ pub enum Tracked {
 }
 
 impl Tracked {
+    /// Its name in records (`results.jsonl`'s `tracking`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Tracked::Tracked => "tracked",
+            Tracked::New => "new",
+            Tracked::Check => "check",
+            Tracked::Recovered => "recovered",
+            Tracked::Lost => "lost",
+            Tracked::Confirmed => "confirmed",
+            Tracked::Suspended => "suspended",
+            Tracked::Deferred => "deferred",
+        }
+    }
+
     pub fn from_u32(v: u32) -> Option<Tracked> {
         [
             Self::Tracked,
@@ -757,5 +771,16 @@ mod tests {
         }
         assert!(ObjectState::from_u32(0).is_none());
         assert_eq!(JobStatus::from_u32(3), Some(JobStatus::Failed));
+    }
+
+    #[test]
+    fn a_tracked_name_is_its_name_in_records() {
+        for v in 1..=8 {
+            let t = Tracked::from_u32(v).unwrap();
+            assert_eq!(
+                serde_json::to_string(&t).unwrap(),
+                format!("\"{}\"", t.name())
+            );
+        }
     }
 }

@@ -80,6 +80,26 @@ fn rgb_byte_of_bgr(bgr: &[u8], colour: usize, i: usize) -> u8 {
     }
 }
 
+/// Camera frame `c` with its `payload` as a frame message into `out` (RGB8 then depth, the
+/// camera's counter as `im_id`, as the frame-source sends it), for a reader of the camera
+/// service beside the frame-source (`posepipe view`).
+pub fn frame_message_of(
+    c: &CameraFrame,
+    payload: &[u8],
+    taken_ns: u64,
+    out: &mut Vec<u8>,
+) -> FrameHeader {
+    let colour = c.width as usize * c.height as usize * 3;
+    out.clear();
+    match ColorFormat::from_u32(c.color_format) {
+        Some(ColorFormat::Bgr8) if payload.len() >= colour => {
+            out.extend((0..payload.len()).map(|i| rgb_byte_of_bgr(payload, colour, i)))
+        }
+        _ => out.extend_from_slice(payload),
+    }
+    frame_header(c.seq, c, taken_ns)
+}
+
 struct CameraSource<'a> {
     node: &'a Node,
     input: SliceInput<CameraFrame, u8>,
@@ -248,6 +268,35 @@ mod tests {
             .map(|i| rgb_byte_of_bgr(&bgr, 6, i))
             .collect();
         assert_eq!(out, [3, 2, 1, 6, 5, 4, 7, 8, 9, 10]);
+    }
+
+    #[test]
+    fn a_camera_frame_read_beside_the_source_is_the_frame_it_sends() {
+        let c = CameraFrame {
+            seq: (7u64 << 32) | 5,
+            clock: CaptureClock::Device as u32,
+            color_format: ColorFormat::Bgr8 as u32,
+            width: 2,
+            height: 1,
+            intrinsics: [500.0, 500.0, 1.0, 0.5],
+            depth_scale_m: 0.001,
+            ..Default::default()
+        };
+        let mut out = Vec::new();
+        let h = frame_message_of(&c, &[1, 2, 3, 4, 5, 6, 7, 8, 9, 10], 99, &mut out);
+        assert_eq!(out, [3, 2, 1, 6, 5, 4, 7, 8, 9, 10]);
+        // The counter's low 32 bits name it, as in the records.
+        assert_eq!(
+            (h.im_id, h.width, h.height, h.depth_scale_m),
+            (5, 2, 1, 0.001)
+        );
+        assert_eq!(h.trace.at(Point::Capture), Some(99));
+        let rgb = CameraFrame {
+            color_format: ColorFormat::Rgb8 as u32,
+            ..c
+        };
+        frame_message_of(&rgb, &[1, 2, 3, 4, 5, 6, 7, 8, 9, 10], 99, &mut out);
+        assert_eq!(out, [1, 2, 3, 4, 5, 6, 7, 8, 9, 10]);
     }
 
     #[test]

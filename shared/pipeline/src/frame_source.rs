@@ -48,6 +48,17 @@ pub enum FrameRef<'a> {
     },
 }
 
+impl FrameRef<'_> {
+    /// The `(scene_id, im_id)` its frame message carries (a recording's pair: scene 0, its
+    /// index).
+    pub fn ids(&self) -> (u32, u32) {
+        match self {
+            FrameRef::Bop { scene, im, .. } => (scene.id, *im),
+            FrameRef::Pair { index, .. } => (0, *index),
+        }
+    }
+}
+
 impl Replay {
     pub fn open(cfg: &Config) -> Result<Replay, StageError> {
         let src = &cfg.source;

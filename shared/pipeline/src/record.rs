@@ -129,6 +129,13 @@ pub struct ResultFields {
     /// With tracking: where the pose came from.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tracking: Option<Tracked>,
+    /// With tracking: the object's track.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub track_id: Option<u64>,
+    /// The coarse candidate poses of the chosen view stage 3 started from (row-major 4x4,
+    /// metres, best first), for looking at a run (`--rerun`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub coarse_candidates: Vec<Vec<f64>>,
 }
 
 pub use posepipe_ipc::msg::Tracked;
@@ -217,6 +224,8 @@ impl ObjectRecord {
             icp_ms: r.icp_ns as f64 / 1e6,
             camera_from_model: r.camera_from_model.to_vec(),
             tracking: Tracked::from_u32(r.tracking),
+            track_id: (r.track_id != 0).then_some(r.track_id),
+            coarse_candidates: r.candidates().iter().map(|c| c.to_vec()).collect(),
         });
     }
 
@@ -244,6 +253,8 @@ impl ObjectRecord {
             icp_ms: 0.0,
             camera_from_model: Vec::new(),
             tracking: None,
+            track_id: None,
+            coarse_candidates: Vec::new(),
         });
     }
 

@@ -69,7 +69,17 @@ fn camera_run_accounts_for(
     let s = summary(run);
     let (sent, replaced) = camera_frames(&s);
     assert_eq!(sent + replaced, frames, "{s}");
-    assert_eq!(s["frames_received"], sent, "{s}");
+    // A camera run serves the newest frame (`source.overload = "newest"`): the frames it
+    // passed over are counted, by reason, with those it received.
+    let dropped = &s["frames_dropped"];
+    let count = |v: &serde_json::Value| v.as_u64().unwrap();
+    assert_eq!(
+        count(&s["frames_received"])
+            + count(&dropped["stale"])
+            + count(&dropped["classifier_input_queue"]),
+        sent,
+        "{s}"
+    );
     assert_none_lost_or_refused(&s);
     // What the run saw of the camera: one setting, every frame it took, as published.
     let seen = &s["camera"];

@@ -91,3 +91,54 @@ pub fn camera_arg(format: Format, camera: Option<&[f32]>) -> anyhow::Result<Opti
         }
     }
 }
+
+/// `--rerun FILE.rrd` / `--rerun-connect ADDR`: a Rerun recording of the run (eval, launch).
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct RerunArgs {
+    /// Write a Rerun recording of the run: per frame the images, boxes, scene crops and the
+    /// chosen stored view under the estimated (and true) pose, stage times (`rerun FILE`
+    /// opens it; entity paths in the README).
+    #[arg(long, value_name = "FILE.rrd")]
+    pub rerun: Option<std::path::PathBuf>,
+    /// Stream the recording to a running Rerun viewer instead, at its gRPC proxy address
+    /// (`rerun+http://127.0.0.1:9876/proxy` for one started with `rerun`).
+    #[arg(long, value_name = "ADDR", conflicts_with = "rerun")]
+    pub rerun_connect: Option<String>,
+}
+
+impl RerunArgs {
+    pub fn wanted(&self) -> bool {
+        self.rerun.is_some() || self.rerun_connect.is_some()
+    }
+
+    /// Refuses a recording this build cannot make.
+    pub fn check(&self) -> anyhow::Result<()> {
+        if self.wanted() && !cfg!(feature = "rerun") {
+            bail!("{NO_RERUN}");
+        }
+        Ok(())
+    }
+}
+
+/// Why a build without the `rerun` feature refuses a recording.
+pub const NO_RERUN: &str = "this posepipe was built without Rerun: build it with `cargo build --release --features posepipe-cli/rerun` (README, \"See what it sees\")";
+
+/// `posepipe view`'s arguments.
+#[derive(clap::Args)]
+pub struct ViewArgs {
+    /// The run's launch config: its run name, source (where the frames' images are read) and
+    /// database (the stored views drawn under the poses).
+    pub config: std::path::PathBuf,
+    /// Write the recording to this .rrd file instead of a viewer.
+    #[arg(long, value_name = "FILE.rrd")]
+    pub save: Option<std::path::PathBuf>,
+    /// Stream to the viewer at this gRPC proxy address instead of spawning one
+    /// (`rerun+http://HOST:9876/proxy`).
+    #[arg(long, value_name = "ADDR", conflicts_with = "save")]
+    pub connect: Option<String>,
+}
+
+/// The Rerun viewer `deploy/setup.sh` installs (PyPI `rerun-sdk`, the crate's version).
+pub fn rerun_viewer() -> std::path::PathBuf {
+    posepipe_vision::home::home().join("venv/bin/rerun")
+}

@@ -8,7 +8,8 @@
 //! would in use. It prints each report and one table of the runs beside the paper's own
 //! figures, and writes the evaluations and one PR plot with every curve under `<out>/eval`.
 //! Last, a 30 Hz hand-held sequence is evaluated per frame and tracked (`eval --track`), side
-//! by side.
+//! by side. Built with Rerun (feature `rerun`), it writes `<out>/demo.rrd`: each evaluation of
+//! the test scenes (not the one-thread repeats) and the tracked sequence, under its name.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -49,6 +50,79 @@ pub struct Args {
     /// Frames per scene of the 30 Hz sequence.
     #[arg(long, default_value_t = 20)]
     pub sequence_frames: usize,
+}
+
+/// The demo's one Rerun recording (feature `rerun`): each evaluation under its own name.
+struct Recording {
+    path: PathBuf,
+    #[cfg(feature = "rerun")]
+    viewer: posepipe_viewer::Viewer,
+}
+
+impl Recording {
+    fn open(path: PathBuf) -> anyhow::Result<Option<Recording>> {
+        #[cfg(feature = "rerun")]
+        {
+            let target = posepipe_viewer::Target::File(path.clone());
+            let viewer = posepipe_viewer::Viewer::open("posepipe-demo", &target)?;
+            Ok(Some(Recording { path, viewer }))
+        }
+        #[cfg(not(feature = "rerun"))]
+        {
+            let _ = path;
+            Ok(None)
+        }
+    }
+
+    /// Evaluation `name`, its frames recorded.
+    fn eval(
+        &mut self,
+        name: &str,
+        args: &eval::Args,
+    ) -> anyhow::Result<posepipe_eval::evaluate::Evaluation> {
+        #[cfg(feature = "rerun")]
+        {
+            let viewer = &mut self.viewer;
+            let mut record =
+                |cfg: &posepipe_pipeline::Config,
+                 records: &[posepipe_pipeline::record::ObjectRecord],
+                 scored: &[posepipe_eval::evaluate::ObjectEval]| {
+                    viewer.set_prefix(name)?;
+                    crate::rerun::eval_recording(viewer, cfg, records, scored)?;
+                    Ok(())
+                };
+            eval::bop_recorded(args, Some(&mut record))
+        }
+        #[cfg(not(feature = "rerun"))]
+        {
+            let _ = name;
+            eval::bop(args)
+        }
+    }
+
+    fn finish(self) -> anyhow::Result<()> {
+        #[cfg(feature = "rerun")]
+        self.viewer.finish()?;
+        println!(
+            "\nRerun recording of the evaluations: {} (open it: {} {})",
+            self.path.display(),
+            crate::args::rerun_viewer().display(),
+            self.path.display()
+        );
+        Ok(())
+    }
+}
+
+/// Evaluation `name`, into the recording where there is one.
+fn evaluate(
+    recording: &mut Option<Recording>,
+    name: &str,
+    args: &eval::Args,
+) -> anyhow::Result<posepipe_eval::evaluate::Evaluation> {
+    match recording {
+        Some(r) => r.eval(name, args),
+        None => eval::bop(args),
+    }
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -104,6 +178,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         clf_path.display()
     );
     let total = Instant::now();
+    let mut recording = Recording::open(args.out.join("demo.rrd"))?;
     let mut runs = Vec::new();
     let mut annotated = Vec::new();
     // The paper's protocol (its budgets and rules, one thread) and posepipe's defaults with
@@ -123,7 +198,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         (ours, ransac, Boxes::Detected, None, "ransac-detected"),
     ] {
         let out = args.out.join("eval").join(name);
-        let ev = eval::bop(&eval::Args {
+        let eval_args = eval::Args {
             protocol,
             method: Some(method),
             boxes,
@@ -131,7 +206,12 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             out: out.clone(),
             overlays: if threads.is_some() { 0 } else { args.overlays },
             ..eval_args(&data, &db_path, &clf_path, args.seed)
-        })?;
+        };
+        // The one-thread repeats make the same poses: not recorded twice.
+        let ev = match threads {
+            Some(_) => eval::bop(&eval_args)?,
+            None => evaluate(&mut recording, name, &eval_args)?,
+        };
         if threads.is_some() {
             runs.push((name, ev.metrics));
             continue;
@@ -170,8 +250,11 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         .and_then(|(_, m)| m.add_recall)
         .unwrap_or(f64::NAN);
     enrolled_object(&args, &data, &db, &clf_path, &annotated, annotated_recall)?;
-    tracked_sequence(&args, &db_path, &clf_path)?;
+    tracked_sequence(&args, &db_path, &clf_path, &mut recording)?;
     println!("evaluations took {:.1} s", total.elapsed().as_secs_f64());
+    if let Some(r) = recording {
+        r.finish()?;
+    }
     Ok(if runs.iter().all(|(_, m)| m.objects > 0) {
         ExitCode::SUCCESS
     } else {
@@ -283,6 +366,7 @@ fn eval_args(
         classify_per_frame: None,
         fps: None,
         target: None,
+        rerun: Default::default(),
     }
 }
 
@@ -292,6 +376,7 @@ fn tracked_sequence(
     args: &Args,
     db: &std::path::Path,
     clf: &std::path::Path,
+    recording: &mut Option<Recording>,
 ) -> anyhow::Result<()> {
     let data = args.out.join("synth-sequence");
     generate(
@@ -308,11 +393,16 @@ fn tracked_sequence(
     let mut rows = Vec::new();
     for (name, track) in [("per-frame", false), ("tracked", true)] {
         let out = args.out.join("eval/sequence").join(name);
-        let ev = eval::bop(&eval::Args {
+        let eval_args = eval::Args {
             out: out.clone(),
             track,
             ..eval_args(&data, db, clf, args.seed)
-        })?;
+        };
+        // The tracked run is recorded (the per-frame one's frames are the same images).
+        let ev = match track {
+            true => evaluate(recording, "sequence-tracked", &eval_args)?,
+            false => eval::bop(&eval_args)?,
+        };
         println!("\n== sequence, {name} ({}) ==", out.display());
         print!("{}", eval::report::console(&ev.metrics));
         rows.push((name, ev.metrics));

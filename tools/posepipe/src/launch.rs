@@ -24,6 +24,8 @@ pub struct LaunchArgs {
     /// stage and of capture -> published (read from the run's published results).
     #[arg(long)]
     pub stats: bool,
+    #[command(flatten)]
+    pub rerun: crate::args::RerunArgs,
 }
 
 pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
@@ -47,6 +49,7 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
         }
         None => None,
     };
+    args.rerun.check()?;
     if args.dry_run {
         print!("{}", posepipe_launch::dry_run(&config)?);
         return Ok(ExitCode::SUCCESS);
@@ -66,6 +69,16 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
                     posepipe_launch::stats::watch(run, results, camera, every, stop, print)
                 {
                     eprintln!("stats: {e}");
+                }
+            });
+        }
+        #[cfg(feature = "rerun")]
+        if let Some(target) = crate::rerun::target(&args.rerun) {
+            let cfg = posepipe_pipeline::Config::load(&config)?;
+            let stop = &stop;
+            scope.spawn(move || {
+                if let Err(e) = crate::rerun::watch(&cfg, &target, stop) {
+                    eprintln!("rerun: {e:#}");
                 }
             });
         }

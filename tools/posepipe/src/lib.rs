@@ -12,6 +12,8 @@ mod info;
 mod launch;
 mod register;
 mod replay;
+#[cfg(feature = "rerun")]
+pub mod rerun;
 mod synth;
 
 use std::process::ExitCode;
@@ -63,6 +65,9 @@ enum Command {
     /// The README's main command: generate the default data, build the database, run stages 2
     /// and 3 on every annotated test object and report accuracy and time.
     Demo(demo::Args),
+    /// Watch a live run in Rerun: its published results with each frame's images, boxes,
+    /// scene crops and posed stored views, in a spawned viewer, one at an address, or a file.
+    View(args::ViewArgs),
 }
 
 /// The `posepipe` program.
@@ -88,6 +93,7 @@ pub fn main() -> ExitCode {
         Command::Launch(args) => launch::launch(args),
         Command::Profile(args) => launch::profile(args),
         Command::Replay(args) => replay::run(args),
+        Command::View(args) => view(args),
     };
     match result {
         Ok(code) => code,
@@ -95,6 +101,16 @@ pub fn main() -> ExitCode {
             eprintln!("error: {}", one_line(&e));
             ExitCode::FAILURE
         }
+    }
+}
+
+fn view(args: args::ViewArgs) -> anyhow::Result<ExitCode> {
+    #[cfg(feature = "rerun")]
+    return rerun::view(args);
+    #[cfg(not(feature = "rerun"))]
+    {
+        let _ = args;
+        anyhow::bail!("{}", args::NO_RERUN)
     }
 }
 

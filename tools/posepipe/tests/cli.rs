@@ -262,6 +262,270 @@ fn demo_runs_stages_two_and_three_on_generated_data() {
         "{err}"
     );
     assert_eq!(err.trim().lines().count(), 1, "{err}");
+    rerun_recordings_hold_every_frame_and_posed_object(&out_dir);
+}
+
+/// `.posepipe`, as the binary finds it.
+fn install_home() -> std::path::PathBuf {
+    std::env::var_os("POSEPIPE_HOME")
+        .map(Into::into)
+        .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.posepipe"))
+}
+
+/// `rerun rrd ARGS` of the viewer deploy/setup.sh installs (its config, analytics included,
+/// kept in `dir`), and the rows each entity's chunks hold, from `rrd print`'s summary lines
+/// (`Chunk(..) with N rows (..) - /entity - data columns: [..]`).
+#[cfg(feature = "rerun")]
+fn rrd_entities(
+    dir: &std::path::Path,
+    rrd: &std::path::Path,
+) -> std::collections::BTreeMap<String, (u64, String)> {
+    let rerun = install_home().join("venv/bin/rerun");
+    assert!(
+        rerun.is_file(),
+        "{} missing (run deploy/setup.sh)",
+        rerun.display()
+    );
+    let run = |args: &[&str]| {
+        let out = Command::new(&rerun)
+            .args(args)
+            .arg(rrd)
+            .env("XDG_CONFIG_HOME", dir)
+            .env("XDG_DATA_HOME", dir)
+            .output()
+            .expect("rerun runs");
+        let text = String::from_utf8_lossy(&out.stdout).to_string()
+            + &String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success(),
+            "rerun {args:?} {}: {text}",
+            rrd.display()
+        );
+        text
+    };
+    let verified = run(&["rrd", "verify"]);
+    assert!(verified.contains("verified without error"), "{verified}");
+    let mut rows = std::collections::BTreeMap::new();
+    for line in run(&["rrd", "print"]).lines() {
+        let Some(rest) = line.strip_prefix("Chunk(") else {
+            continue;
+        };
+        let n: u64 = rest
+            .split(" with ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{line}"));
+        let mut parts = rest.split(" - ");
+        let (entity, columns) = (parts.nth(1).unwrap(), parts.next().unwrap_or(""));
+        let e: &mut (u64, String) = rows.entry(entity.to_string()).or_default();
+        e.0 += n;
+        e.1 += columns;
+    }
+    rows
+}
+
+/// The demo's one recording of its evaluations, and `eval --rerun`: a file `rerun rrd verify`
+/// accepts, with an image, depth and boxes for every frame and, for every object the stages
+/// registered, its crop, the chosen view under the estimated pose and under the true one.
+#[cfg(feature = "rerun")]
+fn rerun_recordings_hold_every_frame_and_posed_object(out_dir: &std::path::Path) {
+    let rows = rrd_entities(out_dir, &out_dir.join("demo.rrd"));
+    for run in [
+        "paper-ransac",
+        "ransac",
+        "fgr",
+        "ransac-detected",
+        "sequence-tracked",
+    ] {
+        for e in [
+            "world/camera/image",
+            "world/camera/depth",
+            "world/camera/image/boxes",
+        ] {
+            let path = format!("/{run}/{e}");
+            assert!(rows.get(&path).is_some_and(|r| r.0 > 0), "{path}: {rows:?}");
+        }
+    }
+    assert!(!rows.keys().any(|k| k.contains("1-thread")), "{rows:?}");
+
+    let (data, db, clf) = (
+        out_dir.join("synth"),
+        out_dir.join("models.ppdb"),
+        out_dir.join("classifier.json"),
+    );
+    let eval_out = out_dir.join("eval-rerun");
+    let rrd = out_dir.join("run.rrd");
+    let out = posepipe(&[
+        "eval",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--db",
+        db.to_str().unwrap(),
+        "--classifier",
+        clf.to_str().unwrap(),
+        "--out",
+        eval_out.to_str().unwrap(),
+        "--rerun",
+        rrd.to_str().unwrap(),
+    ]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = rrd_entities(out_dir, &rrd);
+    let objects: Vec<serde_json::Value> = std::fs::read_to_string(eval_out.join("results.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let frames: std::collections::BTreeSet<u64> =
+        objects.iter().map(|o| o["seq"].as_u64().unwrap()).collect();
+    assert!(
+        text.contains(&format!("rerun: {} frames written", frames.len())),
+        "{text}"
+    );
+    let count = |e: &str| rows.get(e).map_or(0, |r| r.0);
+    let columns = |e: &str| rows.get(e).map_or(String::new(), |r| r.1.clone());
+    for e in [
+        "/world/camera",
+        "/world/camera/image",
+        "/world/camera/depth",
+        "/world/camera/image/boxes",
+        "/world/camera/image/truth",
+        "/plots/frame/classify_ms",
+    ] {
+        assert_eq!(count(e), frames.len() as u64, "{e}: {rows:?}");
+    }
+    assert!(
+        columns("/world/camera/image").contains("EncodedImage:"),
+        "{rows:?}"
+    );
+    assert!(
+        columns("/world/camera/image/boxes").contains("Boxes2D:"),
+        "{rows:?}"
+    );
+    // Per object index: every object of that index has its text and crop; every found one
+    // its posed view; every annotated one its true pose.
+    let mut by_index: std::collections::BTreeMap<u64, (u64, u64)> = Default::default();
+    for o in &objects {
+        let e = by_index
+            .entry(o["obj_index"].as_u64().unwrap())
+            .or_default();
+        e.0 += 1;
+        e.1 += (o["status"] == "found") as u64;
+    }
+    let found: u64 = by_index.values().map(|v| v.1).sum();
+    assert!(found > 0, "{objects:?}");
+    for (i, (n, found)) in by_index {
+        let at = format!("/world/objects/{i}");
+        assert_eq!(count(&at), n, "{at}: {rows:?}");
+        assert_eq!(count(&format!("{at}/crop")), n, "{at}/crop: {rows:?}");
+        assert_eq!(count(&format!("{at}/truth")), n, "{at}/truth: {rows:?}");
+        assert_eq!(
+            count(&format!("{at}/estimate")),
+            found,
+            "{at}/estimate: {rows:?}"
+        );
+        assert_eq!(count(&format!("{at}/estimate/view")), found, "{rows:?}");
+        if found > 0 {
+            assert!(
+                columns(&format!("{at}/estimate")).contains("Transform3D:"),
+                "{rows:?}"
+            );
+            assert!(
+                columns(&format!("{at}/estimate/view")).contains("Points3D:"),
+                "{rows:?}"
+            );
+            assert!(count(&format!("{at}/candidates/0")) > 0, "{rows:?}");
+        }
+    }
+    a_live_run_is_recorded_as_it_goes(out_dir);
+}
+
+/// `launch --rerun`: a live run's published results with their frames, the newest shown and
+/// every other frame counted as skipped.
+#[cfg(feature = "rerun")]
+fn a_live_run_is_recorded_as_it_goes(out_dir: &std::path::Path) {
+    let cfg = out_dir.join("live.toml");
+    let path = |p: &str| out_dir.join(p).display().to_string();
+    std::fs::write(
+        &cfg,
+        format!(
+            "run = \"rerun-live-{}\"\n[source]\ndataset = \"{}\"\nsplit = \"test\"\nfps = 5.0\n\
+             [classifier]\nmodel = \"{}\"\n[coarse]\ndb = \"{}\"\nworkers = 1\n[sink]\nout = \"{}\"\n",
+            std::process::id(),
+            path("synth"),
+            path("classifier.json"),
+            path("models.ppdb"),
+            path("live-sink"),
+        ),
+    )
+    .unwrap();
+    let rrd = out_dir.join("live.rrd");
+    let out = posepipe(&[
+        "launch",
+        cfg.to_str().unwrap(),
+        "--rerun",
+        rrd.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    // "rerun: N frames shown to FILE, M skipped to keep up (K without their image)"
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("rerun: "))
+        .unwrap_or_else(|| panic!("{err}"));
+    let number_before = |word: &str| -> u64 {
+        let head = &line[..line.find(word).unwrap_or_else(|| panic!("{word}: {line}"))];
+        let n = head.trim_end().rsplit([' ', '(']).next().unwrap();
+        n.parse().unwrap_or_else(|_| panic!("{word}: {line}"))
+    };
+    let (shown, skipped, without_image) = (
+        number_before(" frames shown"),
+        number_before(" skipped to keep up"),
+        number_before(" without their image"),
+    );
+    assert!(!line.contains("stopped before"), "{line}");
+    let summary: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.join("live-sink/summary.json")).unwrap(),
+    )
+    .unwrap();
+    let frames = summary["frames_received"].as_u64().unwrap();
+    assert_eq!(shown + skipped, frames, "{line}: {summary}");
+    assert!(shown > 0 && without_image == 0, "{line}");
+    let rows = rrd_entities(out_dir, &rrd);
+    let count = |e: &str| rows.get(e).map_or(0, |r| r.0);
+    assert_eq!(count("/world/camera/image"), shown, "{rows:?}");
+    assert_eq!(count("/world/camera/image/boxes"), shown, "{rows:?}");
+    assert!(
+        rows.keys().any(|k| k.ends_with("/estimate/view")),
+        "{rows:?}"
+    );
+}
+
+/// A build without Rerun refuses a recording, naming the feature.
+#[cfg(not(feature = "rerun"))]
+fn rerun_recordings_hold_every_frame_and_posed_object(out_dir: &std::path::Path) {
+    let out = posepipe(&[
+        "eval",
+        "--dataset",
+        out_dir.join("synth").to_str().unwrap(),
+        "--db",
+        out_dir.join("models.ppdb").to_str().unwrap(),
+        "--out",
+        out_dir.join("eval-rerun").to_str().unwrap(),
+        "--rerun",
+        out_dir.join("run.rrd").to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("--features posepipe-cli/rerun"),
+        "{err}"
+    );
+    assert!(!out_dir.join("demo.rrd").exists());
 }
 
 #[test]
@@ -520,10 +784,7 @@ fn synth_then_build_db_and_their_errors() {
 
 /// The models deploy/setup.sh installs, or None (skip) unless POSEPIPE_REQUIRE_MODELS=1.
 fn models_installed() -> bool {
-    let home = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.posepipe");
-    let home = std::env::var_os("POSEPIPE_HOME")
-        .map(Into::into)
-        .unwrap_or(home);
+    let home = install_home();
     let ok = home.join("models/efficientnet-lite0.onnx").exists();
     if !ok && std::env::var("POSEPIPE_REQUIRE_MODELS").as_deref() == Ok("1") {
         panic!(

@@ -29,7 +29,7 @@ use posepipe_pipeline::{inprocess, Config};
 use posepipe_registration::pipeline::CoarseMethod;
 use posepipe_vision::{Classifier, PixelBox};
 
-use crate::args::IcpArg;
+use crate::args::{IcpArg, RerunArgs};
 
 /// Where the boxes come from.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -185,6 +185,8 @@ pub struct Args {
     /// others are classified only. metrics.json adds the target's own recall.
     #[arg(long)]
     pub target: Option<String>,
+    #[command(flatten)]
+    pub rerun: RerunArgs,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -340,11 +342,29 @@ fn write_lines<T: serde::Serialize>(path: &Path, rows: &[T]) -> anyhow::Result<(
     std::fs::write(path, text).with_context(|| format!("writing {}", path.display()))
 }
 
+/// What hears an evaluation's scored records (the demo's one recording of its evaluations).
+pub type Recorder<'a> = &'a mut dyn FnMut(
+    &Config,
+    &[ObjectRecord],
+    &[posepipe_eval::evaluate::ObjectEval],
+) -> anyhow::Result<()>;
+
 /// A BOP evaluation with every file written.
 pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
+    bop_recorded(args, None)
+}
+
+/// [`bop`], `record` hearing the scored records.
+pub fn bop_recorded(args: &Args, record: Option<Recorder>) -> anyhow::Result<Evaluation> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let cfg = config(args)?;
+    args.rerun.check()?;
+    // Opened before the run, so a viewer that is not there is said at once.
+    #[cfg(feature = "rerun")]
+    let mut viewer = crate::rerun::target(&args.rerun)
+        .map(|t| posepipe_viewer::Viewer::open("posepipe-eval", &t).map(|v| (v, t)))
+        .transpose()?;
     if args.stage_threads.is_some() && (args.processes || args.results.is_some()) {
         bail!("--stage-threads sets the threads of a run in this process; leave it out with --processes or --results");
     }
@@ -466,6 +486,15 @@ pub fn bop(args: &Args) -> anyhow::Result<Evaluation> {
         ));
     }
     write_lines(&args.out.join("objects.jsonl"), &objects)?;
+    #[cfg(feature = "rerun")]
+    if let Some((mut viewer, target)) = viewer.take() {
+        let frames = crate::rerun::eval_recording(&mut viewer, &cfg, &records, &objects)?;
+        viewer.finish()?;
+        println!("rerun: {frames} frames written to {target}");
+    }
+    if let Some(record) = record {
+        record(&cfg, &records, &objects)?;
+    }
     let mut plots = Vec::new();
     // A tracked run has no curve (its note says why).
     if !metrics.pr_curve.is_empty() {
@@ -628,6 +657,8 @@ fn unsupported_on_uw_scenes(args: &Args) -> Vec<&'static str> {
         ("--target", args.target.is_some()),
         ("--fps", args.fps.is_some()),
         ("--overlays", args.overlays > 0),
+        ("--rerun", args.rerun.rerun.is_some()),
+        ("--rerun-connect", args.rerun.rerun_connect.is_some()),
         ("--every-n-frames", args.every_n_frames.is_some()),
         ("--box-pixels", args.box_pixels),
         ("--min-score", args.min_score.is_some()),
