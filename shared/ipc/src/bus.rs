@@ -253,10 +253,66 @@ pub fn iceoryx2_config() -> Result<&'static Config, BusError> {
         .map_err(|e| BusError::Config { message: e.clone() })
 }
 
+/// How old an empty, write-only shared-memory file must be to count as abandoned.
+pub const ABANDONED_AFTER: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Where POSIX shared memory lives on Linux (iceoryx2's `ipc` services use it).
+const SHM_DIR: &str = "/dev/shm";
+
+/// Removes the shared-memory files of this process's iceoryx2 prefix that a process killed
+/// while creating them left empty and write-only (iceoryx2's mark of a file not yet
+/// initialized), once older than `min_age` (a live creator sizes and opens its file within
+/// microseconds). iceoryx2 0.10 waits forever to open such a file, and with it every node
+/// that cleans up after the dead one (a restarted worker at its start, the launcher at its
+/// end). Returns how many were removed.
+pub fn remove_abandoned_shm(min_age: std::time::Duration) -> usize {
+    let Ok(config) = iceoryx2_config() else {
+        return 0;
+    };
+    let prefix = config.global.prefix.to_string();
+    remove_abandoned_in(std::path::Path::new(SHM_DIR), &prefix, min_age)
+}
+
+fn remove_abandoned_in(dir: &std::path::Path, prefix: &str, min_age: std::time::Duration) -> usize {
+    use std::os::unix::fs::PermissionsExt;
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for e in entries.flatten() {
+        let name = e.file_name();
+        if !name.to_string_lossy().starts_with(prefix) {
+            continue;
+        }
+        let Ok(meta) = e.metadata() else { continue };
+        let unreadable = meta.permissions().mode() & 0o400 == 0;
+        let old = meta
+            .modified()
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age >= min_age);
+        if meta.is_file() && meta.len() == 0 && unreadable && old {
+            match std::fs::remove_file(e.path()) {
+                Ok(()) => {
+                    tracing::warn!(
+                        "removed {}: empty shared memory a killed process left half-made",
+                        e.path().display()
+                    );
+                    removed += 1;
+                }
+                Err(err) => tracing::warn!("{}: {err}; left", e.path().display()),
+            }
+        }
+    }
+    removed
+}
+
 /// Removes the shared memory of run `run`'s processes that died without cleaning up (kill -9,
 /// crash): its nodes are named `<run>-<stage>`. Other applications' dead nodes, and other
 /// runs', are left to their owners. Returns how many dead nodes were cleaned.
 pub fn clean_stale(run: &str) -> usize {
+    // First what would make the clean-up wait forever.
+    remove_abandoned_shm(ABANDONED_AFTER);
     let prefix = format!("{run}-");
     let mut cleaned = 0;
     let Ok(config) = iceoryx2_config() else {
@@ -308,6 +364,33 @@ pub fn live_nodes(run: &str) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn only_old_empty_write_only_files_of_the_prefix_are_abandoned() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let make = |name: &str, mode: u32, bytes: &[u8]| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, bytes).unwrap();
+            std::fs::set_permissions(&p, std::fs::Permissions::from_mode(mode)).unwrap();
+        };
+        make("pp9_a.connection", 0o200, b""); // killed between creating and sizing it
+        make("pp9_b.connection", 0o600, b""); // readable: initialized
+        make("pp9_c.connection", 0o200, b"x"); // sized
+        make("other_d.connection", 0o200, b""); // another prefix
+        let young = std::time::Duration::from_secs(3600);
+        assert_eq!(remove_abandoned_in(dir.path(), "pp9_", young), 0);
+        assert_eq!(
+            remove_abandoned_in(dir.path(), "pp9_", std::time::Duration::ZERO),
+            1
+        );
+        let left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert!(!left.contains(&"pp9_a.connection".to_string()), "{left:?}");
+        assert_eq!(left.len(), 3, "{left:?}");
+    }
     use std::os::unix::fs::PermissionsExt;
 
     #[test]

@@ -479,6 +479,12 @@ pub struct PoseResult {
     /// the scene crop's, dense nearest neighbours within the coarse inlier distance.
     pub coarse_fitness: f32,
     pub coarse_dense_rmse: f32,
+    /// The chosen view's colour agreement at its coarse pose (the share of its points that
+    /// land on a scene point of its colour; what weighs its inliers when the view is chosen),
+    /// or -1 where either has no colours.
+    pub color_agreement: f32,
+    /// Zero (keeps `candidates` 8-byte aligned without padding).
+    pub reserved: u32,
     /// Keypoints of the prepared scene crop (the paper's inlier ratio is inliers over these).
     pub scene_keypoints: u32,
     pub candidate_count: u32,
@@ -531,6 +537,8 @@ impl Default for PoseResult {
             coarse_rmse: 0.0,
             coarse_fitness: 0.0,
             coarse_dense_rmse: 0.0,
+            color_agreement: -1.0,
+            reserved: 0,
             scene_keypoints: 0,
             candidates: [[0.0; 16]; MAX_CANDIDATES],
             candidate_count: 0,

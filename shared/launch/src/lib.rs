@@ -238,6 +238,10 @@ fn start_worker(config_path: &Path, id: u32) -> Result<Proc, LaunchError> {
 fn restart_worker(config_path: &Path, id: u32) -> Result<Proc, LaunchError> {
     let mut tries = 1;
     loop {
+        // What a worker killed while it created its ports left half-made would hold the new
+        // one's start (and the launcher's own end) forever in iceoryx2's clean-up.
+        std::thread::sleep(posepipe_ipc::bus::ABANDONED_AFTER);
+        posepipe_ipc::bus::remove_abandoned_shm(posepipe_ipc::bus::ABANDONED_AFTER);
         match start_worker(config_path, id) {
             Err(e) if tries < RESTART_TRIES && !STOP.load(Ordering::SeqCst) => {
                 println!("launch: worker {id} did not start ({e}); starting it again");

@@ -102,6 +102,10 @@ pub struct ResultFields {
     /// Open3D's inlier RMSE of those pairs (metres).
     #[serde(default)]
     pub coarse_inlier_rmse_m: f32,
+    /// The chosen view's colour agreement at its coarse pose (what weighed its inliers), where
+    /// colour had a say.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub color_agreement: Option<f32>,
     /// Keypoints of the prepared scene crop.
     #[serde(default)]
     pub scene_keypoints: u32,
@@ -213,6 +217,7 @@ impl ObjectRecord {
             coarse_rmse_m: r.coarse_rmse,
             coarse_fitness: r.coarse_fitness,
             coarse_inlier_rmse_m: r.coarse_dense_rmse,
+            color_agreement: (r.color_agreement >= 0.0).then_some(r.color_agreement),
             scene_keypoints: r.scene_keypoints,
             candidates: r.candidate_count,
             refined: r.refined == 1,
@@ -242,6 +247,7 @@ impl ObjectRecord {
             coarse_rmse_m: 0.0,
             coarse_fitness: 0.0,
             coarse_inlier_rmse_m: 0.0,
+            color_agreement: None,
             scene_keypoints: 0,
             candidates: 0,
             refined: false,

@@ -153,6 +153,7 @@ impl CoarseOutcome {
                     r.coarse_fitness = k.fitness as f32;
                     r.coarse_dense_rmse = k.inlier_rmse as f32;
                 }
+                r.color_agreement = f.result.color_agreement.map_or(-1.0, |a| a as f32);
                 r.camera_from_model = to_row_major(&f.result.target_from_source);
                 let starts = c.starts();
                 for (slot, t) in r.candidates.iter_mut().zip(&starts) {

@@ -114,6 +114,9 @@ pub struct ViewResult {
     /// Open3D's fitness and inlier RMSE of the coarse pose ([`keypoint_fit`]), for the chosen
     /// view only ([`coarse_fit`]).
     pub keypoint_fit: Option<RegistrationResult>,
+    /// The view's [`color_agreement`] at its coarse pose, for the chosen view only
+    /// ([`coarse_fit`]; `None` where either cloud has no colours or the choice ignores colour).
+    pub color_agreement: Option<f64>,
     /// ICP result, for the chosen view only.
     pub refined: Option<RegistrationResult>,
     /// Final pose: refined for the chosen view, else coarse.
@@ -167,6 +170,7 @@ pub fn coarse_view(
         target_from_source: coarse.target_from_source,
         coarse,
         keypoint_fit: None,
+        color_agreement: None,
         refined: None,
         timings: ViewTimings {
             matching_ms: t_match,
@@ -186,7 +190,7 @@ fn coarse_distance_m(params: &RegisterParams) -> f64 {
 }
 
 /// The chosen view's Open3D figures at its coarse pose ([`keypoint_fit`], at the coarse
-/// method's inlier distance), kept in `result.keypoint_fit`.
+/// method's inlier distance), kept in `result.keypoint_fit`, and its colour agreement there.
 pub fn coarse_fit(
     view: &Prepared,
     scene: &Prepared,
@@ -200,6 +204,11 @@ pub fn coarse_fit(
         &result.coarse.target_from_source,
         d,
     ));
+    // What weighed its inliers when it was chosen (not computed where colour had no say).
+    result.color_agreement = params
+        .color_weighted
+        .then(|| color_agreement(view, &scene.fine, &result.coarse.target_from_source, d))
+        .flatten();
 }
 
 /// Which of the `found` views (index into `views`, its coarse result) stage 3 refines: the most

@@ -213,6 +213,8 @@ pub struct Object {
     pub correspondences: u32,
     pub coarse_fitness: Option<f32>,
     pub coarse_rmse_m: Option<f32>,
+    /// The chosen view's colour agreement at its coarse pose, where colour weighed the choice.
+    pub color_agreement: Option<f32>,
     /// ICP's fitness and inlier RMSE (metres) where it refined the pose.
     pub icp: Option<(f32, f32)>,
     /// Stage 2's preparation and registration, stage 3 (ms; 0 where it did not run).
@@ -257,6 +259,7 @@ impl Object {
             coarse_rmse_m: res
                 .filter(|f| f.coarse_fitness > 0.0)
                 .map(|f| f.coarse_inlier_rmse_m),
+            color_agreement: res.and_then(|f| f.color_agreement),
             icp: res
                 .filter(|f| f.refined)
                 .map(|f| (f.icp_fitness, f.icp_rmse_m)),
@@ -302,6 +305,7 @@ impl Object {
             correspondences: 0,
             coarse_fitness: None,
             coarse_rmse_m: None,
+            color_agreement: None,
             icp: (o.refined == 1).then_some((o.fitness, o.rmse_m)),
             prepare_ms: ms(o.prepare_ns),
             coarse_ms: ms(o.coarse_ns),
@@ -342,9 +346,15 @@ impl Object {
         }
         if let Some(v) = self.view {
             s += &format!(
-                "- view {v} chosen: {} inliers of {} feature correspondences (the most, weighted by colour agreement)",
+                "- view {v} chosen: {} inliers of {} feature correspondences",
                 self.inliers, self.correspondences
             );
+            s += &match self.color_agreement {
+                Some(a) => format!(
+                    ", colour agreement {a:.2} (the most inliers x colour agreement of the views)"
+                ),
+                None => " (the most inliers of the views)".into(),
+            };
             if let (Some(f), Some(r)) = (self.coarse_fitness, self.coarse_rmse_m) {
                 s += &format!("; coarse fitness {f:.3}, inlier RMSE {:.2} mm", r * 1e3);
             }

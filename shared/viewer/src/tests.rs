@@ -37,6 +37,7 @@ fn record(status: Status) -> ObjectRecord {
             coarse_rmse_m: 0.004,
             coarse_fitness: 0.5,
             coarse_inlier_rmse_m: 0.005,
+            color_agreement: Some(0.625),
             scene_keypoints: 90,
             candidates: 2,
             refined: true,
@@ -70,7 +71,7 @@ fn a_record_shows_its_pose_candidates_truth_and_why() {
     for part in [
         "obj 5",
         "stage 1 said obj 4",
-        "view 1 chosen: 40 inliers of 300",
+        "view 1 chosen: 40 inliers of 300 feature correspondences, colour agreement 0.62",
         "coarse fitness 0.500, inlier RMSE 5.00 mm",
         "ICP: fitness 0.800, inlier RMSE 3.00 mm",
         "track 9 (check)",
