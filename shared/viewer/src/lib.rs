@@ -315,6 +315,18 @@ impl Object {
         }
     }
 
+    /// The annotation a frame message carries for it (`gt`: its annotated visible object).
+    pub fn set_truth(&mut self, gt: &posepipe_ipc::msg::GtObject) {
+        if gt.obj_id != 0 {
+            self.truth = Some(Truth {
+                instance: gt.obj_id,
+                bbox: gt.bbox,
+                camera_from_model: pose(&gt.camera_from_model),
+                correct: None,
+            });
+        }
+    }
+
     /// found / not_found / ... for a registered object, else the plan's state.
     fn outcome(&self) -> &'static str {
         self.status

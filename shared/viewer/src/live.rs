@@ -3,7 +3,8 @@
 //! queue) with each frame's images, read from the run's dataset by the frame's ids or, with a
 //! live camera, taken from the camera's service (a second subscriber of its drop-oldest
 //! queue, the newest few frames kept). It never slows the run: it shows the newest frame it
-//! has and counts the ones it did not show.
+//! has and counts the ones it did not show. On a dataset's annotated boxes each object's
+//! annotation (its true pose) comes with the frame; there is no verdict live.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,7 +16,7 @@ use posepipe_ipc::msg::FrameHeader;
 use posepipe_ipc::published::FrameResult;
 use posepipe_ipc::{topics, BusError, Node};
 use posepipe_pipeline::camera_source::frame_message_of;
-use posepipe_pipeline::config::SourceFormat;
+use posepipe_pipeline::config::{BoxSource, SourceFormat};
 use posepipe_pipeline::frame_source::{read_frame, FrameRef, Replay};
 use posepipe_pipeline::{Config, StageError};
 
@@ -142,11 +143,20 @@ pub fn watch(
         if let Some(f) = newest {
             let h = images.frame((f.scene_id, f.im_id), &mut payload);
             w.without_image += h.is_none() as u64;
+            let mut objects: Vec<Object> = f.objects().iter().map(Object::of_published).collect();
+            // On annotated boxes an object's index is its annotation's in the frame message.
+            if let (Some(h), BoxSource::Gt) = (&h, cfg.detector.kind) {
+                for o in &mut objects {
+                    if let Some(g) = h.objects().get(o.index as usize) {
+                        o.set_truth(g);
+                    }
+                }
+            }
             let frame = Frame {
                 index: f.seq as i64,
                 capture_ns: Some(f.capture_ns),
                 image: h.as_ref().map(|h| (h, payload.as_slice())),
-                objects: f.objects().iter().map(Object::of_published).collect(),
+                objects,
                 classify_ms: Some(f.classify_ns as f64 / 1e6),
                 capture_to_result_ms: (f.published_ns > f.capture_ns)
                     .then(|| (f.published_ns - f.capture_ns) as f64 / 1e6),

@@ -504,6 +504,9 @@ fn a_live_run_is_recorded_as_it_goes(out_dir: &std::path::Path) {
         rows.keys().any(|k| k.ends_with("/estimate/view")),
         "{rows:?}"
     );
+    // The annotated boxes' true poses come with a dataset's frames.
+    assert!(rows.keys().any(|k| k.ends_with("/truth/view")), "{rows:?}");
+    assert_eq!(count("/world/camera/image/truth"), shown, "{rows:?}");
 }
 
 /// A build without Rerun refuses a recording, naming the feature.
