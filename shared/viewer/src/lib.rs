@@ -16,7 +16,7 @@
 //! world/objects/<i>/crop            Points3D: the scene points registered (box or mask), their colours
 //! world/objects/<i>/estimate        Transform3D: the estimated camera_from_model
 //! world/objects/<i>/estimate/view   Points3D: the chosen stored view, model frame (green: right,
-//!                                   red: wrong, orange: no truth to judge by)
+//!                                   red: wrong, orange: no verdict, as in a live view)
 //! world/objects/<i>/truth           Transform3D: the annotated camera_from_model
 //! world/objects/<i>/truth/view      Points3D: the true instance's view (blue)
 //! world/objects/<i>/candidates/<k>  Transform3D + view: stage 2's candidate poses (grey)
