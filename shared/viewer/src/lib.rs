@@ -30,6 +30,20 @@
 
 pub mod live;
 
+/// The Rerun names used here, from Rerun's SDK crates (the `rerun` facade re-exports the same).
+mod rerun {
+    pub use re_sdk::{
+        ApplicationId, AsComponents, RecordingStream, RecordingStreamBuilder,
+        RecordingStreamError, SpawnOptions,
+    };
+    pub use re_sdk_types::archetypes::{
+        Boxes2D, Clear, DepthImage, EncodedImage, Image, Pinhole, Points3D, Scalars, TextDocument,
+        Transform3D, ViewCoordinates,
+    };
+    pub use re_sdk_types::components::{self, Color, Radius};
+    pub use re_sdk_types::datatypes;
+}
+
 use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 
@@ -74,22 +88,40 @@ pub enum OpenError {
     /// Nothing listens at a viewer's address (Rerun's own sink would wait for it forever).
     #[error("no Rerun viewer answers at {address} ({reason}); start one with `rerun`, or record to a file with --rerun FILE.rrd")]
     NoViewer { address: String, reason: String },
+    /// An address this build cannot connect to (its form, or a scheme not built in).
+    #[error("cannot connect to a Rerun viewer at {address}: {reason}")]
+    BadAddress { address: String, reason: String },
 }
 
 /// How long [`Viewer::open`] waits for a viewer's address to answer.
 const CONNECT_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(3);
 
-/// Whether something listens at a `rerun+http://HOST:PORT/proxy` address.
+/// Whether `address` is a `rerun+http://HOST:PORT/proxy` address and something listens there.
 fn reachable(address: &str) -> Result<(), OpenError> {
     use std::net::ToSocketAddrs;
     let no = |reason: String| OpenError::NoViewer {
         address: address.into(),
         reason,
     };
+    let bad = |reason: &str| OpenError::BadAddress {
+        address: address.into(),
+        reason: reason.into(),
+    };
+    // Rerun's SDK is built without a TLS crypto provider (see the workspace's Cargo.toml): a
+    // secure address would fail inside its gRPC client, so it is refused here, by name.
+    // (`rerun://` is Rerun's spelling of `rerun+https://`.)
+    if ["rerun://", "rerun+https://", "https://"]
+        .iter()
+        .any(|secure| address.starts_with(secure))
+    {
+        return Err(bad(
+            "secure (https) viewer connections are not built in; use rerun+http:// \
+             (a viewer on this host, or one reached through an SSH tunnel)",
+        ));
+    }
     let rest = address
-        .split("://")
-        .nth(1)
-        .ok_or_else(|| no("not an address of the form rerun+http://HOST:PORT/proxy".into()))?;
+        .strip_prefix("rerun+http://")
+        .ok_or_else(|| bad("not an address of the form rerun+http://HOST:PORT/proxy"))?;
     let host_port = rest.split('/').next().unwrap_or(rest);
     let addrs: Vec<_> = host_port
         .to_socket_addrs()

@@ -178,3 +178,21 @@ fn an_address_where_no_viewer_listens_is_refused_not_waited_on() {
         "{e}"
     );
 }
+
+#[test]
+fn a_secure_address_is_refused_by_name_even_where_something_listens() {
+    // A listener is there, so only the scheme can refuse it: the SDK has no TLS provider.
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    for scheme in ["rerun+https", "rerun"] {
+        let addr = format!("{scheme}://127.0.0.1:{port}/proxy");
+        let e = Viewer::open("posepipe-test", &Target::Connect(addr.clone()))
+            .err()
+            .unwrap();
+        assert!(matches!(e, OpenError::BadAddress { .. }), "{e}");
+        assert!(e.to_string().contains("https") && e.to_string().contains(&addr), "{e}");
+    }
+    // The same port over plain http is reachable (the check is the scheme, not the port).
+    let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
+    assert!(super::reachable(&addr).is_ok());
+}

@@ -101,7 +101,7 @@ pub struct RerunArgs {
     #[arg(long, value_name = "FILE.rrd")]
     pub rerun: Option<std::path::PathBuf>,
     /// Stream the recording to a running Rerun viewer instead, at its gRPC proxy address
-    /// (`rerun+http://127.0.0.1:9876/proxy` for one started with `rerun`).
+    /// (`rerun+http://127.0.0.1:9876/proxy` for one started with `rerun`; plain http only).
     #[arg(long, value_name = "ADDR", conflicts_with = "rerun")]
     pub rerun_connect: Option<String>,
 }
