@@ -33,8 +33,8 @@ pub mod live;
 /// The Rerun names used here, from Rerun's SDK crates (the `rerun` facade re-exports the same).
 mod rerun {
     pub use re_sdk::{
-        ApplicationId, AsComponents, RecordingStream, RecordingStreamBuilder,
-        RecordingStreamError, SpawnOptions,
+        ApplicationId, AsComponents, RecordingStream, RecordingStreamBuilder, RecordingStreamError,
+        SpawnOptions,
     };
     pub use re_sdk_types::archetypes::{
         Boxes2D, Clear, DepthImage, EncodedImage, Image, Pinhole, Points3D, Scalars, TextDocument,

@@ -190,7 +190,10 @@ fn a_secure_address_is_refused_by_name_even_where_something_listens() {
             .err()
             .unwrap();
         assert!(matches!(e, OpenError::BadAddress { .. }), "{e}");
-        assert!(e.to_string().contains("https") && e.to_string().contains(&addr), "{e}");
+        assert!(
+            e.to_string().contains("https") && e.to_string().contains(&addr),
+            "{e}"
+        );
     }
     // The same port over plain http is reachable (the check is the scheme, not the port).
     let addr = format!("rerun+http://127.0.0.1:{port}/proxy");
