@@ -189,13 +189,31 @@ pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
 }
 
 fn into_rgb_image(img: image::DynamicImage) -> RgbImage {
-    let rgb = img.into_rgb8();
-    let (width, height) = rgb.dimensions();
-    let data = rgb
-        .into_raw()
-        .chunks_exact(3)
-        .map(|c| [c[0], c[1], c[2]])
-        .collect();
+    use image::DynamicImage::*;
+    let (width, height) = (img.width(), img.height());
+    // The 8-bit layouts by hand: the image crate's own conversion goes through its colour
+    // space machinery (a float round per channel), which was a fifth of an evaluation's time
+    // on grey masks.
+    let data = match img {
+        ImageRgb8(b) => b
+            .as_raw()
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
+        ImageRgba8(b) => b
+            .as_raw()
+            .chunks_exact(4)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
+        ImageLuma8(b) => b.as_raw().iter().map(|&v| [v; 3]).collect(),
+        ImageLumaA8(b) => b.as_raw().chunks_exact(2).map(|c| [c[0]; 3]).collect(),
+        other => other
+            .into_rgb8()
+            .as_raw()
+            .chunks_exact(3)
+            .map(|c| [c[0], c[1], c[2]])
+            .collect(),
+    };
     RgbImage {
         width,
         height,
@@ -307,6 +325,38 @@ mod tests {
             }
         }
         !c
+    }
+
+    #[test]
+    fn each_8_bit_layout_loads_as_the_rgb_the_image_crate_makes_of_it() {
+        let dir = std::env::temp_dir().join(format!("pp-rgbd-layouts-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (w, h) = (5u32, 3u32);
+        let v = |x: u32, y: u32, k: u32| ((x * 37 + y * 91 + k * 53) % 256) as u8;
+        let images = [
+            image::DynamicImage::ImageRgb8(image::RgbImage::from_fn(w, h, |x, y| {
+                image::Rgb([v(x, y, 0), v(x, y, 1), v(x, y, 2)])
+            })),
+            image::DynamicImage::ImageRgba8(image::RgbaImage::from_fn(w, h, |x, y| {
+                image::Rgba([v(x, y, 0), v(x, y, 1), v(x, y, 2), v(x, y, 3)])
+            })),
+            image::DynamicImage::ImageLuma8(image::GrayImage::from_fn(w, h, |x, y| {
+                image::Luma([v(x, y, 0)])
+            })),
+            image::DynamicImage::ImageLumaA8(image::GrayAlphaImage::from_fn(w, h, |x, y| {
+                image::LumaA([v(x, y, 0), v(x, y, 1)])
+            })),
+        ];
+        for (i, img) in images.iter().enumerate() {
+            let path = dir.join(format!("{i}.png"));
+            img.save(&path).unwrap();
+            let got = load_rgb(&path).unwrap();
+            let want = img.to_rgb8();
+            assert_eq!((got.width, got.height), (w, h));
+            let want: Vec<[u8; 3]> = want.pixels().map(|p| p.0).collect();
+            assert_eq!(got.data, want, "{:?}", img.color());
+        }
+        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]

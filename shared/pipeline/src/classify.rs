@@ -202,7 +202,7 @@ mod tests {
     fn the_budget_classifies_new_boxes_in_turn_and_due_ones_after() {
         let mut labels = Labels::new(TrackParams {
             classify_per_frame: Some(1),
-            reclassify_every_n_frames: 3,
+            reclassify_every_n_frames: Some(3),
             ..Default::default()
         });
         let objects = boxes(3);

@@ -156,13 +156,16 @@
 //! icp_damping = 0.001          # tracked ICP's damping (free directions of symmetric shapes)
 //! merged_views = false         # follow every stored view merged (the whole model) instead of
 //!                              # the view coarse chose (measured: no better, less precise)
-//! reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
+//! # reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
 //!                              # stage-1 instance this long without the CNN (then one
-//!                              # such box a frame is classified again)
+//!                              # such box a frame is classified again). Unset: 30 with
+//!                              # tracking, 1 in target mode without it (one box a frame
+//!                              # classified in turn)
 //! # classify_per_frame = 1     # at most this many boxes through stage 1 a frame (0: no
 //!                              # limit; new boxes first, the others `unclassified` until a
 //!                              # later frame): a new scene costs no more than its next frames.
-//!                              # Unset: 1 in target mode, else no limit
+//!                              # Unset: 1 in target mode, else no limit; in target
+//!                              # mode without tracking 0 runs stage 1 on every box
 //! wait_for_poses = false       # processes: plan a frame only once every track's answer is
 //!                              # in (one process's decisions; `eval --processes --track`)
 //! [supervise]

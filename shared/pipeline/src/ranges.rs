@@ -240,6 +240,7 @@ mod tests {
         c.prepare.fpfh_radius_m = Some(0.05);
         c.coarse.ransac.max_validation = Some(500);
         c.track.classify_per_frame = Some(1);
+        c.track.reclassify_every_n_frames = Some(30);
         c
     }
 

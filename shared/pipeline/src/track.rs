@@ -65,12 +65,15 @@ pub struct TrackParams {
     /// of the one view coarse chose.
     pub merged_views: bool,
     /// A box that continues one of the frame before keeps its stage-1 instance this many
-    /// frames before it is classified again.
-    pub reclassify_every_n_frames: u64,
+    /// frames before it is classified again (one such box a frame). Unset: 30 with tracking;
+    /// 1 in target mode without it (each frame's budget goes to the box classified longest
+    /// ago, so a box's label is as old as the frame has boxes).
+    pub reclassify_every_n_frames: Option<u64>,
     /// At most this many boxes go through stage 1 in a frame (0: no limit): new boxes first
     /// (in frame order), then a due reclassification; the others wait for later frames
     /// (`unclassified`), so a scene's first frame costs no more than the ones after it.
-    /// Unset: 1 in target mode (the other boxes are only classified), else no limit.
+    /// Unset: 1 in target mode (the other boxes are only classified), else no limit. In
+    /// target mode without tracking, 0 classifies every box in every frame (no labels kept).
     pub classify_per_frame: Option<usize>,
     /// Through the processes: the classifier plans a frame only once every track's answer for
     /// the frames before is in (the same decisions as in one process, for evaluating a
@@ -98,7 +101,7 @@ impl Default for TrackParams {
             max_missed_frames: 5,
             icp_damping: 1e-3,
             merged_views: false,
-            reclassify_every_n_frames: 30,
+            reclassify_every_n_frames: None,
             classify_per_frame: None,
             wait_for_poses: false,
             max_retry_wait_n_frames: 8,
@@ -505,6 +508,11 @@ impl Labels {
         self.params.classify_per_frame.unwrap_or(0)
     }
 
+    /// Frames a label is kept before it is due again (`reclassify_every_n_frames`).
+    pub fn every_n_frames(&self) -> u64 {
+        self.params.reclassify_every_n_frames.unwrap_or(30)
+    }
+
     pub fn begin_frame(&mut self, scene_id: u32, seq: u64) {
         if self.scene != Some(scene_id) {
             self.entries.clear();
@@ -520,7 +528,7 @@ impl Labels {
         // One reclassification a frame at most (boxes labelled together come due together,
         // and a frame that ran the CNN on all of them would stall the ones behind it): the
         // due label classified longest ago, so none waits behind boxes that come first.
-        let every = self.params.reclassify_every_n_frames;
+        let every = self.every_n_frames();
         if let Some(l) = self
             .entries
             .iter_mut()
@@ -661,13 +669,20 @@ pub mod react {
     }
 }
 
-/// The config's tracker, and its stage-1 labels when tracking is on; `target` is the
-/// resolved target instance (target mode).
+/// The config's tracker, and its stage-1 labels (with their unset budgets resolved) when
+/// tracking is on, or in target mode unless `classify_per_frame = 0`; `target` is the
+/// resolved target instance. In target mode every box but the target's is only classified,
+/// so without labels stage 1 runs on every box of every frame to find the one to register
+/// (six boxes: 80 of a frame's 87 ms on one core, the demo's sequence).
 pub fn of(cfg: &crate::Config, target: Option<u32>) -> (Tracker, Option<Labels>) {
-    let labels = cfg.track.enabled.then(|| {
-        let mut params = cfg.track.clone();
+    let t = &cfg.track;
+    let targeted = target.is_some() && t.classify_per_frame != Some(0);
+    let labels = (t.enabled || targeted).then(|| {
+        let mut params = t.clone();
         let unset = usize::from(target.is_some());
-        params.classify_per_frame = Some(params.classify_per_frame.unwrap_or(unset));
+        params.classify_per_frame = Some(t.classify_per_frame.unwrap_or(unset));
+        let every = if t.enabled { 30 } else { 1 };
+        params.reclassify_every_n_frames = Some(t.reclassify_every_n_frames.unwrap_or(every));
         Labels::new(params)
     });
     (Tracker::new(cfg.track.clone()), labels)
@@ -916,10 +931,34 @@ mod tests {
     }
 
     #[test]
+    fn target_mode_keeps_labels_without_tracking_and_spends_a_box_a_frame_in_turn() {
+        let mut cfg = crate::Config::default();
+        let budget = |l: &Labels| (l.budget(), l.every_n_frames());
+        // Neither tracking nor a target: stage 1 on every box, no labels.
+        assert!(of(&cfg, None).1.is_none());
+        // Target mode: one box a frame, the one classified longest ago.
+        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((1, 1)));
+        // `classify_per_frame = 0` there: every box of every frame again.
+        cfg.track.classify_per_frame = Some(0);
+        assert!(of(&cfg, Some(3)).1.is_none());
+        // Tracking: labels renewed every 30 frames; no limit but in target mode.
+        cfg.track = TrackParams {
+            enabled: true,
+            ..Default::default()
+        };
+        assert_eq!(of(&cfg, None).1.as_ref().map(budget), Some((0, 30)));
+        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((1, 30)));
+        // A key set is the key used.
+        cfg.track.enabled = false;
+        cfg.track.reclassify_every_n_frames = Some(4);
+        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((1, 4)));
+    }
+
+    #[test]
     fn labels_are_kept_for_continuing_boxes_and_renewed_when_due() {
         use Recall::*;
         let mut l = Labels::new(TrackParams {
-            reclassify_every_n_frames: 3,
+            reclassify_every_n_frames: Some(3),
             ..Default::default()
         });
         l.begin_frame(0, 0);

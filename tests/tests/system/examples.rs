@@ -101,8 +101,8 @@ fn camera_run_accounts_for(
         seen["published_hz"].as_f64().is_some_and(|hz| hz > 5.0),
         "{s}"
     );
-    // Capture to result over every frame the sink published.
-    assert_eq!(s["capture_to_result"]["n"], sent, "{s}");
+    // Capture to result over every frame the sink published (the stale ones never reach it).
+    assert_eq!(s["capture_to_result"]["n"], s["frames_received"], "{s}");
     s
 }
 

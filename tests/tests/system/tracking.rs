@@ -101,9 +101,41 @@ fn target_mode_registers_only_the_target() {
     assert_eq!(m["target"]["obj_id"], target, "{}", m["target"]);
     assert!(m["target"]["objects"].as_u64().unwrap() > 0);
     assert!(printed.contains(&format!("target {target}:")), "{printed}");
-    for r in &rows {
+    // Untracked, target mode keeps stage 1's labels too: one box a frame (the one classified
+    // longest ago, new boxes first); a box not yet classified is `unclassified`.
+    for r in rows.iter().filter(|r| r["outcome"] != "unclassified") {
         let registered = r["outcome"] != "classified_only";
         assert_eq!(registered, r["predicted"] == target, "{r}");
+    }
+    if fixture().classifier.is_some() {
+        let text = std::fs::read_to_string(fixture().dir.join("seq-target").join("results.jsonl"))
+            .unwrap();
+        let classified: Vec<u64> = text
+            .lines()
+            .map(|l| {
+                serde_json::from_str::<Value>(l).unwrap()["boxes_classified"]
+                    .as_u64()
+                    .unwrap()
+            })
+            .collect();
+        assert!(classified.iter().all(|&n| n == 1), "{classified:?}");
+        // `--classify-per-frame 0`: every box of every frame through stage 1, none waiting.
+        let (_, rows, _) = eval(
+            "seq-target-every-box",
+            &[
+                "--max-frames",
+                "4",
+                "--target",
+                &target.to_string(),
+                "--classify-per-frame",
+                "0",
+            ],
+        );
+        for r in &rows {
+            assert_ne!(r["outcome"], "unclassified", "{r}");
+            let registered = r["outcome"] != "classified_only";
+            assert_eq!(registered, r["predicted"] == target, "{r}");
+        }
     }
     // Tracked, stage 1 runs on one box a frame (new boxes first): the others of a scene's
     // first frame are `unclassified`, then labelled frame by frame.

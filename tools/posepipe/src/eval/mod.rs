@@ -171,8 +171,9 @@ pub struct Args {
     /// [default: track.check_every_n_frames, 15].
     #[arg(long)]
     pub check_every_n_frames: Option<u64>,
-    /// With --track: at most this many boxes through stage 1 a frame (0: no limit); the
-    /// others are `unclassified` until a later frame. Default: 1 with --target, else 0.
+    /// With --track or --target: at most this many boxes through stage 1 a frame (0: no
+    /// limit); the others are `unclassified` until a later frame. Default: 1 with --target,
+    /// else 0; with --target and no --track, 0 runs stage 1 on every box of every frame.
     #[arg(long)]
     pub classify_per_frame: Option<usize>,
     /// With --processes: the source's frame rate (default: as fast as taken). With --track and
@@ -244,11 +245,10 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     cfg.source.split = args.split.clone();
     // A tracked sequence through the processes plays at its camera's rate: frames sent faster
     // than poses come back would find every new track still awaiting its first pose.
-    cfg.source.fps = args.fps.unwrap_or(if args.track && args.processes {
-        30.0
-    } else {
-        0.0
-    });
+    let tracked = args.track || cfg.track.enabled;
+    cfg.source.fps = args
+        .fps
+        .unwrap_or(if tracked && args.processes { 30.0 } else { 0.0 });
     cfg.source.loops = 1;
     cfg.source.max_frames = args.max_frames;
     cfg.classifier.enabled = args.classifier.is_some();
@@ -299,15 +299,20 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
     if let Some(v) = args.verify_below {
         cfg.coarse.verify_below = v;
     }
-    cfg.track.enabled = args.track;
+    // Overrides only: a --config file's [track] stands where its flag is left out.
+    if args.track {
+        cfg.track.enabled = true;
+    }
     if let Some(n) = args.check_every_n_frames {
         cfg.track.check_every_n_frames = n.max(1);
     }
-    cfg.track.classify_per_frame = args.classify_per_frame;
+    if args.classify_per_frame.is_some() {
+        cfg.track.classify_per_frame = args.classify_per_frame;
+    }
     // Evaluating a recording through the processes: every frame starts from the answers of
     // the frames before, as in one process; paced (--fps), it runs as live and never waits.
     cfg.track.wait_for_poses = args.fps.is_none();
-    if args.track && args.processes && !cfg.refine.enabled {
+    if cfg.track.enabled && args.processes && !cfg.refine.enabled {
         bail!("--track with --processes needs ICP (the refiner follows the tracks): leave out --icp none");
     }
     cfg.target = args.target.clone();
