@@ -8,6 +8,7 @@
 #   scripts/bench_pipeline.sh [RUN_S]     (after `posepipe demo`; uses target/release)
 #   MODES="track track-target" scripts/bench_pipeline.sh 12    # some of the modes only
 #   OVERLOAD=newest scripts/bench_pipeline.sh 12                 # source.overload (default: block)
+#   CLASSIFY_PER_FRAME=0 MODES=target scripts/bench_pipeline.sh  # track.classify_per_frame
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run_s="${1:-12}"
@@ -59,6 +60,7 @@ db = "target/demo/models.ppdb"
 out = "$out/$name"
 [track]
 enabled = $track
+$( [ -n "${CLASSIFY_PER_FRAME:-}" ] && echo "classify_per_frame = $CLASSIFY_PER_FRAME" )
 TOML
     "$bin/posepipe" launch "$out/$name.toml" > "$out/$name.log" 2>&1 &
     launcher=$!
