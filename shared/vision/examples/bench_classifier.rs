@@ -1,13 +1,16 @@
 //! Stage-1 speed: per-frame latency and crops/s for 1, 4 and 8 boxes of a real 640x480 UW
-//! RGB-D Scenes frame, at 1 and 2 ONNX Runtime threads, for each exported backbone. The time
-//! is crop + resize + normalize + inference + logistic regression (a 12-class model on the
-//! same features), the image already decoded (a frame source hands over decoded frames).
+//! RGB-D Scenes frame, at 1 and 2 ONNX Runtime threads, for each exported backbone, with the
+//! default batch ([`MAX_BATCH`] boxes an ONNX Runtime call) and with all the boxes in one call,
+//! frame by frame in turn. The time is crop + resize + normalize + inference + logistic
+//! regression (a 12-class model on the same features), the image already decoded (a frame
+//! source hands over decoded frames).
 //!
 //!     cargo run --release -p posepipe-vision --example bench_classifier [FRAMES]
 
 use std::time::Instant;
 
 use posepipe_datasets::uw;
+use posepipe_vision::backbone::MAX_BATCH;
 use posepipe_vision::classifier::{backbone_ref, ClassifierModel};
 use posepipe_vision::logreg::LogRegParams;
 use posepipe_vision::{Backbone, PixelBox};
@@ -42,8 +45,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         real.len()
     );
     println!(
-        "{:20} {:>7} {:>5} {:>9} {:>9} {:>9} {:>9}",
-        "backbone", "threads", "boxes", "p50 ms", "p95 ms", "frames/s", "crops/s"
+        "{:20} {:>7} {:>5} {:>5} {:>9} {:>9} {:>9} {:>9}",
+        "backbone", "threads", "boxes", "batch", "p50 ms", "p95 ms", "frames/s", "crops/s"
     );
     for name in ["lite0", "mobilenetv2"] {
         for threads in [1, 2] {
@@ -64,29 +67,43 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             )?;
             for n in [1usize, 4, 8] {
                 let boxes: Vec<PixelBox> = (0..n).map(|i| real[i % real.len()]).collect();
+                // The two batch sizes frame by frame in turn, so a slower moment of the
+                // machine falls on both.
+                let batches: Vec<usize> = if n > MAX_BATCH {
+                    vec![MAX_BATCH, n]
+                } else {
+                    vec![n]
+                };
                 for _ in 0..5 {
                     backbone.features(&image, &boxes)?;
                 }
-                let mut ms = Vec::with_capacity(frames);
+                let mut ms = vec![Vec::with_capacity(frames); batches.len()];
                 for _ in 0..frames {
-                    let t = Instant::now();
-                    for f in backbone.features(&image, &boxes)? {
-                        std::hint::black_box(model.predict(&f?));
+                    for (k, &b) in batches.iter().enumerate() {
+                        backbone.set_max_batch(b);
+                        let t = Instant::now();
+                        for f in backbone.features(&image, &boxes)? {
+                            std::hint::black_box(model.predict(&f?));
+                        }
+                        ms[k].push(t.elapsed().as_secs_f64() * 1e3);
                     }
-                    ms.push(t.elapsed().as_secs_f64() * 1e3);
                 }
-                ms.sort_by(f64::total_cmp);
-                let p50 = percentile(&ms, 0.5);
-                println!(
-                    "{:20} {:>7} {:>5} {:>9.2} {:>9.2} {:>9.1} {:>9.1}",
-                    backbone.config().name,
-                    threads,
-                    n,
-                    p50,
-                    percentile(&ms, 0.95),
-                    1e3 / p50,
-                    n as f64 * 1e3 / p50
-                );
+                backbone.set_max_batch(MAX_BATCH);
+                for (ms, b) in ms.iter_mut().zip(&batches) {
+                    ms.sort_by(f64::total_cmp);
+                    let p50 = percentile(ms, 0.5);
+                    println!(
+                        "{:20} {:>7} {:>5} {:>5} {:>9.2} {:>9.2} {:>9.1} {:>9.1}",
+                        backbone.config().name,
+                        threads,
+                        n,
+                        b,
+                        p50,
+                        percentile(ms, 0.95),
+                        1e3 / p50,
+                        n as f64 * 1e3 / p50
+                    );
+                }
             }
         }
     }

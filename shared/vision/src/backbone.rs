@@ -12,8 +12,12 @@ use crate::config::{BackboneConfig, ConfigError};
 use crate::home;
 use crate::preprocess::{BoxError, PixelBox, Preprocessor};
 
-/// Boxes per ONNX Runtime call; a frame with more boxes runs in several batches.
-pub const MAX_BATCH: usize = 16;
+/// Boxes per ONNX Runtime call by default; a frame with more boxes runs in several batches.
+/// Two: at the classifier's one thread a larger batch is no faster (8 boxes in one call or in
+/// four: 86.4 against 87.6 crops/s, `bench_classifier`; at 2 threads one call is up to a tenth
+/// faster), and ONNX Runtime holds every image's activations at once: the classifier process
+/// peaked at 192 MB with 16, 112 MB with 2 (scripts/BENCHMARKS.md, "Stage 1's batch").
+pub const MAX_BATCH: usize = 2;
 
 /// Why a backbone could not be loaded.
 #[derive(Debug, Error)]
@@ -97,6 +101,7 @@ pub struct Backbone {
     session: Session,
     pre: Preprocessor,
     batch: Vec<f32>,
+    max_batch: usize,
     feature_dim: Option<usize>,
 }
 
@@ -149,8 +154,14 @@ impl Backbone {
             config,
             session,
             batch: Vec::new(),
+            max_batch: MAX_BATCH,
             feature_dim: None,
         })
+    }
+
+    /// Boxes per ONNX Runtime call from now on (at least 1; [`MAX_BATCH`] unless set).
+    pub fn set_max_batch(&mut self, boxes: usize) {
+        self.max_batch = boxes.max(1);
     }
 
     pub fn config(&self) -> &BackboneConfig {
@@ -218,7 +229,7 @@ impl Backbone {
                     results.push(Err(e));
                 }
             }
-            if pending.len() == MAX_BATCH || (i + 1 == boxes.len() && !pending.is_empty()) {
+            if pending.len() == self.max_batch || (i + 1 == boxes.len() && !pending.is_empty()) {
                 let out = self.run_tensor(&batch[..pending.len() * len], pending.len());
                 let out = match out {
                     Ok(o) => o,

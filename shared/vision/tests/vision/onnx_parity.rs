@@ -118,5 +118,29 @@ fn photos_through_rust_preprocessing_batch_and_single() {
             .map(|(a, b)| (a - b).abs())
             .fold(0f32, f32::max);
         assert!(diff < 1e-3, "{name}: batch vs single {diff}");
+        // Five boxes in calls of one, of the default size and in one call: the same features.
+        let five: Vec<PixelBox> = (0..5)
+            .map(|k| PixelBox::new(k * (w - h) / 4, 0, h, h))
+            .collect();
+        let mut runs = Vec::new();
+        for max_batch in [1, posepipe_vision::backbone::MAX_BATCH, 5] {
+            backbone.set_max_batch(max_batch);
+            runs.push(backbone.features(&coffee, &five).unwrap());
+        }
+        for run in &runs[1..] {
+            for (a, b) in run.iter().zip(&runs[0]) {
+                let (a, b) = (a.as_ref().unwrap(), b.as_ref().unwrap());
+                assert_eq!(a.len(), b.len());
+                let diff = a
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| (x - y).abs())
+                    .fold(0f32, f32::max);
+                assert!(
+                    diff < 1e-3,
+                    "{name}: batches of different sizes differ by {diff}"
+                );
+            }
+        }
     }
 }
