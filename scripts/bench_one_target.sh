@@ -3,8 +3,8 @@
 # process pinned to CPU 0 (`taskset -c 0`, stages on one thread), frames over the run's wall
 # time (`fps_end_to_end`: PNG decoding, stage 1, stages 2-3, all on that core), untracked, on
 # the demo's sequence and on the 4 x 90 hand-held one. Stage 1 both ways: every box of every
-# frame (`classify_per_frame = 0`) and the default (one box a frame, labels kept: the box
-# classified longest ago goes next). Per run: frames/s, the target's objects and ADD(-S).
+# frame (`reclassify_every_n_frames = 0`) and the default (labels kept: a new box classified at
+# once, then one box a frame, the one classified longest ago). Per run: frames/s, the target's objects and ADD(-S).
 #   scripts/bench_one_target.sh        (after `posepipe demo`; uses target/release)
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,7 +16,7 @@ seq=target/bench-sequence
   --frames-per-scene 90 --sequence >/dev/null
 out=target/bench-one-target
 rm -rf "$out" && mkdir -p "$out"
-printf '[track]\nclassify_per_frame = 0\n' > "$out/every-box.toml"
+printf '[track]\nreclassify_every_n_frames = 0\n' > "$out/every-box.toml"
 printf '[track]\n' > "$out/default.toml"
 # A sequence's target: the instance annotated in the most frames.
 most_seen() {

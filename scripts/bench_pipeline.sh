@@ -8,7 +8,9 @@
 #   scripts/bench_pipeline.sh [RUN_S]     (after `posepipe demo`; uses target/release)
 #   MODES="track track-target" scripts/bench_pipeline.sh 12    # some of the modes only
 #   OVERLOAD=newest scripts/bench_pipeline.sh 12                 # source.overload (default: block)
-#   CLASSIFY_PER_FRAME=0 MODES=target scripts/bench_pipeline.sh  # track.classify_per_frame
+#   RECLASSIFY_EVERY=0 MODES=target scripts/bench_pipeline.sh  # track.reclassify_every_n_frames
+# Mode one-target (in the default list): one target end to end on one core in one process,
+# scripts/bench_one_target.sh, run after the paced modes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 run_s="${1:-12}"
@@ -33,7 +35,10 @@ PY
 )
 echo "demo data: $frames frames a loop; target mode: $target; sequence: $seq_frames frames, target $seq_target; $(nproc) cores; $(date -u +%F)"
 printf "%-12s %-7s %6s %9s %6s %8s %8s  %s\n" mode rate_hz frames sustained late p50_ms p99_ms "cpu % per process"
-for mode in ${MODES:-all target track track-target}; do
+modes="${MODES:-all target track track-target one-target}"
+for mode in $modes; do
+  # one-target is not paced through the processes: scripts/bench_one_target.sh, after the loop.
+  [ "$mode" = one-target ] && continue
   for hz in 5 10 15 30; do
     name="$mode-$hz"
     case $mode in
@@ -60,7 +65,7 @@ db = "target/demo/models.ppdb"
 out = "$out/$name"
 [track]
 enabled = $track
-$( [ -n "${CLASSIFY_PER_FRAME:-}" ] && echo "classify_per_frame = $CLASSIFY_PER_FRAME" )
+$( [ -n "${RECLASSIFY_EVERY:-}" ] && echo "reclassify_every_n_frames = $RECLASSIFY_EVERY" )
 TOML
     "$bin/posepipe" launch "$out/$name.toml" > "$out/$name.log" 2>&1 &
     launcher=$!
@@ -95,3 +100,7 @@ print(f"{mode:<12} {hz:<7} {sent:>6} {s['fps']:>9.1f} {late:>6} {p50:>8} {p99:>8
 PY
   done
 done
+if [[ " $modes " == *" one-target "* ]]; then
+  echo
+  scripts/bench_one_target.sh
+fi

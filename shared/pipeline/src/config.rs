@@ -160,12 +160,11 @@
 //!                              # stage-1 instance this long without the CNN (then one
 //!                              # such box a frame is classified again). Unset: 30 with
 //!                              # tracking, 1 in target mode without it (one box a frame
-//!                              # classified in turn)
+//!                              # classified in turn); 0: every box of every frame
 //! # classify_per_frame = 1     # at most this many boxes through stage 1 a frame (0: no
 //!                              # limit; new boxes first, the others `unclassified` until a
 //!                              # later frame): a new scene costs no more than its next frames.
-//!                              # Unset: 1 in target mode, else no limit; in target
-//!                              # mode without tracking 0 runs stage 1 on every box
+//!                              # Unset: 1 in target mode with tracking, else no limit
 //! wait_for_poses = false       # processes: plan a frame only once every track's answer is
 //!                              # in (one process's decisions; `eval --processes --track`)
 //! [supervise]

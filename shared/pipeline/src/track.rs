@@ -66,14 +66,15 @@ pub struct TrackParams {
     pub merged_views: bool,
     /// A box that continues one of the frame before keeps its stage-1 instance this many
     /// frames before it is classified again (one such box a frame). Unset: 30 with tracking;
-    /// 1 in target mode without it (each frame's budget goes to the box classified longest
-    /// ago, so a box's label is as old as the frame has boxes).
+    /// 1 in target mode without it (each frame the box classified longest ago, so a box's
+    /// label is as old as the frame has boxes). 0: no labels, every box classified in every
+    /// frame.
     pub reclassify_every_n_frames: Option<u64>,
     /// At most this many boxes go through stage 1 in a frame (0: no limit): new boxes first
     /// (in frame order), then a due reclassification; the others wait for later frames
     /// (`unclassified`), so a scene's first frame costs no more than the ones after it.
-    /// Unset: 1 in target mode (the other boxes are only classified), else no limit. In
-    /// target mode without tracking, 0 classifies every box in every frame (no labels kept).
+    /// Unset: 1 in target mode with tracking (the other boxes are only classified), else no
+    /// limit.
     pub classify_per_frame: Option<usize>,
     /// Through the processes: the classifier plans a frame only once every track's answer for
     /// the frames before is in (the same decisions as in one process, for evaluating a
@@ -670,16 +671,18 @@ pub mod react {
 }
 
 /// The config's tracker, and its stage-1 labels (with their unset budgets resolved) when
-/// tracking is on, or in target mode unless `classify_per_frame = 0`; `target` is the
+/// tracking or target mode is on, unless `reclassify_every_n_frames = 0`; `target` is the
 /// resolved target instance. In target mode every box but the target's is only classified,
 /// so without labels stage 1 runs on every box of every frame to find the one to register
-/// (six boxes: 80 of a frame's 87 ms on one core, the demo's sequence).
+/// (six boxes: 80 of a frame's 87 ms on one core, the demo's sequence). Untracked, a new box
+/// is classified at once (images that are not a sequence lose nothing), tracked one a frame
+/// (a new scene's frame would stall the tracks behind it).
 pub fn of(cfg: &crate::Config, target: Option<u32>) -> (Tracker, Option<Labels>) {
     let t = &cfg.track;
-    let targeted = target.is_some() && t.classify_per_frame != Some(0);
-    let labels = (t.enabled || targeted).then(|| {
+    let kept = t.reclassify_every_n_frames != Some(0);
+    let labels = (kept && (t.enabled || target.is_some())).then(|| {
         let mut params = t.clone();
-        let unset = usize::from(target.is_some());
+        let unset = usize::from(target.is_some() && t.enabled);
         params.classify_per_frame = Some(t.classify_per_frame.unwrap_or(unset));
         let every = if t.enabled { 30 } else { 1 };
         params.reclassify_every_n_frames = Some(t.reclassify_every_n_frames.unwrap_or(every));
@@ -936,11 +939,14 @@ mod tests {
         let budget = |l: &Labels| (l.budget(), l.every_n_frames());
         // Neither tracking nor a target: stage 1 on every box, no labels.
         assert!(of(&cfg, None).1.is_none());
-        // Target mode: one box a frame, the one classified longest ago.
-        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((1, 1)));
-        // `classify_per_frame = 0` there: every box of every frame again.
-        cfg.track.classify_per_frame = Some(0);
+        // Target mode: new boxes at once, then one box a frame, the one classified longest ago.
+        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((0, 1)));
+        // `reclassify_every_n_frames = 0`: every box of every frame again, tracked or not.
+        cfg.track.reclassify_every_n_frames = Some(0);
         assert!(of(&cfg, Some(3)).1.is_none());
+        cfg.track.enabled = true;
+        assert!(of(&cfg, Some(3)).1.is_none());
+        cfg.track.reclassify_every_n_frames = None;
         // Tracking: labels renewed every 30 frames; no limit but in target mode.
         cfg.track = TrackParams {
             enabled: true,
@@ -951,7 +957,8 @@ mod tests {
         // A key set is the key used.
         cfg.track.enabled = false;
         cfg.track.reclassify_every_n_frames = Some(4);
-        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((1, 4)));
+        cfg.track.classify_per_frame = Some(2);
+        assert_eq!(of(&cfg, Some(3)).1.as_ref().map(budget), Some((2, 4)));
     }
 
     #[test]

@@ -101,38 +101,74 @@ fn target_mode_registers_only_the_target() {
     assert_eq!(m["target"]["obj_id"], target, "{}", m["target"]);
     assert!(m["target"]["objects"].as_u64().unwrap() > 0);
     assert!(printed.contains(&format!("target {target}:")), "{printed}");
-    // Untracked, target mode keeps stage 1's labels too: one box a frame (the one classified
-    // longest ago, new boxes first); a box not yet classified is `unclassified`.
-    for r in rows.iter().filter(|r| r["outcome"] != "unclassified") {
+    // Untracked, target mode keeps stage 1's labels too: a new box is classified at once (none
+    // waits), then one box a frame, the one classified longest ago.
+    for r in &rows {
+        assert_ne!(r["outcome"], "unclassified", "{r}");
         let registered = r["outcome"] != "classified_only";
         assert_eq!(registered, r["predicted"] == target, "{r}");
     }
     if fixture().classifier.is_some() {
         let text = std::fs::read_to_string(fixture().dir.join("seq-target").join("results.jsonl"))
             .unwrap();
-        let classified: Vec<u64> = text
+        let records: Vec<Value> = text
             .lines()
-            .map(|l| {
-                serde_json::from_str::<Value>(l).unwrap()["boxes_classified"]
-                    .as_u64()
-                    .unwrap()
-            })
+            .map(|l| serde_json::from_str(l).unwrap())
             .collect();
-        assert!(classified.iter().all(|&n| n == 1), "{classified:?}");
-        // `--classify-per-frame 0`: every box of every frame through stage 1, none waiting.
+        let mut frames: std::collections::BTreeMap<u64, (u64, u64, Vec<u64>)> = Default::default();
+        for r in &records {
+            let f = frames.entry(r["seq"].as_u64().unwrap()).or_default();
+            f.0 = r["scene_id"].as_u64().unwrap();
+            f.1 = r["boxes_classified"].as_u64().unwrap();
+            f.2.push(r["gt_obj_id"].as_u64().unwrap());
+        }
+        let frames: Vec<_> = frames.into_values().collect();
+        let (mut classified, mut boxes) = (0, 0);
+        for (i, (scene, n, ids)) in frames.iter().enumerate() {
+            let before = i
+                .checked_sub(1)
+                .map(|j| &frames[j])
+                .filter(|f| f.0 == *scene);
+            let new = ids
+                .iter()
+                .filter(|id| before.is_none_or(|b| !b.2.contains(id)))
+                .count() as u64;
+            assert!(
+                *n <= new + 1,
+                "frame {i}: {n} classified, {new} new: {frames:?}"
+            );
+            (classified, boxes) = (classified + n, boxes + ids.len() as u64);
+        }
+        assert!(classified < boxes, "{classified} of {boxes}: {frames:?}");
+        // `reclassify_every_n_frames = 0`: every box of every frame through stage 1.
+        let every = fixture().dir.join("every-box.toml");
+        std::fs::write(&every, "[track]\nreclassify_every_n_frames = 0\n").unwrap();
+        let dir = "seq-target-every-box";
         let (_, rows, _) = eval(
-            "seq-target-every-box",
+            dir,
             &[
                 "--max-frames",
                 "4",
                 "--target",
                 &target.to_string(),
-                "--classify-per-frame",
-                "0",
+                "--config",
+                every.to_str().unwrap(),
             ],
         );
+        let text = std::fs::read_to_string(fixture().dir.join(dir).join("results.jsonl")).unwrap();
+        let mut per_frame: std::collections::BTreeMap<u64, (u64, u64)> = Default::default();
+        for r in text
+            .lines()
+            .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        {
+            let f = per_frame.entry(r["seq"].as_u64().unwrap()).or_default();
+            (f.0, f.1) = (r["boxes_classified"].as_u64().unwrap(), f.1 + 1);
+        }
+        assert!(
+            per_frame.values().all(|(n, boxes)| n == boxes),
+            "{per_frame:?}"
+        );
         for r in &rows {
-            assert_ne!(r["outcome"], "unclassified", "{r}");
             let registered = r["outcome"] != "classified_only";
             assert_eq!(registered, r["predicted"] == target, "{r}");
         }

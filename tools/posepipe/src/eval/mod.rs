@@ -172,8 +172,9 @@ pub struct Args {
     #[arg(long)]
     pub check_every_n_frames: Option<u64>,
     /// With --track or --target: at most this many boxes through stage 1 a frame (0: no
-    /// limit); the others are `unclassified` until a later frame. Default: 1 with --target,
-    /// else 0; with --target and no --track, 0 runs stage 1 on every box of every frame.
+    /// limit); the others are `unclassified` until a later frame. Default: 1 with --track
+    /// --target, else 0 (`[track] reclassify_every_n_frames = 0` in a --config file runs
+    /// stage 1 on every box of every frame).
     #[arg(long)]
     pub classify_per_frame: Option<usize>,
     /// With --processes: the source's frame rate (default: as fast as taken). With --track and
