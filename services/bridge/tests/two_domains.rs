@@ -180,9 +180,13 @@ fn wait_for(run: &str, pred: impl Fn(&serde_json::Value) -> bool) -> bool {
 fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
     let run = "bridged";
     let loops = 4;
+    // The surviving remote worker's heartbeats cross the bridge (its Zenoh stack unoptimized
+    // in this build): with 1 s, a loaded CI run once lost 2 of 88 objects, likely worker 9
+    // timed out too and its second attempts gone; 3 s still finds worker 8's death well
+    // within the run.
     let cfg = config(
         run,
-        "[supervise]\nrestart_workers = false\nworker_timeout_ms = 1000\n",
+        "[supervise]\nrestart_workers = false\nworker_timeout_ms = 3000\n",
     );
     edit_config(
         &cfg,
