@@ -188,6 +188,10 @@ pub fn load_rgb(path: impl AsRef<Path>) -> Result<RgbImage, RgbdError> {
     Ok(into_rgb_image(img))
 }
 
+fn triples(rgb: &[u8]) -> Vec<[u8; 3]> {
+    rgb.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
 fn into_rgb_image(img: image::DynamicImage) -> RgbImage {
     use image::DynamicImage::*;
     let (width, height) = (img.width(), img.height());
@@ -195,11 +199,7 @@ fn into_rgb_image(img: image::DynamicImage) -> RgbImage {
     // space machinery (a float round per channel), which was a fifth of an evaluation's time
     // on grey masks.
     let data = match img {
-        ImageRgb8(b) => b
-            .as_raw()
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect(),
+        ImageRgb8(b) => triples(b.as_raw()),
         ImageRgba8(b) => b
             .as_raw()
             .chunks_exact(4)
@@ -207,12 +207,7 @@ fn into_rgb_image(img: image::DynamicImage) -> RgbImage {
             .collect(),
         ImageLuma8(b) => b.as_raw().iter().map(|&v| [v; 3]).collect(),
         ImageLumaA8(b) => b.as_raw().chunks_exact(2).map(|c| [c[0]; 3]).collect(),
-        other => other
-            .into_rgb8()
-            .as_raw()
-            .chunks_exact(3)
-            .map(|c| [c[0], c[1], c[2]])
-            .collect(),
+        other => triples(other.into_rgb8().as_raw()),
     };
     RgbImage {
         width,

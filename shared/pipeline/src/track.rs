@@ -511,7 +511,9 @@ impl Labels {
 
     /// Frames a label is kept before it is due again (`reclassify_every_n_frames`).
     pub fn every_n_frames(&self) -> u64 {
-        self.params.reclassify_every_n_frames.unwrap_or(30)
+        self.params
+            .reclassify_every_n_frames
+            .unwrap_or(RECLASSIFY_EVERY_TRACKED)
     }
 
     pub fn begin_frame(&mut self, scene_id: u32, seq: u64) {
@@ -670,6 +672,9 @@ pub mod react {
     }
 }
 
+/// `reclassify_every_n_frames` unset with tracking.
+const RECLASSIFY_EVERY_TRACKED: u64 = 30;
+
 /// The config's tracker, and its stage-1 labels (with their unset budgets resolved) when
 /// tracking or target mode is on, unless `reclassify_every_n_frames = 0`; `target` is the
 /// resolved target instance. In target mode every box but the target's is only classified,
@@ -684,7 +689,11 @@ pub fn of(cfg: &crate::Config, target: Option<u32>) -> (Tracker, Option<Labels>)
         let mut params = t.clone();
         let unset = usize::from(target.is_some() && t.enabled);
         params.classify_per_frame = Some(t.classify_per_frame.unwrap_or(unset));
-        let every = if t.enabled { 30 } else { 1 };
+        let every = if t.enabled {
+            RECLASSIFY_EVERY_TRACKED
+        } else {
+            1
+        };
         params.reclassify_every_n_frames = Some(t.reclassify_every_n_frames.unwrap_or(every));
         Labels::new(params)
     });
