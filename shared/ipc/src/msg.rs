@@ -355,6 +355,9 @@ pub enum Tracked {
     Suspended = 7,
     /// No registration: coarse failed on the track lately and it waits for its retry.
     Deferred = 8,
+    /// A follow job through a frame already reported (`awaiting_track`): a late coarse pose
+    /// carried forward to the newest frame; its pose goes to the track only, never the sink.
+    CatchUp = 9,
 }
 
 impl Tracked {
@@ -369,6 +372,7 @@ impl Tracked {
             Tracked::Confirmed => "confirmed",
             Tracked::Suspended => "suspended",
             Tracked::Deferred => "deferred",
+            Tracked::CatchUp => "catch_up",
         }
     }
 
@@ -382,6 +386,7 @@ impl Tracked {
             Self::Confirmed,
             Self::Suspended,
             Self::Deferred,
+            Self::CatchUp,
         ]
         .into_iter()
         .find(|t| *t as u32 == v)

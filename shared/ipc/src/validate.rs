@@ -226,7 +226,10 @@ impl Message for JobHeader {
         }
         tracking(self.tracking)?;
         finite("runner_up_scores", &self.runner_up_scores.map(f64::from))?;
-        if matches!(self.tracked(), Some(Tracked::Tracked | Tracked::Check)) {
+        if matches!(
+            self.tracked(),
+            Some(Tracked::Tracked | Tracked::Check | Tracked::CatchUp)
+        ) {
             finite("start", &self.start)?;
         }
         Ok(())

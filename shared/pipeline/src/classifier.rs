@@ -10,13 +10,15 @@
 //! With tracking it owns the tracks ([`Tracker`]): a dispatched object whose track has a pose
 //! goes to the refiner on `follow` (ICP from the prediction) instead of a worker; the
 //! refiner's `tracks` feedback brings each track's newest pose, a loss (its points then go to
-//! a worker for a coarse recovery, as in one process) or a coarse outcome. Boxes continuing
-//! labelled ones skip stage 1 ([`Labels`]).
+//! a worker for a coarse recovery, as in one process) or a coarse outcome. A pose that comes
+//! back frames late is carried to the newest frame first ([`crate::catch_up`]). Boxes
+//! continuing labelled ones skip stage 1 ([`Labels`]).
 
 use std::collections::hash_map::Entry;
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
+use nalgebra::Matrix4;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_ipc::node::{Input, Output, Received, SliceInput, SliceOutput};
@@ -24,14 +26,15 @@ use posepipe_ipc::validate::Invalid;
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::from_row_major;
 
+use crate::catch_up::{Backlog, CONTINUE};
 use crate::classify::load_classifier;
 use crate::config::Overload;
 use crate::dispatch::{Dispatcher, Members};
 use crate::plan::{classify_and_plan, Cadence, Rules};
 use crate::topology::Topology;
 use crate::track::{
-    doubt, finish_tracked_coarse, react, sighting, tracked_job, waiting_result, AfterLoss, Labels,
-    Step, Tracker, Why,
+    doubt, finish_tracked_coarse, react, recovering_result, sighting, tracked_job, waiting_result,
+    AfterLoss, Labels, Step, Tracker, Why,
 };
 use crate::{Config, StageError};
 use posepipe_vision::Classifier;
@@ -78,8 +81,10 @@ struct ClassifierProcess<'a> {
     /// Follows sent and not yet answered, by job id (a loss sends their points to a worker).
     follows: HashMap<u64, (JobHeader, Vec<f32>)>,
     next_follow: u64,
+    /// The sightings of tracks whose pose is late, followed once it is back.
+    backlog: Backlog,
     /// Coarse jobs of tracks whose answer has not come back (for `track.wait_for_poses`).
-    coarse_out: HashSet<u64>,
+    coarse_out: HashMap<u64, Why>,
     job_outputs: HashMap<u32, SliceOutput<JobHeader, f32>>,
     dispatcher: Dispatcher,
     /// Messages came that may let the dispatcher assign or give up: run it next.
@@ -115,39 +120,137 @@ impl ClassifierProcess<'_> {
         let pose = from_row_major(&u.camera_from_model);
         let (tracker, labels) = (&mut self.tracker, self.labels.as_mut());
         match TrackOutcome::from_u32(u.outcome) {
-            Some(TrackOutcome::Followed) => {
-                self.follows.remove(&u.job_id);
-                react::followed(tracker, u.track_id, u.seq, pose, u.view);
-            }
+            Some(TrackOutcome::Followed) => match self.follows.remove(&u.job_id) {
+                Some((h, _)) if h.tracked() == Some(Tracked::CatchUp) => {
+                    if self.backlog.is_current(u.track_id, u.seq) {
+                        react::followed(tracker, u.track_id, u.seq, pose, u.view);
+                        self.backlog.held(u.track_id, u.seq);
+                    }
+                }
+                _ => react::followed(tracker, u.track_id, u.seq, pose, u.view),
+            },
             Some(TrackOutcome::CoarseFound) => {
-                self.coarse_out.remove(&u.job_id);
-                react::coarse(tracker, labels, u.track_id, u.seq, Some((pose, u.view)));
+                let why = self.coarse_out.remove(&u.job_id);
+                if self.cfg.track.coarse_off_frame() && why == Some(Why::Check) {
+                    // A check beside the follows: none while a recovery is under way.
+                    if !self.backlog.is_behind(u.track_id) {
+                        react::checked(tracker, u.track_id, u.seq, pose, u.view);
+                    }
+                } else {
+                    react::coarse(tracker, labels, u.track_id, u.seq, Some((pose, u.view)));
+                    self.backlog.coarse_answered(u.track_id, u.seq);
+                }
             }
             Some(TrackOutcome::CoarseNotFound) => {
                 self.coarse_out.remove(&u.job_id);
                 react::coarse(tracker, labels, u.track_id, u.seq, None);
+                self.backlog.forget(u.track_id);
             }
             Some(TrackOutcome::Lost) => match self.follows.remove(&u.job_id) {
-                Some((h, points)) => match react::lost(tracker, labels, u.track_id, u.seq) {
-                    AfterLoss::Recover => {
-                        let why = Step::Coarse {
-                            track: u.track_id,
-                            why: Why::Lost,
-                            prior: None,
-                        };
-                        let job = tracked_job(&h, &why);
-                        self.coarse_out.insert(self.dispatcher.submit(job, points));
+                // Its frame was reported: the track waits for a retry, as after a miss.
+                Some((h, _)) if h.tracked() == Some(Tracked::CatchUp) => {
+                    if self.backlog.is_current(u.track_id, u.seq) {
+                        react::coarse(tracker, labels, u.track_id, u.seq, None);
+                        self.backlog.forget(u.track_id);
                     }
-                    AfterLoss::Suspended { retry_seq } => {
-                        if let Some((_, _, failed)) = &self.coarse {
-                            let r = waiting_result(&h, u.track_id, Tracked::Suspended, retry_seq);
-                            failed.send(r)?;
-                        }
+                }
+                // A follow from the chain of a track catching up: the chain broke, a loss
+                // as any (the catch-ups already followed are the track's).
+                Some((h, points)) if self.backlog.is_draining(u.track_id) => {
+                    self.backlog.forget(u.track_id);
+                    self.lost(h, points, u.track_id, u.seq)?;
+                }
+                // A follow sent before the track's recovery went out: the catch-up after
+                // the recovery follows its points.
+                Some((h, points)) if self.backlog.is_behind(u.track_id) => {
+                    if let Some((_, _, failed)) = &self.coarse {
+                        failed.send(recovering_result(&h, u.track_id))?;
                     }
-                },
+                    self.backlog.keep(u.track_id, h, points);
+                }
+                Some((h, points)) => self.lost(h, points, u.track_id, u.seq)?,
                 None => doubt(labels, tracker.get(u.track_id)),
             },
             None => {} // refused by the input's validation already
+        }
+        self.catch_up()
+    }
+
+    /// A follow of track `track` in frame `seq` lost it: a coarse recovery from its points,
+    /// or (recoveries spent) the track waits for its retry.
+    fn lost(
+        &mut self,
+        h: JobHeader,
+        points: Vec<f32>,
+        track: u64,
+        seq: u64,
+    ) -> Result<(), StageError> {
+        match react::lost(&mut self.tracker, self.labels.as_mut(), track, seq) {
+            AfterLoss::Recover => {
+                let why = Step::Coarse {
+                    track,
+                    why: Why::Lost,
+                    prior: None,
+                };
+                let id = self.dispatcher.submit(tracked_job(&h, &why), points);
+                self.coarse_out.insert(id, Why::Lost);
+                self.backlog.wait(track);
+                // Live, the recovery answers the track: the frame is told now.
+                if let (true, Some((_, _, failed))) =
+                    (self.cfg.track.coarse_off_frame(), &self.coarse)
+                {
+                    failed.send(recovering_result(&h, track))?;
+                }
+            }
+            AfterLoss::Suspended { retry_seq } => {
+                if let Some((_, _, failed)) = &self.coarse {
+                    failed.send(waiting_result(&h, track, Tracked::Suspended, retry_seq))?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends the catch-ups that may go now ([`crate::catch_up`]): in flight at most half the
+    /// follow queue, the frames' own follows keep the other half.
+    fn catch_up(&mut self) -> Result<(), StageError> {
+        let Some((follow, _)) = &self.tracking else {
+            return Ok(());
+        };
+        let catch_up = |h: &JobHeader| h.tracked() == Some(Tracked::CatchUp);
+        let out = self.follows.values().filter(|(h, _)| catch_up(h)).count();
+        let budget = (self.cfg.queues.follow.depth / 2)
+            .max(1)
+            .saturating_sub(out);
+        for c in self.backlog.take(budget) {
+            let Some(t) = self.tracker.get(c.track) else {
+                self.backlog.forget(c.track);
+                continue;
+            };
+            // The first after the coarse pose from the track's prediction, the rest from the
+            // refiner's own poses.
+            let start = match (c.continues, t.predict(c.kept.header.seq)) {
+                (true, _) => None,
+                (false, Some(start)) => Some(start),
+                (false, None) => {
+                    self.backlog.forget(c.track);
+                    continue;
+                }
+            };
+            let step = Step::Follow {
+                track: c.track,
+                view: t.view,
+                start: start.unwrap_or_else(Matrix4::identity),
+            };
+            let mut f = tracked_job(&c.kept.header, &step);
+            f.tracking = Tracked::CatchUp as u32;
+            if start.is_none() {
+                f.start = CONTINUE;
+            }
+            (f.job_id, f.attempt) = (self.next_follow, 1);
+            self.next_follow += 1;
+            follow.send(f, &c.kept.points)?;
+            self.follows.insert(f.job_id, (f, c.kept.points));
         }
         Ok(())
     }
@@ -161,7 +264,13 @@ impl ClassifierProcess<'_> {
             if r.track_id != 0 {
                 r = finish_tracked_coarse(r).0;
                 self.tracker.end(r.track_id);
+                self.backlog.forget(r.track_id);
                 self.coarse_out.remove(&r.job_id);
+                // Live, its frame was told already.
+                if self.cfg.track.coarse_off_frame() {
+                    tracing::warn!("track {} ended: {}", r.track_id, r.reason());
+                    continue;
+                }
             }
             failed.send(r)?;
         }
@@ -250,6 +359,8 @@ impl ClassifierProcess<'_> {
         d.frames_stale_before = stale;
         if self.tracking.is_some() {
             self.tracker.begin_frame(h.scene_id, h.seq);
+            let tracker = &self.tracker;
+            self.backlog.retain(|id| tracker.get(id).is_some());
         }
         for job in plan.jobs {
             let header = job.header(h.seq, h.scene_id, h.im_id, h.trace);
@@ -262,20 +373,53 @@ impl ClassifierProcess<'_> {
             let step = self
                 .tracker
                 .step(&sighting(job.obj_id, det, &job.points), h.seq);
-            match step {
-                Step::Follow { .. } => {
-                    let mut f = tracked_job(&header, &step);
-                    (f.job_id, f.attempt) = (self.next_follow, 1);
-                    self.next_follow += 1;
-                    f.trace.mark(Point::ClassifierOut);
-                    follow.send(f, &job.points)?;
-                    self.follows.insert(f.job_id, (f, job.points));
+            // Behind: kept for the catch-up, whatever the step (a check waits for the next).
+            if self.backlog.is_behind(step.track()) {
+                let kept = tracked_job(&header, &step);
+                self.backlog.keep(step.track(), kept, job.points);
+                d.objects[job.obj_index as usize].state = ObjectState::AwaitingTrack as u32;
+                continue;
+            }
+            // Its catch-ups out: followed as usual, from the newest pose, the refiner's.
+            let continues = self.backlog.is_draining(step.track());
+            let off_frame = self.cfg.track.coarse_off_frame();
+            let mut send_follow = |step: &Step, points: Vec<f32>| -> Result<(), StageError> {
+                let mut f = tracked_job(&header, step);
+                if continues {
+                    f.start = CONTINUE;
                 }
-                Step::Coarse { .. } => {
+                (f.job_id, f.attempt) = (self.next_follow, 1);
+                self.next_follow += 1;
+                f.trace.mark(Point::ClassifierOut);
+                follow.send(f, &points)?;
+                self.follows.insert(f.job_id, (f, points));
+                Ok(())
+            };
+            match step {
+                Step::Follow { .. } => send_follow(&step, job.points)?,
+                // A check waits for the track to be caught up.
+                Step::Coarse {
+                    track,
+                    why: Why::Check,
+                    prior: Some((view, start)),
+                } if continues => send_follow(&Step::Follow { track, view, start }, job.points)?,
+                Step::Coarse { track, why, prior } => {
+                    // Live, a check runs beside the frame's follow, which answers the frame.
+                    if let (true, Some((view, start))) = (off_frame, prior) {
+                        send_follow(&Step::Follow { track, view, start }, job.points.clone())?;
+                    }
                     let id = self
                         .dispatcher
                         .submit(tracked_job(&header, &step), job.points);
-                    self.coarse_out.insert(id);
+                    self.coarse_out.insert(id, why);
+                    // A check's track goes on following meanwhile.
+                    if why != Why::Check {
+                        self.backlog.wait(track);
+                        if off_frame {
+                            d.objects[job.obj_index as usize].state =
+                                ObjectState::AwaitingTrack as u32;
+                        }
+                    }
                 }
                 Step::Awaiting { .. } => {
                     d.objects[job.obj_index as usize].state = ObjectState::AwaitingTrack as u32
@@ -295,7 +439,7 @@ impl ClassifierProcess<'_> {
         }
         d.trace.mark(Point::ClassifierOut);
         self.detections.send(d)?;
-        Ok(())
+        self.catch_up()
     }
 }
 
@@ -402,7 +546,8 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         tracking,
         follows: HashMap::new(),
         next_follow: FOLLOW_IDS,
-        coarse_out: HashSet::new(),
+        backlog: Backlog::default(),
+        coarse_out: HashMap::new(),
         job_outputs: HashMap::new(),
         dispatcher: Dispatcher::new(
             Members {

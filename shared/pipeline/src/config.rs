@@ -166,7 +166,9 @@
 //!                              # later frame): a new scene costs no more than its next frames.
 //!                              # Unset: 1 in target mode with tracking, else no limit
 //! wait_for_poses = false       # processes: plan a frame only once every track's answer is
-//!                              # in (one process's decisions; `eval --processes --track`)
+//!                              # in (one process's decisions; `eval --processes --track`).
+//!                              # Off (live): no frame waits for coarse registration either;
+//!                              # a track's coarse answer goes to the track (pipeline::catch_up)
 //! [supervise]
 //! restart_workers = true       # a worker that dies is started again and rejoins
 //! grace_ms = 2000              # stop: SIGTERM, this long, then SIGKILL

@@ -24,6 +24,7 @@
 //! - [`topology`]: which processes a config runs and which services each opens.
 
 pub mod camera_source;
+pub mod catch_up;
 pub mod classifier;
 pub mod classify;
 pub mod config;

@@ -7,7 +7,8 @@
 //! With tracking it also follows the classifier's tracked objects ([`Follower`]: prepare the
 //! crop, damped ICP from the prediction, the loss rule) and tells the classifier, the tracks'
 //! owner, every track's outcome on `tracks`: followed (the pose), lost (the classifier then
-//! has it registered coarsely; the result comes from that), coarse found or not.
+//! has it registered coarsely; the result comes from that), coarse found or not. A catch-up
+//! follow ([`crate::catch_up`]) is told to the classifier only.
 
 use nalgebra::Matrix4;
 use posepipe_ipc::clock::now_ns;
@@ -19,6 +20,7 @@ use posepipe_registration::pipeline::{refine_view, Fine};
 use posepipe_registration::transform::{from_row_major, to_row_major};
 use posepipe_registration::turns::{self, TurnParams, Turned};
 
+use crate::catch_up::{Chains, CONTINUE};
 use crate::config::RefineStage;
 use crate::crop::fine_of;
 use crate::follow::Follower;
@@ -26,6 +28,9 @@ use crate::topology::Topology;
 use crate::track::finish_tracked_coarse;
 use crate::worker::CoarseSettings;
 use crate::{Config, StageError};
+
+/// The longest a coarse result waits behind follows once taken from its queue.
+const COARSE_PATIENCE_NS: u64 = 50_000_000;
 
 /// A pose stage 3 refined.
 #[derive(Debug, Clone, Copy)]
@@ -218,14 +223,17 @@ struct Refiner<'a> {
     cfg: &'a Config,
     views: &'a PreparedViews,
     follower: Follower<'a>,
+    /// A coarse result taken from its queue (and when, on this host's clock), waiting for
+    /// its turn.
+    held: Option<(Received<PoseResult, f32>, u64)>,
+    /// Each track's last catch-up that held ([`crate::catch_up`]).
+    chains: Chains,
     coarse: SliceInput<PoseResult, f32>,
     /// Each coarse result taken, to the dispatcher.
     done: Output<JobDone>,
     poses: Output<PoseResult>,
     /// With tracking: the follow jobs in, the tracks' outcomes out.
     tracking: Option<(SliceInput<JobHeader, f32>, Output<TrackUpdate>)>,
-    /// The two inputs take turns, so neither waits behind the other.
-    follow_turn: bool,
 }
 
 /// What happens to the refiner: a coarse result or a follow job arrives.
@@ -246,9 +254,30 @@ impl Refiner<'_> {
         let Some((_, tracks)) = &self.tracking else {
             return Ok(());
         };
-        let h = *sample.header();
-        let (r, outcome) = self.follower.follow(&h, sample.payload());
+        let mut h = *sample.header();
+        let job = h;
+        let catch_up = h.tracked() == Some(Tracked::CatchUp);
+        // A catch-up, or a follow from the end of one (`CONTINUE`), goes on from the chain.
+        let chained = catch_up || h.start == CONTINUE;
+        let start = self.chains.start(&job);
+        let (r, outcome) = match start {
+            Some(start) => {
+                h.start = to_row_major(&start);
+                let (r, outcome) = self.follower.follow(&h, sample.payload());
+                (Some(r), outcome)
+            }
+            None => (
+                None,
+                Err("the catch-up before it lost the track".to_string()),
+            ),
+        };
         drop(sample);
+        if chained {
+            match &outcome {
+                Ok(pose) => self.chains.held(&job, *pose),
+                Err(_) => self.chains.lost(&job),
+            }
+        }
         let mut u = TrackUpdate {
             track_id: h.track_id,
             job_id: h.job_id,
@@ -261,7 +290,10 @@ impl Refiner<'_> {
                 u.outcome = TrackOutcome::Followed as u32;
                 u.camera_from_model = to_row_major(&pose);
                 tracks.send(u)?;
-                self.poses.send(r)?;
+                // A catch-up's frame was reported already (awaiting its track).
+                if let (false, Some(r)) = (catch_up, r) {
+                    self.poses.send(r)?;
+                }
             }
             // Its result comes from the coarse recovery the classifier asks for.
             Err(_) => {
@@ -280,7 +312,8 @@ impl Refiner<'_> {
         drop(sample);
         let mut r = outcome.result(r);
         r.trace.mark(Point::RefinerOut);
-        if let (Some((_, tracks)), true) = (&self.tracking, r.track_id != 0) {
+        let tracked = r.track_id != 0;
+        if let (Some((_, tracks)), true) = (&self.tracking, tracked) {
             let found;
             (r, found) = finish_tracked_coarse(r);
             tracks.send(TrackUpdate {
@@ -297,7 +330,10 @@ impl Refiner<'_> {
                 ..Default::default()
             })?;
         }
-        self.poses.send(r)?;
+        // Live, a track's coarse result answers the track only: its frame was told.
+        if !(tracked && self.cfg.track.coarse_off_frame()) {
+            self.poses.send(r)?;
+        }
         Ok(())
     }
 }
@@ -306,22 +342,24 @@ impl Stage for Refiner<'_> {
     type Event = Event;
     type Error = StageError;
 
+    /// Follows first: one is a few milliseconds of ICP the next frame's start waits for,
+    /// where a coarse result's refinement (turns, verification) takes tens; but a coarse
+    /// result waits at most [`COARSE_PATIENCE_NS`] (a new track's pose, which its catch-up
+    /// waits for), or follows alone would keep it waiting while they fill the refiner.
     fn next_event(&mut self) -> Result<Option<Event>, StageError> {
-        let follow_first = self.follow_turn;
-        if follow_first {
+        if self.held.is_none() {
+            self.held = self.coarse.recv()?.map(|s| (s, now_ns()));
+        }
+        let patience_spent = self
+            .held
+            .as_ref()
+            .is_some_and(|(_, since)| now_ns().saturating_sub(*since) >= COARSE_PATIENCE_NS);
+        if !patience_spent {
             if let Some(e) = self.take_follow()? {
-                self.follow_turn = false;
                 return Ok(Some(e));
             }
         }
-        if let Some(s) = self.coarse.recv()? {
-            self.follow_turn = true;
-            return Ok(Some(Event::Coarse(s)));
-        }
-        if follow_first {
-            return Ok(None);
-        }
-        self.take_follow()
+        Ok(self.held.take().map(|(s, _)| Event::Coarse(s)))
     }
 
     fn handle(&mut self, event: Event) -> Result<(), StageError> {
@@ -349,11 +387,12 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         cfg,
         views: &views,
         follower: Follower::new(&views, &settings.prepare, cfg),
+        held: None,
+        chains: Chains::default(),
         coarse: node.input(&topics::coarse(q.coarse))?,
         done: node.output(&topics::done())?,
         poses: node.output(&topics::poses(q.poses))?,
         tracking,
-        follow_turn: true,
     };
     node.run(&mut refiner)?;
     crate::report::write(cfg, &node, "refiner")

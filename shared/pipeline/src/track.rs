@@ -20,14 +20,18 @@
 //!   the pose moved from the start by more than `max_jump_m` / `max_jump_deg`. A loss that
 //!   coarse recovers counts as a recovery; one it cannot is reported not found (`lost`) and
 //!   its reason says so. A new track's later sightings wait (`awaiting_track`) until
-//!   its first coarse result is known (never in one process, where it is at once).
+//!   its first coarse result is known (never in one process, where it is at once); through
+//!   the processes the classifier then carries that late pose to the newest frame
+//!   ([`crate::catch_up`]).
 //! - **Retry**: a coarse registration that finds nothing, or a loss since the last tracked ICP
 //!   that held, makes the track wait 1, 2, 4, ... frames (at most `max_retry_wait_n_frames`)
 //!   before coarse tries again, as for a new track; meanwhile its sightings are reported not
 //!   found (`deferred`, or `suspended` for the loss that started the wait), and a new stage-1
 //!   label retries at once. Either doubts the box's label ([`Labels`]).
 //! - **Check**: a periodic check keeps the followed pose (`confirmed`) unless coarse + ICP
-//!   fits clearly better (`check_margin`; [`crate::refiner::refine_coarse`]).
+//!   fits clearly better (`check_margin`; [`crate::refiner::refine_coarse`]). Live through
+//!   the processes it runs beside the frame's follow and its answer corrects the track
+//!   later ([`Tracker::correct`]).
 //! - **Stage 1** ([`Labels`]): a box that continues one of the frame before keeps its
 //!   instance for `reclassify_every_n_frames` frames without running the CNN; at most
 //!   `classify_per_frame` boxes a frame run it (new boxes first), the rest are reported
@@ -78,7 +82,8 @@ pub struct TrackParams {
     pub classify_per_frame: Option<usize>,
     /// Through the processes: the classifier plans a frame only once every track's answer for
     /// the frames before is in (the same decisions as in one process, for evaluating a
-    /// recording); off, it never waits (a live camera: a pose heard late starts a later frame).
+    /// recording); off, it never waits (a live camera: a pose heard late starts a later
+    /// frame), and no frame waits for coarse registration ([`TrackParams::coarse_off_frame`]).
     pub wait_for_poses: bool,
     /// The longest wait, in frames, before coarse registration retries a track it failed on.
     pub max_retry_wait_n_frames: u64,
@@ -112,6 +117,15 @@ impl Default for TrackParams {
 }
 
 impl TrackParams {
+    /// Through the processes, live (`wait_for_poses` off): a track's coarse registration (a
+    /// new track, a retry, a recovery, a check) answers the track, not its frame. The frame
+    /// is told at once (`awaiting_track`; a check's frame by its follow, the check beside
+    /// it) and the pose reaches the later frames ([`crate::catch_up`], [`Tracker::correct`]),
+    /// so no frame waits for coarse registration.
+    pub fn coarse_off_frame(&self) -> bool {
+        self.enabled && !self.wait_for_poses
+    }
+
     /// Why a tracked ICP result from `start` lost its object, or `None` when it holds.
     pub fn lost(&self, start: &Matrix4<f64>, r: &RegistrationResult) -> Option<String> {
         let (dr, dt) = pose_error(start, &r.target_from_source);
@@ -178,7 +192,12 @@ pub struct Track {
     pub retry_seq: Option<u64>,
     /// A sighting of this frame continues it already.
     taken: bool,
+    /// Its newest poses by frame (at most [`HISTORY`]), for a check answered late.
+    history: std::collections::VecDeque<(u64, Matrix4<f64>)>,
 }
+
+/// Poses a track remembers for a check answered late ([`Tracker::correct`]).
+const HISTORY: usize = 64;
 
 impl Track {
     /// The start for frame `seq`: the newest pose moved by the last frame-to-frame motion
@@ -186,16 +205,39 @@ impl Track {
     /// velocity.
     pub fn predict(&self, seq: u64) -> Option<Matrix4<f64>> {
         let (at, pose) = self.pose?;
-        let Some(prev) = self.previous else {
-            return Some(pose);
-        };
-        let motion = pose * prev.try_inverse().unwrap_or_else(Matrix4::identity);
-        let mut start = pose;
-        for _ in 0..seq.saturating_sub(at) {
-            start = motion * start;
-        }
-        Some(start)
+        let previous = self.previous.as_ref().map(|p| (p, 1));
+        Some(constant_velocity(&pose, previous, seq.saturating_sub(at)))
     }
+}
+
+/// `pose` moved `frames` times by the motion a frame from `previous` (`gap` frames before
+/// it) to it, in the camera frame; as it is without a previous pose. Over a gap the motion
+/// a frame is interpolated (translation and rotation by `1 / gap`).
+pub fn constant_velocity(
+    pose: &Matrix4<f64>,
+    previous: Option<(&Matrix4<f64>, u64)>,
+    frames: u64,
+) -> Matrix4<f64> {
+    let Some((prev, gap)) = previous else {
+        return *pose;
+    };
+    let mut motion = pose * prev.try_inverse().unwrap_or_else(Matrix4::identity);
+    if gap > 1 {
+        let rotation = nalgebra::Rotation3::from_matrix(&motion.fixed_view::<3, 3>(0, 0).into());
+        let iso = nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::new(motion[(0, 3)], motion[(1, 3)], motion[(2, 3)]),
+            nalgebra::UnitQuaternion::from_rotation_matrix(&rotation),
+        );
+        // A half turn between the poses has no one interpolation: no motion then.
+        motion = nalgebra::Isometry3::identity()
+            .try_lerp_slerp(&iso, 1.0 / gap as f64, 1e-9)
+            .map_or_else(Matrix4::identity, |m| m.to_homogeneous());
+    }
+    let mut start = *pose;
+    for _ in 0..frames {
+        start = motion * start;
+    }
+    start
 }
 
 /// What to do with a sighting.
@@ -219,6 +261,18 @@ pub enum Step {
     Awaiting { track: u64 },
     /// Coarse failed on the track lately: no registration before frame `retry_seq`.
     Deferred { track: u64, retry_seq: u64 },
+}
+
+impl Step {
+    /// The track it is a step of.
+    pub fn track(&self) -> u64 {
+        match *self {
+            Step::Follow { track, .. }
+            | Step::Coarse { track, .. }
+            | Step::Awaiting { track }
+            | Step::Deferred { track, .. } => track,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -334,6 +388,7 @@ impl Tracker {
                 failures: 0,
                 retry_seq: None,
                 taken: true,
+                history: Default::default(),
             });
             return Step::Coarse {
                 track: id,
@@ -404,7 +459,7 @@ impl Tracker {
             t.failures = 0;
         }
         match t.pose {
-            Some((at, _)) if at >= seq => {}
+            Some((at, _)) if at >= seq => return,
             Some((at, pose)) => {
                 // A velocity only from a smooth step: a coarse pose that disagrees with the
                 // followed one (a symmetric turn, a recovery) is no camera motion.
@@ -414,6 +469,39 @@ impl Tracker {
                 t.pose = Some((seq, camera_from_model));
             }
             None => t.pose = Some((seq, camera_from_model)),
+        }
+        if t.history.len() == HISTORY {
+            t.history.pop_front();
+        }
+        t.history.push_back((seq, camera_from_model));
+    }
+
+    /// A periodic check of frame `seq` answered `camera_from_model` (the followed pose kept
+    /// and refined, or coarse's) after the track had followed on (live, through the
+    /// processes: the check runs beside the follows). The track moves by the check's
+    /// correction in the model frame, from its pose of that frame to the check's, and takes
+    /// the check's view; a check of a frame it no longer remembers changes only the view.
+    pub fn correct(&mut self, id: u64, seq: u64, camera_from_model: Matrix4<f64>, view: u32) {
+        let Some(t) = self.tracks.iter_mut().find(|t| t.id == id) else {
+            return;
+        };
+        t.view = view;
+        t.last_coarse_seq = t.last_coarse_seq.max(seq);
+        let Some(&(_, then)) = t.history.iter().find(|(at, _)| *at == seq) else {
+            return;
+        };
+        let Some(inverse) = then.try_inverse() else {
+            return;
+        };
+        let correction = inverse * camera_from_model;
+        if let Some((_, pose)) = &mut t.pose {
+            *pose *= correction;
+        }
+        if let Some(previous) = &mut t.previous {
+            *previous *= correction;
+        }
+        for (_, pose) in t.history.iter_mut().filter(|(at, _)| *at >= seq) {
+            *pose *= correction;
         }
     }
 
@@ -666,6 +754,17 @@ pub mod react {
         }
     }
 
+    /// A periodic check answered after the track followed on ([`Tracker::correct`]).
+    pub fn checked(
+        t: &mut Tracker,
+        track: u64,
+        seq: u64,
+        camera_from_model: Matrix4<f64>,
+        view: u32,
+    ) {
+        t.correct(track, seq, camera_from_model, view);
+    }
+
     /// Deferred (waiting, its label stays in doubt: a new one retries at once).
     pub fn deferred(t: &Tracker, labels: Option<&mut Labels>, track: u64) {
         doubt(labels, t.get(track));
@@ -765,6 +864,17 @@ pub fn waiting_result(jh: &JobHeader, track: u64, tracking: Tracked, retry_seq: 
     r
 }
 
+/// The result of a follow that lost its track while a coarse registration of the track is
+/// under way: live, its recovery; or one sent before the loss was heard.
+pub fn recovering_result(jh: &JobHeader, track: u64) -> PoseResult {
+    let mut r = PoseResult::for_job(jh, 0);
+    r.track_id = track;
+    r.tracking = Tracked::Suspended as u32;
+    r.status = JobStatus::NotFound as u32;
+    r.set_reason("track lost while a coarse registration of it is under way");
+    r
+}
+
 /// A tracked coarse result with its report ([`coarse_outcome`]) and, for a loss coarse did not
 /// recover, the reason; and whether it found the object.
 pub fn finish_tracked_coarse(mut r: PoseResult) -> (PoseResult, bool) {
@@ -812,6 +922,34 @@ mod tests {
     fn close(a: &Matrix4<f64>, b: &Matrix4<f64>) -> bool {
         let (dr, dt) = pose_error(a, b);
         dt < 1e-9 && dr < 1e-6
+    }
+
+    #[test]
+    fn a_check_answered_late_moves_the_track_by_its_correction_in_the_model_frame() {
+        let mut tr = Tracker::new(TrackParams::default());
+        tr.begin_frame(0, 0);
+        let Step::Coarse { track, .. } = tr.step(&sighting(4, 0, 100), 0) else {
+            panic!("a new track");
+        };
+        for seq in 0..4 {
+            tr.record(track, seq, pose(0.01 * seq as f64, 0.0), 0, seq == 0);
+        }
+        // The check of frame 1 found the object turned by 0.5 rad about its own z there.
+        let turned = pose(0.01, 0.0) * pose(0.0, 0.0).try_inverse().unwrap() * pose(0.0, 0.5);
+        tr.correct(track, 1, turned, 3);
+        let t = tr.get(track).unwrap();
+        assert_eq!(t.view, 3);
+        let (at, newest) = t.pose.unwrap();
+        let turn = pose(0.0, 0.0).try_inverse().unwrap() * pose(0.0, 0.5);
+        let expected = pose(0.03, 0.0) * turn;
+        assert_eq!(at, 3);
+        assert!(close(&newest, &expected), "{newest}");
+        // Its velocity is the same camera motion (1 cm a frame).
+        assert!(close(&t.predict(4).unwrap(), &(pose(0.04, 0.0) * turn)));
+        // A check of a frame it does not remember changes only the view.
+        tr.correct(track, 99, pose(1.0, 1.0), 5);
+        let t = tr.get(track).unwrap();
+        assert!(t.view == 5 && close(&t.pose.unwrap().1, &expected));
     }
 
     #[test]

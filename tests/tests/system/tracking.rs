@@ -247,18 +247,26 @@ fn tracking_through_the_processes_makes_the_same_decisions_and_runs_live() {
         count(&rows, "new") > 0 && count(&rows, "tracked") > 0,
         "{printed}"
     );
-    // Paced as a live camera it never waits: poses heard late start later frames, a new
-    // track's next sightings may wait for its first pose, and every object is accounted.
+    // Paced as a live camera it never waits: a frame never waits for coarse registration
+    // either (a track's coarse answer goes to the track, and its catch-up carries it to the
+    // newest frame), so a new track's sightings wait for its first pose, then are followed;
+    // every object is accounted. 10 Hz: a scene of this sequence is 12 frames, over before
+    // a loaded machine's first poses at 30 Hz.
     let (_, live, printed) = eval(
         "seq-tracked-live",
-        &["--track", "--processes", "--fps", "30"],
+        &["--track", "--processes", "--fps", "10"],
     );
     assert_eq!(live.len(), in_rows.len(), "every object of every frame");
     assert!(
         live.iter().all(|r| r["outcome"] != "lost"),
         "a result never arrived: {printed}"
     );
-    assert!(count(&live, "new") > 0, "{printed}");
+    let awaiting = live
+        .iter()
+        .filter(|r| r["outcome"] == "awaiting_track")
+        .count();
+    assert!(awaiting > 0 && count(&live, "tracked") > 0, "{printed}");
+    assert_eq!(count(&live, "new") + count(&live, "check"), 0, "{printed}");
     // Boxes continuing labelled ones skip stage 1: after a scene's first frame, most frames
     // run it on one box at most (a reclassification due, or a doubted label; a box new in
     // view adds one), and a run on far fewer boxes than a per-frame run.
