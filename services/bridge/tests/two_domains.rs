@@ -281,8 +281,34 @@ fn a_remote_worker_killed_over_the_bridge_loses_no_job() {
     let s = summary(run);
     let frames = expected_objects().len() as u64 * loops;
     assert_eq!(s["frames_sent"], frames, "{s}");
-    assert_eq!(s["lost"], 0, "{s}");
-    assert_eq!(s["duplicates"], 0, "{s}");
+    // A lost job once in a few fresh CI runs, never here: what each process said, to tell why.
+    let tail = |t: &str| {
+        let from = t.len().saturating_sub(6000);
+        let from = (from..t.len())
+            .find(|&i| t.is_char_boundary(i))
+            .unwrap_or(t.len());
+        t[from..].to_string()
+    };
+    let said = format!(
+        "launch: {}
+worker 9: {}
+host bridge: {}
+workers bridge: {}",
+        tail(&String::from_utf8_lossy(&out.stderr)),
+        tail(&logs[0]),
+        tail(&logs[1]),
+        tail(&logs[2])
+    );
+    assert_eq!(
+        s["lost"], 0,
+        "{s}
+{said}"
+    );
+    assert_eq!(
+        s["duplicates"], 0,
+        "{s}
+{said}"
+    );
     let lines = results(run);
     assert_eq!(
         lines.len() as u64,

@@ -80,7 +80,12 @@ pub struct Trace {
 
 impl Trace {
     pub fn mark(&mut self, p: Point) {
-        self.t_ns[p as usize] = crate::clock::now_ns();
+        self.set(p, crate::clock::now_ns());
+    }
+
+    /// Point `p` passed at `t_ns` (a time taken earlier).
+    pub fn set(&mut self, p: Point, t_ns: u64) {
+        self.t_ns[p as usize] = t_ns;
     }
 
     pub fn at(&self, p: Point) -> Option<u64> {

@@ -9,11 +9,11 @@ use nalgebra::Matrix4;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
-use posepipe_registration::icp::IcpParams;
+use posepipe_registration::icp::{IcpParams, RegistrationResult};
 use posepipe_registration::pipeline::{
     icp_from_start, prepare_fine, Fine, PrepareParams, Prepared,
 };
-use posepipe_registration::transform::{from_row_major, to_row_major};
+use posepipe_registration::transform::to_row_major;
 
 use crate::crop::cloud_of;
 use crate::track::TrackParams;
@@ -63,57 +63,90 @@ impl<'a> Follower<'a> {
             .or_insert_with(|| merged(views, voxel_m)))
     }
 
-    /// Follows job `jh` (its view and start pose) on its scene `points`: the result as the
-    /// refiner would fill it (`tracked`) and the new pose, or the reason the track lost its
-    /// object (the result then holds what ICP gave, for the record).
+    /// Follows an object of instance `obj_id` with its stored view `view` from `start` on
+    /// its scene `points`: what ICP made of it and whether the track holds.
     pub fn follow(
         &mut self,
-        jh: &JobHeader,
+        obj_id: u32,
+        view: u32,
+        start: &Matrix4<f64>,
         points: &[f32],
-    ) -> (PoseResult, Result<Matrix4<f64>, String>) {
-        let mut r = PoseResult::for_job(jh, 0);
-        r.tracking = Tracked::Tracked as u32;
-        let start = from_row_major(&jh.start);
-        let outcome = self
-            .icp_from(&mut r, jh.view, points, &start)
-            .and_then(|res| match self.track.lost(&start, &res) {
-                None => Ok(res.target_from_source),
-                Some(why) => Err(why),
-            });
-        if let Err(why) = &outcome {
-            tracing::debug!("frame {} object {}: {why}", jh.seq, jh.obj_index);
+    ) -> Followed {
+        let mut f = Followed {
+            view,
+            started_ns: now_ns(),
+            ..Default::default()
+        };
+        let fit = match prepare_fine(&cloud_of(points), &self.prepare) {
+            Ok((fine, _)) => {
+                let scene = Fine::new(fine);
+                f.prepared_ns = now_ns();
+                let icp = self.icp;
+                self.model(obj_id, view).and_then(|model| {
+                    icp_from_start(model, &scene, start, &icp).map_err(|e| e.to_string())
+                })
+            }
+            Err(e) => Err(e.to_string()),
+        };
+        f.finished_ns = now_ns();
+        f.lost = match &fit {
+            Ok(fit) => self.track.lost(start, fit),
+            Err(why) => Some(why.clone()),
+        };
+        f.fit = fit.ok();
+        f
+    }
+}
+
+/// What following one tracked object gave ([`Follower::follow`]).
+#[derive(Debug, Clone, Default)]
+pub struct Followed {
+    pub view: u32,
+    /// ICP's fit; `None` where it could not run (too few points, a view not stored).
+    pub fit: Option<RegistrationResult>,
+    /// Why the track lost its object (ICP could not run, or the loss rule); `None`: it holds.
+    pub lost: Option<String>,
+    /// When it began, when the scene crop was prepared (0: never) and when it ended, on
+    /// this host's clock.
+    pub started_ns: u64,
+    pub prepared_ns: u64,
+    pub finished_ns: u64,
+}
+
+impl Followed {
+    /// The track's new pose, or why it lost its object.
+    pub fn pose(&self) -> Result<Matrix4<f64>, String> {
+        match (&self.lost, &self.fit) {
+            (None, Some(fit)) => Ok(fit.target_from_source),
+            (Some(why), _) => Err(why.clone()),
+            (None, None) => Err("no ICP fit".into()),
         }
-        (r, outcome)
     }
 
-    fn icp_from(
-        &mut self,
-        r: &mut PoseResult,
-        view_index: u32,
-        points: &[f32],
-        start: &Matrix4<f64>,
-    ) -> Result<posepipe_registration::icp::RegistrationResult, String> {
-        r.trace.mark(Point::WorkerIn);
-        let t = now_ns();
-        let (fine, _) =
-            prepare_fine(&cloud_of(points), &self.prepare).map_err(|e| e.to_string())?;
-        let scene = Fine::new(fine);
-        r.prepare_ns = now_ns() - t;
-        r.trace.mark(Point::WorkerOut);
-        r.trace.mark(Point::RefinerIn);
-        let t = now_ns();
-        let icp = self.icp;
-        let model = self.model(r.obj_id, view_index)?;
-        let res = icp_from_start(model, &scene, start, &icp).map_err(|e| e.to_string())?;
-        r.icp_ns = now_ns() - t;
-        r.trace.mark(Point::RefinerOut);
+    /// Job `jh`'s result as the refiner sends it (`tracked`); after a loss it holds what ICP
+    /// gave, for the record.
+    pub fn result(&self, jh: &JobHeader) -> PoseResult {
+        let mut r = PoseResult::for_job(jh, 0);
+        r.tracking = Tracked::Tracked as u32;
+        r.trace.set(Point::WorkerIn, self.started_ns);
+        if self.prepared_ns == 0 {
+            return r;
+        }
+        r.prepare_ns = self.prepared_ns - self.started_ns;
+        r.trace.set(Point::WorkerOut, self.prepared_ns);
+        r.trace.set(Point::RefinerIn, self.prepared_ns);
+        let Some(fit) = &self.fit else {
+            return r;
+        };
+        r.icp_ns = self.finished_ns - self.prepared_ns;
+        r.trace.set(Point::RefinerOut, self.finished_ns);
         r.status = JobStatus::Found as u32;
-        r.view = view_index;
+        r.view = self.view;
         r.refined = 1;
-        r.icp_fitness = res.fitness as f32;
-        r.icp_rmse = res.inlier_rmse as f32;
-        r.camera_from_model = to_row_major(&res.target_from_source);
-        Ok(res)
+        r.icp_fitness = fit.fitness as f32;
+        r.icp_rmse = fit.inlier_rmse as f32;
+        r.camera_from_model = to_row_major(&fit.target_from_source);
+        r
     }
 }
 

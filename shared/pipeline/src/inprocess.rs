@@ -169,9 +169,10 @@ fn track_object(
     let seq = jh.seq;
     let step = tracker.step(&s, seq);
     let (track, why) = match step {
-        Step::Follow { track, view, .. } => {
-            let (mut r, outcome) = follower.follow(&tracked_job(jh, &step), points);
-            match outcome {
+        Step::Follow { track, view, start } => {
+            let followed = follower.follow(jh.obj_id, view, &start, points);
+            let mut r = followed.result(&tracked_job(jh, &step));
+            match followed.pose() {
                 Ok(pose) => {
                     react::followed(tracker, track, seq, pose, view);
                     r.trace.mark(Point::SinkIn);

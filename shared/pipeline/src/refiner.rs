@@ -263,8 +263,10 @@ impl Refiner<'_> {
         let (r, outcome) = match start {
             Some(start) => {
                 h.start = to_row_major(&start);
-                let (r, outcome) = self.follower.follow(&h, sample.payload());
-                (Some(r), outcome)
+                let f = self
+                    .follower
+                    .follow(h.obj_id, h.view, &start, sample.payload());
+                (Some(f.result(&h)), f.pose())
             }
             None => (
                 None,
@@ -272,6 +274,9 @@ impl Refiner<'_> {
             ),
         };
         drop(sample);
+        if let Err(why) = &outcome {
+            tracing::debug!("frame {} object {}: {why}", h.seq, h.obj_index);
+        }
         if chained {
             match &outcome {
                 Ok(pose) => self.chains.held(&job, *pose),
