@@ -15,6 +15,10 @@
 //! - A worker that is gone (dead process, silent past the timeout, or a new process under the
 //!   same id: another pid or host) has its unfinished jobs sent once more (attempt 2) to another worker; a job
 //!   whose second worker is gone too is failed, with the reason.
+//! - A job its worker is done with but whose completion has not come for `timeout` is sent
+//!   once more the same way: the worker's heartbeat counted it finished (jobs reach a worker
+//!   and are worked in the order given), or the worker sat idle with it outstanding. Its
+//!   message or its result was lost on the way (a link that dropped it, a full queue).
 //! - A completion retires its job wherever it is (a retried job whose first worker answered
 //!   after all is done, and its queued retry is dropped).
 //! - With no live worker (none joined, or all gone or leaving) for `timeout`, the waiting jobs
@@ -35,6 +39,9 @@ struct Worker {
     last_ns: u64,
     leaving: bool,
     outstanding: Vec<u64>,
+    /// Jobs given to this process so far: a job's ordinal, to match the heartbeat's count of
+    /// jobs finished.
+    given: u64,
 }
 
 struct Job {
@@ -43,6 +50,10 @@ struct Job {
     worker: Option<u32>,
     /// Every worker it was sent to (one per attempt): whose completion retires it.
     given: Vec<u32>,
+    /// Its place among the jobs given to its present worker (1: the first).
+    ordinal: u64,
+    /// Since when its worker's heartbeats say it is done with it (finished or idle beside it).
+    unanswered_since_ns: Option<u64>,
 }
 
 /// The workers of a run: ids `0..local` on this host (the launcher starts them), and the
@@ -119,6 +130,8 @@ impl Dispatcher {
                 points,
                 worker: None,
                 given: Vec::new(),
+                ordinal: 0,
+                unanswered_since_ns: None,
             },
         );
         self.pending.push_back(id);
@@ -144,6 +157,7 @@ impl Dispatcher {
                 last_ns: now_ns,
                 leaving: false,
                 outstanding: Vec::new(),
+                given: 0,
             }
         });
         let mut failed = Vec::new();
@@ -157,8 +171,8 @@ impl Dispatcher {
                 hb.remote_host
             );
             let lost = std::mem::take(&mut w.outstanding);
-            (w.pid, w.host) = (hb.pid, hb.remote_host);
-            self.requeue(lost, hb.worker, &mut failed);
+            (w.pid, w.host, w.given) = (hb.pid, hb.remote_host, 0);
+            self.requeue(lost, hb.worker, "gone", &mut failed);
         }
         let w = self.workers.get_mut(&hb.worker).expect("inserted above");
         w.last_ns = now_ns;
@@ -166,7 +180,35 @@ impl Dispatcher {
         if !w.leaving {
             self.last_live_ns = Some(now_ns);
         }
+        let lost = self.unanswered(hb, now_ns);
+        self.requeue(lost, hb.worker, "done with it, no answer came", &mut failed);
         Ok(failed)
+    }
+
+    /// Takes from `hb`'s worker the jobs it has been done with for `timeout` with no
+    /// completion come: its count of finished jobs passed them, or it was idle beside them.
+    fn unanswered(&mut self, hb: &Heartbeat, now_ns: u64) -> Vec<u64> {
+        let Some(w) = self.workers.get_mut(&hb.worker) else {
+            return Vec::new();
+        };
+        let (jobs, timeout_ns) = (&mut self.jobs, self.timeout_ns);
+        let mut lost = Vec::new();
+        w.outstanding.retain(|id| {
+            let Some(job) = jobs.get_mut(id) else {
+                return false;
+            };
+            if job.ordinal > hb.done && hb.busy != 0 {
+                job.unanswered_since_ns = None; // still queued behind the job it works on
+                return true;
+            }
+            let since = *job.unanswered_since_ns.get_or_insert(now_ns);
+            let keep = now_ns.saturating_sub(since) <= timeout_ns;
+            if !keep {
+                lost.push(*id);
+            }
+            keep
+        });
+        lost
     }
 
     /// `worker` finished `job_id` (found, not found or failed: its result went forward).
@@ -205,7 +247,7 @@ impl Dispatcher {
                 w.pid,
                 w.outstanding.len()
             );
-            self.requeue(w.outstanding, id, &mut failed);
+            self.requeue(w.outstanding, id, "gone", &mut failed);
         }
         if self.workers.values().any(|w| !w.leaving) {
             self.last_live_ns = Some(now_ns);
@@ -247,13 +289,13 @@ impl Dispatcher {
                 .min_by_key(|(id, w)| (w.outstanding.len(), **id))?;
             self.pending.pop_front();
             let job = self.jobs.get_mut(&job_id).expect("checked");
+            let w = self.workers.get_mut(&wid).expect("chosen");
+            w.given += 1;
+            w.outstanding.push(job_id);
             job.worker = Some(wid);
             job.given.push(wid);
-            self.workers
-                .get_mut(&wid)
-                .expect("chosen")
-                .outstanding
-                .push(job_id);
+            job.ordinal = w.given;
+            job.unanswered_since_ns = None;
             return Some(Assignment {
                 worker: wid,
                 header: job.header,
@@ -288,7 +330,9 @@ impl Dispatcher {
         self.workers.len()
     }
 
-    fn requeue(&mut self, lost: Vec<u64>, worker: u32, failed: &mut Vec<PoseResult>) {
+    /// Sends `worker`'s `lost` jobs once more, or fails those on their last attempt; `why`
+    /// says what became of them.
+    fn requeue(&mut self, lost: Vec<u64>, worker: u32, why: &str, failed: &mut Vec<PoseResult>) {
         for job_id in lost {
             let Some(job) = self.jobs.get_mut(&job_id) else {
                 continue;
@@ -297,7 +341,7 @@ impl Dispatcher {
                 job.header.attempt += 1;
                 job.worker = None;
                 self.pending.push_front(job_id);
-                tracing::info!("job {job_id} of gone worker {worker}: retrying");
+                tracing::info!("job {job_id} of worker {worker} ({why}): retrying");
             } else {
                 let job = self.jobs.remove(&job_id).expect("present");
                 let h = job.header;
@@ -306,7 +350,7 @@ impl Dispatcher {
                     ..PoseResult::for_job(&h, worker)
                 };
                 r.set_reason(&format!(
-                    "worker {worker} gone on attempt {} of {MAX_ATTEMPTS}",
+                    "worker {worker} {why} on attempt {} of {MAX_ATTEMPTS}",
                     h.attempt
                 ));
                 failed.push(r);
@@ -415,6 +459,53 @@ mod tests {
         // The old process's answer arrives after all: the queued retry is dropped.
         d.done(a, 0).unwrap();
         assert!(d.next_assignment().is_none());
+        assert_eq!(d.unfinished(), 0);
+    }
+
+    #[test]
+    fn a_job_its_live_worker_is_done_with_but_never_answered_is_retried() {
+        let beat = |worker, busy, done| Heartbeat {
+            busy,
+            done,
+            ..hb(worker, 10 + worker)
+        };
+        let mut d = Dispatcher::new(members(), 5 * S, 4);
+        d.heartbeat(&beat(0, 0, 0), 0).unwrap();
+        d.heartbeat(&beat(1, 0, 0), 0).unwrap();
+        let (a, b, c) = (job(&mut d, 0), job(&mut d, 1), job(&mut d, 2));
+        for _ in 0..3 {
+            d.next_assignment().unwrap();
+        }
+        // Worker 0 has a and c; it finished a (its result lost on the way) and works on c.
+        // Worker 1 has b, lost before it came: worker 1 sits idle.
+        for t in 1..=5 {
+            d.heartbeat(&beat(0, 1, 1), t * S).unwrap();
+            d.heartbeat(&beat(1, 0, 0), t * S).unwrap();
+        }
+        assert!(d.next_assignment().is_none(), "not yet: a result may lag");
+        d.heartbeat(&beat(0, 1, 1), 6 * S + 1).unwrap();
+        d.heartbeat(&beat(1, 0, 0), 6 * S + 1).unwrap();
+        let retried: Vec<(u64, u32, u32)> = std::iter::from_fn(|| d.next_assignment())
+            .map(|r| (r.header.job_id, r.worker, r.header.attempt))
+            .collect();
+        // b went to the front last, so it goes first (to the least loaded worker, its own: it
+        // lives); c, queued behind a, stays where it is.
+        assert_eq!(retried, [(b, 1, 2), (a, 0, 2)]);
+        assert_eq!(d.unfinished(), 3);
+        // The first answer to a comes after all: it retires the job, the retry's is ignored.
+        d.done(a, 0).unwrap();
+        assert_eq!(d.done(a, 1), Ok(()));
+        // Worker 1 finishes b and again no answer comes: it fails, with the reason.
+        d.heartbeat(&beat(1, 0, 1), 7 * S).unwrap();
+        let failed = d.heartbeat(&beat(1, 0, 1), 13 * S).unwrap();
+        assert_eq!(failed.len(), 1, "{failed:?}");
+        assert_eq!(failed[0].job_id, b);
+        assert!(
+            failed[0].reason().contains("no answer"),
+            "{}",
+            failed[0].reason()
+        );
+        d.done(c, 0).unwrap();
         assert_eq!(d.unfinished(), 0);
     }
 
