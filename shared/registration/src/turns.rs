@@ -253,12 +253,34 @@ impl Surface {
         camera_from_model: &Transform,
         max_d: f64,
     ) -> usize {
+        self.explains_at_least(scene, sample, camera_from_model, max_d, 0, false)
+            .unwrap_or_default()
+    }
+
+    /// [`explains`](Self::explains) where only a count of at least `need` matters: `None`
+    /// as soon as the points left cannot bring it there; with `stop_at_need`, `Some(need)` as
+    /// soon as it gets there. A turn is judged against the best so far, and most lose.
+    fn explains_at_least(
+        &self,
+        scene: &Fine,
+        sample: &[usize],
+        camera_from_model: &Transform,
+        max_d: f64,
+        need: usize,
+        stop_at_need: bool,
+    ) -> Option<usize> {
         let model_from_camera = rigid_inverse(camera_from_model);
         let colours = self.colors.as_deref().zip(scene.colors.as_deref());
         let max_d2 = (max_d * max_d) as f32;
         let mut agree = 0;
         let (mut hint, mut hits) = (Hint::default(), Vec::new());
-        for &i in sample {
+        for (k, &i) in sample.iter().enumerate() {
+            if agree + (sample.len() - k) < need {
+                return None;
+            }
+            if stop_at_need && agree >= need {
+                return Some(agree);
+            }
             let q = apply(&model_from_camera, &scene.points[i]);
             let Some(nearest) = self.index.nearest_within(&q, max_d2, &mut hint) else {
                 continue;
@@ -279,7 +301,7 @@ impl Surface {
                     .any(|h| colors_agree(&mc[h.index as usize], &sc[i]))
             }) as usize;
         }
-        agree
+        (agree >= need).then_some(agree)
     }
 
     /// How many of the scene points at `sample` have a surface point posed by
@@ -301,6 +323,32 @@ impl Surface {
                 self.index.nearest_within(&q, max_d2, &mut hint).is_some()
             })
             .count()
+    }
+
+    /// Whether at least `need` of the scene points at `sample` have a surface point posed by
+    /// `camera_from_model` within `max_d` ([`covers`](Self::covers) `>= need`, stopping as
+    /// soon as that is settled).
+    fn covers_at_least(
+        &self,
+        scene: &Fine,
+        sample: &[usize],
+        camera_from_model: &Transform,
+        max_d: f64,
+        need: usize,
+    ) -> bool {
+        let model_from_camera = rigid_inverse(camera_from_model);
+        let max_d2 = (max_d * max_d) as f32;
+        let mut hint = Hint::default();
+        let (mut near, mut left) = (0, sample.len());
+        for &i in sample {
+            if near >= need || near + left < need {
+                break;
+            }
+            left -= 1;
+            let q = apply(&model_from_camera, &scene.points[i]);
+            near += self.index.nearest_within(&q, max_d2, &mut hint).is_some() as usize;
+        }
+        near >= need
     }
 
     /// `camera_from_model` moved so that the scene points at `sample` meet the surface on
@@ -454,8 +502,10 @@ pub fn search(
     let sample = strided(params.max_points);
     // The last word on a turn, on more of them.
     let judged = strided(JUDGED_POINTS_PER_SAMPLED * params.max_points);
-    // Geometry is screened and settled on half as many.
+    // Geometry is screened and settled on half as many, and a turn is moved back onto the
+    // scene by half of those (a mean shift: as good from fewer, on the 4 x 90 sequence).
     let coarse_sample: Vec<usize> = sample.iter().copied().step_by(2).collect();
+    let recentre_sample: Vec<usize> = coarse_sample.iter().copied().step_by(2).collect();
     let base_near = surface.covers(scene, &coarse_sample, &pose, 2.0 * d);
     let base_agree = surface.explains(scene, &sample, &pose, d);
     if base_near == 0 {
@@ -471,38 +521,39 @@ pub fn search(
     } else {
         &[step / 3.0, step / 9.0]
     };
+    let need = (params.min_overlap_ratio * base_near as f64).ceil() as usize;
     let screened: Vec<(usize, Transform)> = (0..turns.len())
         .into_par_iter()
         .filter_map(|i| {
-            let t = surface.recentred(scene, &coarse_sample, &(pose * turns[i]), 3.0 * d);
-            let near = surface.covers(scene, &coarse_sample, &t, 2.0 * d);
-            ((near as f64) >= params.min_overlap_ratio * base_near as f64).then_some((i, t))
+            let t = surface.recentred(scene, &recentre_sample, &(pose * turns[i]), 3.0 * d);
+            surface
+                .covers_at_least(scene, &coarse_sample, &t, 2.0 * d, need)
+                .then_some((i, t))
         })
         .collect();
     let mut candidates: Vec<(usize, Transform, usize)> = screened
         .par_iter()
         .filter_map(|&(i, t)| {
             let t = surface.settle(scene, &coarse_sample, &t, 2.0 * d);
-            let agree = surface.explains(scene, &sample, &t, d);
-            (agree > base_agree).then_some((i, t, agree))
+            let agree = surface.explains_at_least(scene, &sample, &t, d, base_agree + 1, false)?;
+            Some((i, t, agree))
         })
         .collect();
     candidates.sort_by(|a, b| b.2.cmp(&a.2).then(a.0.cmp(&b.0)));
     candidates.truncate(params.refine);
     for (_, t, agree) in &mut candidates {
         for &fine in climbs {
-            let climbed = surface
-                .frame
-                .nudges(fine)
-                .iter()
-                .map(|n| {
-                    let c = *t * n;
-                    (c, surface.explains(scene, &sample, &c, d))
-                })
-                .max_by(|a, b| a.1.cmp(&b.1));
-            match climbed {
-                Some(c) if c.1 > *agree => (*t, *agree) = c,
-                _ => {}
+            // The nudge explaining the most (the last of equals), where more than `agree`.
+            let mut climbed: Option<(Transform, usize)> = None;
+            for n in surface.frame.nudges(fine) {
+                let c = *t * n;
+                let need = climbed.map_or(*agree + 1, |b| b.1);
+                if let Some(k) = surface.explains_at_least(scene, &sample, &c, d, need, false) {
+                    climbed = Some((c, k));
+                }
+            }
+            if let Some(c) = climbed {
+                (*t, *agree) = c;
             }
         }
     }
@@ -517,15 +568,21 @@ pub fn search(
     };
     let base_explained = surface.explains(scene, &judged, &pose, d);
     let mut best: Option<(Refined, usize, usize)> = None;
-    for (_, start, _) in &candidates {
+    for (k, (_, start, _)) in candidates.iter().enumerate() {
         // Refined only where it already explains more than the pose: ICP is the cost here.
-        if surface.explains(scene, &judged, start, d) <= base_explained {
+        let more = base_explained + 1;
+        if surface
+            .explains_at_least(scene, &judged, start, d, more, true)
+            .is_none()
+        {
             continue;
         }
         let v = facing_view(views, start).unwrap_or(view);
         let turned = refine_view(&views[v], scene, &[*start], &damped)?;
-        let explained = surface.explains(scene, &judged, &turned.result.target_from_source, d);
-        if explained > base_explained && best.is_none_or(|b| explained > b.2) {
+        let last = k + 1 == candidates.len();
+        let need = best.as_ref().map_or(more, |b| b.2 + 1);
+        let pose = turned.result.target_from_source;
+        if let Some(explained) = surface.explains_at_least(scene, &judged, &pose, d, need, last) {
             best = Some((turned, v, explained));
         }
     }
@@ -610,6 +667,31 @@ mod tests {
 
     fn refined_from(view: &Prepared, scene: &Fine, start: Transform) -> Refined {
         refine_view(view, scene, &[start], &IcpParams::default()).unwrap()
+    }
+
+    #[test]
+    fn the_bounded_counts_settle_as_the_full_ones() {
+        let (view, scene, frame) = setup(true);
+        let surface = Surface::of(std::slice::from_ref(&view)).unwrap();
+        let sample: Vec<usize> = (0..scene.len()).step_by(7).collect();
+        let d = 0.01;
+        for pose in [camera_from_model(), end_for_end(&frame)] {
+            let (agree, near) = (
+                surface.explains(&scene, &sample, &pose, d),
+                surface.covers(&scene, &sample, &pose, d),
+            );
+            assert!(agree > 2 && near > agree / 2, "{agree} {near}");
+            for need in [0, 1, agree / 2, agree, agree + 1, sample.len() + 1] {
+                let full = (agree >= need).then_some(agree);
+                let got = surface.explains_at_least(&scene, &sample, &pose, d, need, false);
+                assert_eq!(got, full, "need {need}");
+                let stopped = surface.explains_at_least(&scene, &sample, &pose, d, need, true);
+                assert_eq!(stopped.is_some(), full.is_some(), "need {need}");
+                assert!(stopped.is_none_or(|k| k >= need && k <= agree));
+                let covered = surface.covers_at_least(&scene, &sample, &pose, d, need);
+                assert_eq!(covered, near >= need, "need {need}");
+            }
+        }
     }
 
     #[test]
