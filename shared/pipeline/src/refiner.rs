@@ -16,9 +16,9 @@ use posepipe_ipc::msg::*;
 use posepipe_ipc::node::{Output, Received, SliceInput};
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
-use posepipe_registration::pipeline::{refine_view, Fine};
+use posepipe_registration::pipeline::{refine_turned, refine_view, Fine};
 use posepipe_registration::transform::{from_row_major, to_row_major};
-use posepipe_registration::turns::{self, TurnParams, Turned};
+use posepipe_registration::turns::{TurnParams, Turned};
 
 use crate::catch_up::{Chains, CONTINUE};
 use crate::config::RefineStage;
@@ -97,9 +97,9 @@ pub fn refine(
     scene: &Fine,
 ) -> Result<IcpPose, String> {
     let view_index = coarse.view as usize;
-    let Some((all, view)) = views
+    let Some(all) = views
         .views(coarse.obj_id)
-        .and_then(|all| Some((all, all.get(view_index)?)))
+        .filter(|all| view_index < all.len())
     else {
         return Err(format!(
             "refiner: view {} of instance {} is not in the model database",
@@ -110,18 +110,16 @@ pub fn refine(
     if starts.is_empty() {
         starts.push(from_row_major(&coarse.camera_from_model));
     }
-    let icp = &stage.icp;
-    let refined = refine_view(view, scene, &starts, icp).and_then(|refined| {
-        match views.surface(coarse.obj_id) {
-            Some(surface) => {
-                turns::search(all, view_index, scene, refined, surface, icp, &stage.turns)
-            }
-            None => Ok(Turned {
-                refined,
-                view: view_index,
-            }),
-        }
-    });
+    let surface = views.surface(coarse.obj_id);
+    let refined = refine_turned(
+        all,
+        view_index,
+        scene,
+        &starts,
+        surface,
+        &stage.icp,
+        &stage.turns,
+    );
     match refined {
         Ok(Turned { refined, view }) => Ok(IcpPose {
             view: view as u32,

@@ -20,8 +20,8 @@ use posepipe_ipc::node::{Received, SliceInput, SliceOutput};
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{
-    choose_view, coarse_fit, coarse_view, prepare, refine_view, PrepareParams, Prepared,
-    RegisterError, RegisterParams, ViewResult,
+    coarse_views, prepare, refine_view, PrepareParams, Prepared, RegisterError, RegisterParams,
+    ViewResult, ViewThreads,
 };
 use posepipe_registration::transform::to_row_major;
 use posepipe_registration::turns::TurnParams;
@@ -65,27 +65,15 @@ impl CoarseSettings {
     }
 }
 
-/// One instance's coarse registration: every stored view, in order on this process's threads
-/// (the pool's threads serve each view), then the same choice as `pipeline::register_views`.
+/// One instance's coarse registration: the view stage 3 refines and its result, if one was
+/// found. The views in turn, the pool's threads on each.
 fn coarse_instance(
     model_views: &[Prepared],
     scene: &Prepared,
     register: &RegisterParams,
 ) -> Result<Option<(usize, ViewResult)>, RegisterError> {
-    let mut results: Vec<(usize, ViewResult)> = Vec::new();
-    for (i, v) in model_views.iter().enumerate() {
-        let res = coarse_view(v, scene, register)?;
-        if res.coarse.found {
-            results.push((i, res));
-        }
-    }
-    let found: Vec<(usize, &ViewResult)> = results.iter().map(|(i, v)| (*i, v)).collect();
-    let best = choose_view(model_views, scene, &found, register);
-    let mut chosen = best.and_then(|b| results.into_iter().find(|(i, _)| *i == b));
-    if let Some((b, r)) = &mut chosen {
-        coarse_fit(&model_views[*b], scene, r, register);
-    }
-    Ok(chosen)
+    let mut all = coarse_views(model_views, scene, register, ViewThreads::Within)?;
+    Ok(all.best_view.map(|b| (b, all.views.swap_remove(b))))
 }
 
 /// An instance's score where stage 1 was unsure: its probability times the refined fit (stage

@@ -11,8 +11,10 @@
 //! - [`global`]: RANSAC and FGR on correspondences (the paper's stage 2).
 //! - [`parts`]: a cloud prepared for registration, colour agreement, ICP of a view from explicit
 //!   starts: what the composition and the turn search share.
-//! - [`pipeline`]: prepare clouds, register views, pick the best, refine (one call:
-//!   [`pipeline::register_views`]; stage 3 alone from explicit starts: [`pipeline::refine_view`]).
+//! - [`pipeline`]: the one composition of the stages: stage 2 over an instance's views
+//!   ([`pipeline::coarse_views`]), stage 3 with the turn search from explicit starts
+//!   ([`pipeline::refine_turned`]), both in one call ([`pipeline::register_views`]). A process
+//!   that runs one stage calls its half; the evaluation and the benchmarks call the whole.
 //! - [`icp`]: point-to-point, point-to-plane and coloured ICP, and `evaluate_registration`;
 //!   [`colored`]: the target's colour gradients coloured ICP needs.
 //! - [`turns`]: turns of a (nearly) symmetric shape that only colour tells apart, searched

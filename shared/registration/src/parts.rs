@@ -231,6 +231,9 @@ pub enum RegisterError {
     /// ICP was asked to refine from no starting pose.
     #[error("refinement needs at least one starting pose")]
     NoStart,
+    /// The view to refine is not among the instance's views.
+    #[error("view {0} is not among the instance's stored views")]
+    NoView(usize),
 }
 
 /// Largest difference of any of R, G, B (8-bit levels) at which a view point's colour agrees

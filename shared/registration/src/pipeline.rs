@@ -1,8 +1,9 @@
 //! The paper's stages 2 and 3 for one object, composed from [`crate::parts`]: prepare clouds
 //! (downsample, normals, keypoints, FPFH), register each stored view to the scene crop with RANSAC or FGR, keep the view with the
-//! most inliers, refine it with ICP. One call, [`register_views`], runs it; the parts stay
-//! public for callers that cache prepared views (the model database) or run stages 2 and 3 in
-//! different processes: [`coarse_view`] per view, then [`refine_view`] from explicit starts.
+//! most inliers, refine it with ICP, check its turns. One call, [`register_views`], runs it;
+//! its halves are what processes that run one stage call: [`coarse_views`] (stage 2 over an
+//! instance's views) and [`refine_turned`] (stage 3 from explicit starts). The parts stay
+//! public for callers that cache prepared views (the model database).
 //!
 //! Levels: the *fine* cloud (voxel grid of `voxel_m / 2`, with normals) is the FPFH support and
 //! the ICP cloud; *keypoints* are real points of it kept by uniform sampling at `voxel_m`
@@ -238,46 +239,100 @@ pub fn choose_view(
         .map(|(i, _)| *i)
 }
 
-/// The paper's stages 2 and 3 over several views: coarse registration of every view in
-/// parallel, the found view with the most inliers kept (at least `min_inliers`; weighted by
-/// colour agreement where there are colours: [`choose_view`]), and only that view refined by
-/// ICP, then checked against its turns about the views' principal axes ([`search`], judged by
-/// the views together: [`Surface`]).
-pub fn register_views(
+/// How stage 2 spreads an instance's views over the pool's threads (the answers are the
+/// same either way).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ViewThreads {
+    /// A view a task: the views of one object registered together (an evaluation, a
+    /// benchmark).
+    Across,
+    /// The views in turn, the pool's threads on each view's hypotheses: a worker beside other
+    /// processes, whose memory holds one view's work at a time.
+    Within,
+}
+
+/// Stage 2 over an instance's views: each registered to the scene ([`coarse_view`]), the
+/// found view stage 3 refines chosen ([`choose_view`]) with its Open3D figures and colour
+/// agreement ([`coarse_fit`]). No refinement: `best_view` is stage 2's choice.
+pub fn coarse_views(
     views: &[Prepared],
     scene: &Prepared,
     params: &RegisterParams,
+    threads: ViewThreads,
 ) -> Result<MultiViewResult, RegisterError> {
-    let mut results: Vec<ViewResult> = views
-        .par_iter()
-        .map(|v| coarse_view(v, scene, params))
-        .collect::<Result<_, _>>()?;
+    let mut results: Vec<ViewResult> = match threads {
+        ViewThreads::Across => views
+            .par_iter()
+            .map(|v| coarse_view(v, scene, params))
+            .collect::<Result<_, _>>()?,
+        ViewThreads::Within => views
+            .iter()
+            .map(|v| coarse_view(v, scene, params))
+            .collect::<Result<_, _>>()?,
+    };
     let found: Vec<(usize, &ViewResult)> = results
         .iter()
         .enumerate()
         .filter(|(_, v)| v.coarse.found)
         .collect();
-    let mut best_view = choose_view(views, scene, &found, params);
+    let best_view = choose_view(views, scene, &found, params);
     if let Some(b) = best_view {
         coarse_fit(&views[b], scene, &mut results[b], params);
-    }
-    if let (Some(b), Some(icp)) = (best_view, &params.icp) {
-        let refined = refine_view(&views[b], &scene.fine, &results[b].coarse.starts(), icp)?;
-        // A turn may bring another side to the camera, and the view of that side refines it.
-        let turned = match Surface::of(views) {
-            Some(surface) => search(views, b, &scene.fine, refined, &surface, icp, &params.turns)?,
-            None => Turned { refined, view: b },
-        };
-        let r = &mut results[turned.view];
-        r.refined = Some(turned.refined.result);
-        r.target_from_source = turned.refined.result.target_from_source;
-        r.timings.icp_ms = turned.refined.ms;
-        best_view = Some(turned.view);
     }
     Ok(MultiViewResult {
         views: results,
         best_view,
     })
+}
+
+/// Stage 3 for `views[view]` from stage 2's `starts`: ICP from each ([`refine_view`]), then,
+/// where `surface` is given, the turns only colour tells apart ([`search`]: a kept turn
+/// brings the view it was refined with).
+pub fn refine_turned(
+    views: &[Prepared],
+    view: usize,
+    scene: &Fine,
+    starts: &[Transform],
+    surface: Option<&Surface>,
+    icp: &IcpParams,
+    turns: &TurnParams,
+) -> Result<Turned, RegisterError> {
+    let stored = views.get(view).ok_or(RegisterError::NoView(view))?;
+    let refined = refine_view(stored, scene, starts, icp)?;
+    match surface {
+        Some(surface) => search(views, view, scene, refined, surface, icp, turns),
+        None => Ok(Turned { refined, view }),
+    }
+}
+
+/// The paper's stages 2 and 3 over several views: [`coarse_views`] (a view a task), and only
+/// the chosen view refined by ICP, then checked against its turns about the views' principal
+/// axes ([`refine_turned`], judged by the views together: [`Surface`]).
+pub fn register_views(
+    views: &[Prepared],
+    scene: &Prepared,
+    params: &RegisterParams,
+) -> Result<MultiViewResult, RegisterError> {
+    let mut result = coarse_views(views, scene, params, ViewThreads::Across)?;
+    if let (Some(b), Some(icp)) = (result.best_view, &params.icp) {
+        let surface = params.turns.enabled().then(|| Surface::of(views)).flatten();
+        let starts = result.views[b].coarse.starts();
+        let turned = refine_turned(
+            views,
+            b,
+            &scene.fine,
+            &starts,
+            surface.as_ref(),
+            icp,
+            &params.turns,
+        )?;
+        let r = &mut result.views[turned.view];
+        r.refined = Some(turned.refined.result);
+        r.target_from_source = turned.refined.result.target_from_source;
+        r.timings.icp_ms = turned.refined.ms;
+        result.best_view = Some(turned.view);
+    }
+    Ok(result)
 }
 
 #[cfg(test)]

@@ -61,7 +61,8 @@ impl TurnParams {
         max_points: 200,
     };
 
-    fn enabled(&self) -> bool {
+    /// Whether it searches at all.
+    pub fn enabled(&self) -> bool {
         self.step_deg > 0.0 && self.refine > 0 && self.max_points > 0
     }
 }
