@@ -157,10 +157,9 @@ impl Backlog {
     pub fn take(&mut self, mut max: usize) -> Vec<CatchUp> {
         let mut out = Vec::new();
         for (&id, b) in self.behind.iter_mut() {
-            let Some(from) = b.from else {
+            let Some(mut from) = b.from else {
                 continue;
             };
-            let mut from = from;
             while max > 0 {
                 let Some(k) = b.kept.pop_front() else {
                     break;
@@ -196,12 +195,9 @@ impl Backlog {
     }
 
     /// Sightings kept over all tracks (not yet sent).
-    pub fn len(&self) -> usize {
+    #[cfg(test)]
+    fn len(&self) -> usize {
         self.behind.values().map(|b| b.kept.len()).sum()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
     }
 }
 

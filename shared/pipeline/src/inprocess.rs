@@ -178,12 +178,15 @@ fn track_object(
                     r.trace.mark(Point::SinkIn);
                     return r;
                 }
-                Err(_) => match react::lost(tracker, labels.as_deref_mut(), track, seq) {
-                    AfterLoss::Recover => (track, Why::Lost),
-                    AfterLoss::Suspended { retry_seq } => {
-                        return waiting_result(jh, track, Tracked::Suspended, retry_seq)
+                Err(why) => {
+                    tracing::debug!("frame {seq} track {track}: lost ({why})");
+                    match react::lost(tracker, labels.as_deref_mut(), track, seq) {
+                        AfterLoss::Recover => (track, Why::Lost),
+                        AfterLoss::Suspended { retry_seq } => {
+                            return waiting_result(jh, track, Tracked::Suspended, retry_seq)
+                        }
                     }
-                },
+                }
             }
         }
         Step::Coarse { track, why, .. } => (track, why),
