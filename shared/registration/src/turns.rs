@@ -195,6 +195,26 @@ const AGREEMENT_NEIGHBOURS: usize = 8;
 /// Translation steps that bring a turn back onto the scene before it is screened.
 const RECENTRE_STEPS: usize = 3;
 
+/// What explains a scene point: a surface point near it, or one near it of about its colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Explained {
+    Near,
+    NearInColour,
+}
+
+/// How far a count of explained scene points goes: a turn is judged against the best so far,
+/// and most lose, so most counts can stop early.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Need {
+    /// Every point: the count.
+    All,
+    /// A count of at least this many, else `None` as soon as the points left cannot bring it
+    /// there.
+    AtLeast(usize),
+    /// As `AtLeast`, and stopping as soon as it gets there.
+    Reach(usize),
+}
+
 /// An object's whole surface as its stored views saw it, in the model frame: the views' points
 /// together, one per 5 mm voxel, with their normals and colours, and the object's centre and
 /// axes. A turn of a pose is judged by how many scene points this explains with their colour:
@@ -244,42 +264,36 @@ impl Surface {
         })
     }
 
-    /// How many of the scene points at `sample` have a surface point posed by
-    /// `camera_from_model` within `max_d` of about their colour (any near one where either has
-    /// no colours).
-    fn explains(
+    /// How many of the scene points at `sample` the surface posed by `camera_from_model`
+    /// explains `by` its points within `max_d` (with colours: any near one of about the scene
+    /// point's colour; where either has no colours, any near one), as far as `need` asks.
+    fn count(
         &self,
         scene: &Fine,
         sample: &[usize],
         camera_from_model: &Transform,
         max_d: f64,
-    ) -> usize {
-        self.explains_at_least(scene, sample, camera_from_model, max_d, 0, false)
-            .unwrap_or_default()
-    }
-
-    /// [`explains`](Self::explains) where only a count of at least `need` matters: `None`
-    /// as soon as the points left cannot bring it there; with `stop_at_need`, `Some(need)` as
-    /// soon as it gets there. A turn is judged against the best so far, and most lose.
-    fn explains_at_least(
-        &self,
-        scene: &Fine,
-        sample: &[usize],
-        camera_from_model: &Transform,
-        max_d: f64,
-        need: usize,
-        stop_at_need: bool,
+        by: Explained,
+        need: Need,
     ) -> Option<usize> {
         let model_from_camera = rigid_inverse(camera_from_model);
-        let colours = self.colors.as_deref().zip(scene.colors.as_deref());
+        let colours = match by {
+            Explained::Near => None,
+            Explained::NearInColour => self.colors.as_deref().zip(scene.colors.as_deref()),
+        };
+        let (least, stop_there) = match need {
+            Need::All => (0, false),
+            Need::AtLeast(n) => (n, false),
+            Need::Reach(n) => (n, true),
+        };
         let max_d2 = (max_d * max_d) as f32;
         let mut agree = 0;
         let (mut hint, mut hits) = (Hint::default(), Vec::new());
         for (k, &i) in sample.iter().enumerate() {
-            if agree + (sample.len() - k) < need {
+            if agree + (sample.len() - k) < least {
                 return None;
             }
-            if stop_at_need && agree >= need {
+            if stop_there && agree >= least {
                 return Some(agree);
             }
             let q = apply(&model_from_camera, &scene.points[i]);
@@ -302,54 +316,7 @@ impl Surface {
                     .any(|h| colors_agree(&mc[h.index as usize], &sc[i]))
             }) as usize;
         }
-        (agree >= need).then_some(agree)
-    }
-
-    /// How many of the scene points at `sample` have a surface point posed by
-    /// `camera_from_model` within `max_d`.
-    fn covers(
-        &self,
-        scene: &Fine,
-        sample: &[usize],
-        camera_from_model: &Transform,
-        max_d: f64,
-    ) -> usize {
-        let model_from_camera = rigid_inverse(camera_from_model);
-        let max_d2 = (max_d * max_d) as f32;
-        let mut hint = Hint::default();
-        sample
-            .iter()
-            .filter(|&&i| {
-                let q = apply(&model_from_camera, &scene.points[i]);
-                self.index.nearest_within(&q, max_d2, &mut hint).is_some()
-            })
-            .count()
-    }
-
-    /// Whether at least `need` of the scene points at `sample` have a surface point posed by
-    /// `camera_from_model` within `max_d` ([`covers`](Self::covers) `>= need`, stopping as
-    /// soon as that is settled).
-    fn covers_at_least(
-        &self,
-        scene: &Fine,
-        sample: &[usize],
-        camera_from_model: &Transform,
-        max_d: f64,
-        need: usize,
-    ) -> bool {
-        let model_from_camera = rigid_inverse(camera_from_model);
-        let max_d2 = (max_d * max_d) as f32;
-        let mut hint = Hint::default();
-        let (mut near, mut left) = (0, sample.len());
-        for &i in sample {
-            if near >= need || near + left < need {
-                break;
-            }
-            left -= 1;
-            let q = apply(&model_from_camera, &scene.points[i]);
-            near += self.index.nearest_within(&q, max_d2, &mut hint).is_some() as usize;
-        }
-        near >= need
+        (agree >= least).then_some(agree)
     }
 
     /// `camera_from_model` moved so that the scene points at `sample` meet the surface on
@@ -507,8 +474,12 @@ pub fn search(
     // scene by half of those (a mean shift: as good from fewer, on the 4 x 90 sequence).
     let coarse_sample: Vec<usize> = sample.iter().copied().step_by(2).collect();
     let recentre_sample: Vec<usize> = coarse_sample.iter().copied().step_by(2).collect();
-    let base_near = surface.covers(scene, &coarse_sample, &pose, 2.0 * d);
-    let base_agree = surface.explains(scene, &sample, &pose, d);
+    let all = |sample: &[usize], max_d, by| {
+        let n = surface.count(scene, sample, &pose, max_d, by, Need::All);
+        n.unwrap_or_default()
+    };
+    let base_near = all(&coarse_sample, 2.0 * d, Explained::Near);
+    let base_agree = all(&sample, d, Explained::NearInColour);
     if base_near == 0 {
         return kept(refined);
     }
@@ -527,16 +498,18 @@ pub fn search(
         .into_par_iter()
         .filter_map(|i| {
             let t = surface.recentred(scene, &recentre_sample, &(pose * turns[i]), 3.0 * d);
+            let near = Explained::Near;
             surface
-                .covers_at_least(scene, &coarse_sample, &t, 2.0 * d, need)
-                .then_some((i, t))
+                .count(scene, &coarse_sample, &t, 2.0 * d, near, Need::Reach(need))
+                .map(|_| (i, t))
         })
         .collect();
     let mut candidates: Vec<(usize, Transform, usize)> = screened
         .par_iter()
         .filter_map(|&(i, t)| {
             let t = surface.settle(scene, &coarse_sample, &t, 2.0 * d);
-            let agree = surface.explains_at_least(scene, &sample, &t, d, base_agree + 1, false)?;
+            let more = Need::AtLeast(base_agree + 1);
+            let agree = surface.count(scene, &sample, &t, d, Explained::NearInColour, more)?;
             Some((i, t, agree))
         })
         .collect();
@@ -548,8 +521,9 @@ pub fn search(
             let mut climbed: Option<(Transform, usize)> = None;
             for n in surface.frame.nudges(fine) {
                 let c = *t * n;
-                let need = climbed.map_or(*agree + 1, |b| b.1);
-                if let Some(k) = surface.explains_at_least(scene, &sample, &c, d, need, false) {
+                let need = Need::AtLeast(climbed.map_or(*agree + 1, |b| b.1));
+                let by = Explained::NearInColour;
+                if let Some(k) = surface.count(scene, &sample, &c, d, by, need) {
                     climbed = Some((c, k));
                 }
             }
@@ -567,13 +541,13 @@ pub fn search(
         damping: icp.damping.max(TURN_DAMPING),
         ..*icp
     };
-    let base_explained = surface.explains(scene, &judged, &pose, d);
+    let base_explained = all(&judged, d, Explained::NearInColour);
     let mut best: Option<(Refined, usize, usize)> = None;
     for (k, (_, start, _)) in candidates.iter().enumerate() {
         // Refined only where it already explains more than the pose: ICP is the cost here.
-        let more = base_explained + 1;
+        let (more, by) = (base_explained + 1, Explained::NearInColour);
         if surface
-            .explains_at_least(scene, &judged, start, d, more, true)
+            .count(scene, &judged, start, d, by, Need::Reach(more))
             .is_none()
         {
             continue;
@@ -582,8 +556,13 @@ pub fn search(
         let turned = refine_view(&views[v], scene, &[*start], &damped)?;
         let last = k + 1 == candidates.len();
         let need = best.as_ref().map_or(more, |b| b.2 + 1);
+        let need = if last {
+            Need::Reach(need)
+        } else {
+            Need::AtLeast(need)
+        };
         let pose = turned.result.target_from_source;
-        if let Some(explained) = surface.explains_at_least(scene, &judged, &pose, d, need, last) {
+        if let Some(explained) = surface.count(scene, &judged, &pose, d, by, need) {
             best = Some((turned, v, explained));
         }
     }
@@ -677,20 +656,34 @@ mod tests {
         let sample: Vec<usize> = (0..scene.len()).step_by(7).collect();
         let d = 0.01;
         for pose in [camera_from_model(), end_for_end(&frame)] {
+            let count = |by, need| surface.count(&scene, &sample, &pose, d, by, need);
             let (agree, near) = (
-                surface.explains(&scene, &sample, &pose, d),
-                surface.covers(&scene, &sample, &pose, d),
+                count(Explained::NearInColour, Need::All).unwrap(),
+                count(Explained::Near, Need::All).unwrap(),
             );
-            assert!(agree > 2 && near > agree / 2, "{agree} {near}");
+            // Near, counted by brute force.
+            let model_from_camera = rigid_inverse(&pose);
+            let brute = sample
+                .iter()
+                .filter(|&&i| {
+                    let q = apply(&model_from_camera, &scene.points[i]);
+                    surface.points.iter().any(|p| {
+                        let dd: f32 = (0..3).map(|k| (p[k] - q[k]).powi(2)).sum();
+                        dd < (d * d) as f32
+                    })
+                })
+                .count();
+            assert_eq!(near, brute);
+            assert!(agree > 2 && agree <= near, "{agree} {near}");
             for need in [0, 1, agree / 2, agree, agree + 1, sample.len() + 1] {
                 let full = (agree >= need).then_some(agree);
-                let got = surface.explains_at_least(&scene, &sample, &pose, d, need, false);
-                assert_eq!(got, full, "need {need}");
-                let stopped = surface.explains_at_least(&scene, &sample, &pose, d, need, true);
+                let colour = Explained::NearInColour;
+                assert_eq!(count(colour, Need::AtLeast(need)), full, "need {need}");
+                let stopped = count(colour, Need::Reach(need));
                 assert_eq!(stopped.is_some(), full.is_some(), "need {need}");
                 assert!(stopped.is_none_or(|k| k >= need && k <= agree));
-                let covered = surface.covers_at_least(&scene, &sample, &pose, d, need);
-                assert_eq!(covered, near >= need, "need {need}");
+                let covered = count(Explained::Near, Need::Reach(need));
+                assert_eq!(covered.is_some(), near >= need, "need {need}");
             }
         }
     }
