@@ -6,9 +6,9 @@ use libfuzzer_sys::fuzz_target;
 fuzz_target!(|data: &[u8]| {
     let path = std::env::temp_dir().join(format!("posepipe-fuzz-config-{}.toml", std::process::id()));
     std::fs::write(&path, data).unwrap();
-    if let Ok(cfg) = posepipe_pipeline::Config::load(&path) {
+    if let Ok(cfg) = posepipe_config::Config::load(&path) {
         let text = toml::to_string(&cfg).unwrap();
         std::fs::write(&path, text).unwrap();
-        assert_eq!(posepipe_pipeline::Config::load(&path).unwrap(), cfg);
+        assert_eq!(posepipe_config::Config::load(&path).unwrap(), cfg);
     }
 });

@@ -45,7 +45,8 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
 use zenoh::{Session, Wait};
 
-use posepipe_pipeline::{Config, StageError};
+use posepipe_config::Config;
+use posepipe_pipeline::StageError;
 
 use crate::session::{self, LinkParams};
 

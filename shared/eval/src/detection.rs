@@ -9,10 +9,10 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use posepipe_config::record::ObjectRecord;
 use posepipe_datasets::bop::Dataset;
 use posepipe_detect::box_iou;
 use posepipe_ipc::msg::ObjectState;
-use posepipe_pipeline::record::ObjectRecord;
 use posepipe_registration::transform::to_row_major;
 use serde::{Deserialize, Serialize};
 

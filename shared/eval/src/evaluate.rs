@@ -39,13 +39,13 @@ use std::path::Path;
 
 use nalgebra::Matrix4;
 use posepipe_cloud::rgbd::{self, Intrinsics};
+use posepipe_config::record::{ObjectRecord, Status, Tracked};
 use posepipe_datasets::bop::{Dataset, ModelInfo, Scene};
 use posepipe_ipc::msg::Point;
 use posepipe_modeldb::PreparedViews;
-use posepipe_pipeline::crop::{box_points, pixel_points};
 use posepipe_pipeline::frame_source::frame_message;
-use posepipe_pipeline::record::{ObjectRecord, Status, Tracked};
 use posepipe_registration::transform;
+use posepipe_stages::crop::{box_points, pixel_points};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 

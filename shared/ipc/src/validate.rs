@@ -497,4 +497,35 @@ mod tests {
         };
         assert!(end.validate(0).is_err());
     }
+
+    #[test]
+    fn each_bad_camera_frame_field_is_named() {
+        let good = CameraFrame {
+            clock: CaptureClock::Monotonic as u32,
+            width: 4,
+            height: 2,
+            color_format: ColorFormat::Bgr8 as u32,
+            intrinsics: [500.0, 500.0, 2.0, 1.0],
+            depth_scale_m: 0.001,
+            depth_aligned: 1,
+            ..Default::default()
+        };
+        assert_eq!(good.validate(40), Ok(()));
+        let bad = |f: fn(&mut CameraFrame), len| {
+            let mut h = good;
+            f(&mut h);
+            h.validate(len).unwrap_err().key()
+        };
+        assert_eq!(bad(|_| {}, 39), "payload_length");
+        assert_eq!(bad(|h| h.width = 0, 0), "inconsistent:an empty image");
+        assert_eq!(bad(|h| h.height = u32::MAX, 40), "over_limit:height");
+        assert_eq!(bad(|h| h.clock = 9, 40), "unknown:clock");
+        assert_eq!(bad(|h| h.color_format = 0, 40), "unknown:color_format");
+        assert_eq!(bad(|h| h.intrinsics[1] = f32::NAN, 40), "not_finite:fy");
+        assert_eq!(
+            bad(|h| h.depth_scale_m = 0.0, 40),
+            "not_finite:depth_scale_m"
+        );
+        assert!(bad(|h| h.depth_aligned = 0, 40).starts_with("inconsistent:depth"));
+    }
 }

@@ -3,9 +3,10 @@
 //! iceoryx2 keeps for its reader slots and queue ([`posepipe_ipc::bus::Slots`]). Printed by
 //! `posepipe launch --dry-run`; a launch refuses to start when `/dev/shm` has less free.
 
+use posepipe_config::topology::Topology;
+use posepipe_config::Config;
 use posepipe_pipeline::frame_source::stream_frame_len;
-use posepipe_pipeline::topology::Topology;
-use posepipe_pipeline::{Config, StageError};
+use posepipe_pipeline::StageError;
 
 /// One service's share.
 #[derive(Debug, Clone, PartialEq)]

@@ -18,8 +18,8 @@ use std::time::{Duration, Instant};
 
 use thiserror::Error;
 
-use posepipe_pipeline::topology::{Process, Topology};
-use posepipe_pipeline::Config;
+use posepipe_config::topology::{Process, Topology};
+use posepipe_config::Config;
 
 pub mod footprint;
 pub mod stats;
@@ -30,7 +30,7 @@ use watchdog::Watchdog;
 #[derive(Debug, Error)]
 pub enum LaunchError {
     #[error(transparent)]
-    Config(#[from] posepipe_pipeline::config::ConfigError),
+    Config(#[from] posepipe_config::ConfigError),
     /// A stage is enabled but what it runs on is not there (no placeholder stands in).
     #[error("refusing to launch {config}:\n  {}", .missing.join("\n  "))]
     Missing {
@@ -384,7 +384,7 @@ fn preflight(config_path: &Path) -> Result<Config, LaunchError> {
             "track.enabled needs refine.enabled: the refiner follows the tracked objects".into(),
         );
     }
-    if let Err(e) = posepipe_pipeline::plan::resolve_target(&cfg) {
+    if let Err(e) = posepipe_stages::plan::resolve_target(&cfg) {
         missing.push(e.to_string());
     }
     if !missing.is_empty() {

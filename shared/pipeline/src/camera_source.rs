@@ -24,9 +24,14 @@ use posepipe_ipc::msg::{FrameHeader, Point, SkipReason, SKIP_REASONS};
 use posepipe_ipc::node::{Received, SliceInput, SliceOutput};
 use posepipe_ipc::{topics, Node, Stage};
 
-use crate::plan::FrameSelection;
-use crate::record::{CameraSeen, CameraSettings};
-use crate::{Config, StageError};
+use crate::StageError;
+use posepipe_config::record::{CameraSeen, CameraSettings};
+use posepipe_config::Config;
+use posepipe_stages::plan::FrameSelection;
+
+/// What a source did: frames sent, frames skipped by reason, and its frames writer, kept
+/// open until the readers have taken the last frames (its samples go with it).
+pub type Sent = (u64, [u64; SKIP_REASONS], SliceOutput<FrameHeader, u8>);
 
 /// How often the source looks for a frame from a publisher that does not notify the camera
 /// service's event service (the run's own publishers do, and wake it at once).
@@ -232,15 +237,12 @@ impl Stage for CameraSource<'_> {
 
 /// Runs the live source until SIGTERM or `source.max_frames`; what it sent, and what it saw
 /// of the camera.
-pub fn run(
-    cfg: &Config,
-    node: &Node,
-) -> Result<(crate::frame_source::Sent, CameraSeen), StageError> {
+pub fn run(cfg: &Config, node: &Node) -> Result<(Sent, CameraSeen), StageError> {
     let frame_len = frame_len(cfg);
     let mut source = CameraSource {
         node,
         input: node.input(&topics::camera(cfg.queues.camera))?,
-        output: node.output(&crate::topology::frames_topic(cfg, frame_len))?,
+        output: node.output(&posepipe_config::topology::frames_topic(cfg, frame_len))?,
         frame_len,
         selection: FrameSelection::of(&cfg.source),
         sent: 0,

@@ -1,7 +1,7 @@
 //! classifier: stage 1 on every frame, the per-object plan, and the job dispatcher of stage 2.
 //!
-//! Per frame: the carried boxes are classified ([`crate::classify`]), every object gets its
-//! state from [`crate::plan::plan_frame`], and the frame's [`Detections`] go to the sink.
+//! Per frame: the carried boxes are classified ([`posepipe_stages::classify`]), every object gets its
+//! state from [`posepipe_stages::plan::plan_frame`], and the frame's [`Detections`] go to the sink.
 //! Objects to register become jobs of the [`Dispatcher`], which sends each to exactly one
 //! worker and retries or fails the jobs of workers that are gone; failures go to the sink on
 //! the `failed` service. New frames wait while jobs pile up (the frame queue then applies its
@@ -11,7 +11,7 @@
 //! goes to the refiner on `follow` (ICP from the prediction) instead of a worker; the
 //! refiner's `tracks` feedback brings each track's newest pose, a loss (its points then go to
 //! a worker for a coarse recovery, as in one process) or a coarse outcome. A pose that comes
-//! back frames late is carried to the newest frame first ([`crate::catch_up`]). Boxes
+//! back frames late is carried to the newest frame first ([`posepipe_stages::catch_up`]). Boxes
 //! continuing labelled ones skip stage 1 ([`Labels`]).
 
 use std::collections::hash_map::Entry;
@@ -26,17 +26,18 @@ use posepipe_ipc::validate::Invalid;
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::from_row_major;
 
-use crate::catch_up::{Backlog, CONTINUE};
-use crate::classify::load_classifier;
-use crate::config::Overload;
-use crate::dispatch::{Dispatcher, Members};
-use crate::plan::{classify_and_plan, Cadence, Rules};
-use crate::topology::Topology;
-use crate::track::{
+use crate::StageError;
+use posepipe_config::topology::Topology;
+use posepipe_config::Config;
+use posepipe_config::Overload;
+use posepipe_stages::catch_up::{Backlog, CONTINUE};
+use posepipe_stages::classify::load_classifier;
+use posepipe_stages::dispatch::{Dispatcher, Members};
+use posepipe_stages::plan::{classify_and_plan, Cadence, Rules};
+use posepipe_stages::track::{
     doubt, finish_tracked_coarse, react, recovering_result, sighting, tracked_job, waiting_result,
     AfterLoss, Labels, Step, Tracker, Why,
 };
-use crate::{Config, StageError};
 use posepipe_vision::Classifier;
 
 /// Follow jobs are numbered from here, apart from the dispatcher's.
@@ -211,7 +212,7 @@ impl ClassifierProcess<'_> {
         Ok(())
     }
 
-    /// Sends the catch-ups that may go now ([`crate::catch_up`]): in flight at most half the
+    /// Sends the catch-ups that may go now ([`posepipe_stages::catch_up`]): in flight at most half the
     /// follow queue, the frames' own follows keep the other half.
     fn catch_up(&mut self) -> Result<(), StageError> {
         let Some((follow, _)) = &self.tracking else {
@@ -511,7 +512,7 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
     let node = Node::new(&cfg.run, "classifier")?;
     let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
     let topology = Topology::of(cfg);
-    let (tracker, labels) = crate::track::of(cfg, rules.target);
+    let (tracker, labels) = posepipe_stages::track::of(cfg, rules.target);
     let q = &cfg.queues;
     let coarse = if topology.coarse {
         Some((
@@ -538,7 +539,9 @@ pub fn run(cfg: &Config) -> Result<(), StageError> {
         rules,
         tracker,
         labels,
-        frames: node.input(&topics::frames(crate::topology::frames_queue(cfg)))?,
+        frames: node.input(&topics::frames(posepipe_config::topology::frames_queue(
+            cfg,
+        )))?,
         newest: cfg.overload() == Overload::Newest,
         stale: 0,
         detections: node.output(&topics::detections(q.detections))?,

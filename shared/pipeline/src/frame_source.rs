@@ -20,9 +20,11 @@ use posepipe_ipc::node::SliceOutput;
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_registration::transform::to_row_major;
 
-use crate::config::{Camera, SourceFormat};
-use crate::plan::FrameSelection;
-use crate::{Config, StageError};
+use crate::camera_source::Sent;
+use crate::StageError;
+use posepipe_config::Config;
+use posepipe_config::{Camera, SourceFormat};
+use posepipe_stages::plan::FrameSelection;
 
 /// What a source replays, in order.
 pub enum Replay {
@@ -380,10 +382,6 @@ pub fn stream_frame_len(cfg: &Config) -> Result<usize, StageError> {
     Ok(frame_len(&Replay::open(cfg)?, cfg))
 }
 
-/// What a source did: frames sent, frames skipped by reason, and its frames writer, kept
-/// open until the readers have taken the last frames (its samples go with it).
-pub type Sent = (u64, [u64; SKIP_REASONS], SliceOutput<FrameHeader, u8>);
-
 /// Replays the config's frames.
 fn replay(cfg: &Config, node: &Node) -> Result<Sent, StageError> {
     let replay = Replay::open(cfg)?;
@@ -395,7 +393,7 @@ fn replay(cfg: &Config, node: &Node) -> Result<Sent, StageError> {
         order: Box::new(selection.order(frames.len())),
         selection,
         frame_len,
-        output: node.output(&crate::topology::frames_topic(cfg, frame_len))?,
+        output: node.output(&posepipe_config::topology::frames_topic(cfg, frame_len))?,
         payload: Vec::new(),
         ready: None,
         period: (cfg.source.fps > 0.0).then(|| Duration::from_secs_f64(1.0 / cfg.source.fps)),

@@ -13,18 +13,19 @@ use posepipe_modeldb::PreparedViews;
 use posepipe_registration::transform::from_row_major;
 
 use crate::classifier::rules_db;
-use crate::classify::load_classifier;
-use crate::follow::Follower;
 use crate::frame_source::{read_frame, Replay};
-use crate::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
-use crate::record::ObjectRecord;
-use crate::refiner::refine_coarse;
-use crate::track::{
+use crate::StageError;
+use posepipe_config::record::ObjectRecord;
+use posepipe_config::Config;
+use posepipe_stages::classify::load_classifier;
+use posepipe_stages::coarse::{register, CoarseSettings};
+use posepipe_stages::follow::Follower;
+use posepipe_stages::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
+use posepipe_stages::refine::refine_coarse;
+use posepipe_stages::track::{
     finish_tracked_coarse, react, sighting, tracked_job, waiting_result, AfterLoss, Labels, Step,
     Tracker, Why,
 };
-use crate::worker::{register, CoarseSettings};
-use crate::{Config, StageError};
 
 /// What an in-process run did.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,7 +54,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
     };
     let rules = Rules::of(cfg, rules_db(cfg)?.as_ref())?;
     let mut cadence = Cadence::of(cfg);
-    let (mut tracker, mut labels) = crate::track::of(cfg, rules.target);
+    let (mut tracker, mut labels) = posepipe_stages::track::of(cfg, rules.target);
     let mut follower: Option<Follower> = None;
     let selection = FrameSelection::of(&cfg.source);
     let mut records = Vec::new();

@@ -10,8 +10,9 @@ use std::path::Path;
 use posepipe_ipc::Node;
 use serde::{Deserialize, Serialize};
 
-use crate::record::{CameraSeen, ReadError, Summary};
-use crate::{Config, StageError};
+use crate::StageError;
+use posepipe_config::record::{CameraSeen, ReadError, Summary};
+use posepipe_config::Config;
 
 /// One process's report.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

@@ -4,7 +4,8 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use crate::{Config, StageError};
+use crate::StageError;
+use posepipe_config::Config;
 
 pub fn main(config: &Path, stage: impl FnOnce(&Config) -> Result<(), StageError>) -> ExitCode {
     crate::logging::init("info");

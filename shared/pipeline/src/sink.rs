@@ -36,9 +36,10 @@ use posepipe_ipc::node::{Input, Output, SliceInput};
 use posepipe_ipc::published::FrameResult;
 use posepipe_ipc::{clock, topics, Node, Stage};
 
-use crate::record::{FramesDropped, ObjectRecord, Summary};
-use crate::topology::{Results, Topology};
-use crate::{Config, StageError};
+use crate::StageError;
+use posepipe_config::record::{FramesDropped, ObjectRecord, Summary};
+use posepipe_config::topology::{Results, Topology};
+use posepipe_config::Config;
 
 /// How long the sink waits without any message, once the stream has ended.
 pub const DRAIN_TIMEOUT: Duration = Duration::from_secs(15);
@@ -108,7 +109,7 @@ struct Books {
     publisher: Output<FrameResult>,
     published: u32,
     /// Capture to published, per frame.
-    capture_to_result: crate::latency::Histogram,
+    capture_to_result: posepipe_config::latency::Histogram,
 }
 
 /// Who answered a job: its attempt, and whether the dispatcher gave it up (`failed`) or a

@@ -589,7 +589,7 @@ mod tests {
     use posepipe_cloud::{synthetic, PointCloud};
 
     use super::*;
-    use crate::pipeline::{prepare, PrepareParams};
+    use crate::parts::{prepare, PrepareParams};
     use crate::transform::{from_axis_angle, pose_error, transform_cloud};
 
     /// A closed box whose faces have different colours (box_surface's per-face print): every
@@ -881,7 +881,7 @@ mod tests {
 
     #[test]
     fn a_label_only_other_views_saw_turns_a_can_back_with_the_view_that_sees_it() {
-        use crate::pipeline::PrepareParams;
+        use crate::parts::PrepareParams;
         let p = PrepareParams::default();
         // Views from four sides; the one from behind (3) never saw the label.
         let view_from = |eye: [f32; 3]| {

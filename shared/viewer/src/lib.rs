@@ -48,11 +48,11 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 
 use nalgebra::Matrix4;
+use posepipe_config::record::{ObjectRecord, Status};
+use posepipe_config::DetectorStage;
 use posepipe_ipc::msg::{FrameHeader, ObjectState, Tracked};
 use posepipe_ipc::published::{ObjectResult, ResultStatus};
 use posepipe_modeldb::ModelDb;
-use posepipe_pipeline::config::DetectorStage;
-use posepipe_pipeline::record::{ObjectRecord, Status};
 
 /// Where a recording goes.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -773,13 +773,13 @@ fn crops(
     payload: &[u8],
     detector: &DetectorStage,
 ) -> BTreeMap<[i32; 4], ColouredPoints> {
-    use posepipe_pipeline::crop::{box_cloud, pixels_cloud, unpack_rgb, JOB_STRIDE};
+    use posepipe_stages::crop::{box_cloud, pixels_cloud, unpack_rgb, JOB_STRIDE};
     let n = h.width as usize * h.height as usize;
     if payload.len() < n * 5 {
         return BTreeMap::new();
     }
     let (rgb, depth) = payload.split_at(n * 3);
-    let objects = posepipe_pipeline::objects::frame_objects(h, depth, detector);
+    let objects = posepipe_stages::objects::frame_objects(h, depth, detector);
     objects
         .objects
         .iter()

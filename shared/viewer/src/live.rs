@@ -10,15 +10,16 @@ use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use posepipe_config::Config;
+use posepipe_config::{BoxSource, SourceFormat};
 use posepipe_ipc::camera::CameraFrame;
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::FrameHeader;
 use posepipe_ipc::published::FrameResult;
 use posepipe_ipc::{topics, BusError, Node};
 use posepipe_pipeline::camera_source::frame_message_of;
-use posepipe_pipeline::config::{BoxSource, SourceFormat};
 use posepipe_pipeline::frame_source::{read_frame, FrameRef, Replay};
-use posepipe_pipeline::{Config, StageError};
+use posepipe_pipeline::StageError;
 
 use crate::{Frame, LogError, Models, Object, Viewer};
 

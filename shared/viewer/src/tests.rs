@@ -1,5 +1,5 @@
 use super::*;
-use posepipe_pipeline::record::ResultFields;
+use posepipe_config::record::ResultFields;
 
 fn record(status: Status) -> ObjectRecord {
     let mut pose = vec![0.0; 16];

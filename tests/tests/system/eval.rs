@@ -291,13 +291,13 @@ fn a_cadence_gives_the_same_records_in_process_and_through_the_processes() {
 #[test]
 fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
     use posepipe_modeldb::PreparedViews;
-    use posepipe_pipeline::crop::{box_cloud, cloud_of};
     use posepipe_pipeline::frame_source::{read_frame, Replay};
     use posepipe_registration::global::RansacParams;
     use posepipe_registration::icp::IcpParams;
     use posepipe_registration::pipeline::{prepare, register_views, Coarse, RegisterParams};
     use posepipe_registration::transform::to_row_major;
     use posepipe_registration::turns::TurnParams;
+    use posepipe_stages::crop::{box_cloud, cloud_of};
 
     let f = fixture();
     let (dir, _) = eval("candidates", &["--max-frames", "1"]);
@@ -308,7 +308,7 @@ fn the_pipeline_refines_every_candidate_and_gives_registers_pose() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     // The frame again, and stages 2 + 3 in one library call per object, as `posepipe register`.
-    let mut cfg = posepipe_pipeline::Config::default();
+    let mut cfg = posepipe_config::Config::default();
     cfg.source.dataset = f.dir.join("synth");
     let replay = Replay::open(&cfg).unwrap();
     let mut payload = Vec::new();

@@ -44,7 +44,7 @@ fn forged_messages_reach_no_record_and_take_no_workers_place() {
     );
     let token = 0x0bad_cafe_0000_0042;
     let mut child = Drained::new(launch_spawn_with_token(&cfg, token));
-    let q = posepipe_pipeline::Config::load(&cfg).unwrap().queues;
+    let q = posepipe_config::Config::load(&cfg).unwrap().queues;
     // Open once the run's services exist (the sink creates them first).
     let deadline = std::time::Instant::now() + Duration::from_secs(120);
     while posepipe_ipc::bus::live_nodes(run).len() < 3 {

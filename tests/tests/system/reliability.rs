@@ -164,7 +164,7 @@ fn malformed_messages_are_refused_counted_and_the_run_loses_nothing() {
     let child = launch_spawn_with_token(&cfg, token);
     wait_for_results("malformed");
     // Another process on the same services, writing what no stage of ours would.
-    let q = posepipe_pipeline::Config::load(&cfg).unwrap().queues;
+    let q = posepipe_config::Config::load(&cfg).unwrap().queues;
     let node = Node::with_token("malformed", "test-injector", token).unwrap();
     let frames = node.output(&topics::frames(q.frames)).unwrap();
     let good = FrameHeader {

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::str::FromStr;
 
 use anyhow::bail;
-use posepipe_pipeline::config::Camera;
+use posepipe_config::Camera;
 
 use posepipe_registration::icp::IcpMethod;
 use posepipe_registration::pipeline::CoarseMethod;

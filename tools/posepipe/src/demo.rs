@@ -84,8 +84,8 @@ impl Recording {
         {
             let viewer = &mut self.viewer;
             let mut record =
-                |cfg: &posepipe_pipeline::Config,
-                 records: &[posepipe_pipeline::record::ObjectRecord],
+                |cfg: &posepipe_config::Config,
+                 records: &[posepipe_config::record::ObjectRecord],
                  scored: &[posepipe_eval::evaluate::ObjectEval]| {
                     viewer.set_prefix(name)?;
                     crate::rerun::eval_recording(viewer, cfg, records, scored)?;

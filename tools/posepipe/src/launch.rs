@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use anyhow::Context;
 use std::process::ExitCode;
 
+use posepipe_config::record::Summary;
 use posepipe_eval::profile;
-use posepipe_pipeline::record::Summary;
 
 #[derive(clap::Args)]
 pub struct LaunchArgs {
@@ -35,7 +35,7 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     // temp directory is never followed; removed when the launch ends.
     let _copy = match &args.target {
         Some(t) => {
-            let mut cfg = posepipe_pipeline::Config::load(&args.config)?;
+            let mut cfg = posepipe_config::Config::load(&args.config)?;
             cfg.target = Some(t.clone());
             let mut file = tempfile::Builder::new()
                 .prefix("posepipe-launch-")
@@ -57,12 +57,12 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
     let stop = std::sync::atomic::AtomicBool::new(false);
     let report = std::thread::scope(|scope| {
         if args.stats {
-            let cfg = posepipe_pipeline::Config::load(&config)?;
+            let cfg = posepipe_config::Config::load(&config)?;
             let stop = &stop;
             scope.spawn(move || {
                 let every = std::time::Duration::from_secs(1);
                 let print = |line: &str| eprintln!("{line}");
-                let camera = (cfg.source.format == posepipe_pipeline::config::SourceFormat::Camera)
+                let camera = (cfg.source.format == posepipe_config::SourceFormat::Camera)
                     .then_some(cfg.queues.camera);
                 let (run, results) = (&cfg.run, cfg.queues.results);
                 if let Err(e) =
@@ -74,7 +74,7 @@ pub fn launch(args: LaunchArgs) -> anyhow::Result<ExitCode> {
         }
         #[cfg(feature = "rerun")]
         if let Some(target) = crate::rerun::target(&args.rerun) {
-            let cfg = posepipe_pipeline::Config::load(&config)?;
+            let cfg = posepipe_config::Config::load(&config)?;
             let stop = &stop;
             scope.spawn(move || {
                 if let Err(e) = crate::rerun::watch(&cfg, &target, stop) {

@@ -121,7 +121,7 @@ fn run_in_pool(args: Args) -> anyhow::Result<ExitCode> {
         }),
         None => Coarse::None { init },
     };
-    let step = posepipe_pipeline::ranges::range_of("refine.turns.step_deg")
+    let step = posepipe_config::ranges::range_of("refine.turns.step_deg")
         .expect("the turn step has a range");
     if !step.contains(args.turn_step_deg) {
         bail!("--turn-step-deg must be {step}, got {}", args.turn_step_deg);

@@ -9,15 +9,15 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use std::process::ExitCode;
 
+use posepipe_config::SourceFormat;
 use posepipe_ipc::camera::{CameraFrame, CaptureClock, ColorFormat};
 use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::{topics, Node};
-use posepipe_pipeline::config::SourceFormat;
 
 use crate::args::{camera_arg, detect, Format};
+use posepipe_config::Config;
 use posepipe_datasets::recording::tum_times;
 use posepipe_pipeline::frame_source::{read_frame, Replay};
-use posepipe_pipeline::Config;
 
 #[derive(clap::Args)]
 pub struct Args {

@@ -7,10 +7,10 @@ use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
+use posepipe_config::record::ObjectRecord;
+use posepipe_config::Config;
 use posepipe_eval::evaluate::ObjectEval;
 use posepipe_pipeline::frame_source::{read_frame, Replay};
-use posepipe_pipeline::record::ObjectRecord;
-use posepipe_pipeline::Config;
 use posepipe_viewer::live::Watched;
 use posepipe_viewer::{Frame, Models, Object, Target, Viewer};
 

@@ -4,15 +4,15 @@
 //!
 //!     cargo run --release -p posepipe-pipeline --example one_frame -- DATASET MODELS.ppdb
 
+use posepipe_config::Config;
 use posepipe_ipc::msg::{JobHeader, JobStatus, ObjectState, PoseResult};
 use posepipe_modeldb::PreparedViews;
-use posepipe_pipeline::classify::predict;
 use posepipe_pipeline::frame_source::{read_frame, Replay};
-use posepipe_pipeline::objects::frame_objects;
-use posepipe_pipeline::plan::{plan_frame, Cadence, Rules};
-use posepipe_pipeline::refiner::refine_coarse;
-use posepipe_pipeline::worker::{register, CoarseSettings};
-use posepipe_pipeline::Config;
+use posepipe_stages::classify::predict;
+use posepipe_stages::coarse::{register, CoarseSettings};
+use posepipe_stages::objects::frame_objects;
+use posepipe_stages::plan::{plan_frame, Cadence, Rules};
+use posepipe_stages::refine::refine_coarse;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();

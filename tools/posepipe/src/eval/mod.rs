@@ -16,6 +16,9 @@ use std::time::Instant;
 
 use anyhow::{bail, Context};
 use posepipe_cloud::rgbd;
+use posepipe_config::record::{read_results, ObjectRecord, Summary};
+use posepipe_config::BoxSource;
+use posepipe_config::Config;
 use posepipe_datasets::bop::Dataset;
 use posepipe_datasets::crops::{self, Format, Selection};
 use posepipe_eval::classification::{Accuracy, Classified};
@@ -23,9 +26,7 @@ use posepipe_eval::detection::{match_proposals, owners, DetectionScores};
 use posepipe_eval::evaluate::{evaluate, Evaluation, Metrics, Options, RunInfo};
 use posepipe_eval::stats::Stats;
 use posepipe_modeldb::PreparedViews;
-use posepipe_pipeline::config::BoxSource;
-use posepipe_pipeline::record::{read_results, ObjectRecord, Summary};
-use posepipe_pipeline::{inprocess, Config};
+use posepipe_pipeline::inprocess;
 use posepipe_registration::pipeline::CoarseMethod;
 use posepipe_vision::{Classifier, PixelBox};
 
@@ -317,7 +318,7 @@ pub fn config(args: &Args) -> anyhow::Result<Config> {
         bail!("--track with --processes needs ICP (the refiner follows the tracks): leave out --icp none");
     }
     cfg.target = args.target.clone();
-    posepipe_pipeline::plan::resolve_target(&cfg)?;
+    posepipe_stages::plan::resolve_target(&cfg)?;
     cfg.sink.out = args.out.join("pipeline");
     // The flags land in config keys, whose ranges are checked as a config file's are.
     cfg.check()
@@ -407,7 +408,7 @@ pub fn bop_recorded(args: &Args, record: Option<Recorder>) -> anyhow::Result<Eva
         frames,
         wall_s,
         tracked: cfg.track.enabled,
-        target: posepipe_pipeline::plan::resolve_target(&cfg).ok().flatten(),
+        target: posepipe_stages::plan::resolve_target(&cfg).ok().flatten(),
     };
     let (records, run) = if let Some(path) = &args.results {
         let records = read_results(path)?;

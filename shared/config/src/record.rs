@@ -47,7 +47,7 @@ pub struct ObjectRecord {
     /// Classifier probability of the predicted instance.
     pub score: f32,
     /// Stage 1's own answer (instance, probability) where stage 2 registered its runners-up
-    /// and kept another instance (`posepipe_pipeline::verify`); `obj_id` and `score` are then
+    /// and kept another instance (`posepipe_stages::verify`); `obj_id` and `score` are then
     /// the kept one's.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stage1: Option<(u32, f32)>,

@@ -179,7 +179,7 @@ pub fn frames_topic(cfg: &Config, frame_len: usize) -> SliceTopic<FrameHeader, u
 /// overload rule (a source that never waits).
 pub fn frames_queue(cfg: &Config) -> Queue {
     let mut q = cfg.queues.frames;
-    if cfg.overload() == crate::config::Overload::Newest {
+    if cfg.overload() == crate::Overload::Newest {
         q.policy = Policy::DropOldest;
     }
     q

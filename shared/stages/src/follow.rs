@@ -16,8 +16,8 @@ use posepipe_registration::pipeline::{
 use posepipe_registration::transform::to_row_major;
 
 use crate::crop::cloud_of;
-use crate::track::TrackParams;
-use crate::Config;
+use posepipe_config::Config;
+use posepipe_config::TrackParams;
 
 /// What following needs, set up once per run: the stored views, the scene preparation, the
 /// damped ICP and (with `track.merged_views`) each instance's merged model, built the first

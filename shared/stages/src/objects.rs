@@ -5,7 +5,7 @@ use posepipe_cloud::rgbd::Intrinsics;
 use posepipe_detect::{propose, DepthFrame, Empty};
 use posepipe_ipc::msg::{FrameHeader, GtObject, MAX_OBJECTS};
 
-use crate::config::{BoxSource, DetectorStage};
+use posepipe_config::{BoxSource, DetectorStage};
 
 /// An object of a frame: the box the stages use, a proposal's pixels, the annotation.
 #[derive(Debug, Clone, PartialEq, Default)]

@@ -222,13 +222,13 @@ fn number(x: f64) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::Config;
+    use crate::Config;
     use rand::{Rng, SeedableRng};
 
     /// The default config with every optional section set, so every key appears.
     fn full() -> Config {
         let mut c = Config::default();
-        c.source.camera = Some(crate::config::Camera {
+        c.source.camera = Some(crate::Camera {
             fx: 525.0,
             fy: 525.0,
             cx: 319.5,

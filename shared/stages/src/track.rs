@@ -29,7 +29,7 @@
 //!   found (`deferred`, or `suspended` for the loss that started the wait), and a new stage-1
 //!   label retries at once. Either doubts the box's label ([`Labels`]).
 //! - **Check**: a periodic check keeps the followed pose (`confirmed`) unless coarse + ICP
-//!   fits clearly better (`check_margin`; [`crate::refiner::refine_coarse`]). Live through
+//!   fits clearly better (`check_margin`; [`crate::refine::refine_coarse`]). Live through
 //!   the processes it runs beside the frame's follow and its answer corrects the track
 //!   later ([`Tracker::correct`]).
 //! - **Stage 1** ([`Labels`]): a box that continues one of the frame before keeps its
@@ -40,117 +40,13 @@
 use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
-use posepipe_registration::icp::RegistrationResult;
-
 use posepipe_detect::box_iou;
 pub use posepipe_ipc::msg::Tracked;
 use posepipe_ipc::msg::{Detection, JobHeader, JobStatus, PoseResult};
 use posepipe_registration::transform::{pose_error, to_row_major};
 
 use crate::crop::JOB_STRIDE;
-
-/// `[track]` of the config.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct TrackParams {
-    pub enabled: bool,
-    pub check_every_n_frames: u64,
-    pub min_fitness: f64,
-    pub max_rmse_m: f64,
-    pub max_jump_m: f64,
-    pub max_jump_deg: f64,
-    pub match_iou: f64,
-    pub match_distance_m: f64,
-    pub max_missed_frames: u64,
-    /// Levenberg-Marquardt damping of the tracked ICP (`IcpParams::damping`): from a start a
-    /// centimetre off, a can's or a flashlight's free direction otherwise throws it metres off.
-    pub icp_damping: f64,
-    /// Follow the instance's stored views merged in the model frame (the whole model) instead
-    /// of the one view coarse chose.
-    pub merged_views: bool,
-    /// A box that continues one of the frame before keeps its stage-1 instance this many
-    /// frames before it is classified again (one such box a frame). Unset: 30 with tracking;
-    /// 1 in target mode without it (each frame the box classified longest ago, so a box's
-    /// label is as old as the frame has boxes). 0: no labels, every box classified in every
-    /// frame.
-    pub reclassify_every_n_frames: Option<u64>,
-    /// At most this many boxes go through stage 1 in a frame (0: no limit): new boxes first
-    /// (in frame order), then a due reclassification; the others wait for later frames
-    /// (`unclassified`), so a scene's first frame costs no more than the ones after it.
-    /// Unset: 1 in target mode with tracking (the other boxes are only classified), else no
-    /// limit.
-    pub classify_per_frame: Option<usize>,
-    /// Through the processes: the classifier plans a frame only once every track's answer for
-    /// the frames before is in (the same decisions as in one process, for evaluating a
-    /// recording); off, it never waits (a live camera: a pose heard late starts a later
-    /// frame), and no frame waits for coarse registration ([`TrackParams::coarse_off_frame`]).
-    pub wait_for_poses: bool,
-    /// The longest wait, in frames, before coarse registration retries a track it failed on.
-    pub max_retry_wait_n_frames: u64,
-    /// On a periodic check, coarse + ICP replaces the followed pose only when its score
-    /// (fitness x colour agreement) beats ICP from the track's prediction by more than this
-    /// fraction.
-    pub check_margin: f64,
-}
-
-impl Default for TrackParams {
-    fn default() -> Self {
-        TrackParams {
-            enabled: false,
-            check_every_n_frames: 15,
-            min_fitness: 0.3,
-            max_rmse_m: 0.006,
-            max_jump_m: 0.02,
-            max_jump_deg: 10.0,
-            match_iou: 0.3,
-            match_distance_m: 0.05,
-            max_missed_frames: 5,
-            icp_damping: 1e-3,
-            merged_views: false,
-            reclassify_every_n_frames: None,
-            classify_per_frame: None,
-            wait_for_poses: false,
-            max_retry_wait_n_frames: 8,
-            check_margin: 0.1,
-        }
-    }
-}
-
-impl TrackParams {
-    /// Through the processes, live (`wait_for_poses` off): a track's coarse registration (a
-    /// new track, a retry, a recovery, a check) answers the track, not its frame. The frame
-    /// is told at once (`awaiting_track`; a check's frame by its follow, the check beside
-    /// it) and the pose reaches the later frames ([`crate::catch_up`], [`Tracker::correct`]),
-    /// so no frame waits for coarse registration.
-    pub fn coarse_off_frame(&self) -> bool {
-        self.enabled && !self.wait_for_poses
-    }
-
-    /// Why a tracked ICP result from `start` lost its object, or `None` when it holds.
-    pub fn lost(&self, start: &Matrix4<f64>, r: &RegistrationResult) -> Option<String> {
-        let (dr, dt) = pose_error(start, &r.target_from_source);
-        if r.fitness < self.min_fitness {
-            Some(format!(
-                "track lost: ICP fitness {:.2} < {:.2}",
-                r.fitness, self.min_fitness
-            ))
-        } else if r.inlier_rmse > self.max_rmse_m {
-            Some(format!(
-                "track lost: ICP RMSE {:.1} mm > {:.1} mm",
-                r.inlier_rmse * 1e3,
-                self.max_rmse_m * 1e3
-            ))
-        } else if dt > self.max_jump_m || dr > self.max_jump_deg {
-            Some(format!(
-                "track lost: jumped {:.0} mm / {:.0} deg from its prediction",
-                dt * 1e3,
-                dr
-            ))
-        } else {
-            None
-        }
-    }
-}
+use posepipe_config::TrackParams;
 
 /// An object of a frame as the tracker sees it.
 #[derive(Debug, Clone, PartialEq)]
@@ -781,7 +677,7 @@ const RECLASSIFY_EVERY_TRACKED: u64 = 30;
 /// (six boxes: 80 of a frame's 87 ms on one core, the demo's sequence). Untracked, a new box
 /// is classified at once (images that are not a sequence lose nothing), tracked one a frame
 /// (a new scene's frame would stall the tracks behind it).
-pub fn of(cfg: &crate::Config, target: Option<u32>) -> (Tracker, Option<Labels>) {
+pub fn of(cfg: &posepipe_config::Config, target: Option<u32>) -> (Tracker, Option<Labels>) {
     let t = &cfg.track;
     let kept = t.reclassify_every_n_frames != Some(0);
     let labels = (kept && (t.enabled || target.is_some())).then(|| {
@@ -892,6 +788,7 @@ pub fn finish_tracked_coarse(mut r: PoseResult) -> (PoseResult, bool) {
 mod tests {
     use super::*;
     use nalgebra::{Rotation3, Vector3};
+    use posepipe_registration::icp::RegistrationResult;
 
     fn pose(x: f64, yaw: f64) -> Matrix4<f64> {
         let mut m = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw).to_homogeneous();
@@ -1082,7 +979,7 @@ mod tests {
 
     #[test]
     fn target_mode_keeps_labels_without_tracking_and_spends_a_box_a_frame_in_turn() {
-        let mut cfg = crate::Config::default();
+        let mut cfg = posepipe_config::Config::default();
         let budget = |l: &Labels| (l.budget(), l.every_n_frames());
         // Neither tracking nor a target: stage 1 on every box, no labels.
         assert!(of(&cfg, None).1.is_none());

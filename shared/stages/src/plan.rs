@@ -28,12 +28,12 @@ use posepipe_ipc::msg::{
 use posepipe_modeldb::ModelDb;
 
 use crate::classify::Prediction;
-use crate::config::{DetectorStage, Source};
 use crate::crop::{box_cloud, pixels_cloud, JOB_STRIDE};
 use crate::cue::Chromaticity;
 use crate::objects::{frame_objects, FrameObjects};
 use crate::track::Labels;
-use crate::Config;
+use posepipe_config::Config;
+use posepipe_config::{DetectorStage, Source};
 
 /// Which frames of a split a source sends: `loops` passes (0: forever) in replay order
 /// (scenes ascending, images ascending), the first pass from `start_frame`, at most
@@ -133,14 +133,14 @@ pub struct Rules {
 impl Rules {
     /// The config's rules; `db` (the model database, when coarse registration runs) says
     /// which instances are known and what the target looks like.
-    pub fn of(cfg: &Config, db: Option<&ModelDb>) -> Result<Rules, crate::StageError> {
+    pub fn of(cfg: &Config, db: Option<&ModelDb>) -> Result<Rules, crate::TargetError> {
         let target = resolve_target(cfg)?;
         Ok(Rules {
             coarse: cfg.coarse.enabled,
             known: db.map(|db| db.objects.iter().map(|o| o.id).collect()),
             min_points: cfg.prepare.min_points,
             min_score: cfg.classifier.min_score,
-            stages: crate::topology::Topology::of(cfg).stage_bits(),
+            stages: posepipe_config::topology::Topology::of(cfg).stage_bits(),
             target,
             target_colours: db
                 .zip(target)
@@ -151,7 +151,7 @@ impl Rules {
 
 /// The model id of the config's `target`: a number as it is, a name looked up in the BOP
 /// dataset's `object_names.json`.
-pub fn resolve_target(cfg: &Config) -> Result<Option<u32>, crate::StageError> {
+pub fn resolve_target(cfg: &Config) -> Result<Option<u32>, crate::TargetError> {
     let Some(name) = cfg.target.as_deref() else {
         return Ok(None);
     };
@@ -159,7 +159,7 @@ pub fn resolve_target(cfg: &Config) -> Result<Option<u32>, crate::StageError> {
         return Ok(Some(id));
     }
     let names = match cfg.source.format {
-        crate::config::SourceFormat::Bop => {
+        posepipe_config::SourceFormat::Bop => {
             posepipe_datasets::bop::Dataset::open(&cfg.source.dataset)?.object_names()
         }
         _ => Default::default(),
@@ -170,7 +170,7 @@ pub fn resolve_target(cfg: &Config) -> Result<Option<u32>, crate::StageError> {
         .map(|(id, _)| Some(*id))
         .ok_or_else(|| {
             let known: Vec<&str> = names.values().map(String::as_str).collect();
-            crate::StageError::Settings(format!(
+            crate::TargetError::Unknown(format!(
                 "target `{name}` is not a model id nor an instance name of {} (names: {})",
                 cfg.source.dataset.display(),
                 if known.is_empty() {
@@ -234,7 +234,7 @@ pub fn classify_and_plan(
     payload: &[u8],
     rules: &Rules,
     cadence: &mut Cadence,
-) -> Result<FramePlan, crate::StageError> {
+) -> Result<FramePlan, posepipe_vision::InferenceError> {
     let (rgb, depth) =
         payload.split_at((h.width as usize * h.height as usize * 3).min(payload.len()));
     let t0 = now_ns();

@@ -8,10 +8,11 @@ use posepipe_vision::{Classifier, PixelBox};
 
 use crate::objects::FrameObjects;
 use crate::track::{Labels, Recall};
-use crate::{Config, StageError};
+use posepipe_config::Config;
+use posepipe_vision::{ClassifierError, InferenceError};
 
 /// The config's classifier, or `None` when stage 1 is disabled.
-pub fn load_classifier(cfg: &Config) -> Result<Option<Classifier>, StageError> {
+pub fn load_classifier(cfg: &Config) -> Result<Option<Classifier>, ClassifierError> {
     if !cfg.classifier.enabled {
         return Ok(None);
     }
@@ -53,7 +54,7 @@ pub fn predict(
     h: &FrameHeader,
     rgb_bytes: &[u8],
     objects: &FrameObjects,
-) -> Result<Vec<Prediction>, StageError> {
+) -> Result<Vec<Prediction>, InferenceError> {
     let objects = &objects.objects;
     let Some(c) = classifier else {
         return Ok(objects
@@ -121,7 +122,7 @@ pub fn predict_unlabelled(
     rgb_bytes: &[u8],
     objects: &FrameObjects,
     likeness: Option<&[f32]>,
-) -> Result<Stage1, StageError> {
+) -> Result<Stage1, InferenceError> {
     labels.begin_frame(h.scene_id, h.seq);
     let recalls: Vec<Recall> = objects
         .objects
@@ -179,7 +180,7 @@ pub fn predict_unlabelled(
 mod tests {
     use super::*;
     use crate::objects::FrameObject;
-    use crate::track::TrackParams;
+    use posepipe_config::TrackParams;
     use posepipe_ipc::msg::GtObject;
 
     fn boxes(n: u32) -> FrameObjects {

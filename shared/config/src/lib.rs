@@ -179,6 +179,14 @@
 //!                              # feeding it has (0: off)
 //! ```
 
+pub mod latency;
+pub mod ranges;
+pub mod record;
+pub mod topology;
+pub mod track;
+
+pub use track::TrackParams;
+
 use std::path::{Path, PathBuf};
 
 use posepipe_detect::DetectParams;
@@ -325,7 +333,7 @@ pub struct CoarseStage {
     pub every_n_frames: u64,
     pub every_ms: u64,
     /// Stage 1's top probability under which its runners-up are registered too and the best
-    /// explained instance kept (`posepipe_pipeline::verify`; 0: never).
+    /// explained instance kept (`posepipe_stages::verify`; 0: never).
     pub verify_below: f32,
     /// How many of stage 1's runners-up such a box registers (at most `RUNNERS_UP`, 2).
     pub verify_runners_up: usize,
