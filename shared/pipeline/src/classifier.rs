@@ -34,10 +34,9 @@ use posepipe_stages::catch_up::{Backlog, CONTINUE};
 use posepipe_stages::classify::load_classifier;
 use posepipe_stages::dispatch::{Dispatcher, Members};
 use posepipe_stages::plan::{classify_and_plan, Cadence, Rules};
-use posepipe_stages::track::{
-    doubt, finish_tracked_coarse, react, recovering_result, sighting, tracked_job, waiting_result,
-    AfterLoss, Labels, Step, Tracker, Why,
-};
+use posepipe_stages::track::{doubt, react, sighting, AfterLoss, Labels, Step, Tracker, Why};
+
+use crate::messages::{finish_tracked_coarse, recovering_result, tracked_job, waiting_result};
 use posepipe_vision::Classifier;
 
 /// Follow jobs are numbered from here, apart from the dispatcher's.

@@ -22,9 +22,11 @@ use posepipe_stages::coarse::{register, CoarseSettings};
 use posepipe_stages::follow::Follower;
 use posepipe_stages::plan::{classify_and_plan, Cadence, FrameSelection, Rules};
 use posepipe_stages::refine::refine_coarse;
-use posepipe_stages::track::{
-    finish_tracked_coarse, react, sighting, tracked_job, waiting_result, AfterLoss, Labels, Step,
-    Tracker, Why,
+use posepipe_stages::track::{react, sighting, AfterLoss, Labels, Step, Tracker, Why};
+
+use crate::messages::{
+    coarse_result, finish_tracked_coarse, followed_result, refined_result, tracked_job,
+    waiting_result,
 };
 
 /// What an in-process run did.
@@ -110,12 +112,12 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                         let mut r = PoseResult::for_job(jh, 0);
                         r.trace.mark(Point::WorkerIn);
                         let outcome = register(views, settings, jh, &job.points);
-                        let mut r = outcome.result(r);
+                        let mut r = coarse_result(&outcome, r);
                         r.trace.mark(Point::WorkerOut);
                         if cfg.refine.enabled {
                             r.trace.mark(Point::RefinerIn);
                             if let Some(scene) = &outcome.scene {
-                                r = refine_coarse(views, cfg, &r, &scene.fine).result(r);
+                                r = refined_result(&refine_coarse(views, cfg, &r, &scene.fine), r);
                             }
                             r.trace.mark(Point::RefinerOut);
                         }
@@ -172,7 +174,7 @@ fn track_object(
     let (track, why) = match step {
         Step::Follow { track, view, start } => {
             let followed = follower.follow(jh.obj_id, view, &start, points);
-            let mut r = followed.result(&tracked_job(jh, &step));
+            let mut r = followed_result(&followed, &tracked_job(jh, &step));
             match followed.pose() {
                 Ok(pose) => {
                     react::followed(tracker, track, seq, pose, view);

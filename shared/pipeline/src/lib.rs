@@ -10,6 +10,7 @@
 //! - [`report`]: each stage's own counts at exit (refused messages; what a camera source saw
 //!   of its camera), folded into the summary.
 //! - [`inprocess`]: the pipeline in one process, yielding the same records.
+//! - [`messages`]: what the stages decided, as the messages the processes send.
 //! - [`service`]: the `main` of a service binary; [`logging`]: its log set-up.
 
 pub mod camera_source;
@@ -17,6 +18,7 @@ pub mod classifier;
 pub mod frame_source;
 pub mod inprocess;
 pub mod logging;
+pub mod messages;
 pub mod refiner;
 pub mod report;
 pub mod service;

@@ -16,6 +16,7 @@ use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::transform::to_row_major;
 
+use crate::messages::{finish_tracked_coarse, followed_result, refined_result};
 use crate::StageError;
 use posepipe_config::topology::Topology;
 use posepipe_config::Config;
@@ -24,7 +25,6 @@ use posepipe_stages::coarse::CoarseSettings;
 use posepipe_stages::crop::fine_of;
 use posepipe_stages::follow::Follower;
 use posepipe_stages::refine::refine_coarse;
-use posepipe_stages::track::finish_tracked_coarse;
 
 /// The longest a coarse result waits behind follows once taken from its queue.
 const COARSE_PATIENCE_NS: u64 = 50_000_000;
@@ -77,7 +77,7 @@ impl Refiner<'_> {
                 let f = self
                     .follower
                     .follow(h.obj_id, h.view, &start, sample.payload());
-                (Some(f.result(&h)), f.pose())
+                (Some(followed_result(&f, &h)), f.pose())
             }
             None => (
                 None,
@@ -126,7 +126,7 @@ impl Refiner<'_> {
         self.done.send(JobDone::taken(&r))?;
         let outcome = refine_coarse(self.views, self.cfg, &r, &fine_of(sample.payload()));
         drop(sample);
-        let mut r = outcome.result(r);
+        let mut r = refined_result(&outcome, r);
         r.trace.mark(Point::RefinerOut);
         let tracked = r.track_id != 0;
         if let (Some((_, tracks)), true) = (&self.tracking, tracked) {

@@ -16,6 +16,7 @@ use posepipe_ipc::node::{Received, SliceInput, SliceOutput};
 use posepipe_ipc::{topics, Node, Stage};
 use posepipe_modeldb::PreparedViews;
 
+use crate::messages::coarse_result;
 use crate::StageError;
 use posepipe_config::Config;
 use posepipe_stages::coarse::{register, CoarseSettings};
@@ -89,7 +90,7 @@ impl Worker<'_> {
         h.trace.mark(Point::WorkerIn);
         let outcome = register(self.views, &self.settings, &h, sample.payload());
         drop(sample);
-        let mut r = outcome.result(PoseResult::for_job(&h, self.id));
+        let mut r = coarse_result(&outcome, PoseResult::for_job(&h, self.id));
         r.trace = h.trace;
         r.trace.mark(Point::WorkerOut);
         let fine = outcome.scene.as_ref().map(|s| &s.fine.cloud);

@@ -12,7 +12,6 @@ use posepipe_registration::pipeline::{
     coarse_views, prepare, refine_view, PrepareParams, Prepared, RegisterError, RegisterParams,
     ViewResult, ViewThreads,
 };
-use posepipe_registration::transform::to_row_major;
 use posepipe_registration::turns::TurnParams;
 
 use crate::crop::cloud_of;
@@ -104,49 +103,6 @@ pub struct CoarseOutcome {
     pub coarse_ns: u64,
 }
 
-impl CoarseOutcome {
-    /// The job's result: `base` (the job's [`PoseResult::for_job`]) with the outcome's status,
-    /// instance, view and pose.
-    pub fn result(&self, mut r: PoseResult) -> PoseResult {
-        r.prepare_ns = self.prepare_ns;
-        r.coarse_ns = self.coarse_ns;
-        if let Some(scene) = &self.scene {
-            r.scene_keypoints = scene.keypoints.len() as u32;
-        }
-        match &self.verdict {
-            Verdict::Found(f) => {
-                (r.obj_id, r.score) = (f.obj_id, f.probability);
-                r.status = JobStatus::Found as u32;
-                r.view = f.view as u32;
-                let c = &f.result.coarse;
-                r.inliers = c.inliers as u32;
-                r.correspondences = c.correspondences as u32;
-                r.coarse_rmse = c.inlier_rmse as f32;
-                if let Some(k) = &f.result.keypoint_fit {
-                    r.coarse_fitness = k.fitness as f32;
-                    r.coarse_dense_rmse = k.inlier_rmse as f32;
-                }
-                r.color_agreement = f.result.color_agreement.map_or(-1.0, |a| a as f32);
-                r.camera_from_model = to_row_major(&f.result.target_from_source);
-                let starts = c.starts();
-                for (slot, t) in r.candidates.iter_mut().zip(&starts) {
-                    *slot = to_row_major(t);
-                }
-                r.candidate_count = starts.len().min(MAX_CANDIDATES) as u32;
-            }
-            Verdict::NotFound(why) => {
-                r.status = JobStatus::NotFound as u32;
-                r.set_reason(why);
-            }
-            Verdict::Failed(why) => {
-                r.status = JobStatus::Failed as u32;
-                r.set_reason(why);
-            }
-        }
-        r
-    }
-}
-
 /// Stage 2 of one job. Where stage 1 was unsure or its instance did not register, its
 /// runners-up are registered too and the best explained instance replaces its answer
 /// ([`crate::verify`]).
@@ -231,9 +187,7 @@ mod tests {
     use posepipe_cloud::synthetic::{box_surface, concat};
     use posepipe_cloud::PointCloud;
     use posepipe_modeldb::{ModelDb, Object, View};
-    use posepipe_registration::transform::{
-        from_axis_angle, from_row_major, pose_error, transform_cloud,
-    };
+    use posepipe_registration::transform::{from_axis_angle, pose_error, transform_cloud};
 
     use crate::crop::JOB_STRIDE;
 
@@ -306,12 +260,11 @@ mod tests {
         let h = job(7, 0.6, (4, 0.35));
         let outcome = register(&views, &settings, &h, &points);
         assert!(outcome.scene.is_some());
-        let r = outcome.result(PoseResult::for_job(&h, 0));
-        assert_eq!(
-            (r.status, r.obj_id, r.score),
-            (JobStatus::Found as u32, 4, 0.35)
-        );
-        let (deg, m) = pose_error(&truth, &from_row_major(&r.camera_from_model));
+        let Verdict::Found(f) = &outcome.verdict else {
+            panic!("not found: {:?}", outcome.verdict);
+        };
+        assert_eq!((f.obj_id, f.probability), (4, 0.35));
+        let (deg, m) = pose_error(&truth, &f.result.target_from_source);
         // The coarse pose (stage 3 refines it).
         assert!(deg < 15.0 && m < 0.02, "{deg} deg {m} m");
     }
@@ -321,12 +274,16 @@ mod tests {
         let (views, mut settings, points, _) = setup();
         let mut tracked = job(7, 0.6, (4, 0.35));
         tracked.tracking = Tracked::New as u32;
-        let r =
-            register(&views, &settings, &tracked, &points).result(PoseResult::for_job(&tracked, 0));
-        assert_eq!(r.obj_id, 7);
+        // Not found (instance 7's views do not explain the box) keeps the job's instance.
+        let instance =
+            |h: &JobHeader, settings: &CoarseSettings| match register(&views, settings, h, &points)
+                .verdict
+            {
+                Verdict::Found(f) => f.obj_id,
+                _ => h.obj_id,
+            };
+        assert_eq!(instance(&tracked, &settings), 7);
         settings.verify = None;
-        let h = job(7, 0.6, (4, 0.35));
-        let r = register(&views, &settings, &h, &points).result(PoseResult::for_job(&h, 0));
-        assert_eq!(r.obj_id, 7);
+        assert_eq!(instance(&job(7, 0.6, (4, 0.35)), &settings), 7);
     }
 }

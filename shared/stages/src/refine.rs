@@ -11,7 +11,7 @@ use posepipe_ipc::clock::now_ns;
 use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::pipeline::{refine_turned, refine_view, Fine};
-use posepipe_registration::transform::{from_row_major, to_row_major};
+use posepipe_registration::transform::from_row_major;
 use posepipe_registration::turns::{TurnParams, Turned};
 
 use posepipe_config::Config;
@@ -41,34 +41,6 @@ pub struct RefineOutcome {
     /// A track's check kept the followed pose (found, `confirmed`).
     pub confirmed: Option<IcpPose>,
     pub icp_ns: u64,
-}
-
-impl RefineOutcome {
-    /// The refined result: `r` (the coarse result) with the outcome's pose, view and status.
-    pub fn result(&self, mut r: PoseResult) -> PoseResult {
-        let set = |r: &mut PoseResult, p: &IcpPose| {
-            r.refined = 1;
-            r.view = p.view;
-            r.icp_fitness = p.fitness as f32;
-            r.icp_rmse = p.inlier_rmse as f32;
-            r.camera_from_model = to_row_major(&p.camera_from_model);
-        };
-        if let Some(why) = &self.failure {
-            r.set_reason(why);
-        }
-        if let Some(p) = &self.refined {
-            set(&mut r, p);
-            r.icp_start = p.start;
-        }
-        if let Some(p) = &self.confirmed {
-            set(&mut r, p);
-            r.status = JobStatus::Found as u32;
-            r.tracking = Tracked::Confirmed as u32;
-            r.set_reason("");
-        }
-        r.icp_ns = self.icp_ns;
-        r
-    }
 }
 
 /// Stage 3 of one found result: ICP from each of its candidates (or its pose) against `scene`,
@@ -210,7 +182,7 @@ mod tests {
     use posepipe_cloud::synthetic::box_surface;
     use posepipe_modeldb::{ModelDb, Object, View};
     use posepipe_registration::pipeline::{prepare, PrepareParams};
-    use posepipe_registration::transform::transform_cloud;
+    use posepipe_registration::transform::{to_row_major, transform_cloud};
 
     /// One object (a 20 x 10 x 6 cm box) with one view, and a scene of it at `camera_from_model`.
     fn setup() -> (PreparedViews, Fine, Matrix4) {
@@ -251,7 +223,7 @@ mod tests {
         }
     }
 
-    fn check(found: bool, coarse_pose: &Matrix4, prior: &Matrix4) -> PoseResult {
+    fn check(found: bool, coarse_pose: &Matrix4, prior: &Matrix4) -> RefineOutcome {
         let r = PoseResult {
             obj_id: 4,
             status: if found {
@@ -265,11 +237,16 @@ mod tests {
             ..Default::default()
         };
         let (views, scene, _) = setup();
-        refine_coarse(&views, &tracking(), &r, &scene).result(r)
+        refine_coarse(&views, &tracking(), &r, &scene)
     }
 
-    fn error_m(r: &PoseResult, truth: &Matrix4) -> f64 {
-        let p = from_row_major(&r.camera_from_model);
+    /// The outcome's pose: the confirmed track's, else ICP's from coarse.
+    fn pose(o: &RefineOutcome) -> &IcpPose {
+        o.confirmed.as_ref().or(o.refined.as_ref()).expect("a pose")
+    }
+
+    fn error_m(o: &RefineOutcome, truth: &Matrix4) -> f64 {
+        let p = pose(o).camera_from_model;
         (p.fixed_view::<3, 1>(0, 3) - truth.fixed_view::<3, 1>(0, 3)).norm()
     }
 
@@ -277,19 +254,16 @@ mod tests {
     fn a_check_keeps_the_track_unless_coarse_fits_clearly_better() {
         let (_, _, truth) = setup();
         // Both reach the truth: the followed pose stays (confirmed).
-        let r = check(true, &offset(&truth, 0.003), &offset(&truth, -0.003));
-        assert_eq!(r.tracking, Tracked::Confirmed as u32);
-        assert!(error_m(&r, &truth) < 0.002, "{}", error_m(&r, &truth));
-        // Coarse found nothing: the followed pose stays, found.
-        let r = check(false, &truth, &offset(&truth, 0.002));
-        assert_eq!(
-            (r.tracking, r.status),
-            (Tracked::Confirmed as u32, JobStatus::Found as u32)
-        );
-        // The track drifted half a box off: coarse's pose wins, the check says so.
-        let r = check(true, &truth, &offset(&truth, 0.1));
-        assert_eq!(r.tracking, Tracked::Check as u32);
-        assert!(error_m(&r, &truth) < 0.002);
+        let o = check(true, &offset(&truth, 0.003), &offset(&truth, -0.003));
+        assert!(o.confirmed.is_some());
+        assert!(error_m(&o, &truth) < 0.002, "{}", error_m(&o, &truth));
+        // Coarse found nothing: the followed pose stays (confirmed: found).
+        let o = check(false, &truth, &offset(&truth, 0.002));
+        assert!(o.confirmed.is_some());
+        // The track drifted half a box off: coarse's pose wins, refined, not confirmed.
+        let o = check(true, &truth, &offset(&truth, 0.1));
+        assert!(o.confirmed.is_none() && o.refined.is_some());
+        assert!(error_m(&o, &truth) < 0.002);
     }
 
     /// A right track followed with the box's front face; coarse chose the back face turned
@@ -335,13 +309,11 @@ mod tests {
             prior: to_row_major(&truth),
             ..Default::default()
         };
-        let r = refine_coarse(&views, &tracking(), &r, &scene).result(r);
-        assert_eq!(r.tracking, Tracked::Confirmed as u32);
-        assert_eq!(r.view, 0);
-        let (deg, _) = posepipe_registration::transform::pose_error(
-            &from_row_major(&r.camera_from_model),
-            &truth,
-        );
+        let o = refine_coarse(&views, &tracking(), &r, &scene);
+        let confirmed = o.confirmed.expect("the track confirmed");
+        assert_eq!(confirmed.view, 0);
+        let (deg, _) =
+            posepipe_registration::transform::pose_error(&confirmed.camera_from_model, &truth);
         assert!(deg < 2.0, "{deg} degrees from the truth");
     }
 }

@@ -41,9 +41,9 @@ use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
 use posepipe_detect::box_iou;
+use posepipe_ipc::msg::Detection;
 pub use posepipe_ipc::msg::Tracked;
-use posepipe_ipc::msg::{Detection, JobHeader, JobStatus, PoseResult};
-use posepipe_registration::transform::{pose_error, to_row_major};
+use posepipe_registration::transform::pose_error;
 
 use crate::crop::JOB_STRIDE;
 use posepipe_config::TrackParams;
@@ -711,77 +711,6 @@ pub fn sighting(obj_id: u32, det: &Detection, points: &[f32]) -> Sighting {
         bbox: det.bbox,
         centroid,
     }
-}
-
-/// The job header of a tracker step: a follow carries the track's view and start, a coarse
-/// job why it runs.
-pub fn tracked_job(jh: &JobHeader, step: &Step) -> JobHeader {
-    match *step {
-        Step::Follow { track, view, start } => JobHeader {
-            track_id: track,
-            tracking: Tracked::Tracked as u32,
-            view,
-            start: to_row_major(&start),
-            ..*jh
-        },
-        Step::Coarse { track, why, prior } => {
-            let (view, start) = match prior {
-                Some((view, start)) => (view, to_row_major(&start)),
-                None => (0, [0.0; 16]),
-            };
-            JobHeader {
-                track_id: track,
-                tracking: why.tracked() as u32,
-                view,
-                start,
-                ..*jh
-            }
-        }
-        Step::Awaiting { track } | Step::Deferred { track, .. } => JobHeader {
-            track_id: track,
-            ..*jh
-        },
-    }
-}
-
-/// The result of a sighting whose track waits for a coarse retry (`Deferred`, or the
-/// `Suspended` loss that started the wait): not found, saying until when and why.
-pub fn waiting_result(jh: &JobHeader, track: u64, tracking: Tracked, retry_seq: u64) -> PoseResult {
-    let mut r = PoseResult::for_job(jh, 0);
-    r.track_id = track;
-    r.tracking = tracking as u32;
-    r.status = JobStatus::NotFound as u32;
-    let why = if tracking == Tracked::Suspended {
-        "track lost again since its last tracked ICP that held"
-    } else {
-        "coarse registration failed on this track lately"
-    };
-    r.set_reason(&format!("{why}; coarse retries at frame {retry_seq}"));
-    r
-}
-
-/// The result of a follow that lost its track while a coarse registration of the track is
-/// under way: live, its recovery; or one sent before the loss was heard.
-pub fn recovering_result(jh: &JobHeader, track: u64) -> PoseResult {
-    let mut r = PoseResult::for_job(jh, 0);
-    r.track_id = track;
-    r.tracking = Tracked::Suspended as u32;
-    r.status = JobStatus::NotFound as u32;
-    r.set_reason("track lost while a coarse registration of it is under way");
-    r
-}
-
-/// A tracked coarse result with its report ([`coarse_outcome`]) and, for a loss coarse did not
-/// recover, the reason; and whether it found the object.
-pub fn finish_tracked_coarse(mut r: PoseResult) -> (PoseResult, bool) {
-    let found = r.job_status() == Some(JobStatus::Found);
-    let requested = Tracked::from_u32(r.tracking).unwrap_or(Tracked::New);
-    r.tracking = coarse_outcome(requested, found) as u32;
-    if r.tracked() == Some(Tracked::Lost) {
-        let why = r.reason();
-        r.set_reason(&format!("track lost; coarse did not recover it ({why})"));
-    }
-    (r, found)
 }
 
 #[cfg(test)]

@@ -8,6 +8,7 @@ use posepipe_config::Config;
 use posepipe_ipc::msg::{JobHeader, JobStatus, ObjectState, PoseResult};
 use posepipe_modeldb::PreparedViews;
 use posepipe_pipeline::frame_source::{read_frame, Replay};
+use posepipe_pipeline::messages::{coarse_result, refined_result};
 use posepipe_stages::classify::predict;
 use posepipe_stages::coarse::{register, CoarseSettings};
 use posepipe_stages::objects::frame_objects;
@@ -66,9 +67,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             ..Default::default()
         };
         let outcome = register(&views, &settings, &jh, &job.points);
-        let mut r = outcome.result(PoseResult::for_job(&jh, 0));
+        let mut r = coarse_result(&outcome, PoseResult::for_job(&jh, 0));
         if let Some(prepared) = &outcome.scene {
-            r = refine_coarse(&views, &cfg, &r, &prepared.fine).result(r);
+            r = refined_result(&refine_coarse(&views, &cfg, &r, &prepared.fine), r);
         }
         let t = [3, 7, 11].map(|i| r.camera_from_model[i]);
         match JobStatus::from_u32(r.status) {
