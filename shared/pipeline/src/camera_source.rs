@@ -9,7 +9,7 @@
 //! (size, intrinsics, depth not registered to colour) is refused and counted by the node API;
 //! one of another size than `source.frame_size` is skipped and counted. The run has no end of
 //! its own: it stops on SIGTERM (Ctrl-C to the launcher) or after `source.max_frames`, and
-//! says in its [`StreamEnd`] how many frames it sent and skipped. What it saw of the camera
+//! says in its [`StreamEnd`](posepipe_ipc::msg::StreamEnd) how many frames it sent and skipped. What it saw of the camera
 //! (its settings, frames per setting, its rate) goes into the run's summary (`camera`,
 //! through its stage report).
 //!

@@ -30,7 +30,7 @@ pub fn write(cfg: &Config, node: &Node, process: &str) -> Result<(), StageError>
     write_with_camera(cfg, node, process, None)
 }
 
-/// [`write`], with what a camera source saw of its camera.
+/// [`write()`], with what a camera source saw of its camera.
 pub fn write_with_camera(
     cfg: &Config,
     node: &Node,

@@ -1,19 +1,17 @@
 //! Following a tracked object: damped point-to-plane ICP of its track's stored view (or of
 //! every view merged, `track.merged_views`) against the scene crop, from the track's
 //! prediction, then the loss rule ([`TrackParams::lost`]). The refiner runs it for the
-//! classifier's `follow` jobs; [`crate::inprocess`] runs it in line.
+//! classifier's `follow` jobs; `posepipe_pipeline::inprocess` runs it in line.
 
 use std::collections::HashMap;
 
 use nalgebra::Matrix4;
 use posepipe_ipc::clock::now_ns;
-use posepipe_ipc::msg::*;
 use posepipe_modeldb::PreparedViews;
 use posepipe_registration::icp::{IcpParams, RegistrationResult};
 use posepipe_registration::pipeline::{
     icp_from_start, prepare_fine, Fine, PrepareParams, Prepared,
 };
-use posepipe_registration::transform::to_row_major;
 
 use crate::crop::cloud_of;
 use posepipe_config::Config;
@@ -121,32 +119,6 @@ impl Followed {
             (Some(why), _) => Err(why.clone()),
             (None, None) => Err("no ICP fit".into()),
         }
-    }
-
-    /// Job `jh`'s result as the refiner sends it (`tracked`); after a loss it holds what ICP
-    /// gave, for the record.
-    pub fn result(&self, jh: &JobHeader) -> PoseResult {
-        let mut r = PoseResult::for_job(jh, 0);
-        r.tracking = Tracked::Tracked as u32;
-        r.trace.set(Point::WorkerIn, self.started_ns);
-        if self.prepared_ns == 0 {
-            return r;
-        }
-        r.prepare_ns = self.prepared_ns - self.started_ns;
-        r.trace.set(Point::WorkerOut, self.prepared_ns);
-        r.trace.set(Point::RefinerIn, self.prepared_ns);
-        let Some(fit) = &self.fit else {
-            return r;
-        };
-        r.icp_ns = self.finished_ns - self.prepared_ns;
-        r.trace.set(Point::RefinerOut, self.finished_ns);
-        r.status = JobStatus::Found as u32;
-        r.view = self.view;
-        r.refined = 1;
-        r.icp_fitness = fit.fitness as f32;
-        r.icp_rmse = fit.inlier_rmse as f32;
-        r.camera_from_model = to_row_major(&fit.target_from_source);
-        r
     }
 }
 

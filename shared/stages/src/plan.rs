@@ -1,5 +1,5 @@
 //! The decisions of the pipeline, made in one place for both ways it runs (the processes and
-//! [`crate::inprocess`]): which frames a source sends, which objects a frame has (the
+//! `posepipe_pipeline::inprocess`): which frames a source sends, which objects a frame has (the
 //! dataset's boxes, or proposals from depth: [`crate::objects`]), and what happens to each
 //! object once stage 1 has spoken.
 //!

@@ -44,7 +44,7 @@ pub struct RefineOutcome {
 }
 
 /// Stage 3 of one found result: ICP from each of its candidates (or its pose) against `scene`,
-/// then the turns only colour tells apart ([`turns::search`]; a kept turn brings the view it
+/// then the turns only colour tells apart ([`posepipe_registration::turns::search`]; a kept turn brings the view it
 /// was refined with). The refined pose and its start, or why there is none (the coarse pose
 /// then stays).
 pub fn refine(
