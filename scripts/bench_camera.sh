@@ -5,16 +5,23 @@
 # data and models (run `posepipe demo` first); depth proposals find the objects.
 #
 #   scripts/bench_camera.sh [LOOPS]     (default 10 passes of the demo's 6 test frames)
-# Modes: classifier only (coarse off), the full pipeline, target mode with tracking.
+#   DATA=target/bench-sequence TARGET=12 MODES=target-tracking scripts/bench_camera.sh 1
+#                                       (a continuous 30 Hz recording: the 4 x 90 sequence)
+# Modes: classifier only (coarse off), the full pipeline, target mode with tracking; MODES
+# picks some. DATA is the recording replayed (a BOP folder the demo's models know), TARGET the
+# target's model id.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=target/release/posepipe
 loops=${1:-10}
 dir=$(mktemp -d)
-trap 'rm -rf "$dir"' EXIT
+# KEEP=1 keeps each mode's sink output (results.jsonl, summary.json) and says where.
+if [ -n "${KEEP:-}" ]; then echo "output: $dir"; else trap 'rm -rf "$dir"' EXIT; fi
 [ -f target/demo/models.ppdb ] || { echo "run posepipe demo first" >&2; exit 2; }
+data=${DATA:-target/demo/synth}
+modes=${MODES:-classifier-only full target-tracking}
 # Target mode by model id: a camera source has no dataset to look names up in.
-target=1
+target=${TARGET:-1}
 
 mode_config() {  # NAME COARSE_KEYS EXTRA_TOML TOP_KEYS
     cat > "$dir/$1.toml" <<TOML
@@ -42,14 +49,14 @@ mode_config full "" "" ""
 mode_config target-tracking "" $'[track]\nenabled = true' "target = \"$target\""
 
 printf "%-16s %9s %5s %8s %8s %9s %8s %8s  %s\n" mode published sent replaced dropped processed p50_ms p99_ms "cpu % of a core (process)"
-for mode in classifier-only full target-tracking; do
+for mode in $modes; do
     "$bin" launch "$dir/$mode.toml" > "$dir/$mode.log" 2>&1 &
     launcher=$!
     sleep 3
     declare -A start=()
     for p in $(pgrep -P "$launcher"); do start[$p]=$(awk '{print $14 + $15}' "/proc/$p/stat"); done
     t0=$(date +%s.%N)
-    published=$("$bin" replay target/demo/synth --run "bench-camera-$mode" --rate 30 \
+    published=$("$bin" replay "$data" --run "bench-camera-$mode" --rate 30 \
         --loops "$loops" --wait-for-run-s 60 2>/dev/null | awk '/^replay:/ {print $2}')
     t1=$(date +%s.%N)
     hz=$(getconf CLK_TCK)
