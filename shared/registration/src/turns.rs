@@ -470,10 +470,10 @@ pub fn search(
     let sample = strided(params.max_points);
     // The last word on a turn, on more of them.
     let judged = strided(JUDGED_POINTS_PER_SAMPLED * params.max_points);
-    // Geometry is screened and settled on half as many, and a turn is moved back onto the
-    // scene by half of those (a mean shift: as good from fewer, on the 4 x 90 sequence).
+    // Geometry is screened, settled and moved back onto the scene on half as many. (A mean
+    // shift on half of those again gained 0.35 points of ADD(-S) per frame on the 4 x 90
+    // sequence but cost a tracked cap its first pose: 2.0 points tracked.)
     let coarse_sample: Vec<usize> = sample.iter().copied().step_by(2).collect();
-    let recentre_sample: Vec<usize> = coarse_sample.iter().copied().step_by(2).collect();
     let all = |sample: &[usize], max_d, by| {
         let n = surface.count(scene, sample, &pose, max_d, by, Need::All);
         n.unwrap_or_default()
@@ -497,7 +497,7 @@ pub fn search(
     let screened: Vec<(usize, Transform)> = (0..turns.len())
         .into_par_iter()
         .filter_map(|i| {
-            let t = surface.recentred(scene, &recentre_sample, &(pose * turns[i]), 3.0 * d);
+            let t = surface.recentred(scene, &coarse_sample, &(pose * turns[i]), 3.0 * d);
             let near = Explained::Near;
             surface
                 .count(scene, &coarse_sample, &t, 2.0 * d, near, Need::Reach(need))
