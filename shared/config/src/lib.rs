@@ -156,6 +156,8 @@
 //! icp_damping = 0.001          # tracked ICP's damping (free directions of symmetric shapes)
 //! merged_views = false         # follow every stored view merged (the whole model) instead of
 //!                              # the view coarse chose (measured: no better, less precise)
+//! follow_voxel_m = 0.0075       # a followed view's points on this grid (0: its stored fine
+//!                              # cloud, ~4x the points)
 //! # reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
 //!                              # stage-1 instance this long without the CNN (then one
 //!                              # such box a frame is classified again). Unset: 30 with

@@ -24,6 +24,11 @@ pub struct TrackParams {
     /// Follow the instance's stored views merged in the model frame (the whole model) instead
     /// of the one view coarse chose.
     pub merged_views: bool,
+    /// A followed view is registered on a grid this coarse (metres), cached per view: the
+    /// stored fine cloud (half the keypoint spacing) has ~4x the points a follow from a
+    /// prediction a frame old needs, and ICP's nearest-point searches go with them. 0: the
+    /// stored fine cloud as it is.
+    pub follow_voxel_m: f64,
     /// A box that continues one of the frame before keeps its stage-1 instance this many
     /// frames before it is classified again (one such box a frame). Unset: 30 with tracking;
     /// 1 in target mode without it (each frame the box classified longest ago, so a box's
@@ -63,6 +68,7 @@ impl Default for TrackParams {
             max_missed_frames: 5,
             icp_damping: 1e-3,
             merged_views: false,
+            follow_voxel_m: 0.0075,
             reclassify_every_n_frames: None,
             classify_per_frame: None,
             wait_for_poses: false,

@@ -93,6 +93,23 @@ impl Worker<'_> {
         let mut r = coarse_result(&outcome, PoseResult::for_job(&h, self.id));
         r.trace = h.trace;
         r.trace.mark(Point::WorkerOut);
+        // Where a job's time went, for finding what a track's first pose waited on.
+        let ms = |a: Point, b: Point| match (r.trace.at(a), r.trace.at(b)) {
+            (Some(a), Some(b)) => b.saturating_sub(a) as f64 * 1e-6,
+            _ => f64::NAN,
+        };
+        tracing::debug!(
+            "job {} frame {} object {} track {} ({:?}): {:.1} ms from capture to here, \
+             {:.1} ms queued, {:.1} ms worked",
+            h.job_id,
+            h.seq,
+            h.obj_index,
+            h.track_id,
+            h.tracked(),
+            ms(Point::Capture, Point::WorkerIn),
+            ms(Point::ClassifierOut, Point::WorkerIn),
+            ms(Point::WorkerIn, Point::WorkerOut)
+        );
         let fine = outcome.scene.as_ref().map(|s| &s.fine.cloud);
         let len = fine.map_or(0, |f| f.len() * FINE_STRIDE);
         self.out

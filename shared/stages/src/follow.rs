@@ -18,14 +18,15 @@ use posepipe_config::Config;
 use posepipe_config::TrackParams;
 
 /// What following needs, set up once per run: the stored views, the scene preparation, the
-/// damped ICP and (with `track.merged_views`) each instance's merged model, built the first
-/// time it is followed.
+/// damped ICP and the models followed (each view on the `track.follow_voxel_m` grid, or with
+/// `track.merged_views` each instance's merged model), built the first time each is
+/// followed.
 pub struct Follower<'a> {
     views: &'a PreparedViews,
     prepare: PrepareParams,
     icp: IcpParams,
     track: TrackParams,
-    merged: HashMap<u32, Prepared>,
+    models: HashMap<(u32, u32), Prepared>,
 }
 
 impl<'a> Follower<'a> {
@@ -38,27 +39,37 @@ impl<'a> Follower<'a> {
                 ..cfg.refine.icp
             },
             track: cfg.track.clone(),
-            merged: HashMap::new(),
+            models: HashMap::new(),
         }
     }
 
-    /// The model a track of `obj_id` follows: its chosen view, or every view merged.
+    /// The model a track of `obj_id` follows: its chosen view (on the follow grid), or every
+    /// view merged.
     fn model(&mut self, obj_id: u32, view_index: u32) -> Result<&Prepared, String> {
-        if !self.track.merged_views {
-            return self
-                .views
-                .view(obj_id, view_index as usize)
-                .ok_or_else(|| format!("view {view_index} of instance {obj_id} is not stored"));
-        }
+        let key = if self.track.merged_views {
+            (obj_id, u32::MAX)
+        } else {
+            (obj_id, view_index)
+        };
         let views = self
             .views
             .views(obj_id)
             .ok_or_else(|| format!("instance {obj_id} is not stored"))?;
-        let voxel_m = self.prepare.voxel_m / 2.0;
-        Ok(self
-            .merged
-            .entry(obj_id)
-            .or_insert_with(|| merged(views, voxel_m)))
+        let view = views
+            .get(view_index as usize)
+            .ok_or_else(|| format!("view {view_index} of instance {obj_id} is not stored"))?;
+        if !self.track.merged_views && self.track.follow_voxel_m <= 0.0 {
+            return Ok(view);
+        }
+        let (merged, voxel_m) = (self.track.merged_views, self.track.follow_voxel_m);
+        let fine_m = self.prepare.voxel_m / 2.0;
+        Ok(self.models.entry(key).or_insert_with(|| {
+            if merged {
+                points_only(views.iter(), fine_m)
+            } else {
+                points_only(std::iter::once(view), voxel_m)
+            }
+        }))
     }
 
     /// Follows an object of instance `obj_id` with its stored view `view` from `start` on
@@ -122,9 +133,9 @@ impl Followed {
     }
 }
 
-/// Every stored view of an instance in its model frame, merged on a voxel grid: the whole
-/// model as the views saw it (no keypoints or features: ICP needs points only).
-fn merged(views: &[Prepared], voxel_m: f64) -> Prepared {
+/// Stored views in their model frame, merged on a voxel grid of `voxel_m`: the whole model
+/// as the views saw it, or one view thinned (no keypoints or features: ICP needs points only).
+fn points_only<'v>(views: impl Iterator<Item = &'v Prepared>, voxel_m: f64) -> Prepared {
     let mut points = Vec::new();
     let mut colors = Vec::new();
     for v in views {
@@ -146,4 +157,69 @@ fn merged(views: &[Prepared], voxel_m: f64) -> Prepared {
             values: Vec::new(),
         },
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Rotation3, Vector3};
+    use posepipe_cloud::synthetic::box_surface;
+    use posepipe_modeldb::{ModelDb, Object, View};
+    use posepipe_registration::pipeline::prepare;
+    use posepipe_registration::transform::{pose_error, transform_cloud};
+
+    /// A followed view on the follow grid has fewer points than stored and reaches the same
+    /// pose from a prediction a few millimetres and a degree off.
+    #[test]
+    fn a_view_followed_on_the_coarser_grid_reaches_the_pose_with_fewer_points() {
+        let params = PrepareParams::default();
+        let model = box_surface([0.0; 3], [0.2, 0.1, 0.06], 0.004);
+        let db = ModelDb {
+            prepare: params.clone(),
+            objects: vec![Object {
+                id: 4,
+                name: "box".into(),
+                views: vec![View::from_prepared(
+                    Matrix4::identity(),
+                    prepare(&model, &params).unwrap(),
+                )],
+            }],
+        };
+        let views = PreparedViews::new(&db);
+        let mut truth = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.3).to_homogeneous();
+        truth[(2, 3)] = 0.8;
+        let scene = transform_cloud(&model, &truth);
+        let points: Vec<f32> = scene
+            .points
+            .iter()
+            .flat_map(|p| [p[0], p[1], p[2], crate::crop::pack_rgb([90, 120, 200])])
+            .collect();
+        let mut start =
+            truth * Rotation3::from_axis_angle(&Vector3::x_axis(), 0.02).to_homogeneous();
+        start[(0, 3)] += 0.004;
+        for follow_voxel_m in [0.0, 0.0075] {
+            let cfg = Config {
+                track: TrackParams {
+                    enabled: true,
+                    follow_voxel_m,
+                    ..Default::default()
+                },
+                ..Default::default()
+            };
+            let mut follower = Follower::new(&views, &params, &cfg);
+            let stored = views.view(4, 0).unwrap().fine.points.len();
+            let followed = follower.model(4, 0).unwrap().fine.points.len();
+            if follow_voxel_m > 0.0 {
+                assert!(followed * 2 < stored, "{followed} of {stored} points");
+            } else {
+                assert_eq!(followed, stored);
+            }
+            let f = follower.follow(4, 0, &start, &points);
+            let (deg, m) = pose_error(&f.pose().unwrap(), &truth);
+            assert!(
+                deg < 0.3 && m < 0.001,
+                "grid {follow_voxel_m}: {deg} deg, {m} m"
+            );
+        }
+    }
 }
