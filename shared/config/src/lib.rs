@@ -158,6 +158,7 @@
 //!                              # the view coarse chose (measured: no better, less precise)
 //! follow_voxel_m = 0.0075       # a followed view's points on this grid (0: its stored fine
 //!                              # cloud, ~4x the points)
+//! follow_normal_radius_m = 0.012 # a follow's crop normals from this radius (0: prepare's)
 //! # reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
 //!                              # stage-1 instance this long without the CNN (then one
 //!                              # such box a frame is classified again). Unset: 30 with

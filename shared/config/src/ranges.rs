@@ -145,6 +145,7 @@ pub const RANGES: &[(&str, Range)] = &[
     ("track.max_missed_frames", Range::In(0.0, 1e6)),
     ("track.icp_damping", Range::In(0.0, 1e6)),
     ("track.follow_voxel_m", Range::In(0.0, 1.0)),
+    ("track.follow_normal_radius_m", Range::In(0.0, 1.0)),
     ("track.reclassify_every_n_frames", Range::In(0.0, 1e6)),
     ("track.classify_per_frame", Range::In(0.0, 1e6)),
     ("track.max_retry_wait_n_frames", Range::In(1.0, 1e6)),

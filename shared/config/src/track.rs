@@ -29,6 +29,10 @@ pub struct TrackParams {
     /// prediction a frame old needs, and ICP's nearest-point searches go with them. 0: the
     /// stored fine cloud as it is.
     pub follow_voxel_m: f64,
+    /// A follow's scene crop takes its normals from this radius (metres; at most 30
+    /// neighbours) instead of `prepare`'s: ICP from a prediction a frame old needs only the
+    /// local plane, and the normals were a third of preparing the crop. 0: `prepare`'s.
+    pub follow_normal_radius_m: f32,
     /// A box that continues one of the frame before keeps its stage-1 instance this many
     /// frames before it is classified again (one such box a frame). Unset: 30 with tracking;
     /// 1 in target mode without it (each frame the box classified longest ago, so a box's
@@ -69,6 +73,7 @@ impl Default for TrackParams {
             icp_damping: 1e-3,
             merged_views: false,
             follow_voxel_m: 0.0075,
+            follow_normal_radius_m: 0.012,
             reclassify_every_n_frames: None,
             classify_per_frame: None,
             wait_for_poses: false,

@@ -1,6 +1,7 @@
-//! Following a tracked object: damped point-to-plane ICP of its track's stored view (or of
-//! every view merged, `track.merged_views`) against the scene crop, from the track's
-//! prediction, then the loss rule ([`TrackParams::lost`]). The refiner runs it for the
+//! Following a tracked object: damped point-to-plane ICP of its track's stored view (on the
+//! coarser `track.follow_voxel_m` grid; or every view merged, `track.merged_views`) against
+//! the scene crop (normals from `track.follow_normal_radius_m`), from the track's prediction,
+//! then the loss rule ([`TrackParams::lost`]). The refiner runs it for the
 //! classifier's `follow` jobs; `posepipe_pipeline::inprocess` runs it in line.
 
 use std::collections::HashMap;
@@ -33,7 +34,13 @@ impl<'a> Follower<'a> {
     pub fn new(views: &'a PreparedViews, prepare: &PrepareParams, cfg: &Config) -> Follower<'a> {
         Follower {
             views,
-            prepare: prepare.clone(),
+            prepare: PrepareParams {
+                normal_radius_m: match cfg.track.follow_normal_radius_m {
+                    r if r > 0.0 => r,
+                    _ => prepare.normal_radius_m,
+                },
+                ..prepare.clone()
+            },
             icp: IcpParams {
                 damping: cfg.track.icp_damping,
                 ..cfg.refine.icp
@@ -168,8 +175,9 @@ mod tests {
     use posepipe_registration::pipeline::prepare;
     use posepipe_registration::transform::{pose_error, transform_cloud};
 
-    /// A followed view on the follow grid has fewer points than stored and reaches the same
-    /// pose from a prediction a few millimetres and a degree off.
+    /// A followed view on the follow grid has fewer points than stored and, with the crop's
+    /// normals from the follow radius, reaches the same pose from a prediction a few
+    /// millimetres and a degree off.
     #[test]
     fn a_view_followed_on_the_coarser_grid_reaches_the_pose_with_fewer_points() {
         let params = PrepareParams::default();
@@ -197,11 +205,12 @@ mod tests {
         let mut start =
             truth * Rotation3::from_axis_angle(&Vector3::x_axis(), 0.02).to_homogeneous();
         start[(0, 3)] += 0.004;
-        for follow_voxel_m in [0.0, 0.0075] {
+        for (follow_voxel_m, follow_normal_radius_m) in [(0.0, 0.0), (0.0075, 0.012)] {
             let cfg = Config {
                 track: TrackParams {
                     enabled: true,
                     follow_voxel_m,
+                    follow_normal_radius_m,
                     ..Default::default()
                 },
                 ..Default::default()
