@@ -26,13 +26,15 @@ fn one_frame_reports_every_object_and_finds_poses() {
     assert!(found * 2 >= first, "most visible objects are found: {text}");
 }
 
-/// Runs `publisher` (it publishes `frames` frames) into a live camera run, checks every frame
-/// is accounted and the camera was seen as `camera` (fx, fy, cx, cy, depth scale; the
-/// frames taken in one setting); returns the summary.
+/// Runs `publisher` (it publishes `frames` frames, or up to `may_lose` fewer where its own
+/// source can lose some before it takes them) into a live camera run, checks every frame it
+/// published is accounted and the camera was seen as `camera` (fx, fy, cx, cy, depth scale;
+/// the frames taken in one setting); returns the summary.
 fn camera_run_accounts_for(
     run: &str,
     mut publisher: Command,
     frames: u64,
+    may_lose: u64,
     camera: [f64; 5],
 ) -> serde_json::Value {
     use std::time::{Duration, Instant};
@@ -56,10 +58,17 @@ fn camera_run_accounts_for(
     std::thread::sleep(Duration::from_millis(500));
     let out = publisher.output().unwrap();
     let said = assert_success(&out);
+    let published: u64 = said
+        .split("published ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count of frames published: {said}"));
     assert!(
-        said.contains(&format!("published {frames} frames")),
-        "{said}"
+        published <= frames && published + may_lose >= frames,
+        "{frames} frames to publish: {said}"
     );
+    let frames = published;
     Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
@@ -126,7 +135,7 @@ fn publish_camera_feeds_a_live_run_and_every_frame_is_accounted() {
     let run = "cam-example";
     let mut rust = Command::new(bin_dir().join("examples/publish_camera"));
     rust.args([run, "45", "30"]);
-    camera_run_accounts_for(run, rust, 45, [525.0, 525.0, 319.5, 239.5, 0.001]);
+    camera_run_accounts_for(run, rust, 45, 0, [525.0, 525.0, 319.5, 239.5, 0.001]);
 }
 
 #[test]
@@ -136,7 +145,7 @@ fn the_python_publisher_feeds_a_live_run_and_every_frame_is_accounted() {
     py.arg(root().join("tools/camera/publish.py"))
         .arg(run)
         .args(["--frames", "45", "--rate", "30", "--bgr"]);
-    let s = camera_run_accounts_for(run, py, 45, [525.0, 525.0, 319.5, 239.5, 0.001]);
+    let s = camera_run_accounts_for(run, py, 45, 0, [525.0, 525.0, 319.5, 239.5, 0.001]);
     assert_eq!(s["camera"]["settings"][0]["color"], "bgr8", "{s}");
 }
 
@@ -145,7 +154,9 @@ fn a_realsense_recording_played_into_a_live_run_keeps_its_intrinsics_and_depth_s
     // A recording made without a camera (librealsense's software device and recorder), then
     // played by realsense.py as fast as it publishes (at the recording's own 30 Hz,
     // librealsense drops the frames a loaded machine does not take in time, before the run
-    // could see them: realsense.py counts those, the run cannot).
+    // could see them: realsense.py counts those, the run cannot). Even as fast as it is
+    // published, a loaded machine's playback has once given 29 of the 30 frames with no gap
+    // in their numbers (the first or the last): the run must account for those it was given.
     let run = "cam-realsense";
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("synthetic.db3");
@@ -161,7 +172,7 @@ fn a_realsense_recording_played_into_a_live_run_keeps_its_intrinsics_and_depth_s
     py.arg(root().join("tools/camera/realsense.py"))
         .args(["--run", run, "--no-realtime", "--bag"])
         .arg(&recording);
-    let s = camera_run_accounts_for(run, py, 30, camera);
+    let s = camera_run_accounts_for(run, py, 30, 1, camera);
     let setting = &s["camera"]["settings"][0];
     assert_eq!(
         (setting["width"].as_u64(), setting["height"].as_u64()),
