@@ -53,30 +53,28 @@ impl<'a> Follower<'a> {
     /// The model a track of `obj_id` follows: its chosen view (on the follow grid), or every
     /// view merged.
     fn model(&mut self, obj_id: u32, view_index: u32) -> Result<&Prepared, String> {
-        let key = if self.track.merged_views {
-            (obj_id, u32::MAX)
-        } else {
-            (obj_id, view_index)
-        };
         let views = self
             .views
             .views(obj_id)
             .ok_or_else(|| format!("instance {obj_id} is not stored"))?;
+        if self.track.merged_views {
+            let fine_m = self.prepare.voxel_m / 2.0;
+            return Ok(self
+                .models
+                .entry((obj_id, u32::MAX))
+                .or_insert_with(|| points_only(views.iter(), fine_m)));
+        }
         let view = views
             .get(view_index as usize)
             .ok_or_else(|| format!("view {view_index} of instance {obj_id} is not stored"))?;
-        if !self.track.merged_views && self.track.follow_voxel_m <= 0.0 {
+        let voxel_m = self.track.follow_voxel_m;
+        if voxel_m <= 0.0 {
             return Ok(view);
         }
-        let (merged, voxel_m) = (self.track.merged_views, self.track.follow_voxel_m);
-        let fine_m = self.prepare.voxel_m / 2.0;
-        Ok(self.models.entry(key).or_insert_with(|| {
-            if merged {
-                points_only(views.iter(), fine_m)
-            } else {
-                points_only(std::iter::once(view), voxel_m)
-            }
-        }))
+        Ok(self
+            .models
+            .entry((obj_id, view_index))
+            .or_insert_with(|| points_only(std::iter::once(view), voxel_m)))
     }
 
     /// Follows an object of instance `obj_id` with its stored view `view` from `start` on
