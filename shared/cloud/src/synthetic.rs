@@ -120,3 +120,30 @@ mod tests {
         assert_eq!(keys.len(), n);
     }
 }
+
+/// What a depth camera at the origin measures of a densely sampled surface `cloud` (camera
+/// frame) through `k`: in each pixel a sample falls in, the nearest sample's depth on that
+/// pixel's ray, with its colour, in row-major pixel order (a cloud as a crop of a depth frame).
+pub fn as_seen(cloud: &PointCloud, k: &crate::rgbd::Intrinsics) -> PointCloud {
+    let mut nearest = std::collections::BTreeMap::<(i64, i64), (f32, usize)>::new();
+    for (i, p) in cloud.points.iter().enumerate() {
+        let Some([u, v]) = k.project(*p) else {
+            continue;
+        };
+        let key = (v.round() as i64, u.round() as i64);
+        let e = nearest.entry(key).or_insert((p[2], i));
+        if p[2] < e.0 {
+            *e = (p[2], i);
+        }
+    }
+    let mut out = PointCloud::from_points(
+        nearest
+            .iter()
+            .map(|(&(v, u), &(z, _))| k.unproject(u as f32, v as f32, z))
+            .collect(),
+    );
+    if let Some(c) = &cloud.colors {
+        out.colors = Some(nearest.values().map(|&(_, i)| c[i]).collect());
+    }
+    out
+}

@@ -143,6 +143,8 @@
 //! enabled = false              # follow each object by ICP from its last pose; coarse only for
 //!                              # a new object, on loss, and every check_every_n_frames
 //! check_every_n_frames = 15
+//! check_every_s = 1.0          # live through the processes: a check this long after the
+//!                              # last, in capture time (0: check_every_n_frames there too)
 //! check_margin = 0.1           # a check replaces the followed pose only when coarse + ICP
 //!                              # scores (fitness x colour agreement) this much higher
 //! min_fitness = 0.3            # a tracked ICP under this fitness, ...
@@ -159,6 +161,9 @@
 //! follow_voxel_m = 0.0075       # a followed view's points on this grid (0: its stored fine
 //!                              # cloud, ~4x the points)
 //! follow_normal_radius_m = 0.012 # a follow's crop normals from this radius (0: prepare's)
+//! follow_association = "nearest" # a follow's pairs: nearest points on the prepared crop;
+//!                              # "projective": around each model point's pixel on the crop's
+//!                              # grid (no voxel grid or tree; not with refine.icp "colored")
 //! # reclassify_every_n_frames = 30  # a box continuing one of the frame before keeps its
 //!                              # stage-1 instance this long without the CNN (then one
 //!                              # such box a frame is classified again). Unset: 30 with
@@ -188,7 +193,7 @@ pub mod record;
 pub mod topology;
 pub mod track;
 
-pub use track::TrackParams;
+pub use track::{FollowAssociation, TrackParams};
 
 use std::path::{Path, PathBuf};
 
@@ -607,6 +612,16 @@ impl Config {
                     .into(),
             );
         }
+        if self.track.enabled
+            && self.track.follow_association == FollowAssociation::Projective
+            && self.refine.icp.method == posepipe_registration::icp::IcpMethod::Colored
+        {
+            return Err(
+                "track.follow_association = \"projective\" runs point-to-plane or \
+                        point-to-point ICP: refine.icp.method = \"colored\" needs \"nearest\""
+                    .into(),
+            );
+        }
         if self.refine.enabled && !self.coarse.enabled {
             return Err(
                 "refine.enabled needs coarse.enabled: ICP starts from the coarse pose".into(),
@@ -757,6 +772,13 @@ mod tests {
             toml::from_str("[queues]\nframes = { depth = 2, policy = \"drop-oldest\" }\n").unwrap();
         assert_eq!(c.queues.frames.policy, Policy::DropOldest);
         assert!(toml::from_str::<Config>("[coarse]\nwokers = 3\n").is_err());
+        // A follow by projective association runs no coloured ICP: refused, not ignored.
+        let colored = "[refine.icp]\nmethod = \"colored\"\n[track]\nenabled = true\n";
+        let c: Config = toml::from_str(colored).unwrap();
+        assert!(c.check().is_ok());
+        let c: Config =
+            toml::from_str(&format!("{colored}follow_association = \"projective\"\n")).unwrap();
+        assert!(c.check().unwrap_err().contains("follow_association"));
     }
 
     #[test]

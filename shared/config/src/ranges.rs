@@ -136,6 +136,7 @@ pub const RANGES: &[(&str, Range)] = &[
     ("supervise.worker_timeout_ms", Range::In(200.0, HOUR_MS)),
     ("supervise.stall_ms", Range::In(0.0, HOUR_MS)),
     ("track.check_every_n_frames", Range::In(1.0, 1e6)),
+    ("track.check_every_s", Range::OffOr(1e-3, 1e6)),
     ("track.min_fitness", RATIO),
     ("track.max_rmse_m", METRES),
     ("track.max_jump_m", METRES),

@@ -10,7 +10,14 @@ use serde::{Deserialize, Serialize};
 #[serde(deny_unknown_fields, default)]
 pub struct TrackParams {
     pub enabled: bool,
+    /// A track's periodic check is due this many frames after its last coarse registration
+    /// (where frames carry no capture time the tracker uses: one process, `wait_for_poses`).
     pub check_every_n_frames: u64,
+    /// Live through the processes (`coarse_off_frame`): the check is due this many seconds
+    /// of capture time after the last instead (a check pays about 1 s apart: at 0.5 s it
+    /// costs more CPU than it corrects, at 3 s tracks drift; frames would give a different
+    /// period at every source rate). 0: `check_every_n_frames` there too.
+    pub check_every_s: f64,
     pub min_fitness: f64,
     pub max_rmse_m: f64,
     pub max_jump_m: f64,
@@ -33,6 +40,14 @@ pub struct TrackParams {
     /// neighbours) instead of `prepare`'s: ICP from a prediction a frame old needs only the
     /// local plane, and the normals were a third of preparing the crop. 0: `prepare`'s.
     pub follow_normal_radius_m: f32,
+    /// How a follow pairs the model with its scene crop: `nearest` (the crop prepared: a voxel
+    /// grid of the keypoint spacing, normals from `follow_normal_radius_m`, a k-d tree,
+    /// nearest-point ICP) or `projective` (the crop back on its pixel grid, each model point
+    /// paired with the nearest scene point around where it projects, normals fitted on the
+    /// grid where paired: `posepipe_registration::projective`; point-to-plane or
+    /// point-to-point only). `projective` gave a lower p99 on a clean 30 Hz sequence but held
+    /// wrong poses longer on a noisy one (scripts/BENCHMARKS.md): not the default.
+    pub follow_association: FollowAssociation,
     /// A box that continues one of the frame before keeps its stage-1 instance this many
     /// frames before it is classified again (one such box a frame). Unset: 30 with tracking;
     /// 1 in target mode without it (each frame the box classified longest ago, so a box's
@@ -63,6 +78,7 @@ impl Default for TrackParams {
         TrackParams {
             enabled: false,
             check_every_n_frames: 15,
+            check_every_s: 1.0,
             min_fitness: 0.3,
             max_rmse_m: 0.006,
             max_jump_m: 0.02,
@@ -74,6 +90,7 @@ impl Default for TrackParams {
             merged_views: false,
             follow_voxel_m: 0.0075,
             follow_normal_radius_m: 0.012,
+            follow_association: FollowAssociation::Nearest,
             reclassify_every_n_frames: None,
             classify_per_frame: None,
             wait_for_poses: false,
@@ -81,6 +98,14 @@ impl Default for TrackParams {
             check_margin: 0.1,
         }
     }
+}
+
+/// `track.follow_association`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FollowAssociation {
+    Projective,
+    Nearest,
 }
 
 impl TrackParams {

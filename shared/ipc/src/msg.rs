@@ -326,6 +326,8 @@ pub struct JobHeader {
     pub tracking: u32,
     /// A follow's (or a periodic check's) stored view and start pose (row-major, metres).
     pub view: u32,
+    /// The frame's `fx fy cx cy` (pixels): a follow puts the crop back on its pixel grid.
+    pub intrinsics: [f32; 4],
     pub start: [f64; 16],
     pub trace: Trace,
 }

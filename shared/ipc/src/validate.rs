@@ -112,6 +112,13 @@ fn finite(field: &'static str, values: &[f64]) -> Result<(), Invalid> {
     }
 }
 
+/// A camera's `fx fy cx cy`: positive focal lengths, a finite centre.
+fn intrinsics(k: &[f32; 4]) -> Result<(), Invalid> {
+    positive("fx", k[0])?;
+    positive("fy", k[1])?;
+    finite("cx, cy", &[k[2] as f64, k[3] as f64])
+}
+
 fn positive(field: &'static str, v: f32) -> Result<(), Invalid> {
     if v.is_finite() && v > 0.0 {
         Ok(())
@@ -175,13 +182,7 @@ impl Message for FrameHeader {
                 got: payload_len as u64,
             });
         }
-        for (field, v) in [("fx", 0), ("fy", 1)] {
-            positive(field, self.intrinsics[v])?;
-        }
-        finite(
-            "cx, cy",
-            &[self.intrinsics[2] as f64, self.intrinsics[3] as f64],
-        )?;
+        intrinsics(&self.intrinsics)?;
         positive("depth_scale_m", self.depth_scale_m)?;
         for o in self.objects() {
             finite("gt camera_from_model", &o.camera_from_model)?;
@@ -231,6 +232,10 @@ impl Message for JobHeader {
             Some(Tracked::Tracked | Tracked::Check | Tracked::CatchUp)
         ) {
             finite("start", &self.start)?;
+        }
+        // A follow puts its crop back on the frame's pixel grid.
+        if matches!(self.tracked(), Some(Tracked::Tracked | Tracked::CatchUp)) {
+            intrinsics(&self.intrinsics)?;
         }
         Ok(())
     }
@@ -357,12 +362,7 @@ impl Message for CameraFrame {
         known("clock", self.clock, clock.is_some())?;
         let format = ColorFormat::from_u32(self.color_format);
         known("color_format", self.color_format, format.is_some())?;
-        positive("fx", self.intrinsics[0])?;
-        positive("fy", self.intrinsics[1])?;
-        finite(
-            "cx, cy",
-            &[self.intrinsics[2] as f64, self.intrinsics[3] as f64],
-        )?;
+        intrinsics(&self.intrinsics)?;
         positive("depth_scale_m", self.depth_scale_m)?;
         if self.depth_aligned != 1 {
             return Err(Invalid::Inconsistent(
@@ -485,6 +485,18 @@ mod tests {
         };
         assert_eq!(j.validate(8), Ok(()));
         assert_eq!(j.validate(6).unwrap_err().key(), "payload_stride");
+        // A follow needs the frame's intrinsics (its crop goes back on the pixel grid).
+        let follow = JobHeader {
+            tracking: Tracked::Tracked as u32,
+            start: [0.0; 16],
+            ..j
+        };
+        assert_eq!(follow.validate(8).unwrap_err().key(), "not_finite:fx");
+        let follow = JobHeader {
+            intrinsics: [570.0, 570.0, 319.0, 239.0],
+            ..follow
+        };
+        assert_eq!(follow.validate(8), Ok(()));
         let end = StreamEnd {
             frames_sent: 3,
             last_seq: 2,

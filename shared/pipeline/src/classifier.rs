@@ -359,11 +359,17 @@ impl ClassifierProcess<'_> {
         d.frames_stale_before = stale;
         if self.tracking.is_some() {
             self.tracker.begin_frame(h.scene_id, h.seq);
+            if let (true, Some(capture_ns)) = (
+                self.cfg.track.coarse_off_frame(),
+                h.trace.at(Point::Capture),
+            ) {
+                self.tracker.set_frame_time(capture_ns as f64 * 1e-9);
+            }
             let tracker = &self.tracker;
             self.backlog.retain(|id| tracker.get(id).is_some());
         }
         for job in plan.jobs {
-            let header = job.header(h.seq, h.scene_id, h.im_id, h.trace);
+            let header = job.header(h.seq, &h, h.trace);
             let (Some((follow, _)), Some(det)) =
                 (&self.tracking, d.objects.get(job.obj_index as usize))
             else {

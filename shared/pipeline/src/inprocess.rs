@@ -105,7 +105,7 @@ pub fn run(cfg: &Config, mut progress: impl FnMut(&[ObjectRecord])) -> Result<Ru
                     let jh = JobHeader {
                         job_id,
                         attempt: 1,
-                        ..job.header(seq, h.scene_id, h.im_id, d.trace)
+                        ..job.header(seq, &h, d.trace)
                     };
                     job_id += 1;
                     let coarse = |jh: &JobHeader| {
@@ -173,7 +173,7 @@ fn track_object(
     let step = tracker.step(&s, seq);
     let (track, why) = match step {
         Step::Follow { track, view, start } => {
-            let followed = follower.follow(jh.obj_id, view, &start, points);
+            let followed = follower.follow(jh.obj_id, view, &start, points, jh.intrinsics);
             let mut r = followed_result(&followed, &tracked_job(jh, &step));
             match followed.pose() {
                 Ok(pose) => {

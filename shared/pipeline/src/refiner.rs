@@ -74,9 +74,9 @@ impl Refiner<'_> {
         let (r, outcome) = match start {
             Some(start) => {
                 h.start = to_row_major(&start);
-                let f = self
-                    .follower
-                    .follow(h.obj_id, h.view, &start, sample.payload());
+                let f =
+                    self.follower
+                        .follow(h.obj_id, h.view, &start, sample.payload(), h.intrinsics);
                 (Some(followed_result(&f, &h)), f.pose())
             }
             None => (

@@ -153,22 +153,22 @@ const SETUP_MIN_LEN: usize = 8192;
 
 /// Per-chunk sums for one iteration.
 #[derive(Clone, Copy)]
-struct Sums {
-    count: usize,
-    err2: f64,
+pub(crate) struct Sums {
+    pub(crate) count: usize,
+    pub(crate) err2: f64,
     // Point-to-point: centroids and cross-covariance.
-    src: [f64; 3],
-    tgt: [f64; 3],
-    cross: [[f64; 3]; 3],
+    pub(crate) src: [f64; 3],
+    pub(crate) tgt: [f64; 3],
+    pub(crate) cross: [[f64; 3]; 3],
     // Point-to-plane: normal equations.
-    jtj: [f64; 21],
-    jtr: [f64; 6],
+    pub(crate) jtj: [f64; 21],
+    pub(crate) jtr: [f64; 6],
 }
 
 /// The 6-vector `[q x a, a]`: a residual's Jacobian row for the update `[rotation, translation]`
 /// when the residual changes along `a` at the moved point `q`.
 #[inline]
-fn row(q: &[f64; 3], a: &[f64; 3]) -> [f64; 6] {
+pub(crate) fn row(q: &[f64; 3], a: &[f64; 3]) -> [f64; 6] {
     [
         q[1] * a[2] - q[2] * a[1],
         q[2] * a[0] - q[0] * a[2],
@@ -182,7 +182,7 @@ fn row(q: &[f64; 3], a: &[f64; 3]) -> [f64; 6] {
 impl Sums {
     /// Adds one residual `r` with Jacobian row `j` to the normal equations.
     #[inline]
-    fn add_row(&mut self, j: &[f64; 6], r: f64) {
+    pub(crate) fn add_row(&mut self, j: &[f64; 6], r: f64) {
         let mut k = 0;
         for a in 0..6 {
             for b in a..6 {
@@ -193,7 +193,19 @@ impl Sums {
         }
     }
 
-    fn zero() -> Self {
+    /// Point-to-point's moments of one correspondence (moved source `q`, target `tp`).
+    #[inline]
+    pub(crate) fn add_point_pair(&mut self, q: &[f64; 3], tp: &[f64; 3]) {
+        for k in 0..3 {
+            self.src[k] += q[k];
+            self.tgt[k] += tp[k];
+            for l in 0..3 {
+                self.cross[k][l] += tp[k] * q[l];
+            }
+        }
+    }
+
+    pub(crate) fn zero() -> Self {
         Sums {
             count: 0,
             err2: 0.0,
@@ -437,15 +449,7 @@ impl Problem<'_> {
                     s.count += 1;
                     s.err2 += d2;
                     match method {
-                        Some(IcpMethod::PointToPoint) => {
-                            for k in 0..3 {
-                                s.src[k] += q[k];
-                                s.tgt[k] += tp[k];
-                                for l in 0..3 {
-                                    s.cross[k][l] += tp[k] * q[l];
-                                }
-                            }
-                        }
+                        Some(IcpMethod::PointToPoint) => s.add_point_pair(&q, &tp),
                         Some(IcpMethod::PointToPlane) => {
                             let n = self.normals.expect("checked by icp()")[j as usize];
                             let n = [n[0] as f64, n[1] as f64, n[2] as f64];
@@ -469,7 +473,12 @@ impl Problem<'_> {
     }
 }
 
-fn result_of(s: &Sums, n_source: usize, t: Transform, iterations: usize) -> RegistrationResult {
+pub(crate) fn result_of(
+    s: &Sums,
+    n_source: usize,
+    t: Transform,
+    iterations: usize,
+) -> RegistrationResult {
     RegistrationResult {
         target_from_source: t,
         fitness: s.count as f64 / n_source as f64,
@@ -484,7 +493,7 @@ fn result_of(s: &Sums, n_source: usize, t: Transform, iterations: usize) -> Regi
 }
 
 /// The update that best aligns the current correspondences (applied on the left).
-fn solve(s: &Sums, method: IcpMethod, damping: f64) -> Option<Transform> {
+pub(crate) fn solve(s: &Sums, method: IcpMethod, damping: f64) -> Option<Transform> {
     match method {
         IcpMethod::PointToPoint => {
             crate::transform::rigid_from_moments(s.count, s.src, s.tgt, &s.cross)
@@ -638,18 +647,27 @@ pub fn icp_with_colors(
         sums = problem.sums(&t, Some(params.method), Some(&mut warm), warm_pass);
         let prev = result;
         result = result_of(&sums, src.len(), t, it);
-        if (prev.fitness - result.fitness).abs() < params.relative_fitness
-            && (prev.inlier_rmse - result.inlier_rmse).abs() < params.relative_rmse
-        {
-            break;
-        }
-        if crate::transform::rotation_deg(&update).to_radians() < params.update_rotation_rad
-            && crate::transform::translation_m(&update) < params.update_translation_m
-        {
+        if converged(&prev, &result, &update, params) {
             break;
         }
     }
     Ok(result)
+}
+
+/// ICP's stopping rule after an iteration that applied `update` and moved the result from
+/// `prev` to `result`: fitness and inlier RMSE both changed by less than their thresholds
+/// (Open3D's), or the update was smaller than `update_rotation_rad` and
+/// `update_translation_m` (small_gicp's).
+pub(crate) fn converged(
+    prev: &RegistrationResult,
+    result: &RegistrationResult,
+    update: &Transform,
+    params: &IcpParams,
+) -> bool {
+    ((prev.fitness - result.fitness).abs() < params.relative_fitness
+        && (prev.inlier_rmse - result.inlier_rmse).abs() < params.relative_rmse)
+        || (crate::transform::rotation_deg(update).to_radians() < params.update_rotation_rad
+            && crate::transform::translation_m(update) < params.update_translation_m)
 }
 
 /// Fitness and inlier RMSE of `source` moved by `target_from_source` against `target`

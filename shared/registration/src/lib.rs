@@ -16,7 +16,9 @@
 //!   ([`pipeline::refine_turned`]), both in one call ([`pipeline::register_views`]). A process
 //!   that runs one stage calls its half; the evaluation and the benchmarks call the whole.
 //! - [`icp`]: point-to-point, point-to-plane and coloured ICP, and `evaluate_registration`;
-//!   [`colored`]: the target's colour gradients coloured ICP needs.
+//!   [`colored`]: the target's colour gradients coloured ICP needs; [`projective`]: ICP from a
+//!   close start with projective association on the crop's pixel grid (a tracked object's
+//!   follow: no voxel grid, tree or normals of the whole crop).
 //! - [`turns`]: turns of a (nearly) symmetric shape that only colour tells apart, searched
 //!   after stage 3 ([`turns::search`]).
 //! - [`transform`]: rigid transforms as `nalgebra::Matrix4<f64>`, named `target_from_source`.
@@ -36,6 +38,7 @@ pub mod neighbors;
 pub mod normals;
 pub mod parts;
 pub mod pipeline;
+pub mod projective;
 pub mod transform;
 pub mod turns;
 

@@ -73,7 +73,7 @@ pub fn estimate_normals(
 }
 
 /// Covariance of a point set, in double precision, centred in two passes.
-fn covariance<'a>(pts: impl Iterator<Item = &'a [f32; 3]> + Clone) -> Matrix3<f64> {
+pub(crate) fn covariance<'a>(pts: impl Iterator<Item = &'a [f32; 3]> + Clone) -> Matrix3<f64> {
     let mut mean = [0.0f64; 3];
     let mut n = 0usize;
     for p in pts.clone() {
@@ -159,7 +159,7 @@ pub fn smallest_eigen(a: &Matrix3<f64>) -> ([f32; 3], f64) {
 }
 
 /// Flips `n` to face `viewpoint` from `p`; a zero normal becomes the unit vector towards it.
-fn orient(n: [f32; 3], p: &[f32; 3], viewpoint: &[f32; 3]) -> [f32; 3] {
+pub(crate) fn orient(n: [f32; 3], p: &[f32; 3], viewpoint: &[f32; 3]) -> [f32; 3] {
     let to_view = [
         viewpoint[0] - p[0],
         viewpoint[1] - p[1],

@@ -14,9 +14,10 @@ use posepipe_registration::pipeline::{
     icp_from_start, prepare_fine, Fine, PrepareParams, Prepared,
 };
 
-use crate::crop::cloud_of;
-use posepipe_config::Config;
-use posepipe_config::TrackParams;
+use crate::crop::{cloud_of, JOB_STRIDE};
+use posepipe_cloud::rgbd::Intrinsics;
+use posepipe_config::{Config, FollowAssociation, TrackParams};
+use posepipe_registration::projective::{projective_icp, PixelGrid};
 
 /// What following needs, set up once per run: the stored views, the scene preparation, the
 /// damped ICP and the models followed (each view on the `track.follow_voxel_m` grid, or with
@@ -78,29 +79,26 @@ impl<'a> Follower<'a> {
     }
 
     /// Follows an object of instance `obj_id` with its stored view `view` from `start` on
-    /// its scene `points`: what ICP made of it and whether the track holds.
+    /// its scene `points` (seen through the frame's `intrinsics`, `fx fy cx cy`): what ICP
+    /// made of it and whether the track holds.
     pub fn follow(
         &mut self,
         obj_id: u32,
         view: u32,
         start: &Matrix4<f64>,
         points: &[f32],
+        intrinsics: [f32; 4],
     ) -> Followed {
         let mut f = Followed {
             view,
             started_ns: now_ns(),
             ..Default::default()
         };
-        let fit = match prepare_fine(&cloud_of(points), &self.prepare) {
-            Ok((fine, _)) => {
-                let scene = Fine::new(fine);
-                f.prepared_ns = now_ns();
-                let icp = self.icp;
-                self.model(obj_id, view).and_then(|model| {
-                    icp_from_start(model, &scene, start, &icp).map_err(|e| e.to_string())
-                })
+        let fit = match self.track.follow_association {
+            FollowAssociation::Projective => {
+                self.projective(obj_id, view, start, points, intrinsics, &mut f)
             }
-            Err(e) => Err(e.to_string()),
+            FollowAssociation::Nearest => self.nearest(obj_id, view, start, points, &mut f),
         };
         f.finished_ns = now_ns();
         f.lost = match &fit {
@@ -109,6 +107,50 @@ impl<'a> Follower<'a> {
         };
         f.fit = fit.ok();
         f
+    }
+}
+
+impl Follower<'_> {
+    /// Projective ICP of the followed model on the crop's pixel grid.
+    fn projective(
+        &mut self,
+        obj_id: u32,
+        view: u32,
+        start: &Matrix4<f64>,
+        points: &[f32],
+        intrinsics: [f32; 4],
+        f: &mut Followed,
+    ) -> Result<RegistrationResult, String> {
+        let [fx, fy, cx, cy] = intrinsics;
+        let xyz = points.chunks_exact(JOB_STRIDE).map(|p| [p[0], p[1], p[2]]);
+        let mut grid = PixelGrid::new(
+            xyz,
+            Intrinsics { fx, fy, cx, cy },
+            self.prepare.normal_radius_m,
+        )
+        .map_err(|e| e.to_string())?;
+        f.prepared_ns = now_ns();
+        let icp = self.icp;
+        let model = self.model(obj_id, view)?;
+        projective_icp(&model.fine.points, &mut grid, start, &icp).map_err(|e| e.to_string())
+    }
+
+    /// Nearest-point ICP of the followed model on the prepared crop.
+    fn nearest(
+        &mut self,
+        obj_id: u32,
+        view: u32,
+        start: &Matrix4<f64>,
+        points: &[f32],
+        f: &mut Followed,
+    ) -> Result<RegistrationResult, String> {
+        let (fine, _) =
+            prepare_fine(&cloud_of(points), &self.prepare).map_err(|e| e.to_string())?;
+        let scene = Fine::new(fine);
+        f.prepared_ns = now_ns();
+        let icp = self.icp;
+        let model = self.model(obj_id, view)?;
+        icp_from_start(model, &scene, start, &icp).map_err(|e| e.to_string())
     }
 }
 
@@ -168,14 +210,14 @@ fn points_only<'v>(views: impl Iterator<Item = &'v Prepared>, voxel_m: f64) -> P
 mod tests {
     use super::*;
     use nalgebra::{Rotation3, Vector3};
-    use posepipe_cloud::synthetic::box_surface;
+    use posepipe_cloud::synthetic::{as_seen, box_surface};
     use posepipe_modeldb::{ModelDb, Object, View};
     use posepipe_registration::pipeline::prepare;
     use posepipe_registration::transform::{pose_error, transform_cloud};
 
     /// A followed view on the follow grid has fewer points than stored and, with the crop's
     /// normals from the follow radius, reaches the same pose from a prediction a few
-    /// millimetres and a degree off.
+    /// millimetres and a degree off, by either association.
     #[test]
     fn a_view_followed_on_the_coarser_grid_reaches_the_pose_with_fewer_points() {
         let params = PrepareParams::default();
@@ -194,7 +236,9 @@ mod tests {
         let views = PreparedViews::new(&db);
         let mut truth = Rotation3::from_axis_angle(&Vector3::y_axis(), 0.3).to_homogeneous();
         truth[(2, 3)] = 0.8;
-        let scene = transform_cloud(&model, &truth);
+        // The box as a depth camera sees it (the crop on a pixel grid, for `projective`).
+        let k = Intrinsics::UW_KINECT;
+        let scene = as_seen(&transform_cloud(&model, &truth), &k);
         let points: Vec<f32> = scene
             .points
             .iter()
@@ -203,12 +247,17 @@ mod tests {
         let mut start =
             truth * Rotation3::from_axis_angle(&Vector3::x_axis(), 0.02).to_homogeneous();
         start[(0, 3)] += 0.004;
-        for (follow_voxel_m, follow_normal_radius_m) in [(0.0, 0.0), (0.0075, 0.012)] {
+        for (follow_voxel_m, follow_normal_radius_m, follow_association) in [
+            (0.0, 0.0, FollowAssociation::Nearest),
+            (0.0075, 0.012, FollowAssociation::Nearest),
+            (0.0075, 0.012, FollowAssociation::Projective),
+        ] {
             let cfg = Config {
                 track: TrackParams {
                     enabled: true,
                     follow_voxel_m,
                     follow_normal_radius_m,
+                    follow_association,
                     ..Default::default()
                 },
                 ..Default::default()
@@ -221,12 +270,21 @@ mod tests {
             } else {
                 assert_eq!(followed, stored);
             }
-            let f = follower.follow(4, 0, &start, &points);
+            let f = follower.follow(4, 0, &start, &points, [k.fx, k.fy, k.cx, k.cy]);
             let (deg, m) = pose_error(&f.pose().unwrap(), &truth);
             assert!(
                 deg < 0.3 && m < 0.001,
-                "grid {follow_voxel_m}: {deg} deg, {m} m"
+                "grid {follow_voxel_m}, {follow_association:?}: {deg} deg, {m} m"
             );
+            // A crop that is not on the frame's grid is named, not followed.
+            if follow_association == FollowAssociation::Projective {
+                let off = follower.follow(4, 0, &start, &points, [k.fx * 0.9, k.fy, k.cx, k.cy]);
+                assert!(
+                    off.pose().unwrap_err().contains("pixel grid"),
+                    "{:?}",
+                    off.lost
+                );
+            }
         }
     }
 }

@@ -195,12 +195,14 @@ pub struct PlannedJob {
 }
 
 impl PlannedJob {
-    /// The job's header for frame `seq` (`job_id` and `attempt` left to the dispatcher).
-    pub fn header(&self, seq: u64, scene_id: u32, im_id: u32, trace: Trace) -> JobHeader {
+    /// The job's header as the `seq`-th of `frame` (`job_id` and `attempt` left to the
+    /// dispatcher).
+    pub fn header(&self, seq: u64, frame: &FrameHeader, trace: Trace) -> JobHeader {
         let mut h = JobHeader {
             seq,
-            scene_id,
-            im_id,
+            scene_id: frame.scene_id,
+            im_id: frame.im_id,
+            intrinsics: frame.intrinsics,
             obj_index: self.obj_index,
             obj_id: self.obj_id,
             score: self.score,

@@ -15,7 +15,8 @@
 //!   camera moves smoothly; a coarse pose that disagrees with the followed one is no motion). Through the
 //!   processes the newest pose may be a frame or two old: the refiner's feedback arrives
 //!   after the classifier planned the next frame.
-//! - **Coarse**: a new track; a track last coarse-checked `check_every_n_frames` frames ago; a
+//! - **Coarse**: a new track; a track last coarse-checked `check_every_n_frames` frames ago
+//!   (or, where the runner gives the frames' capture times, `check_every_s` seconds ago); a
 //!   tracked ICP that lost it: fitness under `min_fitness`, inlier RMSE over `max_rmse_m`, or
 //!   the pose moved from the start by more than `max_jump_m` / `max_jump_deg`. A loss that
 //!   coarse recovers counts as a recovery; one it cannot is reported not found (`lost`) and
@@ -79,8 +80,9 @@ pub struct Track {
     pub view: u32,
     /// The last frame it was sighted in.
     pub last_seq: u64,
-    /// The last frame a coarse registration was asked for.
+    /// The last frame a coarse registration was asked for, and its capture time when known.
     pub last_coarse_seq: u64,
+    pub last_coarse_s: Option<f64>,
     /// Coarse failures since the last tracked ICP that held (a miss, a loss).
     pub failures: u32,
     /// After a failure: the frame whose sighting registers it again (sooner when its label
@@ -209,6 +211,8 @@ pub struct Tracker {
     pub tracks: Vec<Track>,
     scene: Option<u32>,
     next_id: u64,
+    /// The capture time of the frame begun, when its runner gives it ([`Tracker::set_frame_time`]).
+    now_s: Option<f64>,
 }
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -235,6 +239,15 @@ impl Tracker {
         for t in &mut self.tracks {
             t.taken = false;
         }
+        self.now_s = None;
+    }
+
+    /// The frame begun was captured at `at_s` (seconds, any fixed origin): with
+    /// `check_every_s`, its periodic checks are due by capture time rather than by frames.
+    /// A live run through the processes gives it; one process and `wait_for_poses` do not
+    /// (their decisions stay the frames', whatever the machine's speed).
+    pub fn set_frame_time(&mut self, at_s: f64) {
+        self.now_s = at_s.is_finite().then_some(at_s);
     }
 
     pub fn get(&self, id: u64) -> Option<&Track> {
@@ -281,6 +294,7 @@ impl Tracker {
                 view: 0,
                 last_seq: seq,
                 last_coarse_seq: seq,
+                last_coarse_s: self.now_s,
                 failures: 0,
                 retry_seq: None,
                 taken: true,
@@ -292,7 +306,11 @@ impl Tracker {
                 prior: None,
             };
         };
-        let check_every = self.params.check_every_n_frames;
+        let (check_every, check_every_s, now_s) = (
+            self.params.check_every_n_frames,
+            self.params.check_every_s,
+            self.now_s,
+        );
         let t = &mut self.tracks[i];
         t.taken = true;
         t.bbox = s.bbox;
@@ -308,7 +326,7 @@ impl Tracker {
                 };
             }
             t.retry_seq = None;
-            t.last_coarse_seq = seq;
+            (t.last_coarse_seq, t.last_coarse_s) = (seq, now_s);
             return Step::Coarse {
                 track: t.id,
                 why: Why::New,
@@ -318,8 +336,12 @@ impl Tracker {
         let Some(start) = t.predict(seq) else {
             return Step::Awaiting { track: t.id };
         };
-        if seq.saturating_sub(t.last_coarse_seq) >= check_every {
-            t.last_coarse_seq = seq;
+        let due = match (now_s, t.last_coarse_s) {
+            (Some(now), Some(last)) if check_every_s > 0.0 => now - last >= check_every_s,
+            _ => seq.saturating_sub(t.last_coarse_seq) >= check_every,
+        };
+        if due {
+            (t.last_coarse_seq, t.last_coarse_s) = (seq, now_s);
             return Step::Coarse {
                 track: t.id,
                 why: Why::Check,
@@ -776,6 +798,41 @@ mod tests {
         tr.correct(track, 99, pose(1.0, 1.0), 5);
         let t = tr.get(track).unwrap();
         assert!(t.view == 5 && close(&t.pose.unwrap().1, &expected));
+    }
+
+    #[test]
+    fn given_capture_times_a_check_is_due_by_seconds_not_frames() {
+        let mut tr = Tracker::new(TrackParams {
+            check_every_n_frames: 3,
+            check_every_s: 1.0,
+            ..Default::default()
+        });
+        let s = sighting(4, 0, 100);
+        let mut steps = Vec::new();
+        // 100 Hz: frames 0-150 are 1.5 s; a check at 1 s (frame 100), not every 3 frames.
+        for seq in 0..=150u64 {
+            tr.begin_frame(0, seq);
+            tr.set_frame_time(10.0 + seq as f64 * 0.01);
+            let step = tr.step(&s, seq);
+            if let Step::Coarse { track, .. } = step {
+                tr.record(track, seq, pose(0.0, 0.0), 0, true);
+                steps.push(seq);
+            } else {
+                tr.record(step.track(), seq, pose(0.0, 0.0), 0, false);
+            }
+        }
+        assert_eq!(steps, [0, 100]);
+        // Without a capture time (one process) the frames' period holds.
+        tr.begin_frame(0, 151);
+        tr.begin_frame(0, 152);
+        tr.begin_frame(0, 153);
+        assert!(matches!(
+            tr.step(&s, 153),
+            Step::Coarse {
+                why: Why::Check,
+                ..
+            }
+        ));
     }
 
     #[test]
