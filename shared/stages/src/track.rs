@@ -16,7 +16,8 @@
 //!   processes the newest pose may be a frame or two old: the refiner's feedback arrives
 //!   after the classifier planned the next frame.
 //! - **Coarse**: a new track; a track last coarse-checked `check_every_n_frames` frames ago
-//!   (or, where the runner gives the frames' capture times, `check_every_s` seconds ago); a
+//!   (or, where the runner gives the frames' capture times, `check_every_s` seconds ago, the
+//!   checks of a scene's tracks at least `check_every_s / tracks` apart); a
 //!   tracked ICP that lost it: fitness under `min_fitness`, inlier RMSE over `max_rmse_m`, or
 //!   the pose moved from the start by more than `max_jump_m` / `max_jump_deg`. A loss that
 //!   coarse recovers counts as a recovery; one it cannot is reported not found (`lost`) and
@@ -213,6 +214,8 @@ pub struct Tracker {
     next_id: u64,
     /// The capture time of the frame begun, when its runner gives it ([`Tracker::set_frame_time`]).
     now_s: Option<f64>,
+    /// When the last periodic check by capture time was asked for.
+    last_check_s: Option<f64>,
 }
 
 fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
@@ -232,6 +235,7 @@ impl Tracker {
         if self.scene != Some(scene_id) {
             self.tracks.clear();
             self.scene = Some(scene_id);
+            self.last_check_s = None;
         }
         let max = self.params.max_missed_frames;
         self.tracks
@@ -311,6 +315,13 @@ impl Tracker {
             self.params.check_every_s,
             self.now_s,
         );
+        // By capture time, checks are spread over the period (tracks begun together would
+        // be due together, and their checks would take the workers from the follows at once).
+        let spacing_s = check_every_s / self.tracks.len().max(1) as f64;
+        let spread = match (now_s, self.last_check_s) {
+            (Some(now), Some(last)) => now - last >= spacing_s,
+            _ => true,
+        };
         let t = &mut self.tracks[i];
         t.taken = true;
         t.bbox = s.bbox;
@@ -336,12 +347,16 @@ impl Tracker {
         let Some(start) = t.predict(seq) else {
             return Step::Awaiting { track: t.id };
         };
+        let by_time = check_every_s > 0.0 && now_s.is_some() && t.last_coarse_s.is_some();
         let due = match (now_s, t.last_coarse_s) {
-            (Some(now), Some(last)) if check_every_s > 0.0 => now - last >= check_every_s,
+            (Some(now), Some(last)) if by_time => now - last >= check_every_s && spread,
             _ => seq.saturating_sub(t.last_coarse_seq) >= check_every,
         };
         if due {
             (t.last_coarse_seq, t.last_coarse_s) = (seq, now_s);
+            if by_time {
+                self.last_check_s = now_s;
+            }
             return Step::Coarse {
                 track: t.id,
                 why: Why::Check,
@@ -807,27 +822,36 @@ mod tests {
             check_every_s: 1.0,
             ..Default::default()
         });
-        let s = sighting(4, 0, 100);
-        let mut steps = Vec::new();
-        // 100 Hz: frames 0-150 are 1.5 s; a check at 1 s (frame 100), not every 3 frames.
-        for seq in 0..=150u64 {
+        // Two objects (annotated: gt ids 1 and 2) seen from frame 0 on.
+        let sightings = [sighting(4, 1, 100), sighting(5, 2, 300)];
+        let mut coarse = Vec::new();
+        // 100 Hz: frames 0-250 are 2.5 s. Each track is checked 1 s after its last coarse
+        // registration, not every 3 frames, and the two checks half a period apart (the
+        // second waits for the spacing), not in one frame.
+        for seq in 0..=250u64 {
             tr.begin_frame(0, seq);
             tr.set_frame_time(10.0 + seq as f64 * 0.01);
-            let step = tr.step(&s, seq);
-            if let Step::Coarse { track, .. } = step {
-                tr.record(track, seq, pose(0.0, 0.0), 0, true);
-                steps.push(seq);
-            } else {
-                tr.record(step.track(), seq, pose(0.0, 0.0), 0, false);
+            for s in &sightings {
+                let step = tr.step(s, seq);
+                let is_coarse = matches!(step, Step::Coarse { .. });
+                if is_coarse {
+                    coarse.push((seq, s.gt_obj_id));
+                }
+                tr.record(step.track(), seq, pose(0.0, 0.0), 0, is_coarse);
             }
         }
-        assert_eq!(steps, [0, 100]);
+        assert_eq!(
+            coarse,
+            [(0, 1), (0, 2), (100, 1), (150, 2), (200, 1), (250, 2)],
+            "new, new, then the checks"
+        );
+        let s = sightings[0].clone();
         // Without a capture time (one process) the frames' period holds.
-        tr.begin_frame(0, 151);
-        tr.begin_frame(0, 152);
-        tr.begin_frame(0, 153);
+        tr.begin_frame(0, 251);
+        tr.begin_frame(0, 252);
+        tr.begin_frame(0, 253);
         assert!(matches!(
-            tr.step(&s, 153),
+            tr.step(&s, 253),
             Step::Coarse {
                 why: Why::Check,
                 ..
