@@ -94,12 +94,19 @@ impl<'a> Follower<'a> {
             started_ns: now_ns(),
             ..Default::default()
         };
-        let fit = match self.track.follow_association {
-            FollowAssociation::Projective => {
-                self.projective(obj_id, view, start, points, intrinsics, &mut f)
+        let fit = self.scene(points, intrinsics).and_then(|mut scene| {
+            f.prepared_ns = now_ns();
+            let icp = self.icp;
+            let model = self.model(obj_id, view)?;
+            match &mut scene {
+                Scene::Grid(grid) => {
+                    projective_icp(&model.fine.points, grid, start, &icp).map_err(|e| e.to_string())
+                }
+                Scene::Crop(crop) => {
+                    icp_from_start(model, crop, start, &icp).map_err(|e| e.to_string())
+                }
             }
-            FollowAssociation::Nearest => self.nearest(obj_id, view, start, points, &mut f),
-        };
+        });
         f.finished_ns = now_ns();
         f.lost = match &fit {
             Ok(fit) => self.track.lost(start, fit),
@@ -110,47 +117,30 @@ impl<'a> Follower<'a> {
     }
 }
 
-impl Follower<'_> {
-    /// Projective ICP of the followed model on the crop's pixel grid.
-    fn projective(
-        &mut self,
-        obj_id: u32,
-        view: u32,
-        start: &Matrix4<f64>,
-        points: &[f32],
-        intrinsics: [f32; 4],
-        f: &mut Followed,
-    ) -> Result<RegistrationResult, String> {
-        let [fx, fy, cx, cy] = intrinsics;
-        let xyz = points.chunks_exact(JOB_STRIDE).map(|p| [p[0], p[1], p[2]]);
-        let mut grid = PixelGrid::new(
-            xyz,
-            Intrinsics { fx, fy, cx, cy },
-            self.prepare.normal_radius_m,
-        )
-        .map_err(|e| e.to_string())?;
-        f.prepared_ns = now_ns();
-        let icp = self.icp;
-        let model = self.model(obj_id, view)?;
-        projective_icp(&model.fine.points, &mut grid, start, &icp).map_err(|e| e.to_string())
-    }
+/// A follow's scene crop as its association needs it.
+enum Scene {
+    /// `projective`: on the frame's pixel grid.
+    Grid(PixelGrid),
+    /// `nearest`: prepared (voxel grid, normals; the tree on first use).
+    Crop(Fine),
+}
 
-    /// Nearest-point ICP of the followed model on the prepared crop.
-    fn nearest(
-        &mut self,
-        obj_id: u32,
-        view: u32,
-        start: &Matrix4<f64>,
-        points: &[f32],
-        f: &mut Followed,
-    ) -> Result<RegistrationResult, String> {
-        let (fine, _) =
-            prepare_fine(&cloud_of(points), &self.prepare).map_err(|e| e.to_string())?;
-        let scene = Fine::new(fine);
-        f.prepared_ns = now_ns();
-        let icp = self.icp;
-        let model = self.model(obj_id, view)?;
-        icp_from_start(model, &scene, start, &icp).map_err(|e| e.to_string())
+impl Follower<'_> {
+    /// The crop `points` (seen through `intrinsics`) as the association needs it.
+    fn scene(&self, points: &[f32], intrinsics: [f32; 4]) -> Result<Scene, String> {
+        match self.track.follow_association {
+            FollowAssociation::Projective => {
+                let [fx, fy, cx, cy] = intrinsics;
+                let xyz = points.chunks_exact(JOB_STRIDE).map(|p| [p[0], p[1], p[2]]);
+                let k = Intrinsics { fx, fy, cx, cy };
+                PixelGrid::new(xyz, k, self.prepare.normal_radius_m)
+                    .map(Scene::Grid)
+                    .map_err(|e| e.to_string())
+            }
+            FollowAssociation::Nearest => prepare_fine(&cloud_of(points), &self.prepare)
+                .map(|(fine, _)| Scene::Crop(Fine::new(fine)))
+                .map_err(|e| e.to_string()),
+        }
     }
 }
 
