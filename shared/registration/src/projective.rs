@@ -75,6 +75,8 @@ pub struct PixelGrid {
     width: i64,
     height: i64,
     points: Vec<[f32; 3]>,
+    /// Cells holding a point.
+    held: usize,
     /// NaN: not fitted yet.
     normals: Vec<[f32; 3]>,
     normal_radius_m: f32,
@@ -133,10 +135,12 @@ impl PixelGrid {
         }
         let cells = (width * height) as usize;
         let mut grid = vec![[f32::NAN; 3]; cells];
+        let mut held = 0;
         for (u, v, p) in placed {
             let cell = &mut grid[((v - v0) * width + (u - u0)) as usize];
             if !is_finite(cell) {
                 *cell = p;
+                held += 1;
             }
         }
         Ok(PixelGrid {
@@ -146,6 +150,7 @@ impl PixelGrid {
             width,
             height,
             points: grid,
+            held,
             normals: vec![[f32::NAN; 3]; cells],
             normal_radius_m,
         })
@@ -164,7 +169,7 @@ impl PixelGrid {
 
     /// Points the grid holds.
     pub fn len(&self) -> usize {
-        self.points.iter().filter(|p| is_finite(p)).count()
+        self.held
     }
 
     pub fn is_empty(&self) -> bool {

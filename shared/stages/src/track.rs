@@ -347,14 +347,18 @@ impl Tracker {
         let Some(start) = t.predict(seq) else {
             return Step::Awaiting { track: t.id };
         };
-        let by_time = check_every_s > 0.0 && now_s.is_some() && t.last_coarse_s.is_some();
-        let due = match (now_s, t.last_coarse_s) {
-            (Some(now), Some(last)) if by_time => now - last >= check_every_s && spread,
-            _ => seq.saturating_sub(t.last_coarse_seq) >= check_every,
+        // Seconds since its last coarse registration, where both captures are known.
+        let elapsed_s = match (now_s, t.last_coarse_s) {
+            (Some(now), Some(last)) if check_every_s > 0.0 => Some(now - last),
+            _ => None,
+        };
+        let due = match elapsed_s {
+            Some(elapsed) => elapsed >= check_every_s && spread,
+            None => seq.saturating_sub(t.last_coarse_seq) >= check_every,
         };
         if due {
             (t.last_coarse_seq, t.last_coarse_s) = (seq, now_s);
-            if by_time {
+            if elapsed_s.is_some() {
                 self.last_check_s = now_s;
             }
             return Step::Coarse {
