@@ -53,7 +53,8 @@ pub fn fixture() -> &'static Fixture {
         .unwrap();
         let db = posepipe_modeldb::build::from_bop(&data, "train", &Default::default()).unwrap();
         posepipe_modeldb::format::save(dir.join("models.ppdb"), &db).unwrap();
-        let models = posepipe_vision::home::home().join("models/efficientnet-lite0.onnx");
+        // The default backbone's model (train-classifier below uses it).
+        let models = posepipe_vision::home::home().join("models/efficientnet-lite0-int8.onnx");
         let classifier = if models.exists() {
             let out = Command::new(bin("posepipe"))
                 .args(["train-classifier", "--dataset"])

@@ -8,6 +8,9 @@ and the pooled `features`) and OUT/<name>.toml (the posepipe backbone config: mo
 input size, normalization). Then checks, on the photos coffee.png and chelsea.png:
   * onnxruntime's logits against a float64 numpy forward pass: max |difference| <= 1e-4;
   * top-5 classes: coffee must show an espresso or a cup, chelsea a cat class.
+EfficientNet-Lite0 is also quantized to int8 (quantize.py: OUT/efficientnet-lite0-int8.onnx and
+its config), checked by the same top-5 test and against the fp32 model on held-out crops
+(logit correlation >= quantize.MIN_LOGIT_CORRELATION).
 It writes OUT/parity.json (the numbers) and OUT/parity/<name>.{input,logits}.f32 (a
 preprocessed tensor and onnxruntime-python's logits for it, so the Rust side can be checked
 against the same tensor). With --check it exports nothing and re-checks existing files.
@@ -26,6 +29,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import nets  # noqa: E402
 import numpy_forward  # noqa: E402
+import quantize  # noqa: E402
 import torch_legacy  # noqa: E402
 
 MAX_LOGIT_DIFF = 1e-4
@@ -39,10 +43,14 @@ BACKBONES = {
     "mobilenetv2": dict(build=nets.mobilenet_v2, mean=[123.675, 116.28, 103.53],
                         std=[58.395, 57.12, 57.375], arg="mobilenetv2_pth"),
 }
+# int8 models (quantize.py) of an exported backbone: name -> the fp32 backbone it is made from.
+INT8 = {"efficientnet-lite0-int8": "efficientnet-lite0"}
+BACKBONES.update({n: dict(BACKBONES[src], int8_of=src) for n, src in INT8.items()})
 
 
 def read_png_rgb(path):
-    """8-bit RGB/RGBA non-interlaced PNG -> uint8 [H,W,3] (enough for the photos used here)."""
+    """8-bit grey/RGB (with or without alpha) non-interlaced PNG -> uint8 [H,W,3] (enough for
+    the photos used here; grey is repeated in the three channels)."""
     data = open(path, "rb").read()
     if data[:8] != b"\x89PNG\r\n\x1a\n":
         raise ValueError(f"{path}: not a PNG")
@@ -56,9 +64,9 @@ def read_png_rgb(path):
             idat += body
         pos += 12 + length
     w, h, depth, ctype, _, _, interlace = hdr
-    channels = {2: 3, 6: 4}.get(ctype)
+    channels = {0: 1, 2: 3, 4: 2, 6: 4}.get(ctype)
     if depth != 8 or channels is None or interlace:
-        raise ValueError(f"{path}: only 8-bit RGB/RGBA non-interlaced PNG")
+        raise ValueError(f"{path}: only 8-bit grey or RGB (alpha allowed) non-interlaced PNG")
     raw = zlib.decompress(idat)
     stride = w * channels
     out = np.zeros((h, stride), np.int32)
@@ -86,7 +94,8 @@ def read_png_rgb(path):
                 cur[x] = (line[x] + pred) & 255
         out[y] = cur
         prev = cur
-    return out.reshape(h, w, channels)[:, :, :3].astype(np.uint8)
+    img = out.reshape(h, w, channels).astype(np.uint8)
+    return np.repeat(img[:, :, :1], 3, axis=2) if channels < 3 else img[:, :, :3]
 
 
 def resize_bilinear(img, oh, ow):
@@ -132,20 +141,24 @@ std_rgb = {b['std']}
 """)
 
 
-def check(name, layers, model_path, photos, labels, parity_dir):
+def check_photos(name, model_path, photos, labels, parity_dir, reference=None):
+    """Top-5 classes of the photos through onnxruntime (coffee must show an espresso or a cup,
+    chelsea a cat); with `reference` (the float64 layer list) the max |logit difference| to
+    the numpy forward pass too. Writes coffee's tensor and logits for the Rust-side check."""
     import onnxruntime as ort
 
     sess = ort.InferenceSession(model_path, providers=["CPUExecutionProvider"])
     b = BACKBONES[name]
-    report = dict(max_abs_logit_diff=0.0, top5={}, ok=True)
+    report = dict(top5={}, ok=True)
     for photo, ok_set in (("coffee.png", COFFEE_OK), ("chelsea.png", CAT_CLASSES)):
         x = preprocess(read_png_rgb(os.path.join(photos, photo)), b["mean"], b["std"])
         logits_ort, feats_ort = sess.run(["logits", "features"], {"input": x})
-        feats_np, logits_np = numpy_forward.forward(layers, x.astype(np.float64))
-        diff = float(np.abs(logits_ort - logits_np).max())
-        fdiff = float(np.abs(feats_ort - feats_np).max())
-        report["max_abs_logit_diff"] = max(report["max_abs_logit_diff"], diff)
-        report["max_abs_feature_diff"] = max(report.get("max_abs_feature_diff", 0.0), fdiff)
+        if reference is not None:
+            feats_np, logits_np = numpy_forward.forward(reference, x.astype(np.float64))
+            diff = float(np.abs(logits_ort - logits_np).max())
+            fdiff = float(np.abs(feats_ort - feats_np).max())
+            report["max_abs_logit_diff"] = max(report.get("max_abs_logit_diff", 0.0), diff)
+            report["max_abs_feature_diff"] = max(report.get("max_abs_feature_diff", 0.0), fdiff)
         top = [int(i) for i in np.argsort(-logits_ort[0])[:5]]
         report["top5"][photo] = [[i, labels[i]] for i in top]
         if not ok_set & set(top):
@@ -155,11 +168,26 @@ def check(name, layers, model_path, photos, labels, parity_dir):
             os.makedirs(parity_dir, exist_ok=True)
             x.tofile(os.path.join(parity_dir, f"{name}.input.f32"))
             logits_ort.astype(np.float32).tofile(os.path.join(parity_dir, f"{name}.logits.f32"))
-    if report["max_abs_logit_diff"] > MAX_LOGIT_DIFF:
+    if report.get("max_abs_logit_diff", 0.0) > MAX_LOGIT_DIFF:
         report["ok"] = False
         report.setdefault("failures", []).append(
             f"max |logit difference| {report['max_abs_logit_diff']:.2e} > {MAX_LOGIT_DIFF}")
     return report
+
+
+def export_int8(name, source, out, photos, check_only):
+    """The int8 model of `source` (quantize.py), unless `check_only`; its agreement with the
+    fp32 model on held-out crops of the calibration photos (another seed)."""
+    b = BACKBONES[source]
+    prep = lambda img: preprocess(img, b["mean"], b["std"])  # noqa: E731
+    fp32_path, int8_path = (os.path.join(out, f"{n}.onnx") for n in (source, name))
+    if not check_only:
+        tensors = quantize.random_crops(photos, quantize.CALIBRATION_CROPS,
+                                        quantize.CALIBRATION_SEED, prep, read_png_rgb)
+        quantize.quantize(fp32_path, int8_path, tensors)
+        write_config(os.path.join(out, f"{name}.toml"), name)
+    held_out = quantize.random_crops(photos, 48, quantize.CALIBRATION_SEED + 1, prep, read_png_rgb)
+    return quantize.agreement(fp32_path, int8_path, held_out)
 
 
 def main():
@@ -176,18 +204,32 @@ def main():
     os.makedirs(args.out, exist_ok=True)
     reports = {}
     for name, b in BACKBONES.items():
-        layers = b["build"](torch_legacy.load(getattr(args, b["arg"])))
         model_path = os.path.join(args.out, f"{name}.onnx")
-        if not args.check:
-            import onnx_build
-            import onnx
+        parity_dir = os.path.join(args.out, "parity")
+        if "int8_of" in b:
+            agree = export_int8(name, b["int8_of"], args.out, args.photos, args.check)
+            r = reports[name] = check_photos(name, model_path, args.photos, labels, parity_dir)
+            r["against_fp32"] = agree
+            if agree["logit_correlation"] < quantize.MIN_LOGIT_CORRELATION:
+                r["ok"] = False
+                r.setdefault("failures", []).append(
+                    f"logit correlation with {b['int8_of']} {agree['logit_correlation']:.4f} "
+                    f"< {quantize.MIN_LOGIT_CORRELATION}")
+            summary = (f"against {b['int8_of']}: logit correlation "
+                       f"{agree['logit_correlation']:.4f}, top-1 agreement "
+                       f"{agree['top1_agreement']:.2f} on {agree['crops']} crops")
+        else:
+            layers = b["build"](torch_legacy.load(getattr(args, b["arg"])))
+            if not args.check:
+                import onnx_build
+                import onnx
 
-            onnx.save(onnx_build.build(layers, name, INPUT_SIZE), model_path)
-            write_config(os.path.join(args.out, f"{name}.toml"), name)
-        reports[name] = check(name, layers, model_path, args.photos, labels,
-                              os.path.join(args.out, "parity"))
-        r = reports[name]
-        print(f"{name}: max |logit diff| {r['max_abs_logit_diff']:.2e}  "
+                onnx.save(onnx_build.build(layers, name, INPUT_SIZE), model_path)
+                write_config(os.path.join(args.out, f"{name}.toml"), name)
+            r = reports[name] = check_photos(name, model_path, args.photos, labels, parity_dir,
+                                             reference=layers)
+            summary = f"max |logit diff| {r['max_abs_logit_diff']:.2e}"
+        print(f"{name}: {summary}  "
               f"{'ok' if r['ok'] else 'FAILED: ' + '; '.join(r['failures'])}")
         for photo, top in r["top5"].items():
             print(f"  {photo}: " + ", ".join(f"{label} ({i})" for i, label in top))

@@ -58,11 +58,20 @@ pub fn onnxruntime_library() -> PathBuf {
     }
 }
 
-/// The config file for a backbone given by name (`lite0`, `mobilenetv2`: the exported ones)
-/// or by a path to its TOML config.
+/// The backbone a new classifier gets unless told otherwise: EfficientNet-Lite0 quantized to
+/// int8 (`tools/export-models/quantize.py`): about 2x the fp32 model's crops/s on one thread
+/// where the CPU has int8 dot products (VNNI), 1.5x on AVX2 alone, instance accuracy within a
+/// point of fp32 (scripts/BENCHMARKS.md, "An int8 stage 1"); `lite0` is the fp32 model.
+pub const DEFAULT_BACKBONE: &str = "lite0-int8";
+
+/// The config file for a backbone given by name (`lite0`, `lite0-int8`, `mobilenetv2`: the
+/// exported ones) or by a path to its TOML config.
 pub fn backbone_config_path(name_or_path: &str) -> PathBuf {
     match name_or_path {
         "lite0" | "efficientnet-lite0" => home().join("models/efficientnet-lite0.toml"),
+        "lite0-int8" | "efficientnet-lite0-int8" => {
+            home().join("models/efficientnet-lite0-int8.toml")
+        }
         "mobilenetv2" => home().join("models/mobilenetv2.toml"),
         other => PathBuf::from(other),
     }

@@ -28,8 +28,8 @@ pub struct DatasetArgs {
     /// Inclusive frame range A-B (BOP image ids, UW Scenes frames, UW Object view numbers).
     #[arg(long, value_parser = crops::parse_frames)]
     pub frames: Option<(u32, u32)>,
-    /// Backbone: `lite0`, `mobilenetv2` (installed by deploy/setup.sh) or a config TOML.
-    #[arg(long, default_value = "lite0")]
+    /// Backbone: `lite0`, `lite0-int8`, `mobilenetv2` (installed by deploy/setup.sh) or a config TOML.
+    #[arg(long, default_value = posepipe_vision::home::DEFAULT_BACKBONE)]
     pub backbone: String,
     /// ONNX Runtime threads (0: all cores).
     #[arg(long, default_value_t = 0)]

@@ -159,8 +159,9 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     );
     let t = Instant::now();
     let listing = crops::list(&data, Format::Bop, &Selection::default())?;
-    let mut backbone = Backbone::from_name("lite0", 0)?;
-    let train = FeatureSet::extract(&mut backbone, "lite0", &listing)?;
+    let name = posepipe_vision::home::DEFAULT_BACKBONE;
+    let mut backbone = Backbone::from_name(name, 0)?;
+    let train = FeatureSet::extract(&mut backbone, name, &listing)?;
     let (model, _) = ClassifierModel::train(
         &train.rows,
         &train.labels,
@@ -171,7 +172,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
     let clf_path = args.out.join("classifier.json");
     model.save(&clf_path)?;
     println!(
-        "classifier: EfficientNet-Lite0 logits + logistic regression on {} train boxes, {} classes, trained in {:.1} s ({})",
+        "classifier: EfficientNet-Lite0 (int8) logits + logistic regression on {} train boxes, {} classes, trained in {:.1} s ({})",
         train.len(),
         model.labels.len(),
         t.elapsed().as_secs_f64(),

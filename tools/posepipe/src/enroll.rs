@@ -52,8 +52,8 @@ pub struct Args {
     /// kept beside it (`NAME.features.json/.f32`).
     #[arg(long)]
     pub classifier: Option<PathBuf>,
-    /// Backbone of a new classifier: `lite0`, `mobilenetv2` or a config TOML.
-    #[arg(long, default_value = "lite0")]
+    /// Backbone of a new classifier: `lite0`, `lite0-int8`, `mobilenetv2` or a config TOML.
+    #[arg(long, default_value = posepipe_vision::home::DEFAULT_BACKBONE)]
     pub backbone: String,
     /// Stored views.
     #[arg(long, default_value_t = EnrollParams::default().views)]

@@ -788,7 +788,9 @@ fn synth_then_build_db_and_their_errors() {
 /// The models deploy/setup.sh installs, or None (skip) unless POSEPIPE_REQUIRE_MODELS=1.
 fn models_installed() -> bool {
     let home = install_home();
-    let ok = home.join("models/efficientnet-lite0.onnx").exists();
+    let ok = ["efficientnet-lite0", "efficientnet-lite0-int8"]
+        .iter()
+        .all(|m| home.join(format!("models/{m}.onnx")).exists());
     if !ok && std::env::var("POSEPIPE_REQUIRE_MODELS").as_deref() == Ok("1") {
         panic!(
             "models missing under {} (run deploy/setup.sh)",
@@ -974,11 +976,13 @@ fn train_classifier_then_classify_real_uw_crops() {
         b"not a library",
     )
     .unwrap();
-    std::fs::write(
-        planted.join("models/efficientnet-lite0.toml"),
-        b"not = [toml",
-    )
-    .unwrap();
+    for backbone in ["efficientnet-lite0", "efficientnet-lite0-int8"] {
+        std::fs::write(
+            planted.join(format!("models/{backbone}.toml")),
+            b"not = [toml",
+        )
+        .unwrap();
+    }
     let out = Command::new(env!("CARGO_BIN_EXE_posepipe"))
         .args(["classify", "--classifier"])
         .arg(&clf)

@@ -5,11 +5,15 @@
 use std::path::PathBuf;
 
 pub const BACKBONES: [&str; 2] = ["efficientnet-lite0", "mobilenetv2"];
+/// int8 models of an exported backbone (tools/export-models/quantize.py): checked against
+/// onnxruntime-python and their fp32 source, not against numpy.
+pub const INT8: [&str; 1] = ["efficientnet-lite0-int8"];
 
 pub fn models_dir() -> Option<PathBuf> {
     let dir = posepipe_vision::home::home().join("models");
     let present = BACKBONES
         .iter()
+        .chain(&INT8)
         .all(|b| dir.join(format!("{b}.onnx")).exists())
         && posepipe_vision::home::onnxruntime_library().exists();
     if present {

@@ -17,7 +17,7 @@ fn export_matches_numpy_forward_pass_and_names_the_photos() {
         .join("../../tools/export-models/export_models.py");
     let check_dir = std::env::temp_dir().join(format!("pp-parity-{}", std::process::id()));
     std::fs::create_dir_all(&check_dir).unwrap();
-    for b in common::BACKBONES {
+    for b in common::BACKBONES.iter().chain(&common::INT8) {
         std::fs::copy(
             models.join(format!("{b}.onnx")),
             check_dir.join(format!("{b}.onnx")),
@@ -60,6 +60,21 @@ fn export_matches_numpy_forward_pass_and_names_the_photos() {
             "{b} chelsea top-1"
         );
     }
+    for b in common::INT8 {
+        assert_eq!(report[b]["ok"], true, "{b}: {}", report[b]);
+        let corr = report[b]["against_fp32"]["logit_correlation"]
+            .as_f64()
+            .unwrap();
+        assert!(corr >= 0.97, "{b}: logit correlation with fp32 {corr}");
+        let top5 = |photo: &str| -> Vec<u64> {
+            let t = report[b]["top5"][photo].as_array().unwrap();
+            t.iter().map(|c| c[0].as_u64().unwrap()).collect()
+        };
+        assert!(top5("coffee.png")
+            .iter()
+            .any(|c| [967, 968, 504].contains(c)));
+        assert!(top5("chelsea.png").iter().any(|c| (281..=285).contains(c)));
+    }
     std::fs::remove_dir_all(&check_dir).ok();
 }
 
@@ -68,7 +83,7 @@ fn rust_inference_matches_onnxruntime_python_on_the_same_tensor() {
     let Some(models) = common::models_dir() else {
         return;
     };
-    for b in common::BACKBONES {
+    for b in common::BACKBONES.iter().chain(&common::INT8) {
         let input = common::read_f32(&models.join(format!("parity/{b}.input.f32")));
         let expected = common::read_f32(&models.join(format!("parity/{b}.logits.f32")));
         let mut backbone =
@@ -92,7 +107,7 @@ fn photos_through_rust_preprocessing_batch_and_single() {
     };
     let photos = posepipe_vision::home::home().join("wheels/unpacked/skimage/data");
     let coffee = posepipe_cloud::rgbd::load_color(photos.join("coffee.png")).unwrap();
-    for (name, threads) in [("lite0", 1), ("mobilenetv2", 2)] {
+    for (name, threads) in [("lite0", 1), ("mobilenetv2", 2), ("lite0-int8", 1)] {
         let mut backbone = Backbone::from_name(name, threads).unwrap();
         // Whole photo, and a centre square, batched together.
         let (w, h) = (coffee.width as i64, coffee.height as i64);

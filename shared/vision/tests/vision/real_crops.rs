@@ -24,7 +24,7 @@ fn uw_object_crops_one_view_per_instance_held_out() {
         &Selection::default(),
     )
     .unwrap();
-    for name in ["lite0", "mobilenetv2"] {
+    for name in ["lite0", "lite0-int8", "mobilenetv2"] {
         let mut backbone = Backbone::from_name(name, 2).unwrap();
         let set = FeatureSet::extract(&mut backbone, name, &listing).unwrap();
         assert!(set.failures.is_empty(), "{:?}", set.failures);
