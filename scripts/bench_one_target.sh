@@ -6,6 +6,7 @@
 # frame (`reclassify_every_n_frames = 0`) and the default (labels kept: a new box classified at
 # once, then one box a frame, the one classified longest ago). Per run: frames/s, the target's objects and ADD(-S).
 #   scripts/bench_one_target.sh        (after `posepipe demo`; uses target/release)
+#   CLASSIFIER=other.json scripts/bench_one_target.sh   # stage 1 (default: the demo's)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=target/release
@@ -35,7 +36,7 @@ for data in target/demo/synth-sequence "$seq"; do
     for stage1 in every-box default; do
       name="$(basename "$data")-$protocol-$stage1"
       taskset -c 0 "$bin/posepipe" eval --dataset "$data" --db target/demo/models.ppdb \
-        --classifier target/demo/classifier.json --config "$out/$stage1.toml" \
+        --classifier "${CLASSIFIER:-target/demo/classifier.json}" --config "$out/$stage1.toml" \
         --protocol "$protocol" --stage-threads 1 --method fgr --target "$tgt" \
         --out "$out/$name" >"$out/$name.log" 2>&1
       python3 - "$out/$name/metrics.json" "$data" "$protocol" "$stage1" <<'PY'

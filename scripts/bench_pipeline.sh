@@ -9,6 +9,7 @@
 #   MODES="track track-target" scripts/bench_pipeline.sh 12    # some of the modes only
 #   OVERLOAD=newest scripts/bench_pipeline.sh 12                 # source.overload (default: block)
 #   RECLASSIFY_EVERY=0 MODES=target scripts/bench_pipeline.sh  # track.reclassify_every_n_frames
+#   CLASSIFIER=other.json scripts/bench_pipeline.sh              # stage 1 (default: the demo's)
 # Mode one-target (in the default list): one target end to end on one core in one process,
 # scripts/bench_one_target.sh, run after the paced modes.
 set -euo pipefail
@@ -58,7 +59,7 @@ $( [ -n "${OVERLOAD:-}" ] && echo "overload = \"$OVERLOAD\"" )
 loops = $loops
 max_frames = $max
 [classifier]
-model = "target/demo/classifier.json"
+model = "${CLASSIFIER:-target/demo/classifier.json}"
 [coarse]
 db = "target/demo/models.ppdb"
 [sink]
