@@ -195,6 +195,13 @@ const AGREEMENT_NEIGHBOURS: usize = 8;
 /// Translation steps that bring a turn back onto the scene before it is screened.
 const RECENTRE_STEPS: usize = 3;
 
+/// A recentring step shorter than this (metres) is the last: the turn sits on the scene.
+const RECENTRED_M: f64 = 0.002;
+
+/// Share of the screen's count under which a turn recentred once is given up: on the 4 x 90
+/// sequence (4950 turns screened) none under 0.8 of it after one step passed after three.
+const RECENTRE_GIVE_UP: f64 = 0.7;
+
 /// What explains a scene point: a surface point near it, or one near it of about its colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Explained {
@@ -320,39 +327,53 @@ impl Surface {
     }
 
     /// `camera_from_model` moved so that the scene points at `sample` meet the surface on
-    /// average (points within `reach_m` of it, `RECENTRE_STEPS` steps): a turn about an axis
-    /// through the centroid moves a shape whose centroid is off its axis of symmetry (a cap
-    /// with its brim) off the scene, and a step or two of translation brings it back.
+    /// average (a mean shift over the points within `reach_m` of it: at most `RECENTRE_STEPS`
+    /// steps, ending at one shorter than `RECENTRED_M`), where at least `need` of them lie
+    /// within `near_m` of the surface before that last step; `None` where fewer do, or where
+    /// fewer than `RECENTRE_GIVE_UP` times `need` are within reach after one step. A turn
+    /// about an axis through the centroid moves a shape whose centroid is off its axis of
+    /// symmetry (a cap with its brim) off the scene, and a step or two of translation brings
+    /// it back. The last step's nearest points give the count (that step is short), so a turn
+    /// is screened without a pass of its own.
     fn recentred(
         &self,
         scene: &Fine,
         sample: &[usize],
         camera_from_model: &Transform,
         reach_m: f64,
-    ) -> Transform {
+        near_m: f64,
+        need: usize,
+    ) -> Option<Transform> {
         let reach2 = (reach_m * reach_m) as f32;
+        let near2 = (near_m * near_m) as f32;
         let mut t = *camera_from_model;
-        for _ in 0..RECENTRE_STEPS {
+        for step in 0..RECENTRE_STEPS {
             let model_from_camera = rigid_inverse(&t);
-            let (mut sum, mut n) = (Vector3::zeros(), 0usize);
+            let (mut sum, mut n, mut near) = (Vector3::zeros(), 0usize, 0usize);
             let mut hint = Hint::default();
             for &i in sample {
                 let q = apply(&model_from_camera, &scene.points[i]);
                 if let Some(m) = self.index.nearest_within(&q, reach2, &mut hint) {
                     sum += to_f64(&self.points[m.index as usize]) - to_f64(&q);
                     n += 1;
+                    near += (m.dist2 <= near2) as usize;
                 }
             }
             if n == 0 {
-                break;
+                return None;
             }
             let mut shift = Transform::identity();
-            shift
-                .fixed_view_mut::<3, 1>(0, 3)
-                .copy_from(&(-sum / n as f64));
+            let step_m = -sum / n as f64;
+            shift.fixed_view_mut::<3, 1>(0, 3).copy_from(&step_m);
+            if step + 1 == RECENTRE_STEPS || step_m.norm() < RECENTRED_M {
+                return (near >= need).then_some(t * shift);
+            }
+            if step >= 1 && (n as f64) < RECENTRE_GIVE_UP * need as f64 {
+                return None;
+            }
             t *= shift;
         }
-        t
+        None
     }
 
     /// ICP of the scene points at `sample` onto the surface from `camera_from_model`, a few
@@ -497,11 +518,9 @@ pub fn search(
     let screened: Vec<(usize, Transform)> = (0..turns.len())
         .into_par_iter()
         .filter_map(|i| {
-            let t = surface.recentred(scene, &coarse_sample, &(pose * turns[i]), 3.0 * d);
-            let near = Explained::Near;
-            surface
-                .count(scene, &coarse_sample, &t, 2.0 * d, near, Need::Reach(need))
-                .map(|_| (i, t))
+            let turned = pose * turns[i];
+            let t = surface.recentred(scene, &coarse_sample, &turned, 3.0 * d, 2.0 * d, need)?;
+            Some((i, t))
         })
         .collect();
     let mut candidates: Vec<(usize, Transform, usize)> = screened
@@ -686,6 +705,39 @@ mod tests {
                 assert_eq!(covered.is_some(), near >= need, "need {need}");
             }
         }
+    }
+
+    #[test]
+    fn recentring_brings_a_shifted_pose_back_and_screens_what_cannot_fit() {
+        let (view, scene, frame) = setup(true);
+        let surface = Surface::of(std::slice::from_ref(&view)).unwrap();
+        let sample: Vec<usize> = (0..scene.len()).step_by(7).collect();
+        let d = 0.01;
+        let near = |pose: &Transform| {
+            let n = surface.count(&scene, &sample, pose, 2.0 * d, Explained::Near, Need::All);
+            n.unwrap()
+        };
+        let truth = camera_from_model();
+        let mut off = truth;
+        off[(0, 3)] += 0.006;
+        off[(2, 3)] -= 0.004;
+        let need = (0.8 * near(&truth) as f64).ceil() as usize;
+        let back = surface
+            .recentred(&scene, &sample, &off, 3.0 * d, 2.0 * d, need)
+            .expect("a pose 7 mm off still fits");
+        let (_, start_m) = pose_error(&off, &truth);
+        let (_, back_m) = pose_error(&back, &truth);
+        assert!(back_m < 0.5 * start_m, "{back_m} m from {start_m} m");
+        // Nothing reaches more points than the sample has; a quarter turn of a 20 x 10 x 30 cm
+        // box about its longest axis leaves much of the scene uncovered.
+        let all = sample.len() + 1;
+        assert!(surface
+            .recentred(&scene, &sample, &off, 3.0 * d, 2.0 * d, all)
+            .is_none());
+        let quarter = frame.turn(&frame.axes[0], std::f64::consts::FRAC_PI_2);
+        let turned = truth * quarter;
+        let screened = surface.recentred(&scene, &sample, &turned, 3.0 * d, 2.0 * d, need);
+        assert!(screened.is_none(), "{} of {need}", near(&turned));
     }
 
     #[test]
