@@ -195,11 +195,7 @@ const AGREEMENT_NEIGHBOURS: usize = 8;
 /// Translation steps that bring a turn back onto the scene before it is screened.
 const RECENTRE_STEPS: usize = 3;
 
-/// A recentring step shorter than this (metres) is the last: the turn sits on the scene.
-const RECENTRED_M: f64 = 0.002;
-
-/// Share of the screen's count under which a turn recentred once is given up: on the 4 x 90
-/// sequence (4950 turns screened) none under 0.8 of it after one step passed after three.
+/// Share of the screen's count under which a turn recentred once is given up.
 const RECENTRE_GIVE_UP: f64 = 0.7;
 
 /// What explains a scene point: a surface point near it, or one near it of about its colour.
@@ -327,10 +323,11 @@ impl Surface {
     }
 
     /// `camera_from_model` moved so that the scene points at `sample` meet the surface on
-    /// average (a mean shift over the points within `reach_m` of it: at most `RECENTRE_STEPS`
-    /// steps, ending at one shorter than `RECENTRED_M`), where at least `need` of them lie
-    /// within `near_m` of the surface before that last step; `None` where fewer do, or where
-    /// fewer than `RECENTRE_GIVE_UP` times `need` are within reach after one step. A turn
+    /// average (a mean shift over the points within `reach_m` of it, `RECENTRE_STEPS` steps),
+    /// where at least `need` of them lie within `near_m` of the surface before the last step;
+    /// `None` where fewer do, or where fewer than `RECENTRE_GIVE_UP` times `need` are within
+    /// reach after one step (none of 4950 turns of the 4 x 90 sequence under 0.8 of it then
+    /// passed after three). A turn
     /// about an axis through the centroid moves a shape whose centroid is off its axis of
     /// symmetry (a cap with its brim) off the scene, and a step or two of translation brings
     /// it back. The last step's nearest points give the count (that step is short), so a turn
@@ -359,21 +356,20 @@ impl Surface {
                     near += (m.dist2 <= near2) as usize;
                 }
             }
-            if n == 0 {
+            let last = step + 1 == RECENTRE_STEPS;
+            if n == 0
+                || (last && near < need)
+                || (step >= 1 && (n as f64) < RECENTRE_GIVE_UP * need as f64)
+            {
                 return None;
             }
             let mut shift = Transform::identity();
-            let step_m = -sum / n as f64;
-            shift.fixed_view_mut::<3, 1>(0, 3).copy_from(&step_m);
-            if step + 1 == RECENTRE_STEPS || step_m.norm() < RECENTRED_M {
-                return (near >= need).then_some(t * shift);
-            }
-            if step >= 1 && (n as f64) < RECENTRE_GIVE_UP * need as f64 {
-                return None;
-            }
+            shift
+                .fixed_view_mut::<3, 1>(0, 3)
+                .copy_from(&(-sum / n as f64));
             t *= shift;
         }
-        None
+        Some(t)
     }
 
     /// ICP of the scene points at `sample` onto the surface from `camera_from_model`, a few
