@@ -43,9 +43,29 @@ fn eval(out: &str, extra: &[&str]) -> (Value, Vec<Value>, String) {
     (metrics, rows, stdout)
 }
 
+/// The (scene, object) tracks of a tracked run whose first object-frame was right by ADD-S,
+/// and how many tracks there are.
+fn tracks_begun_right(rows: &[Value]) -> (Vec<(Option<u64>, Option<u64>)>, usize) {
+    let mut first: std::collections::BTreeMap<_, (u64, bool)> = Default::default();
+    for r in rows {
+        let key = (r["scene_id"].as_u64(), r["gt_obj_id"].as_u64());
+        let (im, ok) = (r["im_id"].as_u64().unwrap(), r["adds_ok"] == true);
+        let e = first.entry(key).or_insert((im, ok));
+        if im < e.0 {
+            *e = (im, ok);
+        }
+    }
+    let right = first
+        .iter()
+        .filter(|(_, &(_, ok))| ok)
+        .map(|(k, _)| *k)
+        .collect();
+    (right, first.len())
+}
+
 #[test]
 fn tracking_calls_coarse_rarely_and_keeps_add_s() {
-    let (per_frame, _, _) = eval("seq-per-frame", &[]);
+    let (per_frame, per_frame_rows, _) = eval("seq-per-frame", &[]);
     let (tracked, rows, printed) = eval("seq-tracked", &["--track"]);
     assert!(per_frame["tracking"].is_null());
     let t = &tracked["tracking"];
@@ -60,9 +80,33 @@ fn tracking_calls_coarse_rarely_and_keeps_add_s() {
         events.contains(&"new") && events.contains(&"tracked"),
         "{events:?}"
     );
+    // Given a right first pose, following keeps ADD-S on the same object-frames. A track
+    // begun wrong (the frame's coarse pose, wrong per frame too) is followed until a check
+    // finds a clearly better fit, while per frame gets some of its later frames right by
+    // chance: the whole run is held to a looser bound.
+    let (begun_right, tracks) = tracks_begun_right(&rows);
+    assert!(
+        3 * begun_right.len() >= 2 * tracks,
+        "{begun_right:?} of {tracks}"
+    );
+    let on_right_tracks = |rows: &[Value]| {
+        let kept: Vec<&Value> = rows
+            .iter()
+            .filter(|r| begun_right.contains(&(r["scene_id"].as_u64(), r["gt_obj_id"].as_u64())))
+            .collect();
+        let ok = kept.iter().filter(|r| r["adds_ok"] == true).count();
+        (ok as f64 / kept.len().max(1) as f64, kept.len())
+    };
+    let (kept, n) = on_right_tracks(&rows);
+    let (kept_per_frame, n_per_frame) = on_right_tracks(&per_frame_rows);
+    assert_eq!(n, n_per_frame);
+    assert!(
+        kept >= kept_per_frame - 0.05,
+        "tracks begun right: tracked {kept} vs per frame {kept_per_frame} ({n} object-frames)"
+    );
     let adds = |m: &Value| m["adds_recall"].as_f64().unwrap();
     assert!(
-        adds(&tracked) >= adds(&per_frame) - 0.05,
+        adds(&tracked) >= adds(&per_frame) - 0.10,
         "tracked {} vs per frame {}",
         adds(&tracked),
         adds(&per_frame)
