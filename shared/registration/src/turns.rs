@@ -664,11 +664,17 @@ mod tests {
         refine_view(view, scene, &[start], &IcpParams::default()).unwrap()
     }
 
-    #[test]
-    fn the_bounded_counts_settle_as_the_full_ones() {
+    /// The printed box's surface, its scene, its frame, and every 7th scene point.
+    fn surface_setup() -> (Surface, Fine, ModelFrame, Vec<usize>) {
         let (view, scene, frame) = setup(true);
         let surface = Surface::of(std::slice::from_ref(&view)).unwrap();
-        let sample: Vec<usize> = (0..scene.len()).step_by(7).collect();
+        let sample = (0..scene.len()).step_by(7).collect();
+        (surface, scene, frame, sample)
+    }
+
+    #[test]
+    fn the_bounded_counts_settle_as_the_full_ones() {
+        let (surface, scene, frame, sample) = surface_setup();
         let d = 0.01;
         for pose in [camera_from_model(), end_for_end(&frame)] {
             let count = |by, need| surface.count(&scene, &sample, &pose, d, by, need);
@@ -705,9 +711,7 @@ mod tests {
 
     #[test]
     fn recentring_brings_a_shifted_pose_back_and_screens_what_cannot_fit() {
-        let (view, scene, frame) = setup(true);
-        let surface = Surface::of(std::slice::from_ref(&view)).unwrap();
-        let sample: Vec<usize> = (0..scene.len()).step_by(7).collect();
+        let (surface, scene, frame, sample) = surface_setup();
         let d = 0.01;
         let near = |pose: &Transform| {
             let n = surface.count(&scene, &sample, pose, 2.0 * d, Explained::Near, Need::All);
