@@ -327,11 +327,10 @@ impl Surface {
     /// where at least `need` of them lie within `near_m` of the surface before the last step;
     /// `None` where fewer do, or where fewer than `RECENTRE_GIVE_UP` times `need` are within
     /// reach after one step (none of 4950 turns of the 4 x 90 sequence under 0.8 of it then
-    /// passed after three). A turn
-    /// about an axis through the centroid moves a shape whose centroid is off its axis of
-    /// symmetry (a cap with its brim) off the scene, and a step or two of translation brings
-    /// it back. The last step's nearest points give the count (that step is short), so a turn
-    /// is screened without a pass of its own.
+    /// passed after three). A turn about an axis through the centroid moves a shape whose
+    /// centroid is off its axis of symmetry (a cap with its brim) off the scene, and a step or
+    /// two of translation brings it back. The last step's nearest points give the count (that
+    /// step is short), so a turn is screened without a pass of its own.
     fn recentred(
         &self,
         scene: &Fine,
