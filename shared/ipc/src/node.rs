@@ -277,6 +277,35 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Input<T> {
 }
 
 /// A received message's token (where it carries one), then its fields.
+/// Deliveries a writer tries before it reports a failed send.
+const DELIVERY_TRIES: u32 = 8;
+
+/// Runs `attempt` (loan, fill, send) until iceoryx2 delivers it. A blocking send whose wait
+/// for room is cut short by a signal (EINTR) fails with `SendError::InternalError` after it
+/// reached only some of the readers (none, on a topic with one reader, as every pipeline
+/// topic has); it is tried again, since nothing is wrong with the topic.
+fn deliver(
+    service: &str,
+    mut attempt: impl FnMut() -> Result<Result<usize, iceoryx2::port::SendError>, BusError>,
+) -> Result<(), BusError> {
+    let mut tries = 1;
+    loop {
+        match attempt()? {
+            Ok(_) => return Ok(()),
+            Err(iceoryx2::port::SendError::InternalError) if tries < DELIVERY_TRIES => {
+                tracing::warn!("sending on `{service}`: delivery cut short (a signal); again");
+                tries += 1;
+            }
+            Err(e) => {
+                return Err(BusError::Send {
+                    name: service.to_string(),
+                    source: cause(e),
+                })
+            }
+        }
+    }
+}
+
 fn check<M: Message>(m: &M, token: u64, payload_len: usize) -> Result<(), Invalid> {
     if m.run_token().is_some_and(|t| t != token) {
         return Err(Invalid::RunToken);
@@ -288,10 +317,7 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Output<T> {
     /// Sends `value`, stamped with this run's token.
     pub fn send(&self, mut value: T) -> Result<(), BusError> {
         value.set_run_token(self.token);
-        self.port.send_copy(value).map_err(|e| BusError::Send {
-            name: self.service.clone(),
-            source: cause(e),
-        })?;
+        deliver(&self.service, || Ok(self.port.send_copy(value)))?;
         self.wake.notify(&self.service);
         Ok(())
     }
@@ -329,7 +355,7 @@ impl<H: Debug + ZeroCopySend + Message + 'static, E: Debug + ZeroCopySend + 'sta
 }
 
 impl<
-        H: Debug + ZeroCopySend + Default + Message + 'static,
+        H: Debug + ZeroCopySend + Default + Copy + Message + 'static,
         E: Debug + ZeroCopySend + Copy + 'static,
     > SliceOutput<H, E>
 {
@@ -358,17 +384,19 @@ impl<
         &self,
         mut header: H,
         payload: &[E],
-        finish: impl FnOnce(&mut H),
+        mut finish: impl FnMut(&mut H),
     ) -> Result<(), BusError> {
-        let mut sample = self
-            .port
-            .loan_slice_uninit(payload.len())
-            .map_err(|e| self.send_err(e))?;
         header.set_run_token(self.token);
-        *sample.user_header_mut() = header;
-        let mut sample = sample.write_from_slice(payload);
-        finish(sample.user_header_mut());
-        sample.send().map_err(|e| self.send_err(e))?;
+        deliver(&self.service, || {
+            let mut sample = self
+                .port
+                .loan_slice_uninit(payload.len())
+                .map_err(|e| self.send_err(e))?;
+            *sample.user_header_mut() = header;
+            let mut sample = sample.write_from_slice(payload);
+            finish(sample.user_header_mut());
+            Ok(sample.send())
+        })?;
         self.wake.notify(&self.service);
         Ok(())
     }
@@ -380,18 +408,20 @@ impl<
         &self,
         mut header: H,
         len: usize,
-        fill: impl FnMut(usize) -> E,
-        finish: impl FnOnce(&mut H),
+        mut fill: impl FnMut(usize) -> E,
+        mut finish: impl FnMut(&mut H),
     ) -> Result<(), BusError> {
-        let mut sample = self
-            .port
-            .loan_slice_uninit(len)
-            .map_err(|e| self.send_err(e))?;
         header.set_run_token(self.token);
-        *sample.user_header_mut() = header;
-        let mut sample = sample.write_from_fn(fill);
-        finish(sample.user_header_mut());
-        sample.send().map_err(|e| self.send_err(e))?;
+        deliver(&self.service, || {
+            let mut sample = self
+                .port
+                .loan_slice_uninit(len)
+                .map_err(|e| self.send_err(e))?;
+            *sample.user_header_mut() = header;
+            let mut sample = sample.write_from_fn(&mut fill);
+            finish(sample.user_header_mut());
+            Ok(sample.send())
+        })?;
         self.wake.notify(&self.service);
         Ok(())
     }
@@ -750,6 +780,77 @@ mod tests {
             .unwrap();
         let s = input.recv().unwrap().expect("a sample");
         assert_eq!((s.header().seq, &s.payload()[..3]), (8, &[1u8, 2, 3][..]));
+    }
+
+    extern "C" fn ignore(_: libc::c_int) {}
+
+    /// A blocking send interrupted by signals (EINTR in iceoryx2's wait for room) is
+    /// delivered once, in order, when the reader takes its queue.
+    #[test]
+    fn a_blocking_send_interrupted_by_signals_is_delivered_once() {
+        // SAFETY: a handler that does nothing, for a signal only this test sends.
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = ignore as extern "C" fn(libc::c_int) as usize;
+            assert_eq!(
+                libc::sigaction(libc::SIGUSR1, &action, std::ptr::null_mut()),
+                0
+            );
+        }
+        let run = run_name("eintr");
+        let t = topics::detections(Queue::new(1, Policy::Block));
+        let a = Node::new(&run, "a").unwrap();
+        let output = a.output(&t).unwrap();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let (drain_tx, drain_rx) = std::sync::mpsc::channel::<()>();
+        let reader = {
+            let (run, t) = (run.clone(), t.clone());
+            std::thread::spawn(move || {
+                let b = Node::new(&run, "b").unwrap();
+                let input = b.input(&t).unwrap();
+                // A reader connects to a writer when it looks for samples; a blocking send
+                // to one that never looked finds it unconnected and skips it.
+                assert!(input.recv().unwrap().is_none());
+                ready_tx.send(()).unwrap();
+                drain_rx.recv().unwrap();
+                let mut got = Vec::new();
+                let deadline = std::time::Instant::now() + Duration::from_secs(20);
+                while got.len() < 3 && std::time::Instant::now() < deadline {
+                    match input.recv().unwrap() {
+                        Some(d) => got.push(d.seq),
+                        None => std::thread::sleep(Duration::from_millis(5)),
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(100));
+                while let Some(d) = input.recv().unwrap() {
+                    got.push(d.seq);
+                }
+                got
+            })
+        };
+        ready_rx.recv().unwrap();
+        // SAFETY: pthread_self has no preconditions.
+        let sender = unsafe { libc::pthread_self() };
+        let interrupter = std::thread::spawn(move || {
+            for _ in 0..3 {
+                std::thread::sleep(Duration::from_millis(150));
+                // SAFETY: the sender thread lives until this thread is joined.
+                unsafe { libc::pthread_kill(sender, libc::SIGUSR1) };
+            }
+            std::thread::sleep(Duration::from_millis(150));
+            drain_tx.send(()).unwrap();
+        });
+        let sent: Vec<_> = (0..3)
+            .map(|seq| {
+                output.send(Detections {
+                    seq,
+                    ..Default::default()
+                })
+            })
+            .collect();
+        interrupter.join().unwrap();
+        assert!(sent.iter().all(Result::is_ok), "{sent:?}");
+        assert_eq!(reader.join().unwrap(), [0, 1, 2]);
     }
 
     #[test]
