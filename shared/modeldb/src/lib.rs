@@ -18,6 +18,7 @@ use nalgebra::Matrix4;
 use posepipe_cloud::{Descriptors, PointCloud};
 use posepipe_registration::pipeline::{PrepareParams, Prepared};
 use posepipe_registration::turns::Surface;
+use rayon::prelude::*;
 
 /// One stored view.
 #[derive(Debug, Clone, PartialEq)]
@@ -93,8 +94,9 @@ impl PreparedViews {
             .iter()
             .map(|o| (o.id, o.views.iter().map(View::prepared).collect()))
             .collect();
+        // In parallel: a surface's look-up grid takes 10-40 ms.
         let surfaces = by_obj
-            .iter()
+            .par_iter()
             .filter_map(|(id, views)| Some((*id, Surface::of(views)?)))
             .collect();
         PreparedViews {

@@ -34,6 +34,7 @@ pub mod grid;
 pub mod icp;
 pub mod matching;
 pub mod nearest;
+pub mod nearest_grid;
 pub mod neighbors;
 pub mod normals;
 pub mod parts;

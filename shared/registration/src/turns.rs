@@ -15,8 +15,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::downsample::uniform_sampling;
-use crate::icp::{icp, IcpParams};
+use crate::icp::{converged, result_of, row, solve, IcpMethod, IcpParams, Sums};
 use crate::nearest::Hint;
+use crate::nearest_grid::NearestGrid;
 use crate::neighbors::{NeighborIndex, Search};
 use crate::parts::{colors_agree, refine_view, Fine, Prepared, Refined, RegisterError};
 use crate::transform::{apply, rigid_inverse, rotate, Transform};
@@ -181,6 +182,10 @@ impl ModelFrame {
 /// point of the object has surface points from several views within ICP's distance.
 const SURFACE_LEAF_M: f32 = 0.005;
 
+/// Distance from the surface within which the grid answers nearest points (metres): the
+/// screen's reach, three times ICP's default 1 cm (farther bounds go to the tree).
+const GRID_MARGIN_M: f32 = 0.03;
+
 /// ICP steps that settle a turn on the scene (what its shape constrains) before its colours
 /// are judged: a turn about an axis through the centroid leaves a cap's dome a little off and
 /// tilted, and a print of 30 degree stripes does not agree until it sits.
@@ -230,6 +235,8 @@ pub struct Surface {
     normals: Vec<[f32; 3]>,
     colors: Option<Vec<[u8; 3]>>,
     index: NeighborIndex,
+    /// The nearest surface points of the search's queries, by look-up.
+    grid: NearestGrid,
     /// Largest distance of a surface point from the centre (metres).
     radius_m: f64,
 }
@@ -257,14 +264,30 @@ impl Surface {
             .iter()
             .map(|p| (to_f64(p) - frame.centre).norm())
             .fold(0.0, f64::max);
+        let index = NeighborIndex::new(&points);
+        let grid = NearestGrid::new(&points, &index, SURFACE_LEAF_M, GRID_MARGIN_M);
         Some(Surface {
             frame,
             normals: keep.iter().map(|&i| all_normals[i]).collect(),
             colors: coloured.then(|| keep.iter().map(|&i| all_colors[i]).collect()),
-            index: NeighborIndex::new(&points),
+            grid,
+            index,
             points,
             radius_m,
         })
+    }
+
+    /// The surface point nearest `q` and its squared distance, where within `bound2`: by the
+    /// grid where the bound lies within its margin, else by the tree.
+    #[inline]
+    fn nearest(&self, q: &[f32; 3], bound2: f32, hint: &mut Hint) -> Option<(u32, f32)> {
+        // (A bound computed as the margin may round a little past its square.)
+        if bound2 <= self.grid.margin_m().powi(2) * (1.0 + 1e-5) {
+            self.grid.nearest_within(&self.points, q, bound2)
+        } else {
+            let n = self.index.nearest_within(q, bound2, hint)?;
+            Some((n.index, n.dist2))
+        }
     }
 
     /// How many of the scene points at `sample` the surface posed by `camera_from_model`
@@ -300,7 +323,7 @@ impl Surface {
                 return Some(agree);
             }
             let q = apply(&model_from_camera, &scene.points[i]);
-            let Some(nearest) = self.index.nearest_within(&q, max_d2, &mut hint) else {
+            let Some((nearest, _)) = self.nearest(&q, max_d2, &mut hint) else {
                 continue;
             };
             let Some((mc, sc)) = colours else {
@@ -309,7 +332,7 @@ impl Surface {
             };
             // The nearest point settles most; the views' shading differs, so any near one of
             // the scene point's colour counts.
-            agree += (colors_agree(&mc[nearest.index as usize], &sc[i]) || {
+            agree += (colors_agree(&mc[nearest as usize], &sc[i]) || {
                 let search = Search::Hybrid {
                     radius_m: max_d as f32,
                     max_nn: AGREEMENT_NEIGHBOURS,
@@ -349,10 +372,10 @@ impl Surface {
             let mut hint = Hint::default();
             for &i in sample {
                 let q = apply(&model_from_camera, &scene.points[i]);
-                if let Some(m) = self.index.nearest_within(&q, reach2, &mut hint) {
-                    sum += to_f64(&self.points[m.index as usize]) - to_f64(&q);
+                if let Some((m, dist2)) = self.nearest(&q, reach2, &mut hint) {
+                    sum += to_f64(&self.points[m as usize]) - to_f64(&q);
                     n += 1;
-                    near += (m.dist2 <= near2) as usize;
+                    near += (dist2 <= near2) as usize;
                 }
             }
             let last = step + 1 == RECENTRE_STEPS;
@@ -380,24 +403,67 @@ impl Surface {
         camera_from_model: &Transform,
         max_d: f64,
     ) -> Transform {
-        let source: Vec<[f32; 3]> = sample.iter().map(|&i| scene.points[i]).collect();
+        let max_d2 = max_d * max_d;
+        // The f32 search bound a little wider, so rounding never hides a point the f64 test
+        // accepts (as ICP's).
+        let bound2 = (max_d2 * (1.0 + 1e-4)) as f32;
         let params = IcpParams {
             max_correspondence_m: max_d,
             max_iterations: ALIGN_ITERATIONS,
             damping: TURN_DAMPING,
             ..IcpParams::default()
         };
-        let init = rigid_inverse(camera_from_model);
-        match icp(
-            &source,
-            &self.points,
-            Some(&self.normals),
-            &self.index,
-            &init,
-            &params,
-        ) {
-            Ok(r) if r.fitness > 0.0 => rigid_inverse(&r.target_from_source),
-            _ => *camera_from_model,
+        let mut hint = Hint::default();
+        // Point-to-plane ICP of the scene points onto the surface, as `icp` steps it.
+        let sums = |model_from_camera: &Transform, hint: &mut Hint| {
+            let mut s = Sums::zero();
+            let (r, t) = (
+                model_from_camera.fixed_view::<3, 3>(0, 0),
+                model_from_camera.fixed_view::<3, 1>(0, 3),
+            );
+            for &i in sample {
+                let q = r * to_f64(&scene.points[i]) + t;
+                let qf = [q[0] as f32, q[1] as f32, q[2] as f32];
+                let Some((j, _)) = self.nearest(&qf, bound2, hint) else {
+                    continue;
+                };
+                let (tp, n) = (
+                    to_f64(&self.points[j as usize]),
+                    to_f64(&self.normals[j as usize]),
+                );
+                let dv = q - tp;
+                let d2 = dv.norm_squared();
+                if d2 >= max_d2 {
+                    continue;
+                }
+                s.count += 1;
+                s.err2 += d2;
+                s.add_row(&row(&q.into(), &n.into()), dv.dot(&n));
+            }
+            s
+        };
+        let mut t = rigid_inverse(camera_from_model);
+        let mut s = sums(&t, &mut hint);
+        if s.count == 0 {
+            return *camera_from_model;
+        }
+        let mut result = result_of(&s, sample.len(), t, 0);
+        for it in 1..=params.max_iterations {
+            let Some(update) = solve(&s, IcpMethod::PointToPlane, params.damping) else {
+                break;
+            };
+            t = update * t;
+            s = sums(&t, &mut hint);
+            let prev = result;
+            result = result_of(&s, sample.len(), t, it);
+            if converged(&prev, &result, &update, &params) {
+                break;
+            }
+        }
+        if result.fitness > 0.0 {
+            rigid_inverse(&result.target_from_source)
+        } else {
+            *camera_from_model
         }
     }
 }
