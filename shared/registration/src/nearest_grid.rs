@@ -44,7 +44,7 @@ impl NearestGrid {
                 hi[k] = hi[k].max(p[k]);
             }
         }
-        if points.is_empty() || !(voxel_m > 0.0) {
+        if points.is_empty() || voxel_m.is_nan() || voxel_m <= 0.0 {
             return NearestGrid {
                 origin: [0.0; 3],
                 voxel_m: 1.0,
