@@ -7,6 +7,8 @@
 //! on a surface sampled as evenly as a [`crate::downsample::uniform_sampling`] of views, the
 //! nearest point or one as near to within a fraction of the spacing.
 
+use posepipe_cloud::cloud::is_finite;
+
 use crate::nearest::Hint;
 use crate::neighbors::{NeighborIndex, Search};
 
@@ -38,13 +40,15 @@ impl NearestGrid {
     pub fn new(points: &[[f32; 3]], index: &NeighborIndex, voxel_m: f32, margin_m: f32) -> Self {
         let mut lo = [f32::INFINITY; 3];
         let mut hi = [f32::NEG_INFINITY; 3];
-        for p in points {
+        for p in points.iter().filter(|p| is_finite(p)) {
             for k in 0..3 {
                 lo[k] = lo[k].min(p[k]);
                 hi[k] = hi[k].max(p[k]);
             }
         }
-        if points.is_empty() || voxel_m.is_nan() || voxel_m <= 0.0 {
+        let side = [0, 1, 2].map(|k| hi[k] - lo[k] + 2.0 * margin_m);
+        // No finite point, or a box past f32's range: an empty grid, which answers nothing.
+        if !side.iter().all(|s| s.is_finite() && *s >= 0.0) || voxel_m.is_nan() || voxel_m <= 0.0 {
             return NearestGrid {
                 origin: [0.0; 3],
                 voxel_m: 1.0,
@@ -55,10 +59,11 @@ impl NearestGrid {
             };
         }
         let origin = lo.map(|l| l - margin_m);
-        let side = [0, 1, 2].map(|k| hi[k] - lo[k] + 2.0 * margin_m);
-        let dims_of = |voxel_m: f32| side.map(|s| (s / voxel_m).ceil() as usize + 1);
+        let dims_of =
+            |voxel_m: f32| side.map(|s| ((s / voxel_m).ceil() as usize).saturating_add(1));
+        let voxels = |d: [usize; 3]| d.iter().fold(1usize, |a, &n| a.saturating_mul(n));
         let mut voxel_m = voxel_m;
-        while dims_of(voxel_m).iter().product::<usize>() > MAX_VOXELS {
+        while voxels(dims_of(voxel_m)) > MAX_VOXELS {
             voxel_m *= 1.1;
         }
         let dims = dims_of(voxel_m);
@@ -179,6 +184,26 @@ mod tests {
             }
         }
         out
+    }
+
+    #[test]
+    fn non_finite_and_far_flung_points_give_a_grid_that_still_answers() {
+        let mut points = sphere();
+        points.push([f32::NAN, 0.0, 0.0]);
+        let index = NeighborIndex::new(&points);
+        let grid = NearestGrid::new(&points, &index, 0.005, 0.03);
+        let (j, _) = grid
+            .nearest_within(&points, &[0.0, 0.0, 0.052], 1e-4)
+            .unwrap();
+        assert!(points[j as usize][2] > 0.049);
+        assert!(grid.nearest_within(&points, &[f32::NAN; 3], 1e-4).is_none());
+        // Two points 1e30 m apart: voxels as large as they must be, no overflow.
+        let far = [[0.0, 0.0, 0.0], [1e30, 1e30, 1e30]];
+        let grid = NearestGrid::new(&far, &NeighborIndex::new(&far), 0.005, 0.03);
+        assert!(grid.start.len() <= MAX_VOXELS);
+        let none: [[f32; 3]; 1] = [[f32::INFINITY, 0.0, 0.0]];
+        let grid = NearestGrid::new(&none, &NeighborIndex::new(&none), 0.005, 0.03);
+        assert!(grid.nearest_within(&none, &[0.0; 3], 1.0).is_none());
     }
 
     #[test]
