@@ -276,7 +276,6 @@ impl<T: Debug + ZeroCopySend + Copy + Message + 'static> Input<T> {
     }
 }
 
-/// A received message's token (where it carries one), then its fields.
 /// Deliveries a writer tries before it reports a failed send.
 const DELIVERY_TRIES: u32 = 8;
 
@@ -306,6 +305,7 @@ fn deliver(
     }
 }
 
+/// A received message's token (where it carries one), then its fields.
 fn check<M: Message>(m: &M, token: u64, payload_len: usize) -> Result<(), Invalid> {
     if m.run_token().is_some_and(|t| t != token) {
         return Err(Invalid::RunToken);
