@@ -48,6 +48,7 @@ pub fn fixture() -> &'static Fixture {
                 frames_per_scene: 2,
                 noise: true,
                 sequence: false,
+                touching: false,
             },
         )
         .unwrap();

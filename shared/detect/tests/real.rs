@@ -45,6 +45,7 @@ fn generated_table_tops_are_found_whole() {
             frames_per_scene: 2,
             noise: true,
             sequence: false,
+            touching: false,
         },
     )
     .unwrap();

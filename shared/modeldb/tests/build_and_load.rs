@@ -29,6 +29,7 @@ fn synth_db(name: &str) -> (ModelDb, tempfile::TempDir) {
             frames_per_scene: 1,
             noise: false,
             sequence: false,
+            touching: false,
         },
     )
     .unwrap();

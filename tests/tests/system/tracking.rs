@@ -22,6 +22,7 @@ fn sequence() -> PathBuf {
                 frames_per_scene: 12,
                 noise: true,
                 sequence: true,
+                touching: false,
             },
         )
         .unwrap();

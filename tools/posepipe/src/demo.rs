@@ -135,6 +135,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
         frames_per_scene: 2,
         noise: true,
         sequence: false,
+        touching: false,
     };
     let s = generate(&data, &params)?;
     println!(
@@ -389,6 +390,7 @@ fn tracked_sequence(
             frames_per_scene: args.sequence_frames,
             noise: true,
             sequence: true,
+            touching: false,
         },
     )?;
     let mut rows = Vec::new();

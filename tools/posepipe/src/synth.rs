@@ -28,6 +28,10 @@ pub struct Args {
     /// `posepipe eval --track`.
     #[arg(long)]
     pub sequence: bool,
+    /// Test scenes whose objects stand against each other (1 to 4 mm apart), as on a crowded
+    /// table: for depth proposals that must split touching objects.
+    #[arg(long)]
+    pub touching: bool,
 }
 
 pub fn run(args: Args) -> anyhow::Result<ExitCode> {
@@ -41,6 +45,7 @@ pub fn run(args: Args) -> anyhow::Result<ExitCode> {
             frames_per_scene: args.frames_per_scene,
             noise: !args.no_noise,
             sequence: args.sequence,
+            touching: args.touching,
         },
     )?;
     println!(

@@ -9,6 +9,7 @@
 //! Kinect-like depth noise unless disabled). Each scene draws from its own ChaCha stream of the
 //! seed, so the output is identical for any thread count.
 
+pub mod footprint;
 pub mod raster;
 pub mod shapes;
 
@@ -43,6 +44,10 @@ pub struct SynthParams {
     /// table with a smooth bob and jitter; the last scene, of two or more, jumps halfway)
     /// instead of frames far apart.
     pub sequence: bool,
+    /// `test` scenes whose objects stand against each other: each after the first is placed
+    /// 1 to 4 mm (footprint to footprint) from one already there, as on a crowded table,
+    /// instead of a few centimetres apart at least.
+    pub touching: bool,
 }
 
 /// Frame rate of a `sequence` scene.
@@ -57,6 +62,7 @@ impl Default for SynthParams {
             frames_per_scene: 5,
             noise: true,
             sequence: false,
+            touching: false,
         }
     }
 }
@@ -146,6 +152,95 @@ fn place(x: f64, y: f64, yaw: f64) -> Matrix4<f64> {
     m[(0, 3)] = x;
     m[(1, 3)] = y;
     m
+}
+
+/// Table-top half extents objects are placed within (metres).
+const PLACE_HALF_M: [f64; 2] = [0.35, 0.22];
+
+/// The default scenes' placement: random positions whose bounding circles stay 5 mm apart, so
+/// objects may hide each other but never touch; a random yaw each.
+fn apart_placement(
+    cat: &[Object],
+    ids: &[usize],
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, Matrix4<f64>)> {
+    let mut placed: Vec<(usize, f64, f64, f64)> = Vec::new();
+    for &o in ids {
+        let r = model_radius(&cat[o].mesh);
+        for _ in 0..200 {
+            let (x, y) = (
+                rng.random_range(-PLACE_HALF_M[0]..PLACE_HALF_M[0]),
+                rng.random_range(-PLACE_HALF_M[1]..PLACE_HALF_M[1]),
+            );
+            // Footprints may come close (occlusion) but not interpenetrate.
+            if placed.iter().all(|&(_, px, py, pr)| {
+                ((x - px).powi(2) + (y - py).powi(2)).sqrt() > r + pr + 0.005
+            }) {
+                placed.push((o, x, y, r));
+                break;
+            }
+        }
+    }
+    placed
+        .iter()
+        .map(|&(o, x, y, _)| (o, place(x, y, rng.random_range(0.0..std::f64::consts::TAU))))
+        .collect()
+}
+
+/// Placement against each other (`SynthParams::touching`): the first object at random, each
+/// next one slid along a random direction from one already placed until their footprints are
+/// a random 1 to 4 mm apart, kept when it clears every other footprint by 1 mm and stays on
+/// the table. `(object, x, y, yaw)`.
+fn touching_placement(
+    cat: &[Object],
+    ids: &[usize],
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, f64, f64, f64)> {
+    let outline = |o: usize| {
+        footprint::Footprint::hull(
+            cat[o]
+                .mesh
+                .positions
+                .iter()
+                .map(|p| [p[0] as f64, p[1] as f64]),
+        )
+    };
+    let mut placed: Vec<(usize, f64, f64, f64, footprint::Footprint)> = Vec::new();
+    for &o in ids {
+        let (own, r) = (outline(o), model_radius(&cat[o].mesh));
+        for _ in 0..200 {
+            let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+            let at = if placed.is_empty() {
+                [rng.random_range(-0.15..0.15), rng.random_range(-0.1..0.1)]
+            } else {
+                let (q_id, qx, qy, _, ref q) = placed[rng.random_range(0..placed.len())];
+                let dir = rng.random_range(0.0..std::f64::consts::TAU);
+                let gap_m = rng.random_range(0.001..0.004);
+                // The footprints' gap grows along the ray once they part: bisect for it.
+                let at_t = |t: f64| [qx + t * dir.cos(), qy + t * dir.sin()];
+                let (mut lo, mut hi) = (0.0, r + model_radius(&cat[q_id].mesh) + 0.01);
+                for _ in 0..40 {
+                    let mid = 0.5 * (lo + hi);
+                    if own.placed(yaw, at_t(mid)).gap(q) < gap_m {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                at_t(hi)
+            };
+            let here = own.placed(yaw, at);
+            let on_table = (0..2).all(|k| at[k].abs() + r <= PLACE_HALF_M[k] + 0.05);
+            if on_table && placed.iter().all(|p| here.gap(&p.4) >= 0.001) {
+                placed.push((o, at[0], at[1], yaw, here));
+                break;
+            }
+        }
+    }
+    placed
+        .into_iter()
+        .map(|(o, x, y, yaw, _)| (o, x, y, yaw))
+        .collect()
 }
 
 fn model_radius(m: &TexturedMesh) -> f64 {
@@ -594,24 +689,14 @@ pub fn generate(out: &Path, params: &SynthParams) -> Result<Summary, SynthError>
                 let j = rng.random_range(i..ids.len());
                 ids.swap(i, j);
             }
-            let mut placed: Vec<(usize, f64, f64, f64)> = Vec::new();
-            for &o in &ids[..count] {
-                let r = model_radius(&cat[o].mesh);
-                for _ in 0..200 {
-                    let (x, y) = (rng.random_range(-0.35..0.35), rng.random_range(-0.22..0.22));
-                    // Footprints may come close (occlusion) but not interpenetrate.
-                    if placed.iter().all(|&(_, px, py, pr)| {
-                        ((x - px).powi(2) + (y - py).powi(2)).sqrt() > r + pr + 0.005
-                    }) {
-                        placed.push((o, x, y, r));
-                        break;
-                    }
-                }
-            }
-            let objects: Vec<(usize, Matrix4<f64>)> = placed
-                .iter()
-                .map(|&(o, x, y, _)| (o, place(x, y, rng.random_range(0.0..std::f64::consts::TAU))))
-                .collect();
+            let objects: Vec<(usize, Matrix4<f64>)> = if params.touching {
+                touching_placement(&cat, &ids[..count], &mut rng)
+                    .into_iter()
+                    .map(|(o, x, y, yaw)| (o, place(x, y, yaw)))
+                    .collect()
+            } else {
+                apart_placement(&cat, &ids[..count], &mut rng)
+            };
             let azim0 = rng.random_range(0.0..std::f64::consts::TAU);
             let jumps = params.test_scenes > 1 && s == params.test_scenes - 1;
             let shots: Vec<Shot> = if params.sequence {
@@ -673,6 +758,45 @@ mod tests {
                 (d.fixed_view::<3, 1>(0, 3).norm(), r.angle())
             })
             .collect()
+    }
+
+    #[test]
+    fn touching_objects_stand_millimetres_from_another_and_never_overlap() {
+        let cat = catalogue();
+        let ids: Vec<usize> = (0..7).collect();
+        for seed in 0..5 {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let placed = touching_placement(&cat, &ids, &mut rng);
+            assert!(placed.len() >= 5, "seed {seed}: {} placed", placed.len());
+            let prints: Vec<footprint::Footprint> = placed
+                .iter()
+                .map(|&(o, x, y, yaw)| {
+                    footprint::Footprint::hull(
+                        cat[o]
+                            .mesh
+                            .positions
+                            .iter()
+                            .map(|p| [p[0] as f64, p[1] as f64]),
+                    )
+                    .placed(yaw, [x, y])
+                })
+                .collect();
+            for (i, a) in prints.iter().enumerate() {
+                let gaps: Vec<f64> = (0..prints.len())
+                    .filter(|&j| j != i)
+                    .map(|j| a.gap(&prints[j]))
+                    .collect();
+                let nearest = gaps.iter().cloned().fold(f64::INFINITY, f64::min);
+                assert!(
+                    gaps.iter().all(|&g| g >= 0.001 - 1e-9),
+                    "seed {seed}: {gaps:?}"
+                );
+                assert!(
+                    nearest <= 0.004 + 1e-6,
+                    "seed {seed}, object {i}: {nearest}"
+                );
+            }
+        }
     }
 
     #[test]

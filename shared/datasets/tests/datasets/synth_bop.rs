@@ -50,6 +50,7 @@ fn ground_truth_matches_rendered_depth_and_boxes() {
         frames_per_scene: 2,
         noise: false,
         sequence: false,
+        touching: false,
     };
     let (_guard, dir) = generated("gt", &params);
     let ds = Dataset::open(&dir).unwrap();
@@ -138,6 +139,7 @@ fn generation_is_deterministic() {
         frames_per_scene: 1,
         noise: true,
         sequence: false,
+        touching: false,
     };
     let ((_ga, a), (_gb, b)) = (generated("det-a", &p), generated("det-b", &p));
     for rel in [
@@ -176,6 +178,7 @@ fn broken_bop_files_name_the_file_and_entry() {
         frames_per_scene: 2,
         noise: false,
         sequence: false,
+        touching: false,
     };
     let (guard, good) = generated("broken", &p);
     let edit = |name: &str, file: &str, f: &dyn Fn(String) -> String| {
