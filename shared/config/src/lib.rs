@@ -86,6 +86,10 @@
 //! top_face_gap_m = 0.03         # object, this near it
 //! support_m = 0.04              # an object's lowest points this near the surface (unless a
 //!                               # nearer object hides its bottom)
+//! attached_above_m = 0.015      # a small part this far off the surface, touching a larger
+//!                               # one, is part of it (a mug's handle)
+//! crease_arm_px = 6             # concave creases part objects standing against each other:
+//! crease_depth = 0.4            # the test's arm (0: off) and depth (over half the chord)
 //! seed = 0
 //! [prepare]                    # scene crops; left out: as the database's views were prepared
 //! # voxel_m = 0.01              # keypoint spacing (the fine cloud uses half)

@@ -73,6 +73,12 @@ pub const RANGES: &[(&str, Range)] = &[
     ("detector.depth.top_face_m", Range::In(0.0, 10.0)),
     ("detector.depth.top_face_gap_m", Range::In(0.0, 10.0)),
     ("detector.depth.support_m", METRES),
+    (
+        "detector.depth.attached_above_m",
+        Range::In(0.0, f64::INFINITY),
+    ),
+    ("detector.depth.crease_arm_px", Range::In(0.0, 256.0)),
+    ("detector.depth.crease_depth", Range::Above(0.0, 100.0)),
     ("detector.depth.seed", SEED),
     ("classifier.threads", Range::In(1.0, 256.0)),
     ("classifier.min_score", RATIO),

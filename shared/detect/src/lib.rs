@@ -12,7 +12,12 @@
 //!    the plane's inliers in plane coordinates, grown by `extent_margin_m`).
 //! 3. **Clusters.** Connected components of object pixels on the image grid (4-neighbours),
 //!    two neighbours joined when their depths differ by less than `continuity_m` (plus
-//!    `continuity_rel` of the depth: Kinect noise grows with range).
+//!    `continuity_rel` of the depth: Kinect noise grows with range). Objects standing
+//!    against each other are depth-continuous where they touch; the valley their surfaces
+//!    form there (a concave crease, which no convex object has) is taken out of the object
+//!    pixels first so that they part (`crease_arm_px`, `crease_depth`; [`crease`]). Two
+//!    touching faces that are level with each other (two boxes side by side, flush) show no
+//!    crease and stay one.
 //! 4. **Fragments joined.** Missing depth (a can's specular side, a dark label) splits one
 //!    object into pieces, and so does a surface seen at a grazing angle (a flat box's top
 //!    face parts from its front face: neighbouring pixels there differ in depth as at an
@@ -24,7 +29,10 @@
 //!    `top_face_gap_m` of it in 3-D, sitting on it (columns shared by half the narrower, rows
 //!    touching), level (its heights above the plane within `top_face_m` of each other) and
 //!    as high as the lower one's top (within `top_face_m`). An object beside, behind or in
-//!    front of another fails these.
+//!    front of another fails these. Then, once those are whole, a part held off the surface
+//!    (its lowest points `attached_above_m` above it: a mug's handle, parted from the body
+//!    by the hole) joins a part at least three times its size that it touches (3-D boxes
+//!    within `merge_gap_m`, 2-D boxes within 2 pixels) and barely enlarges (`merge_growth`).
 //! 5. **Resting on the surface.** An object stands on the plane: its lowest points (the 5th
 //!    percentile of heights) within `support_m` of it, unless its bottom edge is hidden by a
 //!    nearer object point just below it in the image (an object behind another). A piece of
@@ -39,6 +47,7 @@
 //! depth, without a plane or with nothing on it gives no proposals and says why
 //! ([`Empty`]).
 
+pub mod crease;
 pub mod plane;
 
 use std::collections::HashMap;
@@ -107,6 +116,16 @@ pub struct DetectParams {
     pub top_face_gap_m: f64,
     /// An object's lowest points lie within this height of the plane (metres).
     pub support_m: f64,
+    /// A part whose lowest points (1st percentile) are this far above the plane, touching
+    /// another part, is attached to it (a handle) when the whole stays within `merge_growth`
+    /// (metres).
+    pub attached_above_m: f64,
+    /// Concave creases (objects standing against each other): the arm of the test, pixels
+    /// to either side (even; below 2: no crease test) ...
+    pub crease_arm_px: usize,
+    /// ... and how far behind the arms' chord a pixel lies, over half the chord, to be in a
+    /// crease (0.4: surfaces turning by about 44 degrees).
+    pub crease_depth: f64,
     pub seed: u64,
 }
 
@@ -131,6 +150,9 @@ impl Default for DetectParams {
             top_face_m: 0.02,
             top_face_gap_m: 0.03,
             support_m: 0.04,
+            attached_above_m: 0.015,
+            crease_arm_px: 6,
+            crease_depth: 0.4,
             seed: 0,
         }
     }
@@ -249,6 +271,13 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
             })
         })
         .collect();
+    // Pixels in a crease between touching objects are not object points: the objects part.
+    let creased = crease::creases(f, &above, p);
+    let above: Vec<Option<[f32; 3]>> = above
+        .into_iter()
+        .zip(&creased)
+        .map(|(q, &c)| q.filter(|_| !c))
+        .collect();
     let labels = components(&above, w, h, p);
     let mut groups: HashMap<u32, Vec<u32>> = HashMap::new();
     for (i, l) in labels.iter().enumerate() {
@@ -316,6 +345,8 @@ struct Part {
     /// 5th and 95th percentile of its heights above the plane (metres).
     low_m: f64,
     high_m: f64,
+    /// 1st percentile of its heights: how near it reaches the surface (metres).
+    bottom_m: f64,
 }
 
 impl Part {
@@ -334,6 +365,7 @@ impl Part {
             (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
         }
         let n = heights.len();
+        let bottom_m = *heights.select_nth_unstable_by(n / 100, f64::total_cmp).1;
         let low_m = *heights.select_nth_unstable_by(n / 20, f64::total_cmp).1;
         let high_m = *heights
             .select_nth_unstable_by((n * 19 / 20).min(n - 1), f64::total_cmp)
@@ -350,6 +382,7 @@ impl Part {
             ],
             low_m,
             high_m,
+            bottom_m,
         }
     }
 
@@ -395,6 +428,14 @@ impl Part {
         shared * 2 >= a[2].min(b[2]) && row_gap <= 2
     }
 
+    /// Whether the 2-D boxes overlap or are at most `px` pixels apart.
+    fn adjacent(&self, o: &Part, px: i32) -> bool {
+        let [a, b] = [self.bbox, o.bbox];
+        let gap_x = (a[0].max(b[0]) - (a[0] + a[2]).min(b[0] + b[2])).max(0);
+        let gap_y = (a[1].max(b[1]) - (a[1] + a[3]).min(b[1] + b[3])).max(0);
+        gap_x <= px && gap_y <= px
+    }
+
     /// Area of the 2-D boxes' intersection over the smaller box's.
     fn overlap(&self, o: &Part) -> f64 {
         let [a, b] = [self.bbox, o.bbox];
@@ -421,12 +462,17 @@ impl Part {
         // next merge and the support test (which looks at the points again).
         self.low_m = self.low_m.min(o.low_m);
         self.high_m = self.high_m.max(o.high_m);
+        self.bottom_m = self.bottom_m.min(o.bottom_m);
         self.pixels.extend(o.pixels);
     }
 }
 
+/// The largest share of its body's pixels an attached part has (a handle is a small part of
+/// its mug; an object half hidden behind another is not).
+const ATTACHED_SHARE: f64 = 0.35;
+
 /// Joins the fragments of one object (see the crate docs, step 4) until no pair qualifies.
-fn merge_fragments(mut parts: Vec<Part>, p: &DetectParams) -> Vec<Part> {
+fn merge_fragments(parts: Vec<Part>, p: &DetectParams) -> Vec<Part> {
     let top_face_of = |top: &Part, body: &Part| {
         top.gap_m(body) <= p.top_face_gap_m
             && top.bbox[1] < body.bbox[1]
@@ -434,13 +480,32 @@ fn merge_fragments(mut parts: Vec<Part>, p: &DetectParams) -> Vec<Part> {
             && top.high_m - top.low_m <= p.top_face_m
             && (top.high_m - body.high_m).abs() <= p.top_face_m
     };
-    let one_object = |a: &Part, b: &Part| {
+    let fragments = |a: &Part, b: &Part| {
         let (side, diagonal) = a.union_m(b);
-        let fragments = a.gap_m(b) <= p.merge_gap_m
+        let pieces = a.gap_m(b) <= p.merge_gap_m
             && a.overlap(b) >= p.merge_overlap
             && diagonal <= p.merge_growth * a.diagonal_m().max(b.diagonal_m());
-        side <= p.max_size_m && (fragments || top_face_of(a, b) || top_face_of(b, a))
+        side <= p.max_size_m && (pieces || top_face_of(a, b) || top_face_of(b, a))
     };
+    // A part held off the surface (a mug's handle, parted from its body by the hole) beside
+    // a much larger part it touches and barely enlarges. Joined only once the fragments are
+    // whole: a body grown by its handle must not then reach a neighbour.
+    let attached_to = |part: &Part, body: &Part| {
+        let (side, diagonal) = part.union_m(body);
+        part.bottom_m > p.attached_above_m
+            && (part.pixels.len() as f64) <= ATTACHED_SHARE * body.pixels.len() as f64
+            && part.gap_m(body) <= p.merge_gap_m
+            && part.adjacent(body, 2)
+            && side <= p.max_size_m
+            && diagonal <= p.merge_growth * body.diagonal_m()
+    };
+    let parts = merge_while(parts, fragments);
+    merge_while(parts, |a, b| attached_to(a, b) || attached_to(b, a))
+}
+
+/// Joins pairs of `parts` for which `one_object` holds until no pair does (the first pair in
+/// order each time, so the outcome depends only on the parts' order).
+fn merge_while(mut parts: Vec<Part>, one_object: impl Fn(&Part, &Part) -> bool) -> Vec<Part> {
     let mut merged = true;
     while merged {
         merged = false;
@@ -792,6 +857,7 @@ mod tests {
             bbox,
             low_m: plane.distance(&[0.0, hi[1], 1.0]),
             high_m: plane.distance(&[0.0, lo[1], 1.0]),
+            bottom_m: plane.distance(&[0.0, hi[1], 1.0]),
         };
         let p = DetectParams::default();
         // A flat box's front face (5 cm high) and its top face seen at a grazing angle: the
@@ -803,6 +869,57 @@ mod tests {
         let front = part([100, 220, 80, 25], [0.0, 0.25, 1.2], [0.16, 0.3, 1.21]);
         let tall = part([130, 120, 20, 100], [0.05, 0.12, 1.22], [0.08, 0.3, 1.25]);
         assert_eq!(merge_fragments(vec![front, tall], &p).len(), 2);
+    }
+
+    #[test]
+    fn objects_standing_against_each_other_part_at_their_crease() {
+        // Two boxes side by side, touching: the right one 1.5 cm further back (a step in depth
+        // the continuity rule joins) and 5 cm lower (its top face meets the left's front).
+        let boxes = [
+            ([-0.1, 0.1, 1.0], [0.0, 0.3, 1.1]),
+            ([0.0, 0.15, 1.015], [0.1, 0.3, 1.1]),
+        ];
+        let depth = render(Some(0.3), None, &boxes);
+        let det = propose(&frame(&depth), &DetectParams::default());
+        let found = boxes_of(&det);
+        assert_eq!(found.len(), 2, "{found:?}");
+        // Each about its own box: the left one ends, the right one starts, at the column of
+        // x = 0 (319.5).
+        let (left, right) = if found[0][0] < found[1][0] {
+            (found[0], found[1])
+        } else {
+            (found[1], found[0])
+        };
+        assert!((left[0] + left[2] - 320).abs() <= 3, "{found:?}");
+        assert!((right[0] - 320).abs() <= 3, "{found:?}");
+        // Without the crease test they are one.
+        let no_creases = DetectParams {
+            crease_arm_px: 0,
+            ..DetectParams::default()
+        };
+        assert_eq!(propose(&frame(&depth), &no_creases).proposals.len(), 1);
+    }
+
+    #[test]
+    fn a_handle_off_the_table_joins_its_body_but_an_object_beside_does_not() {
+        // A body and, beside it and 4 cm behind its front, a small part 2 cm above the table
+        // (a handle: its hole parts it from the body in depth).
+        let body = ([-0.1, 0.1, 1.0], [0.0, 0.3, 1.1]);
+        let handle = ([0.0, 0.2, 1.04], [0.03, 0.28, 1.06]);
+        let depth = render(Some(0.3), None, &[body, handle]);
+        let found = boxes_of(&propose(&frame(&depth), &DetectParams::default()));
+        assert_eq!(found.len(), 1, "{found:?}");
+        assert!(found[0][0] + found[0][2] > 330, "{found:?}");
+        let apart = DetectParams {
+            attached_above_m: f64::INFINITY,
+            ..DetectParams::default()
+        };
+        assert_eq!(propose(&frame(&depth), &apart).proposals.len(), 2);
+        // The same part standing on the table is an object of its own.
+        let beside = ([0.0, 0.2, 1.04], [0.03, 0.3, 1.06]);
+        let depth = render(Some(0.3), None, &[body, beside]);
+        let found = boxes_of(&propose(&frame(&depth), &DetectParams::default()));
+        assert_eq!(found.len(), 2, "{found:?}");
     }
 
     #[test]
