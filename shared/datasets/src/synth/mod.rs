@@ -196,18 +196,9 @@ fn touching_placement(
     ids: &[usize],
     rng: &mut ChaCha8Rng,
 ) -> Vec<(usize, f64, f64, f64)> {
-    let outline = |o: usize| {
-        footprint::Footprint::hull(
-            cat[o]
-                .mesh
-                .positions
-                .iter()
-                .map(|p| [p[0] as f64, p[1] as f64]),
-        )
-    };
     let mut placed: Vec<(usize, f64, f64, f64, footprint::Footprint)> = Vec::new();
     for &o in ids {
-        let (own, r) = (outline(o), model_radius(&cat[o].mesh));
+        let (own, r) = (footprint_of(&cat[o].mesh), model_radius(&cat[o].mesh));
         for _ in 0..200 {
             let yaw = rng.random_range(0.0..std::f64::consts::TAU);
             let at = if placed.is_empty() {
@@ -241,6 +232,11 @@ fn touching_placement(
         .into_iter()
         .map(|(o, x, y, yaw, _)| (o, x, y, yaw))
         .collect()
+}
+
+/// The mesh's footprint on the table in its own frame (z up).
+fn footprint_of(m: &TexturedMesh) -> footprint::Footprint {
+    footprint::Footprint::hull(m.positions.iter().map(|p| [p[0] as f64, p[1] as f64]))
 }
 
 fn model_radius(m: &TexturedMesh) -> f64 {
@@ -770,16 +766,7 @@ mod tests {
             assert!(placed.len() >= 5, "seed {seed}: {} placed", placed.len());
             let prints: Vec<footprint::Footprint> = placed
                 .iter()
-                .map(|&(o, x, y, yaw)| {
-                    footprint::Footprint::hull(
-                        cat[o]
-                            .mesh
-                            .positions
-                            .iter()
-                            .map(|p| [p[0] as f64, p[1] as f64]),
-                    )
-                    .placed(yaw, [x, y])
-                })
+                .map(|&(o, x, y, yaw)| footprint_of(&cat[o].mesh).placed(yaw, [x, y]))
                 .collect();
             for (i, a) in prints.iter().enumerate() {
                 let gaps: Vec<f64> = (0..prints.len())
