@@ -4,9 +4,10 @@
 //! object points so that they part.
 //!
 //! The test, per object pixel and per image direction (row, column and both diagonals): the
-//! points `crease_arm_px` pixels to either side, `L` and `R`, reached by a depth-continuous
-//! walk, and the pixel's own point `C`, all from smoothed depth (Kinect noise would otherwise
-//! make every surface look creased).
+//! points `crease_arm_px` pixels to either side, `L` and `R`, reached over object points
+//! whose depths stay within two continuity steps of the pixel's, and the pixel's own point
+//! `C`, all from smoothed depth (Kinect noise would otherwise make every surface look
+//! creased).
 //! `C` is in a valley when it lies behind the chord `LR` (away from the camera) by more than
 //! `crease_depth` times half the chord: for two planes meeting at an angle, a turn of about
 //! 2·atan(crease_depth) between them. Convex edges (a box's corners) lie in front of their
@@ -15,6 +16,9 @@
 use rayon::prelude::*;
 
 use crate::{DepthFrame, DetectParams};
+
+/// How far in depth an arm may reach from its pixel, in continuity steps.
+const ARM_REACH: f64 = 2.0;
 
 /// Whether two depths are one surface under the continuity rule.
 #[inline]
@@ -77,21 +81,23 @@ pub fn creases(f: &DepthFrame, above: &[Option<[f32; 3]>], p: &DetectParams) -> 
             f.intrinsics.unproject(x as f32 + 0.5, y as f32 + 0.5, d)
         })
     };
-    // The block `arm` steps from (x, y) along (dx, dy), if every step is depth-continuous
-    // (an arm across an occluding edge tests nothing).
+    // The block `arm` steps from (x, y) along (dx, dy), if every block on the way has depth
+    // within `ARM_REACH` continuity steps of the centre's: an arm across an occluding edge
+    // tests nothing, one down a side seen at a grazing angle (steps beyond the continuity
+    // rule, into the valley at its foot) still does.
     let walk = |x: usize, y: usize, dx: isize, dy: isize| -> Option<usize> {
         let (mut cx, mut cy) = (x as isize, y as isize);
-        let mut last = smooth[y * bw + x]?;
+        let centre = smooth[y * bw + x]?;
         for _ in 0..arm {
             (cx, cy) = (cx + dx, cy + dy);
             if cx < 0 || cy < 0 || cx >= bw as isize || cy >= bh as isize {
                 return None;
             }
             let d = smooth[cy as usize * bw + cx as usize]?;
-            if !continuous(d, last, p) {
+            let step = p.continuity_m + p.continuity_rel * d as f64;
+            if ((d - centre).abs() as f64) > ARM_REACH * step {
                 return None;
             }
-            last = d;
         }
         Some(cy as usize * bw + cx as usize)
     };
