@@ -20,12 +20,6 @@ use crate::{DepthFrame, DetectParams};
 /// How far in depth an arm may reach from its pixel, in continuity steps.
 const ARM_REACH: f64 = 2.0;
 
-/// Whether two depths are one surface under the continuity rule.
-#[inline]
-fn continuous(a: f32, b: f32, p: &DetectParams) -> bool {
-    ((a - b).abs() as f64) < p.continuity_m + p.continuity_rel * a.max(b) as f64
-}
-
 /// Per pixel: whether it lies in a concave crease between object points (`above`).
 ///
 /// The test runs on 2 x 2 blocks (a quarter of the work; a crease is two pixels wide): a
@@ -54,7 +48,7 @@ pub fn creases(f: &DepthFrame, above: &[Option<[f32; 3]>], p: &DetectParams) -> 
             for z in zs.into_iter().flatten() {
                 (lo, hi, sum, n) = (lo.min(z), hi.max(z), sum + z, n + 1);
             }
-            (n > 0 && continuous(lo, hi, p)).then(|| sum / n as f32)
+            (n > 0 && p.continuous(lo, hi)).then(|| sum / n as f32)
         })
         .collect();
     let smooth: Vec<Option<f32>> = (0..bw * bh)
@@ -66,7 +60,7 @@ pub fn creases(f: &DepthFrame, above: &[Option<[f32; 3]>], p: &DetectParams) -> 
             let (mut sum, mut n) = (0.0, 0);
             for r in y.saturating_sub(1)..(y + 2).min(bh) {
                 for c in x.saturating_sub(1)..(x + 2).min(bw) {
-                    if let Some(z) = block[r * bw + c].filter(|&z| continuous(z, centre, p)) {
+                    if let Some(z) = block[r * bw + c].filter(|&z| p.continuous(z, centre)) {
                         (sum, n) = (sum + z, n + 1);
                     }
                 }
@@ -94,7 +88,7 @@ pub fn creases(f: &DepthFrame, above: &[Option<[f32; 3]>], p: &DetectParams) -> 
                 return None;
             }
             let d = smooth[cy as usize * bw + cx as usize]?;
-            let step = p.continuity_m + p.continuity_rel * d as f64;
+            let step = p.continuity_step_m(d as f64);
             if ((d - centre).abs() as f64) > ARM_REACH * step {
                 return None;
             }

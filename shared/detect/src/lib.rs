@@ -129,6 +129,19 @@ pub struct DetectParams {
     pub seed: u64,
 }
 
+impl DetectParams {
+    /// The largest depth difference (metres) of two neighbouring points of one surface at
+    /// depth `z_m`: the continuity rule of step 3.
+    pub fn continuity_step_m(&self, z_m: f64) -> f64 {
+        self.continuity_m + self.continuity_rel * z_m
+    }
+
+    /// Whether two depths (metres) are one surface under the continuity rule.
+    pub(crate) fn continuous(&self, a: f32, b: f32) -> bool {
+        ((a - b).abs() as f64) < self.continuity_step_m(a.max(b) as f64)
+    }
+}
+
 impl Default for DetectParams {
     fn default() -> Self {
         DetectParams {
@@ -563,7 +576,7 @@ fn supported(
         .enumerate()
         .filter_map(|(c, b)| b.map(|(y, z)| (x0 + c, y, z)))
         .filter(|&(x, y, z)| {
-            let step = p.continuity_m + p.continuity_rel * z as f64;
+            let step = p.continuity_step_m(z as f64);
             (y + 1..(y + 5).min(h)).any(|r| {
                 let j = r * w + x;
                 !own.contains(&labels[j]) && above[j].is_some_and(|q| ((z - q[2]) as f64) > step)
@@ -607,7 +620,7 @@ fn down_to_surface(
             let j = r * w + x;
             let Some(q) = point(f, j) else { break };
             let d = plane.distance(&q);
-            let step = p.continuity_m + p.continuity_rel * q[2] as f64;
+            let step = p.continuity_step_m(q[2] as f64);
             if labels[j] != u32::MAX
                 || d > p.margin_m
                 || d < 0.002
@@ -640,10 +653,7 @@ fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) 
         }
         i
     }
-    let joined = |a: &[f32; 3], b: &[f32; 3]| {
-        let z = a[2].max(b[2]) as f64;
-        ((a[2] - b[2]).abs() as f64) < p.continuity_m + p.continuity_rel * z
-    };
+    let joined = |a: &[f32; 3], b: &[f32; 3]| p.continuous(a[2], b[2]);
     for r in 0..h {
         for c in 0..w {
             let i = r * w + c;
