@@ -90,6 +90,8 @@
 //!                               # one, is part of it (a mug's handle)
 //! crease_arm_px = 6             # concave creases part objects standing against each other:
 //! crease_depth = 0.4            # the test's arm (0: off) and depth (over half the chord)
+//! bridge_px = 2                 # near a crease, strips up to twice this wide join nothing
+//!                               # (the gaps of a crease found in part; 0: off)
 //! seed = 0
 //! [prepare]                    # scene crops; left out: as the database's views were prepared
 //! # voxel_m = 0.01              # keypoint spacing (the fine cloud uses half)

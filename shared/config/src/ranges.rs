@@ -79,6 +79,7 @@ pub const RANGES: &[(&str, Range)] = &[
     ),
     ("detector.depth.crease_arm_px", Range::In(0.0, 256.0)),
     ("detector.depth.crease_depth", Range::Above(0.0, 100.0)),
+    ("detector.depth.bridge_px", Range::In(0.0, 64.0)),
     ("detector.depth.seed", SEED),
     ("classifier.threads", Range::In(1.0, 256.0)),
     ("classifier.min_score", RATIO),

@@ -15,9 +15,13 @@
 //!    `continuity_rel` of the depth: Kinect noise grows with range). Objects standing
 //!    against each other are depth-continuous where they touch; the valley their surfaces
 //!    form there (a concave crease, which no convex object has) is taken out of the object
-//!    pixels first so that they part (`crease_arm_px`, `crease_depth`; [`crease`]). Two
-//!    touching faces that are level with each other (two boxes side by side, flush) show no
-//!    crease and stay one.
+//!    pixels first so that they part (`crease_arm_px`, `crease_depth`; [`crease`]). Where
+//!    the crease was found in part, its gaps leave the two joined by strips a few pixels
+//!    wide; near a crease, strips narrower than twice `bridge_px` join nothing (an opening
+//!    of the mask there, every pixel then grown back to the part it continues; two parts so
+//!    parted that together are within `merge_growth` of the larger are one again;
+//!    [`bridge`]). Two touching faces that are level with each other (two boxes side by
+//!    side, flush) show no crease and stay one.
 //! 4. **Fragments joined.** Missing depth (a can's specular side, a dark label) splits one
 //!    object into pieces, and so does a surface seen at a grazing angle (a flat box's top
 //!    face parts from its front face: neighbouring pixels there differ in depth as at an
@@ -47,6 +51,7 @@
 //! depth, without a plane or with nothing on it gives no proposals and says why
 //! ([`Empty`]).
 
+pub mod bridge;
 pub mod crease;
 pub mod plane;
 
@@ -126,6 +131,9 @@ pub struct DetectParams {
     /// ... and how far behind the arms' chord a pixel lies, over half the chord, to be in a
     /// crease (0.4: surfaces turning by about 44 degrees).
     pub crease_depth: f64,
+    /// Near a crease, strips this narrow (pixels on either side of their middle; 0: none)
+    /// join nothing to anything: the bridges a crease found with gaps leaves.
+    pub bridge_px: usize,
     pub seed: u64,
 }
 
@@ -166,6 +174,7 @@ impl Default for DetectParams {
             attached_above_m: 0.015,
             crease_arm_px: 6,
             crease_depth: 0.4,
+            bridge_px: 2,
             seed: 0,
         }
     }
@@ -291,7 +300,7 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
         .zip(&creased)
         .map(|(q, &c)| q.filter(|_| !c))
         .collect();
-    let labels = components(&above, w, h, p);
+    let labels = bridge::labels(&above, &creased, w, h, p);
     let mut groups: HashMap<u32, Vec<u32>> = HashMap::new();
     for (i, l) in labels.iter().enumerate() {
         if *l != u32::MAX {
@@ -642,9 +651,17 @@ fn down_to_surface(
     part.pixels.extend(added);
 }
 
-/// Connected components of the object pixels (label per pixel, `u32::MAX` for none): union
-/// of 4-neighbours whose depths agree within the continuity threshold.
-fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) -> Vec<u32> {
+/// Connected components of the object pixels that `include` keeps (label per pixel,
+/// `u32::MAX` for none): union of 4-neighbours whose depths agree within the continuity
+/// threshold. With each label (a pixel index), its component's size (by pixel index).
+fn components(
+    above: &[Option<[f32; 3]>],
+    w: usize,
+    h: usize,
+    p: &DetectParams,
+    include: impl Fn(usize) -> bool,
+) -> (Vec<u32>, Vec<u32>) {
+    let point = |i: usize| above[i].filter(|_| include(i));
     let mut parent: Vec<u32> = (0..(w * h) as u32).collect();
     fn find(parent: &mut [u32], mut i: u32) -> u32 {
         while parent[i as usize] != i {
@@ -657,12 +674,12 @@ fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) 
     for r in 0..h {
         for c in 0..w {
             let i = r * w + c;
-            let Some(a) = above[i] else { continue };
+            let Some(a) = point(i) else { continue };
             for j in [(c + 1 < w).then(|| i + 1), (r + 1 < h).then(|| i + w)]
                 .into_iter()
                 .flatten()
             {
-                if let Some(b) = above[j] {
+                if let Some(b) = point(j) {
                     if joined(&a, &b) {
                         let (ra, rb) = (find(&mut parent, i as u32), find(&mut parent, j as u32));
                         if ra != rb {
@@ -675,15 +692,19 @@ fn components(above: &[Option<[f32; 3]>], w: usize, h: usize, p: &DetectParams) 
             }
         }
     }
-    (0..w * h)
+    let mut sizes = vec![0u32; w * h];
+    let labels = (0..w * h)
         .map(|i| {
-            if above[i].is_some() {
-                find(&mut parent, i as u32)
+            if point(i).is_some() {
+                let l = find(&mut parent, i as u32);
+                sizes[l as usize] += 1;
+                l
             } else {
                 u32::MAX
             }
         })
-        .collect()
+        .collect();
+    (labels, sizes)
 }
 
 #[cfg(test)]
