@@ -5,29 +5,29 @@
 //! a depth jump, the image's border) are held out while the components are found, the
 //! cores under `min_points` are dropped, and every held-out pixel then joins the core it
 //! continues in depth (grown back step by step). A strip narrower than twice `bridge_px`
-//! has no core of its own and so joins nothing to anything. Two parts so parted that
-//! together are barely larger than the larger (the fragments' `merge_growth`) are one
-//! object again. Away from creases the mask is not touched (a mug's handle stays with its
-//! mug).
+//! has no core of its own and so joins nothing to anything. Two parts so parted are one
+//! object again when one could not be an object alone or together they are barely larger
+//! than the larger (`rejoin`). Away from creases the mask is not touched (a mug's handle
+//! stays with its mug).
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use rayon::prelude::*;
 
-use crate::{components, DetectParams};
+use crate::{components, DetectParams, Part};
 
 /// Component labels of the object points `above` (see [`crate::components`]), with the
-/// bridges near the `creased` pixels broken.
+/// bridges near the `creased` pixels broken, and the pairs of labels so parted.
 pub(crate) fn labels(
     above: &[Option<[f32; 3]>],
     creased: &[bool],
     w: usize,
     h: usize,
     p: &DetectParams,
-) -> Vec<u32> {
+) -> (Vec<u32>, Vec<(u32, u32)>) {
     let r = p.bridge_px;
     if r == 0 {
-        return components(above, w, h, p, |_| true).0;
+        return (components(above, w, h, p, |_| true).0, Vec::new());
     }
     // On 2 x 2 blocks (as the creases are found): the blocks within `crease_arm_px + r`
     // of a crease's, and of those the ones within `r` of an edge (no object point, the
@@ -41,7 +41,7 @@ pub(crate) fn labels(
         .filter_map(|(i, &c)| c.then_some(i))
         .collect();
     if crease_pixels.is_empty() {
-        return components(above, w, h, p, |_| true).0;
+        return (components(above, w, h, p, |_| true).0, Vec::new());
     }
     // The blocks near a crease, marked window by window from the crease's blocks (few:
     // the work follows the creases, not the image).
@@ -153,25 +153,21 @@ pub(crate) fn labels(
             flood(above, &mut labels, w, h, p, &mut queue);
         }
     }
-    rejoin(above, &mut labels, &free, w, h, p);
-    labels
+    let pairs = parted(above, &labels, &free, w, h, p);
+    (labels, pairs)
 }
 
-/// Two parts the opening parted are one object again when together they are barely
-/// larger than the larger of them (the 3-D box's diagonal within `merge_growth`): an
-/// object's own part in front of it (a mug's handle facing the camera, creased on both
-/// sides) leaves two narrow strips beside it that the opening cuts too.
-fn rejoin(
+/// The pairs of labels the opening parted: a free pixel beside a pixel of another label,
+/// continuous in depth (ascending).
+fn parted(
     above: &[Option<[f32; 3]>],
-    labels: &mut [u32],
+    labels: &[u32],
     free: &[usize],
     w: usize,
     h: usize,
     p: &DetectParams,
-) {
-    // Each pair parted, and a pixel of each label.
-    let mut pairs: BTreeSet<(u32, u32)> = BTreeSet::new();
-    let mut pixel_of: BTreeMap<u32, usize> = BTreeMap::new();
+) -> Vec<(u32, u32)> {
+    let mut pairs = BTreeSet::new();
     for &i in free {
         let (l, z) = (
             labels[i],
@@ -181,65 +177,62 @@ fn rejoin(
             let m = labels[j];
             if m != NONE && m != l && above[j].is_some_and(|q| p.continuous(z, q[2])) {
                 pairs.insert((l.min(m), l.max(m)));
-                pixel_of.entry(l).or_insert(i);
-                pixel_of.entry(m).or_insert(j);
             }
         }
     }
-    if pairs.is_empty() {
-        return;
-    }
-    // The 3-D box of each such label, by a flood over its pixels.
-    let mut seen = vec![false; w * h];
-    let mut boxes: BTreeMap<u32, ([f32; 3], [f32; 3])> = BTreeMap::new();
-    for (&l, &start) in &pixel_of {
-        let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
-        let mut stack = vec![start];
-        seen[start] = true;
-        while let Some(i) = stack.pop() {
-            let q = above[i].expect("labelled pixels are object points");
-            for k in 0..3 {
-                (lo[k], hi[k]) = (lo[k].min(q[k]), hi[k].max(q[k]));
-            }
-            for j in neighbours(w, h, i) {
-                if !seen[j] && labels[j] == l {
-                    seen[j] = true;
-                    stack.push(j);
-                }
-            }
+    pairs.into_iter().collect()
+}
+
+/// Joins again two parts the opening parted (`parted`, by label; `parts` with their labels,
+/// in order) that are one object: one of them could not be an object alone (not
+/// `supported`: it neither rests on the surface nor has its bottom hidden by a nearer
+/// object; a flashlight's head on its body, the step between them creased), or both
+/// together are barely larger than the larger (the 3-D box's diagonal within
+/// `merge_growth`: a mug's handle facing the camera, creased on both sides, leaves two
+/// narrow strips beside it that the opening cuts too).
+pub(crate) fn rejoin(
+    parts: Vec<(u32, Part)>,
+    parted: &[(u32, u32)],
+    p: &DetectParams,
+    supported: impl Fn(&Part) -> bool,
+) -> Vec<Part> {
+    let index: BTreeMap<u32, usize> = parts
+        .iter()
+        .enumerate()
+        .map(|(k, (l, _))| (*l, k))
+        .collect();
+    let mut slots: Vec<Option<Part>> = parts.into_iter().map(|(_, part)| Some(part)).collect();
+    let mut into: Vec<usize> = (0..slots.len()).collect();
+    let root = |mut k: usize, into: &[usize]| {
+        while into[k] != k {
+            k = into[k];
         }
-        boxes.insert(l, (lo, hi));
-    }
-    let diagonal = |lo: [f32; 3], hi: [f32; 3]| {
-        (0..3)
-            .map(|k| ((hi[k] - lo[k]) as f64).powi(2))
-            .sum::<f64>()
-            .sqrt()
+        k
     };
-    let mut into: BTreeMap<u32, u32> = BTreeMap::new();
-    let root = |mut l: u32, into: &BTreeMap<u32, u32>| {
-        while let Some(&n) = into.get(&l) {
-            l = n;
+    for (a, b) in parted {
+        let (Some(&a), Some(&b)) = (index.get(a), index.get(b)) else {
+            continue;
+        };
+        let (a, b) = (root(a, &into), root(b, &into));
+        let (a, b) = (a.min(b), a.max(b));
+        if a == b {
+            continue;
         }
-        l
-    };
-    for &(a, b) in &pairs {
-        let ((alo, ahi), (blo, bhi)) = (boxes[&a], boxes[&b]);
-        let lo = [0, 1, 2].map(|k| alo[k].min(blo[k]));
-        let hi = [0, 1, 2].map(|k| ahi[k].max(bhi[k]));
-        let larger = diagonal(alo, ahi).max(diagonal(blo, bhi));
-        if diagonal(lo, hi) <= p.merge_growth * larger {
-            let (ra, rb) = (root(a, &into), root(b, &into));
-            if ra != rb {
-                into.insert(ra.max(rb), ra.min(rb));
-            }
+        let (pa, pb) = (
+            slots[a].as_ref().expect("a root"),
+            slots[b].as_ref().expect("a root"),
+        );
+        let (_, diagonal) = pa.union_m(pb);
+        let one = diagonal <= p.merge_growth * pa.diagonal_m().max(pb.diagonal_m())
+            || !supported(pa)
+            || !supported(pb);
+        if one {
+            let pb = slots[b].take().expect("a root");
+            slots[a].as_mut().expect("a root").absorb(pb);
+            into[b] = a;
         }
     }
-    if !into.is_empty() {
-        for l in labels.iter_mut().filter(|l| **l != NONE) {
-            *l = root(*l, &into);
-        }
-    }
+    slots.into_iter().flatten().collect()
 }
 
 const NONE: u32 = u32::MAX;
@@ -281,6 +274,7 @@ fn neighbours(w: usize, h: usize, i: usize) -> impl Iterator<Item = usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Plane;
 
     const W: usize = 120;
     const H: usize = 80;
@@ -313,24 +307,46 @@ mod tests {
         }
     }
 
-    #[test]
-    fn a_gap_in_a_crease_joins_nothing_but_a_thin_part_away_from_it_stays() {
-        // Two level faces (8 x 12 cm), parted by a crease down column 60 but for a gap of
-        // three rows (a bridge); the left one has a strip two pixels wide hanging off its
-        // far side (a handle), away from the crease.
+    fn params() -> DetectParams {
+        DetectParams {
+            min_points: 50,
+            ..DetectParams::default()
+        }
+    }
+
+    /// Two level faces (8 x 12 cm) parted by a crease down column 60 but for a gap of three
+    /// rows (a bridge); the left one has a strip two pixels wide hanging off its far side
+    /// (a handle), away from the crease.
+    fn two_faces() -> (Vec<Option<[f32; 3]>>, Vec<bool>) {
         let mut above = vec![None; W * H];
         let mut creased = vec![false; W * H];
         surface(&mut above, 20..100, 10..70, |_| 1.0);
         surface(&mut above, 5..20, 30..32, |_| 1.0);
         crease(&mut above, &mut creased, 60, 10..38);
         crease(&mut above, &mut creased, 60, 41..70);
-        let p = DetectParams {
-            min_points: 50,
-            ..DetectParams::default()
-        };
-        let got = labels(&above, &creased, W, H, &p);
+        (above, creased)
+    }
+
+    /// `labels`' parts, as `propose` makes them (a table 1 cm under the lowest row).
+    fn parts_of(above: &[Option<[f32; 3]>], labels: &[u32]) -> Vec<(u32, Part)> {
+        let mut groups: BTreeMap<u32, Vec<u32>> = BTreeMap::new();
+        for (i, &l) in labels.iter().enumerate().filter(|(_, &l)| l != NONE) {
+            groups.entry(l).or_default().push(i as u32);
+        }
+        let plane = Plane::horizontal(0.07);
+        groups
+            .into_iter()
+            .map(|(l, pixels)| (l, Part::new(pixels, above, W, &plane)))
+            .collect()
+    }
+
+    #[test]
+    fn a_gap_in_a_crease_joins_nothing_but_a_thin_part_away_from_it_stays() {
+        let (above, creased) = two_faces();
+        let (got, parted) = labels(&above, &creased, W, H, &params());
         let (left, right) = (got[40 * W + 30], got[40 * W + 90]);
         assert_ne!(left, right);
+        assert_eq!(parted, vec![(left.min(right), left.max(right))]);
         for (i, q) in above.iter().enumerate() {
             if q.is_some() {
                 let x = i % W;
@@ -346,9 +362,28 @@ mod tests {
             }
         }
         // Without the opening the bridge joins them.
-        let off = DetectParams { bridge_px: 0, ..p };
-        let joined = labels(&above, &creased, W, H, &off);
+        let off = DetectParams {
+            bridge_px: 0,
+            ..params()
+        };
+        let (joined, none) = labels(&above, &creased, W, H, &off);
         assert_eq!(joined[40 * W + 30], joined[40 * W + 90]);
+        assert!(none.is_empty());
+    }
+
+    #[test]
+    fn parted_objects_stay_apart_unless_one_cannot_stand_alone() {
+        let (above, creased) = two_faces();
+        let (got, parted) = labels(&above, &creased, W, H, &params());
+        // Together 1.4 times the larger's diagonal, both standing: two objects.
+        let both = rejoin(parts_of(&above, &got), &parted, &params(), |_| true);
+        assert_eq!(both.len(), 2);
+        // The right one neither rests on the surface nor is hidden: part of the left one.
+        let right = |part: &Part| part.pixels.contains(&((40 * W + 90) as u32));
+        let one = rejoin(parts_of(&above, &got), &parted, &params(), |part| {
+            !right(part)
+        });
+        assert_eq!(one.len(), 1);
     }
 
     #[test]
@@ -364,15 +399,13 @@ mod tests {
         });
         crease(&mut above, &mut creased, 57, 13..68);
         crease(&mut above, &mut creased, 63, 13..68);
-        let p = DetectParams {
-            min_points: 50,
-            ..DetectParams::default()
-        };
-        let got = labels(&above, &creased, W, H, &p);
-        let one = got[40 * W + 45];
-        assert!(above
-            .iter()
-            .zip(&got)
-            .all(|(q, &l)| q.is_none() || l == one));
+        let (got, parted) = labels(&above, &creased, W, H, &params());
+        assert!(!parted.is_empty());
+        let parts = parts_of(&above, &got);
+        assert!(parts.len() >= 2);
+        let whole = rejoin(parts, &parted, &params(), |_| true);
+        assert_eq!(whole.len(), 1);
+        let points = above.iter().filter(|q| q.is_some()).count();
+        assert_eq!(whole[0].pixels.len(), points);
     }
 }

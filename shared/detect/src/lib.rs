@@ -19,9 +19,10 @@
 //!    the crease was found in part, its gaps leave the two joined by strips a few pixels
 //!    wide; near a crease, strips narrower than twice `bridge_px` join nothing (an opening
 //!    of the mask there, every pixel then grown back to the part it continues; two parts so
-//!    parted that together are within `merge_growth` of the larger are one again;
-//!    [`bridge`]). Two touching faces that are level with each other (two boxes side by
-//!    side, flush) show no crease and stay one.
+//!    parted are one again when one of them is not resting on the surface as step 5 says
+//!    or together they are within `merge_growth` of the larger; [`bridge`]). Two touching
+//!    faces that are level with each other (two boxes side by side, flush) show no crease
+//!    and stay one.
 //! 4. **Fragments joined.** Missing depth (a can's specular side, a dark label) splits one
 //!    object into pieces, and so does a surface seen at a grazing angle (a flat box's top
 //!    face parts from its front face: neighbouring pixels there differ in depth as at an
@@ -300,7 +301,7 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
         .zip(&creased)
         .map(|(q, &c)| q.filter(|_| !c))
         .collect();
-    let labels = bridge::labels(&above, &creased, w, h, p);
+    let (labels, parted) = bridge::labels(&above, &creased, w, h, p);
     let mut groups: HashMap<u32, Vec<u32>> = HashMap::new();
     for (i, l) in labels.iter().enumerate() {
         if *l != u32::MAX {
@@ -309,13 +310,16 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
     }
     // Pieces too small to matter alone or as a fragment are left out before the pairwise
     // merge (a frame has thousands of specks).
-    let mut parts: Vec<Part> = groups
-        .into_values()
-        .filter(|px| px.len() >= p.min_points / 8)
-        .map(|pixels| Part::new(pixels, &above, w, &plane))
+    let mut parts: Vec<(u32, Part)> = groups
+        .into_iter()
+        .filter(|(_, px)| px.len() >= p.min_points / 8)
+        .map(|(l, pixels)| (l, Part::new(pixels, &above, w, &plane)))
         .collect();
     // Ascending first pixel: the merge order, and so its outcome, never depends on hashing.
-    parts.sort_by_key(|part| part.pixels[0]);
+    parts.sort_by_key(|(_, part)| part.pixels[0]);
+    let parts = bridge::rejoin(parts, &parted, p, |part| {
+        supported(part, &plane, &above, &labels, w, h, p)
+    });
     let parts = merge_fragments(parts, p);
     let mut proposals: Vec<Proposal> = parts
         .into_iter()
