@@ -30,7 +30,9 @@
 //!    `merge_gap_m` (pieces of one surface), they overlap in the image (by at least
 //!    `merge_overlap` of the smaller box) and together are at most `merge_growth` times the
 //!    larger's size (the diagonal of the 3-D box: two objects at right angles share a
-//!    largest side); or the upper one in the image is a top face of the lower: within
+//!    largest side), unless both rest on the surface and meet across a depth jump at their
+//!    sides (one stands in front of the other: a turned object's 3-D box can hold a smaller
+//!    one's before it); or the upper one in the image is a top face of the lower: within
 //!    `top_face_gap_m` of it in 3-D, sitting on it (columns shared by half the narrower, rows
 //!    touching), level (its heights above the plane within `top_face_m` of each other) and
 //!    as high as the lower one's top (within `top_face_m`). An object beside, behind or in
@@ -320,7 +322,9 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
     let parts = bridge::rejoin(parts, &parted, p, |part| {
         supported(part, &plane, &above, &labels, w, h, p)
     });
-    let parts = merge_fragments(parts, p);
+    let mut parts = parts;
+    let outlines = Outlines::of(&mut parts, &above, w, p);
+    let parts = merge_fragments(parts, p, &outlines);
     let mut proposals: Vec<Proposal> = parts
         .into_iter()
         .filter(|part| part.pixels.len() >= p.min_points)
@@ -373,6 +377,8 @@ struct Part {
     high_m: f64,
     /// 1st percentile of its heights: how near it reaches the surface (metres).
     bottom_m: f64,
+    /// The frame's parts (before the fragments are joined) it is made of: see [`Outlines`].
+    ids: Vec<u32>,
 }
 
 impl Part {
@@ -409,6 +415,7 @@ impl Part {
             low_m,
             high_m,
             bottom_m,
+            ids: Vec::new(),
         }
     }
 
@@ -490,6 +497,7 @@ impl Part {
         self.high_m = self.high_m.max(o.high_m);
         self.bottom_m = self.bottom_m.min(o.bottom_m);
         self.pixels.extend(o.pixels);
+        self.ids.extend(o.ids);
     }
 }
 
@@ -497,8 +505,67 @@ impl Part {
 /// its mug; an object half hidden behind another is not).
 const ATTACHED_SHARE: f64 = 0.35;
 
+/// How long a stretch of outline two parts meet along across a depth jump, in the smaller
+/// one's sides (the square root of its pixels), makes one stand in front of the other.
+const OCCLUDING_SHARE: f64 = 0.2;
+
+/// Where the frame's parts meet in the image across a depth jump at their sides: an object
+/// standing in front of another meets it so down both its sides, where the pieces of one
+/// object parted by missing depth meet across pixels with no depth, and a part of an object
+/// seen over another part of it (a bowl's front rim over its inside, a cap's crown over its
+/// brim) meets it along the top of its outline.
+struct Outlines {
+    /// Per pair of part ids (ascending): pixels side by side in a row, one in each, whose
+    /// depths jump.
+    jumps: HashMap<(u32, u32), u32>,
+}
+
+impl Outlines {
+    /// Numbers `parts` (their `ids`) and counts their jumps.
+    fn of(parts: &mut [Part], above: &[Option<[f32; 3]>], w: usize, p: &DetectParams) -> Outlines {
+        let mut owner = vec![u32::MAX; above.len()];
+        for (k, part) in parts.iter_mut().enumerate() {
+            part.ids = vec![k as u32];
+            for &i in &part.pixels {
+                owner[i as usize] = k as u32;
+            }
+        }
+        let mut jumps: HashMap<(u32, u32), u32> = HashMap::new();
+        for part in parts.iter() {
+            for &i in &part.pixels {
+                let i = i as usize;
+                if i % w + 1 == w {
+                    continue;
+                }
+                let (a, b) = (owner[i], owner[i + 1]);
+                if b == u32::MAX || b == a {
+                    continue;
+                }
+                let z = above[i].expect("a part's pixels are object points")[2];
+                if above[i + 1].is_some_and(|q| !p.continuous(z, q[2])) {
+                    *jumps.entry((a.min(b), a.max(b))).or_default() += 1;
+                }
+            }
+        }
+        Outlines { jumps }
+    }
+
+    /// Whether one of `a` and `b` stands in front of the other: they meet across a depth jump
+    /// at their sides along more than `OCCLUDING_SHARE` of the smaller one's side.
+    fn occluding(&self, a: &Part, b: &Part) -> bool {
+        let n: u32 = a
+            .ids
+            .iter()
+            .flat_map(|&x| b.ids.iter().map(move |&y| (x.min(y), x.max(y))))
+            .filter_map(|k| self.jumps.get(&k))
+            .sum();
+        let side = (a.pixels.len().min(b.pixels.len()) as f64).sqrt();
+        n as f64 > OCCLUDING_SHARE * side
+    }
+}
+
 /// Joins the fragments of one object (see the crate docs, step 4) until no pair qualifies.
-fn merge_fragments(parts: Vec<Part>, p: &DetectParams) -> Vec<Part> {
+fn merge_fragments(parts: Vec<Part>, p: &DetectParams, outlines: &Outlines) -> Vec<Part> {
     let top_face_of = |top: &Part, body: &Part| {
         top.gap_m(body) <= p.top_face_gap_m
             && top.bbox[1] < body.bbox[1]
@@ -510,7 +577,10 @@ fn merge_fragments(parts: Vec<Part>, p: &DetectParams) -> Vec<Part> {
         let (side, diagonal) = a.union_m(b);
         let pieces = a.gap_m(b) <= p.merge_gap_m
             && a.overlap(b) >= p.merge_overlap
-            && diagonal <= p.merge_growth * a.diagonal_m().max(b.diagonal_m());
+            && diagonal <= p.merge_growth * a.diagonal_m().max(b.diagonal_m())
+            // Two objects both standing on the surface, one in front of the other, are two
+            // even where the turned one's 3-D box holds the other's.
+            && !(outlines.occluding(a, b) && a.low_m <= p.support_m && b.low_m <= p.support_m);
         side <= p.max_size_m && (pieces || top_face_of(a, b) || top_face_of(b, a))
     };
     // A part held off the surface (a mug's handle, parted from its body by the hole) beside
@@ -893,17 +963,66 @@ mod tests {
             low_m: plane.distance(&[0.0, hi[1], 1.0]),
             high_m: plane.distance(&[0.0, lo[1], 1.0]),
             bottom_m: plane.distance(&[0.0, hi[1], 1.0]),
+            ids: vec![bbox[1] as u32],
         };
         let p = DetectParams::default();
         // A flat box's front face (5 cm high) and its top face seen at a grazing angle: the
         // top face level at the front face's top, 2 cm behind it.
         let front = part([100, 220, 80, 25], [0.0, 0.25, 1.2], [0.16, 0.3, 1.21]);
         let top = part([100, 210, 80, 10], [0.0, 0.245, 1.23], [0.16, 0.255, 1.4]);
-        assert_eq!(merge_fragments(vec![front, top], &p).len(), 1);
+        let none = Outlines {
+            jumps: HashMap::new(),
+        };
+        assert_eq!(merge_fragments(vec![front, top], &p, &none).len(), 1);
         // A tall thin object just behind the same front face: not level, not merged.
         let front = part([100, 220, 80, 25], [0.0, 0.25, 1.2], [0.16, 0.3, 1.21]);
         let tall = part([130, 120, 20, 100], [0.05, 0.12, 1.22], [0.08, 0.3, 1.25]);
-        assert_eq!(merge_fragments(vec![front, tall], &p).len(), 2);
+        assert_eq!(merge_fragments(vec![front, tall], &p, &none).len(), 2);
+    }
+
+    #[test]
+    fn an_object_in_front_of_a_turned_one_is_not_its_fragment() {
+        // A face turned away (1.19 m at its left, 1.35 m at its right) standing on a table,
+        // and a smaller one standing 5 cm in front of its middle: the turned one's 3-D box
+        // holds the other's, so by boxes alone they are pieces of one object.
+        let (w, h) = (120, 80);
+        let plane = Plane::horizontal(0.08);
+        let at = |x: usize, y: usize, z: f32| {
+            let z = z as f64;
+            Some([
+                ((x as f64 - 60.0) / 500.0 * z) as f32,
+                ((y as f64 - 40.0) / 500.0 * z) as f32,
+                z as f32,
+            ])
+        };
+        let turned = |x: usize| 1.19 + (x as f32 - 10.0) / 100.0 * 0.16;
+        let in_front = |x: usize, y: usize| (50..70).contains(&x) && (40..70).contains(&y);
+        let scene = |gap_instead: bool| {
+            let mut above = vec![None; w * h];
+            let (mut back, mut front) = (Vec::new(), Vec::new());
+            for y in 10..70 {
+                for x in 10..110 {
+                    let i = y * w + x;
+                    if in_front(x, y) {
+                        // Or a piece of the turned face itself, parted by missing depth.
+                        above[i] = at(x, y, if gap_instead { turned(x) } else { 1.22 });
+                        front.push(i as u32);
+                    } else if !(gap_instead && (x == 49 || x == 70) && y >= 40) {
+                        above[i] = at(x, y, turned(x));
+                        back.push(i as u32);
+                    }
+                }
+            }
+            let mut parts = vec![
+                Part::new(back, &above, w, &plane),
+                Part::new(front, &above, w, &plane),
+            ];
+            let p = DetectParams::default();
+            let outlines = Outlines::of(&mut parts, &above, w, &p);
+            merge_fragments(parts, &p, &outlines).len()
+        };
+        assert_eq!(scene(false), 2);
+        assert_eq!(scene(true), 1);
     }
 
     #[test]
