@@ -319,10 +319,9 @@ pub fn propose(f: &DepthFrame, p: &DetectParams) -> Detection {
         .collect();
     // Ascending first pixel: the merge order, and so its outcome, never depends on hashing.
     parts.sort_by_key(|(_, part)| part.pixels[0]);
-    let parts = bridge::rejoin(parts, &parted, p, |part| {
+    let mut parts = bridge::rejoin(parts, &parted, p, |part| {
         supported(part, &plane, &above, &labels, w, h, p)
     });
-    let mut parts = parts;
     let outlines = Outlines::of(&mut parts, &above, w, p);
     let parts = merge_fragments(parts, p, &outlines);
     let mut proposals: Vec<Proposal> = parts
